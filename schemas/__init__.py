@@ -1,0 +1,45 @@
+"""Message definitions shared by the service and the bridge (msgspec Structs).
+
+Every payload on the bus is JSON described by one of these Structs; they are
+the single source for encoding, decoding and validation on both sides. The
+JSON Schema files beside this module are generated from them
+(``python -m schemas.generate``).
+"""
+
+from .messages import (
+    MODALITIES,
+    OBSERVATION_TYPES,
+    ActionCommand,
+    ActionResult,
+    BeliefSnapshot,
+    DistanceObservation,
+    EmotionObservation,
+    ExpressionScores,
+    Message,
+    Observation,
+    SpeechObservation,
+    StratumBelief,
+    TouchObservation,
+    decode_observation,
+    decoder_for,
+    encode,
+)
+
+__all__ = [
+    "MODALITIES",
+    "OBSERVATION_TYPES",
+    "ActionCommand",
+    "ActionResult",
+    "BeliefSnapshot",
+    "DistanceObservation",
+    "EmotionObservation",
+    "ExpressionScores",
+    "Message",
+    "Observation",
+    "SpeechObservation",
+    "StratumBelief",
+    "TouchObservation",
+    "decode_observation",
+    "decoder_for",
+    "encode",
+]

@@ -1,0 +1,212 @@
+"""The bus messages.
+
+Conventions, set once on the ``Message`` base:
+
+- unknown fields are refused (``forbid_unknown_fields``), so a typo in a
+  hand-typed payload is an error that names the field, not a silent no-op;
+- fields with defaults are left out when encoding (``omit_defaults``), so
+  the smallest payload a person would type (``{"band": "far"}``) is both
+  valid input and what the encoder produces for the same content;
+- ``stamp`` is the sender's timestamp in Unix seconds, optional everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal, TypeVar
+
+import msgspec
+
+__all__ = [
+    "MODALITIES",
+    "OBSERVATION_TYPES",
+    "ActionCommand",
+    "ActionResult",
+    "BeliefSnapshot",
+    "DistanceObservation",
+    "EmotionObservation",
+    "ExpressionScores",
+    "Message",
+    "Observation",
+    "SpeechObservation",
+    "StratumBelief",
+    "TouchObservation",
+    "decode_observation",
+    "decoder_for",
+    "encode",
+]
+
+Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+Stamp = Annotated[float, msgspec.Meta(ge=0.0, description="Sender's timestamp, Unix seconds")]
+NonEmpty = Annotated[str, msgspec.Meta(min_length=1)]
+
+
+class Message(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=True, kw_only=True):
+    """Base of every bus message: strict on input, minimal on output."""
+
+    stamp: Stamp | None = None
+
+
+# --- observations, one type per modality -----------------------------------
+
+
+class DistanceObservation(Message):
+    """How far the user is: in metres (laser, sonar, people perception) or as a band.
+
+    Exactly one of ``metres`` and ``band`` is given.
+    """
+
+    metres: Annotated[float, msgspec.Meta(ge=0.0)] | None = None
+    band: NonEmpty | None = None
+    sensor: str | None = None
+    seq: int | None = None
+
+    def __post_init__(self) -> None:
+        if (self.metres is None) == (self.band is None):
+            raise ValueError("give exactly one of `metres` and `band`")
+        if self.metres is not None and not math.isfinite(self.metres):
+            raise ValueError("`metres` must be a finite number")
+
+
+class ExpressionScores(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Pepper's five facial expression scores (ALFaceCharacteristics), in its order."""
+
+    neutral: Probability = 0.0
+    happy: Probability = 0.0
+    surprised: Probability = 0.0
+    angry: Probability = 0.0
+    sad: Probability = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {name: getattr(self, name) for name in self.__struct_fields__}
+
+
+class EmotionObservation(Message):
+    """The user's facial emotion: a label with a confidence, or the five expression scores.
+
+    Exactly one of ``label`` and ``scores`` is given.
+    """
+
+    label: NonEmpty | None = None
+    confidence: Probability = 1.0
+    scores: ExpressionScores | None = None
+    person: int | None = None
+    seq: int | None = None
+
+    def __post_init__(self) -> None:
+        if (self.label is None) == (self.scores is None):
+            raise ValueError("give exactly one of `label` and `scores`")
+        if self.scores is not None and sum(self.scores.as_dict().values()) <= 0.0:
+            raise ValueError("`scores` are all zero")
+
+
+class TouchObservation(Message):
+    """A touch on the robot: which part (``head``, ``hand``, ``left_hand``, …)."""
+
+    part: NonEmpty
+    pressed: bool = True
+    sensor: str | None = None
+    seq: int | None = None
+
+
+class SpeechObservation(Message):
+    """What the speech recogniser heard: a phrase or word, and its confidence."""
+
+    text: NonEmpty
+    confidence: Probability = 1.0
+    seq: int | None = None
+
+
+Observation = DistanceObservation | EmotionObservation | TouchObservation | SpeechObservation
+
+OBSERVATION_TYPES: dict[str, type[Observation]] = {
+    "distance": DistanceObservation,
+    "emotion": EmotionObservation,
+    "touch": TouchObservation,
+    "speech": SpeechObservation,
+}
+MODALITIES: tuple[str, ...] = tuple(OBSERVATION_TYPES)
+
+
+# --- commands and their results ---------------------------------------------
+
+
+class ActionCommand(Message):
+    """One action for the robot to carry out, chosen by the service for one turn."""
+
+    id: NonEmpty
+    robot: NonEmpty
+    turn: Annotated[int, msgspec.Meta(ge=0)]
+    stratum: NonEmpty
+    action: NonEmpty
+    say: str = ""
+    animation: str | None = None
+    posture: str | None = None
+    timeout: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
+
+
+class ActionResult(Message):
+    """What became of a command: the bridge's report for the command's ``id``."""
+
+    id: NonEmpty
+    status: Literal["started", "done", "failed", "rejected"]
+    reason: str = ""
+    action: str | None = None
+
+
+# --- beliefs ----------------------------------------------------------------
+
+
+class StratumBelief(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=True, kw_only=True):
+    """One stratum's state after a turn."""
+
+    name: str
+    belief: dict[str, float]
+    active: bool = True
+    updated: bool = False
+    action: str | None = None
+    value: float | None = None
+    impossible: bool = False
+
+
+class BeliefSnapshot(Message):
+    """Each active stratum's belief, the action chosen and its value, for one turn."""
+
+    robot: str
+    turn: Annotated[int, msgspec.Meta(ge=0)]
+    strata: list[StratumBelief]
+    action: str | None = None
+    acting_stratum: str | None = None
+    value: float | None = None
+    command_id: str | None = None
+    evidence: dict[str, str | dict[str, float]] = msgspec.field(default_factory=dict)
+
+
+# --- encoding and decoding ----------------------------------------------------
+
+_encoder = msgspec.json.Encoder()
+M = TypeVar("M", bound=msgspec.Struct)
+_decoders: dict[type[Any], msgspec.json.Decoder[Any]] = {}
+
+
+def encode(message: msgspec.Struct) -> bytes:
+    """JSON bytes of a message."""
+    return _encoder.encode(message)
+
+
+def decoder_for(kind: type[M]) -> msgspec.json.Decoder[M]:
+    """The (cached) typed JSON decoder for one message type."""
+    decoder = _decoders.get(kind)
+    if decoder is None:
+        decoder = _decoders[kind] = msgspec.json.Decoder(kind)
+    return decoder
+
+
+def decode_observation(modality: str, payload: bytes | str) -> Observation:
+    """Decode and validate one observation payload for ``modality``.
+
+    Raises ``KeyError`` for an unknown modality and ``msgspec.DecodeError``
+    (whose message says what and where, e.g. ``Expected `float`, got `str` -
+    at `$.metres```) for a bad payload.
+    """
+    return decoder_for(OBSERVATION_TYPES[modality]).decode(payload)
