@@ -30,7 +30,7 @@ def _check_finite_nonnegative(array: FloatArray, where: str, labels: Sequence[Se
     if bad.any():
         index = tuple(int(i) for i in np.argwhere(bad)[0])
         named = ", ".join(f"{labels[k][i]!r}" for k, i in enumerate(index))
-        value = array[index]
+        value = float(array[index])
         kind = "not a finite number" if not np.isfinite(value) else "negative"
         raise ModelError(f"{where}, entry [{named}]: {value!r} is {kind}; probabilities must be finite and >= 0")
 
@@ -107,7 +107,7 @@ def validate_stratum(
     shape(stratum.R, (S, A), "R")
     if not np.isfinite(stratum.R).all():
         s, a = (int(i) for i in np.argwhere(~np.isfinite(stratum.R))[0])
-        raise ModelError(f"{_where(source, name, 'R')}, entry [{states[s]!r}, {actions[a]!r}]: {stratum.R[s, a]!r} is not a finite number")
+        raise ModelError(f"{_where(source, name, 'R')}, entry [{states[s]!r}, {actions[a]!r}]: {float(stratum.R[s, a])!r} is not a finite number")
     shape(stratum.b0, (S,), "b0")
     _check_finite_nonnegative(stratum.b0, _where(source, name, "b0"), (states,))
     if stratum.b0.sum() == 0:
