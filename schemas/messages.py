@@ -68,7 +68,7 @@ class DistanceObservation(Message):
             raise ValueError("`metres` must be a finite number")
 
 
-class ExpressionScores(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+class ExpressionScores(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=True, kw_only=True):
     """Pepper's five facial expression scores (ALFaceCharacteristics), in its order."""
 
     neutral: Probability = 0.0
