@@ -6,6 +6,7 @@ JSON Schema files beside this module are generated from them
 (``python -m schemas.generate``).
 """
 
+from . import keys
 from .messages import (
     MODALITIES,
     OBSERVATION_TYPES,
@@ -42,4 +43,5 @@ __all__ = [
     "decode_observation",
     "decoder_for",
     "encode",
+    "keys",
 ]

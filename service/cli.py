@@ -81,9 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--log-format", choices=("auto", "console", "json"), default="auto",
                         help="log lines on stderr: console on a terminal, JSON otherwise (default auto)")
-    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default="info")
+    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
+                        help="least severe log level shown (default info, or the configuration's)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_offline(sub)
+    from .cli_bus import add_bus_commands
+
+    add_bus_commands(sub)
     return parser
 
 
@@ -92,6 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from .logs import configure_logging
 
+    args.log_level_given = args.log_level is not None
+    args.log_level = args.log_level or "info"
     configure_logging(args.log_format, args.log_level)
     handler: Handler = args.handler
     try:

@@ -1,0 +1,148 @@
+"""The dialogue service: one event loop serving any number of robots over zenoh."""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections import defaultdict
+from collections.abc import Iterable
+
+import anyio
+import structlog
+import zenoh
+
+from schemas import keys
+
+from . import sdnotify
+from .bus import Bus, Inbound
+from .config import ServiceConfig
+from .evidence import check_against_model
+from .model import Model
+from .model_file import load_model
+from .policy import Policy, load_policy, train
+from .robot import Publish, RobotDialogue
+
+__all__ = ["DialogueService", "load_brain"]
+
+log = structlog.get_logger("pepper_pomdp.service")
+
+#: A cap on robots created on the fly under ``robots = ["*"]``, so a flood of
+#: made-up robot ids cannot grow the process without bound.
+MAX_ROBOTS = 256
+
+
+def load_brain(config: ServiceConfig) -> tuple[Model, Policy]:
+    """The model and policy the configuration names (trained at start if no policy file)."""
+    model = load_model(config.model)
+    check_against_model(config, model)
+    if config.policy:
+        policy = load_policy(config.policy, model)
+    else:
+        log.info("no policy file: training Q-learning with seed 0")
+        policy = train(model, "qlearning", seed=0)
+    return model, policy
+
+
+class DialogueService:
+    def __init__(self, config: ServiceConfig, zenoh_config: zenoh.Config, model: Model, policy: Policy) -> None:
+        self.config = config
+        self.zenoh_config = zenoh_config
+        self.model = model
+        self.policy = policy
+        self.any_robot = "*" in config.robots
+        self.robots: dict[str, RobotDialogue] = {}
+        self.invalid_keys = 0
+        self._bus: Bus | None = None
+
+    # -- per-robot state -------------------------------------------------------
+
+    def _robot(self, robot_id: str) -> RobotDialogue | None:
+        robot = self.robots.get(robot_id)
+        if robot is None:
+            if not (self.any_robot or robot_id in self.config.robots):
+                return None
+            if len(self.robots) >= MAX_ROBOTS:
+                log.warning("robot ignored: too many robots", robot=robot_id, limit=MAX_ROBOTS)
+                return None
+            robot = self.robots[robot_id] = RobotDialogue(robot_id, self.config, self.model, self.policy)
+            assert self._bus is not None
+            self._bus.token(keys.alive(robot_id, "service"))
+            log.info("serving robot", robot=robot_id)
+        return robot
+
+    # -- the loop ----------------------------------------------------------------
+
+    async def run(self, *, task_status: anyio.abc.TaskStatus[None] = anyio.TASK_STATUS_IGNORED) -> None:
+        async with Bus(self.zenoh_config, capacity=self.config.turns.queue_size) as bus:
+            self._bus = bus
+            patterns = ["*"] if self.any_robot else self.config.robots
+            for robot in patterns:
+                bus.subscribe(keys.observation(robot, "*"), "obs")
+                bus.subscribe(keys.result(robot), "result")
+                bus.watch_liveliness(keys.alive(robot, "bridge"))
+            for robot in self.config.robots:
+                if robot != "*":
+                    self._robot(robot)
+            log.info("service ready", robots=self.config.robots, model=self.model.source, policy=self.policy.method)
+            sdnotify.ready()
+            task_status.started()
+            try:
+                async with anyio.create_task_group() as tg:
+                    tg.start_soon(sdnotify.watchdog_loop)
+                    await self._loop(bus)
+            finally:
+                sdnotify.stopping()
+                self._bus = None
+
+    async def _loop(self, bus: Bus) -> None:
+        while True:
+            deadlines = [d for r in self.robots.values() if (d := r.deadline()) is not None]
+            wait = max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
+            batch: list[Inbound] = []
+            with anyio.move_on_after(wait):
+                batch = await bus.handoff.batch()
+            out = self.handle(batch, time.monotonic())
+            for robot in self.robots.values():
+                out += robot.poll(time.monotonic())
+            self._publish(bus, out)
+
+    def handle(self, batch: Iterable[Inbound], now: float) -> list[Publish]:
+        """Dispatch one batch: results and liveliness first, then observations in stamp order."""
+        out: list[Publish] = []
+        observations: dict[str, list[tuple[str, Inbound]]] = defaultdict(list)
+        for item in batch:
+            parts = item.key.split("/")
+            robot = self._robot(parts[1]) if len(parts) >= 4 else None
+            if robot is None:
+                self.invalid_keys += 1
+                log.warning("sample on an unexpected key", key=item.key)
+                continue
+            if item.kind == "alive":
+                out += robot.on_bridge(item.alive, now)
+            elif item.kind == "result":
+                out += robot.on_result(item.payload, now)
+            else:
+                observations[robot.robot].append((parts[3], item))
+        for robot_id, items in observations.items():
+            out += self.robots[robot_id].observe_batch(items, now)
+        return out
+
+    def _publish(self, bus: Bus, out: list[Publish]) -> None:
+        for message in out:
+            bus.put(message.key, message.payload, reliable=message.key.endswith("/cmd/action"))
+
+
+async def serve(service: DialogueService) -> None:
+    """Run until SIGINT or SIGTERM; stop cleanly."""
+    async with anyio.create_task_group() as tg:
+
+        async def stop_on_signal() -> None:
+            with anyio.open_signal_receiver(signal.SIGINT, signal.SIGTERM) as signals:
+                async for signum in signals:
+                    log.info("stopping", signal=signal.Signals(signum).name)
+                    tg.cancel_scope.cancel()
+                    return
+
+        tg.start_soon(stop_on_signal)
+        await service.run()
+        tg.cancel_scope.cancel()

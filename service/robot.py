@@ -1,0 +1,269 @@
+"""Everything the service keeps for one robot, and nothing shared between robots.
+
+``RobotDialogue`` takes raw payloads (bytes from the bus) and the clock, and
+returns what to publish; it does no I/O itself, so it is tested without a
+bus and the bus adapter stays a thin loop around it.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import msgspec
+import structlog
+
+from schemas import (
+    OBSERVATION_TYPES,
+    ActionCommand,
+    ActionResult,
+    BeliefSnapshot,
+    StratumBelief,
+    decode_observation,
+    decoder_for,
+    encode,
+    keys,
+)
+
+from .config import ServiceConfig
+from .errors import EvidenceError
+from .evidence import EvidenceMapper, Mapped
+from .model import Model
+from .policy import Policy
+from .strata import StrataController, TurnOutcome
+from .turns import Reading, Turn, TurnAligner
+
+__all__ = ["Publish", "RobotDialogue"]
+
+log = structlog.get_logger("pepper_pomdp.robot")
+
+
+@dataclass(frozen=True, slots=True)
+class Publish:
+    key: str
+    payload: bytes
+
+
+class _SampleLike(Protocol):
+    payload: bytes
+    bus_stamp: float | None
+    arrival: float
+
+
+@dataclass(frozen=True, slots=True)
+class _Sample:
+    payload: bytes
+    bus_stamp: float | None
+    arrival: float
+
+
+@dataclass(slots=True)
+class _Pending:
+    command: ActionCommand
+    deadline: float
+    started: bool = False
+
+
+def _evidence_json(evidence: dict[str, object]) -> dict[str, str | dict[str, float]]:
+    out: dict[str, str | dict[str, float]] = {}
+    for modality, value in evidence.items():
+        if isinstance(value, str):
+            out[modality] = value
+        elif isinstance(value, dict):
+            out[modality] = {str(k): round(float(v), 6) for k, v in value.items()}
+    return out
+
+
+class RobotDialogue:
+    """The dialogue with one robot's user: aligner, beliefs, pending command, counters."""
+
+    def __init__(self, robot: str, config: ServiceConfig, model: Model, policy: Policy) -> None:
+        self.robot = robot
+        self.config = config
+        self.model = model
+        self.controller = StrataController(model, policy)
+        self.mapper = EvidenceMapper(config, model)
+        obs = config.observations
+        specs = {"distance": obs.distance, "speech": obs.speech, "emotion": obs.emotion, "touch": obs.touch}
+        top = set(model.top.modalities)
+        self.aligner = TurnAligner(
+            {s.modality: s.kind for s in specs.values()},
+            window=config.turns.window,
+            max_age={s.modality: s.max_age for s in specs.values()},
+            holdable={m for s in model.strata[1:] for m in s.modalities} - top,
+            duplicate_memory=config.turns.duplicate_memory,
+        )
+        self.pending: _Pending | None = None
+        self.bridge_alive = False
+        self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "commands": 0, "lost": 0, "results": 0}
+        self.log = log.bind(robot=robot)
+
+    # -- input -----------------------------------------------------------------
+
+    def observe(self, modality: str, payload: bytes, bus_stamp: float | None, arrival: float, now: float) -> list[Publish]:
+        """One observation payload from ``pepper/{robot}/obs/{modality}``."""
+        return self.observe_batch([(modality, _Sample(payload, bus_stamp, arrival))], now)
+
+    def observe_batch(self, items: Sequence[tuple[str, _SampleLike]], now: float) -> list[Publish]:
+        """Observations that arrived together: decoded, then offered in stamp order."""
+        readings = [r for modality, item in items if (r := self._reading(modality, item)) is not None]
+        readings.sort(key=lambda pair: pair[1].stamp)
+        hold = self.pending is not None and self.config.turns.hold_while_busy
+        for key, reading in readings:
+            outcome = self.aligner.offer(reading, now, hold=hold)
+            if outcome in ("duplicate", "late"):
+                self.log.info(f"{outcome} observation dropped", key=key, stamp=reading.stamp,
+                              total=self.aligner.counts[outcome])
+            elif outcome == "held":
+                self.log.debug("observation held while the robot acts", key=key)
+        return self.poll(now)
+
+    def _reading(self, modality: str, item: _SampleLike) -> tuple[str, Reading] | None:
+        key = keys.observation(self.robot, modality)
+        payload = item.payload
+        try:
+            obs = decode_observation(modality, payload)
+        except KeyError:
+            self.counts["invalid"] += 1
+            self.log.warning("observation on an unknown modality", key=key, modalities=list(OBSERVATION_TYPES))
+            return None
+        except msgspec.DecodeError as exc:
+            self.counts["invalid"] += 1
+            self.log.warning("invalid observation", key=key, error=str(exc), payload=payload[:200].decode("utf-8", "replace"))
+            return None
+        self.counts["observations"] += 1
+        mapped = self.mapper.map(modality, obs)
+        if not isinstance(mapped, Mapped):
+            self.counts["unmapped"] += 1
+            self.log.info("observation gives no evidence", key=key, reason=mapped.reason)
+            return None
+        stamp = obs.stamp if obs.stamp is not None else item.bus_stamp if item.bus_stamp is not None else item.arrival
+        identity = ("seq", obs.seq) if obs.seq is not None else ("content", stamp, payload)
+        return key, Reading(mapped.modality, mapped.value, mapped.label, stamp, identity)
+
+    def on_result(self, payload: bytes, now: float) -> list[Publish]:
+        """A result from ``pepper/{robot}/evt/action``."""
+        key = keys.result(self.robot)
+        try:
+            result = decoder_for(ActionResult).decode(payload)
+        except msgspec.DecodeError as exc:
+            self.counts["invalid"] += 1
+            self.log.warning("invalid action result", key=key, error=str(exc))
+            return []
+        self.counts["results"] += 1
+        pending = self.pending
+        if pending is None or result.id != pending.command.id:
+            self.log.info("result for a command not awaited", id=result.id, status=result.status)
+            return []
+        if result.status == "started":
+            pending.started = True
+            self.log.debug("command started", id=result.id)
+            return []
+        level = "info" if result.status == "done" else "warning"
+        getattr(self.log, level)(f"command {result.status}", id=result.id, action=pending.command.action, reason=result.reason)
+        return self._free(now)
+
+    def on_bridge(self, alive: bool, now: float) -> list[Publish]:
+        """The robot's bridge appeared or went away (its liveliness token)."""
+        if alive == self.bridge_alive:
+            return []
+        self.bridge_alive = alive
+        self.log.info("bridge " + ("up" if alive else "gone"))
+        if not alive and self.pending is not None:
+            self.log.warning("command abandoned: the bridge is gone", id=self.pending.command.id)
+            return self._free(now)
+        return []
+
+    # -- time ------------------------------------------------------------------
+
+    def deadline(self) -> float | None:
+        """The next monotonic time ``poll`` has something to do."""
+        times = [t for t in (self.aligner.deadline(), self.pending and self.pending.deadline) if t]
+        return min(times) if times else None
+
+    def poll(self, now: float) -> list[Publish]:
+        """Close what is due: command timeouts first, then ready turns."""
+        out: list[Publish] = []
+        if self.pending is not None and now >= self.pending.deadline:
+            self.counts["lost"] += 1
+            command = self.pending.command
+            self.log.warning("command lost: no result in time", id=command.id, action=command.action,
+                             timeout=self.config.turns.command_timeout, started=self.pending.started)
+            out += self._free(now)
+        while (turn := self.aligner.next_turn(now, self._expected())) is not None:
+            out += self._decide(turn, now)
+        return out
+
+    def _expected(self) -> set[str]:
+        return set(self.controller.active_strata()[-1].modalities)
+
+    def _free(self, now: float) -> list[Publish]:
+        self.pending = None
+        self.aligner.release_held(now)
+        return self.poll(now)
+
+    # -- decisions -------------------------------------------------------------
+
+    def _decide(self, turn: Turn, now: float) -> list[Publish]:
+        evidence = self.aligner.evidence(turn)
+        before = len(self.controller.active_strata())
+        try:
+            outcome = self.controller.step(evidence)
+        except EvidenceError as exc:  # the start-up checks make this a bug, but never a crash
+            self.log.error("turn refused by the model", error=str(exc))
+            return []
+        if len(self.controller.active_strata()) < before:
+            dropped = self.aligner.drop_held()
+            if dropped:
+                self.log.info("held observations dropped: their stratum was left", count=dropped)
+        bound = self.log.bind(turn=outcome.turn)
+        if outcome.impossible:
+            bound.warning("evidence impossible under the model; kept the predicted belief", evidence=_evidence_json(evidence))
+        out: list[Publish] = []
+        command = self._command(outcome, now)
+        if command is not None:
+            out.append(Publish(keys.command(self.robot), encode(command)))
+        snapshot = self._snapshot(outcome, evidence, command)
+        out.append(Publish(keys.belief(self.robot), encode(snapshot)))
+        bound.info("turn", cause=turn.cause, evidence=_evidence_json(evidence), action=outcome.action,
+                   stratum=outcome.stratum, value=outcome.value, command=command.id if command else None)
+        return out
+
+    def _command(self, outcome: TurnOutcome, now: float) -> ActionCommand | None:
+        if outcome.action is None or outcome.stratum is None:
+            return None
+        spec = self.config.action(outcome.action)
+        if not spec.send:
+            return None
+        timeout = self.config.turns.command_timeout
+        command = ActionCommand(
+            id=uuid.uuid4().hex, robot=self.robot, turn=outcome.turn, stratum=outcome.stratum,
+            action=outcome.action, say=spec.say, animation=spec.animation, posture=spec.posture,
+            timeout=timeout, stamp=time.time(),
+        )
+        self.counts["commands"] += 1
+        if self.pending is not None:
+            self.log.info("command superseded", id=self.pending.command.id, by=command.id)
+        # Without a bridge nobody will answer: do not hold the dialogue for a result.
+        self.pending = _Pending(command, now + timeout) if self.bridge_alive else None
+        return command
+
+    def _snapshot(self, outcome: TurnOutcome, evidence: dict[str, object], command: ActionCommand | None) -> BeliefSnapshot:
+        return BeliefSnapshot(
+            robot=self.robot,
+            turn=outcome.turn,
+            strata=[
+                StratumBelief(name=r.stratum, belief=r.belief_dict(), updated=r.updated,
+                              action=r.action, value=r.value, impossible=r.impossible)
+                for r in outcome.reports
+            ],
+            action=outcome.action,
+            acting_stratum=outcome.stratum,
+            value=outcome.value,
+            command_id=command.id if command else None,
+            evidence=_evidence_json(evidence),
+            stamp=time.time(),
+        )
