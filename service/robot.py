@@ -111,15 +111,18 @@ class RobotDialogue:
         """Observations that arrived together: decoded, then offered in stamp order."""
         readings = [r for modality, item in items if (r := self._reading(modality, item)) is not None]
         readings.sort(key=lambda pair: pair[1].stamp)
-        hold = self.pending is not None and self.config.turns.hold_while_busy
+        out: list[Publish] = []
         for key, reading in readings:
+            hold = self.pending is not None and self.config.turns.hold_while_busy
             outcome = self.aligner.offer(reading, now, hold=hold)
             if outcome in ("duplicate", "late"):
                 self.log.info(f"{outcome} observation dropped", key=key, stamp=reading.stamp,
                               total=self.aligner.counts[outcome])
             elif outcome == "held":
                 self.log.debug("observation held while the robot acts", key=key)
-        return self.poll(now)
+            # A turn may be complete after any reading: decide before the next one.
+            out += self.poll(now)
+        return out
 
     def _reading(self, modality: str, item: _SampleLike) -> tuple[str, Reading] | None:
         key = keys.observation(self.robot, modality)

@@ -12,7 +12,8 @@ monotonic clock):
 - A turn closes ``window`` seconds after it opened, or as soon as every
   modality the acting stratum listens to has reported (carried state values
   count). A second reading of an event modality already in the open turn
-  closes that turn and opens the next.
+  closes that turn and opens the next, and so does a state reading whose
+  value differs from the one already in the open turn.
 - **Duplicates** (the same modality and sequence number, or the same
   modality, stamp and content) are dropped and counted.
 - **Late** readings, stamped before the latest turn opened (before its
@@ -112,9 +113,12 @@ class TurnAligner:
             self._latest[reading.modality] = reading
             changed = previous is None or previous.label != reading.label
             if self._open is not None:
-                self._open.readings[reading.modality] = reading
-                return "joined"
-            if not changed:
+                in_turn = self._open.readings.get(reading.modality)
+                if in_turn is None or in_turn.label == reading.label:
+                    self._open.readings[reading.modality] = reading
+                    return "joined"
+                self._close()  # the state changed again: that is the next turn
+            elif not changed:
                 return "stored"
             self._start(reading, now)
             return "opened"
