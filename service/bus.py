@@ -18,7 +18,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import anyio
 import structlog
@@ -28,19 +28,21 @@ __all__ = ["Bus", "Handoff", "Inbound"]
 
 log = structlog.get_logger("pepper_pomdp.bus")
 
-Kind = Literal["obs", "result", "alive"]
+#: "obs" items are bounded by the overflow rule; every other kind is kept.
+Kind = Literal["obs", "result", "alive", "cmd", "state"]
 
 
 @dataclass(frozen=True, slots=True)
 class Inbound:
-    """One sample (or liveliness change) as the loop sees it."""
+    """One sample (or liveliness change, or in-process event) as the loop sees it."""
 
     kind: Kind
     key: str
     payload: bytes
     bus_stamp: float | None
-    arrival: float  # Unix time at which the zenoh thread received it
+    arrival: float  # Unix time at which the producing thread made it
     alive: bool = True
+    data: Any = None  # an in-process event's content (the bridge's robot events)
 
 
 class Handoff:

@@ -46,6 +46,8 @@ __all__ = [
     "TouchSpec",
     "TurnSpec",
     "ZenohSpec",
+    "default_actions",
+    "default_vocabulary",
     "load_config",
     "parse_config",
 ]
@@ -95,7 +97,8 @@ class DistanceSpec(_Spec):
     hysteresis: NonNegative = 0.2
 
 
-def _default_vocabulary() -> dict[str, str]:
+def default_vocabulary() -> dict[str, str]:
+    """Phrases the speech recogniser listens for, and the intent each one means."""
     return {
         "hello": "greet", "hi": "greet", "good morning": "greet", "good afternoon": "greet", "nice to meet you": "greet",
         "thank you": "happy", "thanks": "happy", "i am happy": "happy", "great": "happy", "i love you": "happy",
@@ -110,7 +113,7 @@ class SpeechSpec(_Spec):
     kind: Literal["state", "event"] = "event"
     max_age: NonNegative = 0.0
     min_confidence: Probability = 0.2
-    vocabulary: dict[str, str] = msgspec.field(default_factory=_default_vocabulary)
+    vocabulary: dict[str, str] = msgspec.field(default_factory=default_vocabulary)
 
 
 class EmotionSpec(_Spec):
@@ -148,7 +151,7 @@ class ActionSpec(_Spec):
     send: bool = True
 
 
-def _default_actions() -> dict[str, ActionSpec]:
+def default_actions() -> dict[str, ActionSpec]:
     # The paper's lines (Table 1).
     return {
         "None": ActionSpec(send=False),
@@ -175,7 +178,7 @@ class ServiceConfig(_Spec):
     zenoh: ZenohSpec = msgspec.field(default_factory=ZenohSpec)
     turns: TurnSpec = msgspec.field(default_factory=TurnSpec)
     observations: ObservationSpec = msgspec.field(default_factory=ObservationSpec)
-    actions: dict[str, ActionSpec] = msgspec.field(default_factory=_default_actions)
+    actions: dict[str, ActionSpec] = msgspec.field(default_factory=default_actions)
     log: LogSpec = msgspec.field(default_factory=LogSpec)
     source: str = "<defaults>"
 
@@ -191,7 +194,7 @@ def parse_config(text: str | bytes, source: str) -> ServiceConfig:
         raise ConfigError(f"{source}: {exc}") from None
     except msgspec.DecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    defaults = _default_actions()
+    defaults = default_actions()
     # Actions named in the file replace the default of that action only.
     config.actions = {**defaults, **config.actions}
     config.source = source

@@ -53,12 +53,13 @@ class Unmapped:
 
 
 _MARKERS = re.compile(r"<[^>]*>")
-_PUNCTUATION = re.compile(r"[^\w\s']+")
+# Punctuation, and quotes that are not an apostrophe inside a word ("let's" stays).
+_PUNCTUATION = re.compile(r"[^\w\s']+|(?<!\w)'|'(?!\w)")
 
 
 def normalise_text(text: str) -> str:
     """Lower case, word-spotting markers (``<...>``) and punctuation removed, spaces collapsed."""
-    text = _MARKERS.sub(" ", text.lower())
+    text = _MARKERS.sub(" ", text.lower()).replace("\u2019", "'")
     return " ".join(_PUNCTUATION.sub(" ", text).split())
 
 
@@ -76,6 +77,8 @@ class EvidenceMapper:
         self._obs = config.observations
         self._values = {m: s.modalities[m].values for s in model.strata for m in s.modalities}
         self._band: str | None = None
+        self._labels = {k.lower(): v for k, v in self._obs.emotion.labels.items()}
+        self._parts = {k.lower(): v for k, v in self._obs.touch.parts.items()}
         vocabulary = {normalise_text(k): v for k, v in self._obs.speech.vocabulary.items()}
         self._vocabulary = vocabulary
         self._phrases = sorted(vocabulary, key=len, reverse=True)
@@ -151,14 +154,14 @@ class EvidenceMapper:
         if obs.scores is not None:
             soft: dict[str, float] = {}
             for name, p in obs.scores.as_dict().items():
-                value = spec.labels.get(name, name)
+                value = self._labels.get(name, name)
                 if value not in values:
                     return Unmapped(f"expression {name!r} maps to {value!r}, which the model does not have")
                 soft[value] = soft.get(value, 0.0) + p
             dominant = max(soft, key=soft.__getitem__)
             return Mapped(spec.modality, soft, dominant)
         assert obs.label is not None
-        value = spec.labels.get(obs.label, obs.label.lower())
+        value = self._labels.get(obs.label.lower(), obs.label.lower())
         if value not in values:
             return Unmapped(f"unknown emotion {obs.label!r} (values: {', '.join(values)})")
         return Mapped(spec.modality, _soft(values, value, obs.confidence), value)
@@ -168,9 +171,9 @@ class EvidenceMapper:
     def _touch(self, spec: TouchSpec, obs: TouchObservation) -> Mapped | Unmapped:
         if not obs.pressed:
             return Unmapped("a release is not evidence")
-        value = spec.parts.get(obs.part.lower())
+        value = self._parts.get(obs.part.lower())
         if value is None:
-            return Unmapped(f"touch part {obs.part!r} is not mapped (parts: {', '.join(spec.parts)})")
+            return Unmapped(f"touch part {obs.part!r} is not mapped (parts: {', '.join(self._parts)})")
         return Mapped(spec.modality, value, value)
 
 
@@ -180,20 +183,20 @@ def check_against_model(config: ServiceConfig, model: Model) -> None:
     obs = config.observations
     where = config.source
 
-    def need(section: str, modality: str, targets: list[str]) -> None:
+    def need(section: str, modality: str, key: str, targets: dict[str, str]) -> None:
         if modality not in values:
             raise ConfigError(
                 f"{where}: observations.{section}.modality {modality!r} is not a modality of the model "
                 f"(modalities: {', '.join(sorted(values))})"
             )
-        for target in targets:
+        for entry, target in targets.items():
             if target not in values[modality]:
                 raise ConfigError(
-                    f"{where}: observations.{section} maps to {target!r}, which modality {modality!r} "
-                    f"does not have (values: {', '.join(values[modality])})"
+                    f"{where}: observations.{section}.{key}: {entry!r} maps to {target!r}, which modality "
+                    f"{modality!r} does not have (values: {', '.join(values[modality])})"
                 )
 
-    need("distance", obs.distance.modality, [b.value for b in obs.distance.bands])
-    need("speech", obs.speech.modality, list(obs.speech.vocabulary.values()))
-    need("emotion", obs.emotion.modality, list(obs.emotion.labels.values()))
-    need("touch", obs.touch.modality, list(obs.touch.parts.values()))
+    need("distance", obs.distance.modality, "bands", {f"band {i + 1}": b.value for i, b in enumerate(obs.distance.bands)})
+    need("speech", obs.speech.modality, "vocabulary", obs.speech.vocabulary)
+    need("emotion", obs.emotion.modality, "labels", obs.emotion.labels)
+    need("touch", obs.touch.modality, "parts", obs.touch.parts)

@@ -86,6 +86,8 @@ class TurnAligner:
 
     def offer(self, reading: Reading, now: float, *, hold: bool = False) -> Outcome:
         """Take one reading (offer a batch in stamp order)."""
+        if self._open is not None and now >= self._open.opened_at + self.window:
+            self._close()  # its window is over, whether or not anybody asked yet
         recent = self._recent.setdefault(reading.modality, OrderedDict())
         if reading.key in recent:
             self.counts["duplicate"] += 1
