@@ -1,0 +1,80 @@
+"""The robot side of the NAOqi bridge: Pepper's events in, actions out (Python 2.7 and 3).
+
+It speaks only the ``qi`` API, so the same code runs on the robot's own
+Python 2.7 with the NAOqi 2.5 SDK and on a companion PC with the
+Python 3 ``qi`` package. Nothing here imports ``qi`` at import time, nor
+msgspec, structlog or zenoh.
+
+Modules, one concern each:
+
+- ``events``: pure conversion of NAOqi payloads to observation payloads;
+- ``obsqueue``: the one queue that stamps and numbers observations;
+- ``session``: the qi session, its fault detection, watchdog and reconnection;
+- ``sensing``: ALMemory subscriptions and speech recognition set-up;
+- ``actions``: action commands to NAOqi calls (with ``_async=True``);
+- ``link``: ``RobotLink``, the bus side's interface, and ``NaoqiLink``;
+- ``lineproto``: the line protocol and its client ``LineProtoLink``;
+- ``server`` and ``__main__``: ``python -m bridge_naoqi.robot``;
+- ``config``: ``RobotConfig``, every setting with its default.
+
+Observations
+============
+
+Each observation is ``{"modality": M, "payload": P}`` where ``P`` has
+the fields of the matching ``schemas.messages`` type plus ``stamp``
+(``time.time()`` on the robot side at reception) and ``seq`` (1, 2, ...
+in arrival order, one counter for all modalities):
+
+- distance: ``{"metres": 1.2, "sensor": "people"}`` (nearest person),
+  ``{"band": "none", "sensor": "people"}`` (nobody there), or
+  ``{"metres": 0.8, "sensor": "sonar"}``;
+- emotion: ``{"scores": {"neutral": .., "happy": .., "surprised": ..,
+  "angry": .., "sad": ..}, "person": 17}``;
+- touch: ``{"part": "head"|"hand"|"bumper", "sensor": "Head/Touch/Middle"}``
+  (presses only; see ``events`` for the rule that merges one pat seen
+  twice);
+- speech: ``{"text": "hello", "confidence": 0.62}``.
+
+PROTOCOL
+========
+
+``python -m bridge_naoqi.robot --url tcp://127.0.0.1:9559 [--listen
+HOST:PORT | --stdio] [--vocabulary hello,goodbye]`` serves the robot over
+newline-delimited JSON: one UTF-8 (in practice ASCII, non-ASCII escaped)
+JSON object per line, ``\\n``-terminated, each with a ``type``. The
+default listen address is ``127.0.0.1:9600`` (loopback only; give
+``0.0.0.0:9600`` or the robot's address explicitly to reach it from the
+network -- the protocol has no authentication, so prefer an ssh tunnel or
+``--stdio`` through ssh). Port 0 picks a free port. In ``--listen`` mode
+the first line on stdout is ``{"type": "listening", "host": H, "port": P}``.
+
+Robot -> bus (the server sends ``hello`` then ``state`` to each new client):
+
+- ``{"type": "hello", "protocol": 1, "url": "tcp://..."}``
+- ``{"type": "state", "state": "connected"|"disconnected", "reason": "..."}``
+  -- the robot side's connection to NAOqi (sent on every change);
+- ``{"type": "obs", "modality": "distance"|"emotion"|"touch"|"speech",
+  "payload": {...}}`` -- as above, with ``stamp`` and ``seq``;
+- ``{"type": "result", "id": "...", "status": "started"|"done"|"failed"|"rejected",
+  "reason": "..."}`` -- the fate of a command; ``started`` then ``done`` or
+  ``failed`` (reason: NAOqi's error text, "stopped", "preempted by <id>",
+  "timeout after N s", "robot disconnected: ..."), or only ``rejected``
+  (robot not connected, malformed command);
+- ``{"type": "pong"}`` -- answer to ``ping``;
+- ``{"type": "error", "reason": "..."}`` -- a line the server could not use.
+
+Bus -> robot:
+
+- ``{"type": "cmd", "command": {"id": "c1", "robot": "r1", "turn": 3,
+  "stratum": "dialogue", "action": "Greet", "say": "Hello!",
+  "animation": "animations/Stand/Gestures/Hey_1", "posture": null,
+  "timeout": 10.0}}`` -- an ``ActionCommand``; a command that comes while
+  another runs pre-empts it;
+- ``{"type": "stop"}`` -- interrupt the running command;
+- ``{"type": "idle", "posture": "Stand"}`` -- stop, then go to the posture
+  (the safe idle; only logged, no result);
+- ``{"type": "ping"}``.
+
+Observations that arrive while no client is connected are dropped. Unknown
+fields are ignored; unknown ``type`` values get an ``error`` line.
+"""

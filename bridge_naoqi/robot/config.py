@@ -1,0 +1,87 @@
+"""The robot side's settings: one plain object, every setting with a default.
+
+``RobotConfig(**overrides)`` or ``RobotConfig.from_dict(mapping)`` (e.g. a
+JSON file); unknown names are refused so a typo is an error, not a no-op.
+"""
+
+from .compat import string_types
+
+# name -> (default, help). Times are in seconds.
+DEFAULTS = [
+    ("url", "tcp://127.0.0.1:9559", "NAOqi address (NAOqi 2.5: tcp://HOST:9559)"),
+    ("connect_timeout_s", 3.0, "give up one connection attempt after this long"),
+    ("reconnect_initial_s", 0.2, "first back-off delay after a lost or failed connection"),
+    ("reconnect_max_s", 5.0, "back-off doubles up to this delay"),
+    ("watchdog_period_s", 0.5, "how often the watchdog probes the robot (0 disables it)"),
+    ("watchdog_timeout_s", 1.0, "a probe unanswered for this long means the robot hangs"),
+    ("watchdog_key", "RobotConfig/Body/Type",
+     "ALMemory key read by the probe when ALMemory has no ping(); any answer, even an error, counts"),
+    ("people", True, "distance from PeoplePerception/PeopleDetected"),
+    ("emotion", True, "expressions of the detected people (ExpressionProperties)"),
+    ("max_tracked_people", 1, "watch the expressions of this many nearest people (1: the user)"),
+    ("sonar", False, "distance from the front sonar (subscribes ALSonar)"),
+    ("sonar_nothing_m", 5.0, "a sonar reading at or beyond this means nobody: band none (0: off)"),
+    ("sonar_poll_s", 0.5, "read the sonar key this often when no event came for it (0: events only)"),
+    ("touch", True, "touch events (head, hands)"),
+    ("touch_merge_s", 0.5, "presses of one part closer than this are one touch"),
+    ("vocabulary", [], "words or phrases for ALSpeechRecognition (empty: no speech)"),
+    ("word_spotting", True, "ALSpeechRecognition word spotting"),
+    ("asr_language", None, "ALSpeechRecognition.setLanguage, e.g. 'English' (None: leave as is)"),
+    ("speech_min_confidence", 0.4, "ignore recognitions below this confidence"),
+    ("subscriber_name", "PepperPomdpBridge", "name used to subscribe ASR, sonar and extractors"),
+    ("subscribe_extractors", True, "subscribe ALPeoplePerception and ALFaceCharacteristics"),
+    ("animated_speech", False, "always speak with ALAnimatedSpeech (otherwise only for ^ markers)"),
+    ("posture_speed", 0.5, "speed fraction for ALRobotPosture.goToPosture"),
+    ("motion_actions", {"wake_up": "wakeUp", "wakeUp": "wakeUp", "rest": "rest", "Rest": "rest"},
+     "action names that call ALMotion.wakeUp / ALMotion.rest"),
+    ("stop_grace_s", 0.5, "after a stop, wait this long for the stopped calls to end"),
+    ("queue_size", 1000, "observations kept while nobody reads them (oldest dropped)"),
+]
+
+_NAMES = [entry[0] for entry in DEFAULTS]
+
+
+class RobotConfig(object):
+    """All settings of the robot side; see ``DEFAULTS`` for names, defaults and meaning."""
+
+    def __init__(self, **overrides):
+        for name, default, _help in DEFAULTS:
+            if isinstance(default, (list, dict)):
+                default = type(default)(default)
+            setattr(self, name, default)
+        self.update(overrides)
+
+    @classmethod
+    def from_dict(cls, mapping):
+        return cls(**dict(mapping))
+
+    def update(self, mapping):
+        unknown = sorted(set(mapping) - set(_NAMES))
+        if unknown:
+            raise ValueError("unknown robot setting(s): %s (known: %s)"
+                             % (", ".join(unknown), ", ".join(_NAMES)))
+        for name, value in mapping.items():
+            setattr(self, name, value)
+        self.validate()
+        return self
+
+    def validate(self):
+        if not isinstance(self.url, string_types) or "://" not in self.url:
+            raise ValueError("url must look like tcp://HOST:9559, got %r" % (self.url,))
+        for name in ("connect_timeout_s", "reconnect_initial_s", "reconnect_max_s",
+                     "watchdog_timeout_s", "posture_speed"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError("%s must be > 0" % name)
+        for name in ("watchdog_period_s", "sonar_poll_s", "touch_merge_s", "stop_grace_s",
+                     "speech_min_confidence"):
+            if float(getattr(self, name)) < 0:
+                raise ValueError("%s must be >= 0" % name)
+        if isinstance(self.vocabulary, string_types):
+            self.vocabulary = [w.strip() for w in self.vocabulary.split(",") if w.strip()]
+        self.vocabulary = list(self.vocabulary)
+
+    def as_dict(self):
+        return dict((name, getattr(self, name)) for name in _NAMES)
+
+    def __repr__(self):
+        return "RobotConfig(%s)" % ", ".join("%s=%r" % (n, getattr(self, n)) for n in _NAMES)

@@ -1,0 +1,290 @@
+"""The JSON-lines protocol between the robot side and the bus side, and its client.
+
+See the PROTOCOL section of ``bridge_naoqi.robot``. ``encode_line`` and
+``decode_line`` are shared by both ends; ``LineProtoLink`` is the bus
+side's ``RobotLink`` over that protocol (a TCP connection to ``python -m
+bridge_naoqi.robot --listen HOST:PORT``, or the stdin/stdout of a
+``... --stdio`` command it starts, e.g. through ``ssh``). It reconnects
+by itself with back-off (0.2 s doubling up to 5 s); while the line is
+down it reports ``on_state("disconnected", ...)`` and rejects commands.
+"""
+
+import json
+import logging
+import socket
+import subprocess
+import threading
+import time
+
+from .compat import text
+from .link import RobotLink
+
+log = logging.getLogger("bridge_naoqi.robot.lineproto")
+
+PROTOCOL_VERSION = 1
+DEFAULT_PORT = 9600
+MAX_LINE = 1 << 20
+
+ROBOT_TO_BUS = ("listening", "hello", "obs", "result", "state", "pong", "error")
+BUS_TO_ROBOT = ("cmd", "stop", "idle", "ping")
+
+
+def encode_line(message):
+    """One message dict as one line of ASCII JSON bytes, ending in ``\\n``."""
+    return (json.dumps(message, ensure_ascii=True, allow_nan=False, separators=(",", ":"),
+                       sort_keys=True) + "\n").encode("ascii")
+
+
+def decode_line(line):
+    """The message dict of one line (bytes or text); ValueError says what is wrong."""
+    if len(line) > MAX_LINE:
+        raise ValueError("line longer than %d bytes" % MAX_LINE)
+    try:
+        message = json.loads(text(line))
+    except ValueError as exc:
+        raise ValueError("not JSON: %s" % exc)
+    if not isinstance(message, dict):
+        raise ValueError("a line must hold a JSON object, got %s" % type(message).__name__)
+    kind = message.get("type")
+    if kind not in ROBOT_TO_BUS + BUS_TO_ROBOT:
+        raise ValueError("unknown message type %r" % (kind,))
+    return message
+
+
+def parse_address(address, default_host="127.0.0.1", default_port=DEFAULT_PORT):
+    """``"HOST:PORT"``, ``":PORT"``, ``"PORT"`` or ``"[v6]:PORT"`` -> ``(host, port)``."""
+    address = text(address).strip()
+    host, port = default_host, default_port
+    if address.startswith("["):
+        end = address.index("]")
+        host = address[1:end]
+        rest = address[end + 1:]
+        if rest.startswith(":"):
+            port = int(rest[1:])
+    elif ":" in address:
+        head, tail = address.rsplit(":", 1)
+        host = head or default_host
+        port = int(tail)
+    elif address:
+        port = int(address)
+    return host, port
+
+
+class _SocketTransport(object):
+    def __init__(self, host, port, timeout):
+        self.sock = socket.create_connection((host, port), timeout)
+        self.sock.settimeout(None)
+        self.reader = self.sock.makefile("rb")
+        self.name = "%s:%d" % (host, port)
+
+    def write(self, data):
+        self.sock.sendall(data)
+
+    def close(self):
+        for closer in (lambda: self.sock.shutdown(socket.SHUT_RDWR), self.reader.close,
+                       self.sock.close):
+            try:
+                closer()
+            except Exception:
+                pass
+
+
+class _ProcessTransport(object):
+    def __init__(self, command):
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self.reader = self.process.stdout
+        self.name = " ".join(command)
+
+    def write(self, data):
+        self.process.stdin.write(data)
+        self.process.stdin.flush()
+
+    def close(self, grace=3.0):
+        """Close its stdin (the robot side then ends by itself); terminate it after ``grace`` s."""
+        try:
+            self.process.stdin.close()
+        except Exception:
+            pass
+        deadline = time.time() + grace
+        while self.process.poll() is None and time.time() < deadline:
+            time.sleep(0.02)
+        if self.process.poll() is None:
+            try:
+                self.process.terminate()
+            except Exception:
+                pass
+        try:
+            self.process.wait()
+        except Exception:
+            pass
+        try:
+            self.process.stdout.close()
+        except Exception:
+            pass
+
+
+class LineProtoLink(RobotLink):
+    """``RobotLink`` over the line protocol.
+
+    ``LineProtoLink(host="127.0.0.1", port=9600)`` connects to a robot side
+    listening on TCP; ``LineProtoLink(command=[...])`` starts the robot side
+    with ``--stdio`` and talks through its pipes.
+    """
+
+    def __init__(self, host="127.0.0.1", port=DEFAULT_PORT, command=None, connect_timeout=5.0,
+                 reconnect_initial_s=0.2, reconnect_max_s=5.0):
+        self.host, self.port, self.command = host, int(port), command
+        self.connect_timeout = connect_timeout
+        self.reconnect_initial_s = reconnect_initial_s
+        self.reconnect_max_s = reconnect_max_s
+        self._on_observation = self._on_result = self._on_state = None
+        self._lock = threading.Lock()
+        self._write_lock = threading.Lock()
+        self._transport = None
+        self._robot_state = None
+        self._reported = None
+        self._closed = threading.Event()
+        self._thread = None
+        self.hello = None
+
+    # --- RobotLink ----------------------------------------------------------------
+
+    def start(self, on_observation, on_result=None, on_state=None):
+        self._on_observation, self._on_result, self._on_state = on_observation, on_result, on_state
+        self._thread = threading.Thread(target=self._run, name="lineproto-client")
+        self._thread.daemon = True
+        self._thread.start()
+        return self
+
+    def execute(self, command):
+        command_id = command.get("id", "") if isinstance(command, dict) else ""
+        if not self._send({"type": "cmd", "command": command}):
+            self._call(self._on_result, text(command_id), "rejected", "robot link not connected")
+
+    def stop_current(self):
+        self._send({"type": "stop"})
+
+    def go_idle(self, posture="Stand"):
+        self._send({"type": "idle", "posture": posture})
+
+    def ping(self):
+        return self._send({"type": "ping"})
+
+    def close(self):
+        self._closed.set()
+        with self._lock:
+            transport, self._transport = self._transport, None
+        if transport is not None:
+            transport.close()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(5.0)
+
+    @property
+    def connected(self):
+        """True when the line is up and the robot side says it is connected to the robot."""
+        with self._lock:
+            return self._transport is not None and self._robot_state == "connected"
+
+    # --- internals ----------------------------------------------------------------
+
+    def _call(self, callback, *args):
+        if callback is None or self._closed.is_set():
+            return
+        try:
+            callback(*args)
+        except Exception:
+            log.exception("callback %r failed", callback)
+
+    def _report_state(self, state, reason):
+        if state != self._reported:
+            self._reported = state
+            self._call(self._on_state, state, reason)
+
+    def _send(self, message):
+        with self._lock:
+            transport = self._transport
+        if transport is None:
+            return False
+        try:
+            with self._write_lock:
+                transport.write(encode_line(message))
+            return True
+        except Exception as exc:
+            log.warning("writing to the robot side failed: %s", exc)
+            transport.close()
+            return False
+
+    def _open(self):
+        if self.command:
+            return _ProcessTransport(self.command)
+        return _SocketTransport(self.host, self.port, self.connect_timeout)
+
+    def _run(self):
+        delay = self.reconnect_initial_s
+        while not self._closed.is_set():
+            try:
+                transport = self._open()
+            except Exception as exc:
+                self._report_state("disconnected", "robot side unreachable: %s" % exc)
+                if self._closed.wait(delay):
+                    break
+                delay = min(delay * 2, self.reconnect_max_s)
+                continue
+            with self._lock:
+                if self._closed.is_set():
+                    transport.close()
+                    break
+                self._transport = transport
+            log.info("line protocol up: %s", transport.name)
+            delay = self.reconnect_initial_s
+            reason = self._read(transport)
+            with self._lock:
+                if self._transport is transport:
+                    self._transport = None
+                self._robot_state = None
+            transport.close()
+            if self._closed.is_set():
+                break
+            log.warning("line protocol down: %s", reason)
+            self._report_state("disconnected", "robot side link lost: %s" % reason)
+            if self._closed.wait(delay):
+                break
+            delay = min(delay * 2, self.reconnect_max_s)
+
+    def _read(self, transport):
+        while not self._closed.is_set():
+            try:
+                line = transport.reader.readline()
+            except Exception as exc:
+                return "read failed: %s" % exc
+            if not line:
+                return "end of stream"
+            if not line.strip():
+                continue
+            try:
+                message = decode_line(line)
+            except ValueError as exc:
+                log.warning("bad line from the robot side (%s): %r", exc, line[:200])
+                continue
+            self._handle(message)
+        return "closed"
+
+    def _handle(self, message):
+        kind = message["type"]
+        if kind == "obs":
+            self._call(self._on_observation,
+                       {"modality": message.get("modality"), "payload": message.get("payload")})
+        elif kind == "result":
+            self._call(self._on_result, message.get("id"), message.get("status"),
+                       message.get("reason", ""))
+        elif kind == "state":
+            with self._lock:
+                self._robot_state = message.get("state")
+            self._report_state(message.get("state"), message.get("reason", ""))
+        elif kind == "hello":
+            self.hello = message
+            if message.get("protocol") != PROTOCOL_VERSION:
+                log.warning("robot side speaks protocol %r, this client %d",
+                            message.get("protocol"), PROTOCOL_VERSION)
+        elif kind == "error":
+            log.warning("robot side: %s", message.get("reason"))

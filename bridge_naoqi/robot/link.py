@@ -1,0 +1,172 @@
+"""The robot link: the one small interface the bus side uses to reach a robot.
+
+``RobotLink`` is what the bus side programs against; two implementations:
+
+- ``NaoqiLink(config)`` (here): in-process, talks qi to NAOqi directly
+  (Python 3 on a companion PC, or Python 2.7 on the robot);
+- ``lineproto.LineProtoLink(host, port)``: a client of
+  ``python -m bridge_naoqi.robot --listen HOST:PORT`` running elsewhere
+  (typically on the robot's own Python 2.7), over JSON lines.
+
+Callbacks (all may run on the link's own threads, never the caller's):
+
+- ``on_observation(obs)``: ``obs = {"modality": "distance"|"emotion"|"touch"|"speech",
+  "payload": {... "stamp": unix_s, "seq": n}}``, in ``seq`` order;
+- ``on_result(id, status, reason)``: ``status`` is started, done, failed or rejected;
+- ``on_state(state, reason)``: ``state`` is "connected" or "disconnected".
+"""
+
+import logging
+import threading
+import time
+
+from .actions import ActionExecutor
+from .config import RobotConfig
+from .obsqueue import ObservationQueue
+from .sensing import Sensing
+from .session import Connection
+
+log = logging.getLogger("bridge_naoqi.robot.link")
+
+
+class RobotLink(object):
+    """Abstract: how the bus side talks to one robot."""
+
+    def start(self, on_observation, on_result=None, on_state=None):
+        """Connect (in the background) and start delivering; returns immediately."""
+        raise NotImplementedError
+
+    def execute(self, command):
+        """Carry out one ``ActionCommand``-shaped dict; its fate goes to ``on_result``."""
+        raise NotImplementedError
+
+    def stop_current(self):
+        """Interrupt the running action (the result is ``failed``, "stopped")."""
+        raise NotImplementedError
+
+    def go_idle(self, posture="Stand"):
+        """Stop whatever runs and go to ``posture``: the safe idle."""
+        raise NotImplementedError
+
+    def close(self):
+        """Stop everything; no callback is called after this returns."""
+        raise NotImplementedError
+
+    @property
+    def connected(self):
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+
+class NaoqiLink(RobotLink):
+    """In-process robot link over a qi session.
+
+    ``NaoqiLink(config=None, **settings)``: a ``RobotConfig`` or its settings
+    as keywords (``url=...``, ``vocabulary=[...]``, ...).
+    """
+
+    def __init__(self, config=None, **settings):
+        if config is None:
+            config = RobotConfig(**settings)
+        elif settings:
+            config = RobotConfig(**dict(config.as_dict(), **settings))
+        self.config = config
+        self.queue = ObservationQueue(config.queue_size)
+        self._on_observation = None
+        self._on_result = None
+        self._on_state = None
+        self._state_cond = threading.Condition()
+        self._state = None
+        self._closed = threading.Event()
+        self.connection = Connection(config, on_state=self._state_changed)
+        self.sensing = Sensing(config, self.queue, self.connection)
+        self.actions = ActionExecutor(config, self.connection)
+        self._dispatcher = None
+
+    # --- RobotLink ----------------------------------------------------------------
+
+    def start(self, on_observation, on_result=None, on_state=None):
+        self._on_observation = on_observation
+        self._on_result = on_result
+        self._on_state = on_state
+        self._dispatcher = threading.Thread(target=self._dispatch, name="naoqi-observations")
+        self._dispatcher.daemon = True
+        self._dispatcher.start()
+        self.sensing.start()
+        self.connection.start()
+        return self
+
+    def execute(self, command):
+        self.actions.execute(command, self._result)
+
+    def stop_current(self):
+        self.actions.stop_current()
+
+    def go_idle(self, posture="Stand"):
+        self.actions.go_idle(posture)
+
+    def close(self):
+        if self._closed.is_set():
+            return
+        self.sensing.close()
+        self.actions.close()
+        self._closed.set()
+        self.connection.close()
+        self.queue.close()
+        if self._dispatcher is not None:
+            self._dispatcher.join(2.0)
+
+    @property
+    def connected(self):
+        return self.connection.connected
+
+    @property
+    def state(self):
+        return self._state
+
+    def wait_state(self, state, timeout=10.0):
+        """Block until the link's state is ``state``; True if it was in time."""
+        deadline = time.time() + timeout
+        with self._state_cond:
+            while self._state != state:
+                remaining = deadline - time.time()
+                if remaining <= 0:
+                    return False
+                self._state_cond.wait(min(remaining, 0.1))
+            return True
+
+    # --- internals ----------------------------------------------------------------
+
+    def _state_changed(self, state, reason):
+        with self._state_cond:
+            self._state = state
+            self._state_cond.notify_all()
+        if self._on_state is not None and not self._closed.is_set():
+            try:
+                self._on_state(state, reason)
+            except Exception:
+                log.exception("on_state callback failed")
+
+    def _result(self, command_id, status, reason):
+        if self._on_result is not None:
+            try:
+                self._on_result(command_id, status, reason)
+            except Exception:
+                log.exception("on_result callback failed")
+
+    def _dispatch(self):
+        while not self._closed.is_set():
+            obs = self.queue.get()
+            if obs is None or self._closed.is_set():
+                break
+            if self._on_observation is None:
+                continue
+            try:
+                self._on_observation(obs)
+            except Exception:
+                log.exception("on_observation callback failed")
