@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/pepper-pomdp simulate distance=far distance=near speech=greet emotion=sad speech=happy+touch=head distance=none
+	$(BIN)/pepper-pomdp demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check service schemas bridge_naoqi tests benchmarks

@@ -7,6 +7,7 @@ stderr and the exit status is 1, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -88,7 +89,52 @@ def build_parser() -> argparse.ArgumentParser:
     from .cli_bus import add_bus_commands
 
     add_bus_commands(sub)
+    _add_virtual_pepper(sub)
     return parser
+
+
+def _add_virtual_pepper(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from bridge_naoqi.virtual import cli as virtual
+
+    p = sub.add_parser(
+        "virtual-pepper",
+        help="run a virtual Pepper (NAOqi services on a local qi session) with a scripted user",
+        description=virtual.DESCRIPTION + " Prints 'ready URL' once it listens, then what the robot "
+        "is asked to do and what the user does. Listens on loopback only unless told otherwise.",
+    )
+    virtual.add_arguments(p)
+    p.set_defaults(handler=_run_virtual_pepper)
+
+    from bridge_naoqi import demo
+
+    p = sub.add_parser(
+        "demo",
+        help="the whole robot loop on one machine: virtual Pepper, bridge and service, the paper's scenario",
+        description=(demo.__doc__ or "").split("\n\n")[1].replace("\n", " "),
+    )
+    demo.add_arguments(p)
+    p.set_defaults(handler=_run_demo)
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from bridge_naoqi import demo
+
+    return _without_finalising(demo.run(args))
+
+
+def _without_finalising(code: int) -> int:
+    # libqi aborts during interpreter finalisation when Python-implemented
+    # services still hold futures ("InterpreterFinalizingException"): leave
+    # without finalising, everything having been stopped and flushed.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def _run_virtual_pepper(args: argparse.Namespace) -> int:
+    from bridge_naoqi.virtual import cli as virtual
+
+    return _without_finalising(virtual.run(args))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

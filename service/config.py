@@ -119,8 +119,10 @@ class SpeechSpec(_Spec):
 class EmotionSpec(_Spec):
     modality: str = "emotion"
     kind: Literal["state", "event"] = "state"
-    #: Seconds an expression reading stays current for later turns.
-    max_age: NonNegative = 5.0
+    #: Seconds an expression reading stays current for later turns. Pepper refreshes
+    #: the expression of a tracked face several times a second, so an older reading
+    #: is a face that is no longer there (and would count the same evidence twice).
+    max_age: NonNegative = 1.0
     #: Observed label or score name → the model's value (default: the same name).
     labels: dict[str, str] = msgspec.field(default_factory=dict)
 

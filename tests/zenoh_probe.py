@@ -7,6 +7,7 @@ standing where a bridge and an operator would.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import socket
 import threading
@@ -38,8 +39,9 @@ def peer_config(*, listen: str | None = None, connect: str | None = None) -> zen
 class Probe:
     """Records commands, beliefs and results per robot; publishes observations."""
 
-    def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(peer_config(connect=endpoint))
+    def __init__(self, endpoint: str, *, listen: bool = False) -> None:
+        config = peer_config(listen=endpoint) if listen else peer_config(connect=endpoint)
+        self.session = zenoh.open(config)
         self._lock = threading.Condition()
         self.messages: dict[str, list[dict[str, Any]]] = defaultdict(list)
         self._subs = [self.session.declare_subscriber("pepper/**", self._on_sample)]
@@ -61,11 +63,23 @@ class Probe:
             # Answer like a bridge would, but not from zenoh's callback thread.
             threading.Thread(target=self.result, args=(robot, body["id"], status), daemon=True).start()
 
+    @classmethod
+    def listening(cls, endpoint: str) -> Probe:
+        """A probe that listens on ``endpoint``, where the service would."""
+        return cls(endpoint, listen=True)
+
+    def service_token(self, robot: str) -> zenoh.LivelinessToken:
+        """Stand where the service stands: its liveliness token for ``robot``."""
+        token = self.session.liveliness().declare_token(keys.alive(robot, "service"))
+        self._tokens.append(token)
+        return token
+
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
         for t in self._tokens:
-            t.undeclare()
+            with contextlib.suppress(Exception):  # may have been undeclared by the test
+                t.undeclare()
         self.session.close()
 
     # -- acting like a bridge ----------------------------------------------------

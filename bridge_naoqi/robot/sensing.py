@@ -95,6 +95,7 @@ class Sensing(object):
     def _on_connected(self, session):
         # No lock held here: remote calls made while a qi callback waits on a
         # lock can starve qi's threads.
+        watched = tuple(self._order)
         self._reset()
         self._generation = object()
         self._memory = session.service("ALMemory")
@@ -117,10 +118,18 @@ class Sensing(object):
         if self.config.vocabulary:
             self._subscribe(events.WORD_RECOGNIZED, self._on_word)
             self._setup_asr(session)
+        if self.config.emotion and watched:
+            # After a reconnection, watch the same people again at once rather
+            # than waiting for the next PeopleDetected (their expression may
+            # change before it comes).
+            self._tracked = watched
+            self._tasks.put(("people", self._generation, watched))
         log.info("sensing: subscribed to %d ALMemory keys", len(self._subscribers))
 
     def _on_lost(self, _reason):
+        watched = list(self._order)
         self._reset()  # the session is gone: nothing to unsubscribe from
+        self._order = watched  # remembered, to watch them again after reconnecting
 
     # --- subscribing ----------------------------------------------------------
 

@@ -1,0 +1,116 @@
+"""``pepper-bridge``: connect one Pepper to the zenoh bus.
+
+    pepper-bridge --robot pepper --robot-url tcp://192.168.1.20:9559      # NAOqi 2.5, qi in this process
+    pepper-bridge --robot pepper --robot-side 192.168.1.20:9600           # robot side on the robot's Python 2.7
+
+Stops cleanly on SIGINT/SIGTERM. Expected failures print one line and exit 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from collections.abc import Sequence
+
+import anyio
+import structlog
+
+from service.errors import ConfigError, PepperPomdpError
+from service.logs import configure_logging
+from service.zenoh_config import add_zenoh_arguments, zenoh_config
+
+from .config import BridgeConfig, load_bridge_config
+
+__all__ = ["build_parser", "main"]
+
+log = structlog.get_logger("pepper_pomdp.bridge")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pepper-bridge",
+        description="Turn Pepper's NAOqi events into observations on pepper/{robot}/obs/*, carry out "
+        "the commands of pepper/{robot}/cmd/action and report on pepper/{robot}/evt/action. By default "
+        "connects to a service on tcp/127.0.0.1:7447 (zenoh peer, loopback only).",
+    )
+    parser.add_argument("--config", metavar="FILE", help="the bridge configuration (TOML); every setting has a default")
+    parser.add_argument("--robot", help="the robot's id on the bus (default: pepper)")
+    parser.add_argument("--robot-url", metavar="URL",
+                        help="NAOqi address for in-process qi, e.g. tcp://HOST:9559 (NAOqi 2.5)")
+    parser.add_argument("--robot-side", metavar="HOST:PORT",
+                        help="use the robot side running elsewhere (python -m bridge_naoqi.robot --listen) "
+                        "over its line protocol instead of in-process qi")
+    parser.add_argument("--log-format", choices=("auto", "console", "json"))
+    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def _link(config: BridgeConfig):  # type: ignore[no-untyped-def]
+    """The robot link the configuration asks for."""
+    if config.robot_side:
+        from .robot.lineproto import LineProtoLink, parse_address
+
+        host, port = parse_address(config.robot_side)
+        return LineProtoLink(host, port)
+    from .robot.link import NaoqiLink
+
+    settings = dict(config.robot_settings)
+    settings.setdefault("vocabulary", config.vocabulary)
+    try:
+        return NaoqiLink(url=config.robot_url, **settings)
+    except ValueError as exc:
+        raise ConfigError(f"{config.source}: robot_settings: {exc}") from None
+
+
+async def _serve(bridge) -> None:  # type: ignore[no-untyped-def]
+    async with anyio.create_task_group() as tg:
+
+        async def stop_on_signal() -> None:
+            with anyio.open_signal_receiver(signal.SIGINT, signal.SIGTERM) as signals:
+                async for signum in signals:
+                    log.info("stopping", signal=signal.Signals(signum).name)
+                    tg.cancel_scope.cancel()
+                    return
+
+        tg.start_soon(stop_on_signal)
+        await bridge.run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("QI_LOG_LEVEL", "error")
+    try:
+        config = load_bridge_config(args.config)
+        for name in ("robot", "robot_url", "robot_side"):
+            if getattr(args, name):
+                setattr(config, name, getattr(args, name))
+        config.check()
+        configure_logging(args.log_format or config.log.format, args.log_level or config.log.level)
+        from .bridge import Bridge
+
+        bridge = Bridge(config, zenoh_config("connect", config.zenoh, args), _link(config))
+        anyio.run(_serve, bridge)
+    except PepperPomdpError as exc:
+        print(f"pepper-bridge: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+def entry_point() -> None:
+    """The ``pepper-bridge`` command."""
+    code = main()
+    # The robot link is closed by now. A qi client that made calls such as
+    # goToPosture can abort in libqi during interpreter finalisation, so leave
+    # without finalising.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+if __name__ == "__main__":
+    entry_point()

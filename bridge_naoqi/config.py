@@ -1,0 +1,83 @@
+"""The bridge's configuration (bus side, Python 3): one TOML file, a default for everything.
+
+Example::
+
+    robot = "pepper"                       # the robot's id on the bus
+    robot_url = "tcp://192.168.1.20:9559"  # NAOqi 2.5 (in-process qi)
+    robot_side = ""                        # or HOST:PORT of `python -m bridge_naoqi.robot --listen`
+    rate_limit = 5.0                       # commands per second, with a burst of `burst`
+    idle_posture = "Stand"                 # where the robot goes when the service is lost
+
+    [robot_settings]                       # any setting of bridge_naoqi.robot.config.RobotConfig
+    sonar = true
+    watchdog_timeout_s = 1.0
+
+    [zenoh]
+    connect = ["tcp/127.0.0.1:7447"]
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from service.config import ZenohSpec, default_actions, default_vocabulary
+from service.errors import ConfigError
+
+__all__ = ["BridgeConfig", "load_bridge_config"]
+
+
+def _known_actions() -> list[str]:
+    motion = ["wake_up", "rest"]
+    return [name for name, spec in default_actions().items() if spec.send] + motion
+
+
+class LogSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    format: Literal["auto", "console", "json"] = "auto"
+    level: Literal["debug", "info", "warning", "error"] = "info"
+
+
+class BridgeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    robot: str = "pepper"
+    robot_url: str = "tcp://127.0.0.1:9559"
+    robot_side: str = ""
+    known_actions: list[str] = msgspec.field(default_factory=_known_actions)
+    rate_limit: Annotated[float, msgspec.Meta(gt=0)] = 5.0
+    burst: Annotated[int, msgspec.Meta(ge=1)] = 10
+    idle_posture: str = "Stand"
+    vocabulary: list[str] = msgspec.field(default_factory=lambda: list(default_vocabulary()))
+    robot_settings: dict[str, Any] = msgspec.field(default_factory=dict)
+    zenoh: ZenohSpec = msgspec.field(default_factory=ZenohSpec)
+    log: LogSpec = msgspec.field(default_factory=LogSpec)
+    source: str = "<defaults>"
+
+    def check(self) -> BridgeConfig:
+        if not self.robot or any(c in self.robot for c in "/*$?#"):
+            raise ConfigError(f"{self.source}: robot: {self.robot!r} is not a robot id")
+        if "://" not in self.robot_url:
+            raise ConfigError(f"{self.source}: robot_url: {self.robot_url!r} should look like tcp://HOST:9559")
+        if self.robot_side:
+            host, _, port = self.robot_side.rpartition(":")
+            if not host or not port.isdigit():
+                raise ConfigError(f"{self.source}: robot_side: {self.robot_side!r} should be HOST:PORT")
+        return self
+
+
+def load_bridge_config(path: str | os.PathLike[str] | None) -> BridgeConfig:
+    if path is None:
+        return BridgeConfig().check()
+    try:
+        text = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror}") from None
+    try:
+        config = msgspec.toml.decode(text, type=BridgeConfig)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    except msgspec.DecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    config.source = str(path)
+    return config.check()

@@ -1,0 +1,232 @@
+"""``pepper-pomdp demo``: the whole robot loop on one machine, the paper's scenario.
+
+A virtual Pepper (a real qi session on loopback) plays the scripted user;
+the bridge (``pepper-bridge``) and the dialogue service (``pepper-pomdp
+serve``) run as their own processes over the embedded zenoh default (peer
+mode on loopback). The terminal shows, turn by turn, what the user did, what
+Pepper observed, the beliefs and what Pepper said and did. The exit status
+is 0 when the robot did what the paper's Table 1 says (for the paper's
+scenario), 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from schemas import keys
+from service.config import DEFAULT_ENDPOINT
+from service.errors import ConfigError
+
+__all__ = ["PAPER_ACTIONS", "add_arguments", "run"]
+
+PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
+ROBOT = "pepper"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="paper", metavar="FILE|NAME",
+                        help="the scripted user (default: the paper's scenario)")
+    parser.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                        help="multiply the scenario's times and the robot's durations (0.5: twice as fast)")
+    parser.add_argument("--zenoh-port", type=int, default=int(DEFAULT_ENDPOINT.rsplit(":", 1)[1]),
+                        help="loopback port of the service's zenoh peer (default: the embedded default's)")
+    parser.add_argument("--timeout", type=float, default=90.0, metavar="SECONDS", help="give up after this long")
+    parser.add_argument("--show-logs", action="store_true", help="print the service's and the bridge's logs at the end")
+
+
+class _Printer:
+    """Lines from several threads, one at a time, in the order they happen."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+
+    def __call__(self, who: str, text: str) -> None:
+        with self._lock:
+            sys.stdout.write(f"{who:<9} {text}\n")
+            sys.stdout.flush()
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a port in TIME_WAIT is usable
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _observed(modality: str, body: dict[str, Any]) -> str:
+    if modality == "distance":
+        where = f"{body['metres']:.1f} m" if "metres" in body else f"band {body.get('band')}"
+        return f"distance {where} ({body.get('sensor', '?')})"
+    if modality == "emotion":
+        scores = body.get("scores")
+        if scores:
+            top = max(scores, key=scores.get)
+            return f"face: {top} {scores[top]:.2f} (" + ", ".join(f"{k} {v:.2f}" for k, v in scores.items() if k != top) + ")"
+        return f"face: {body.get('label')}"
+    if modality == "touch":
+        return f"touch: {body.get('part')} ({body.get('sensor', '?')})"
+    if modality == "speech":
+        return f"speech: {body.get('text')!r} (confidence {body.get('confidence', 1.0):.2f})"
+    return f"{modality}: {body}"
+
+
+def _belief_line(snapshot: dict[str, Any]) -> str:
+    parts = []
+    for stratum in snapshot["strata"]:
+        if stratum.get("updated"):
+            belief = "  ".join(f"{s} {p:.2f}" for s, p in stratum["belief"].items())
+            parts.append(f"{stratum['name']}: {belief}")
+    action = snapshot.get("action")
+    decision = f"-> {action} ({snapshot['value']:.2f})" if action is not None else "-> (no action)"
+    return f"{' | '.join(parts)}   {decision}"
+
+
+def _pepper_line(call: Any) -> str | None:
+    args = call.args
+    if call.method == "say" and call.service in ("ALTextToSpeech", "ALAnimatedSpeech"):
+        return f"says {args[0]!r}"
+    if call.name == "ALAnimationPlayer.run":
+        return f"plays {args[0]}"
+    if call.name == "ALRobotPosture.goToPosture":
+        return f"goes to posture {args[0]}"
+    if call.service == "ALMotion" and call.method in ("wakeUp", "rest"):
+        return f"motion: {call.method}"
+    return None
+
+
+@contextlib.contextmanager
+def _process(args: list[str], log: Path, ready: str, timeout: float) -> Iterator[subprocess.Popen[bytes]]:
+    """A child process whose stderr goes to ``log``; waits until ``ready`` appears in it."""
+    with log.open("wb") as sink:
+        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=sink,
+                                env={**os.environ, "QI_LOG_LEVEL": "error", "PYTHONUNBUFFERED": "1"})
+    try:
+        deadline = time.monotonic() + timeout
+        while ready not in log.read_text(errors="replace"):
+            if proc.poll() is not None:
+                raise ConfigError(f"{Path(args[2]).name if len(args) > 2 else args[0]} exited early:\n{log.read_text()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise ConfigError(f"{' '.join(args[:4])}: not ready after {timeout:g} s:\n{log.read_text()[-2000:]}")
+            time.sleep(0.05)
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("QI_LOG_LEVEL", "error")  # before libqi loads
+    from .virtual.pepper import VirtualPepper
+
+    say = _Printer()
+    port = args.zenoh_port
+    if not _port_free(port):
+        raise ConfigError(f"127.0.0.1:{port} is in use (a service or zenoh router already running?); "
+                          "stop it or pick another port with --zenoh-port")
+    endpoint = f"tcp/127.0.0.1:{port}"
+    zenoh_flags = [] if endpoint == DEFAULT_ENDPOINT else ["--listen", endpoint]
+    bridge_flags = [] if endpoint == DEFAULT_ENDPOINT else ["--connect", endpoint]
+    commands: list[str] = []
+    finished = threading.Event()
+    end_seen = threading.Event()
+
+    with tempfile.TemporaryDirectory(prefix="pepper-demo-") as tmp:
+        logs = Path(tmp)
+        print("pepper-pomdp demo: the dialogue service, the bridge and a virtual Pepper on this machine")
+        with VirtualPepper("tcp://127.0.0.1:0", scenario=args.scenario, autoplay="subscribe",
+                           time_scale=args.time_scale) as pepper:
+            print(f"  virtual Pepper: {pepper.url}   zenoh: {endpoint} (peer, loopback only)\n")
+            pepper.on_user(lambda action: action.note and say("user", action.note))
+            pepper.on_call(lambda call: (line := _pepper_line(call)) and say("pepper", line))
+            with _process([sys.executable, "-m", "service", "--log-format", "console", "serve", *zenoh_flags],
+                          logs / "service.log", "service ready", 60):
+                with zenoh.open(_watch_config(endpoint)) as session:
+                    subs = _watch(session, say, commands, end_seen)
+                    bridge_cmd = [sys.executable, "-m", "bridge_naoqi", "--log-format", "console",
+                                  "--robot", ROBOT, "--robot-url", pepper.url, *bridge_flags]
+                    with _process(bridge_cmd, logs / "bridge.log", "bridge ready", 30):
+                        deadline = time.monotonic() + args.timeout
+                        while time.monotonic() < deadline:
+                            if pepper.wait_scenario(0) and (end_seen.is_set() or args.scenario != "paper"):
+                                finished.set()
+                                break
+                            time.sleep(0.1)
+                        time.sleep(1.0 * args.time_scale)  # let the last action finish on screen
+                    for s in subs:
+                        s.undeclare()
+            if args.show_logs:
+                for name in ("service.log", "bridge.log"):
+                    print(f"\n--- {name}\n{(logs / name).read_text(errors='replace')}")
+    print()
+    if not finished.is_set():
+        print(f"the scenario did not finish within {args.timeout:g} s; Pepper did: {', '.join(commands) or 'nothing'}")
+        return 1
+    if args.scenario == "paper":
+        verdict = "as in the paper's Table 1" if commands == PAPER_ACTIONS else f"expected {', '.join(PAPER_ACTIONS)}"
+        print(f"Pepper did: {', '.join(commands)} ({verdict})")
+        return 0 if commands == PAPER_ACTIONS else 1
+    print(f"Pepper did: {', '.join(commands) or 'nothing'}")
+    return 0
+
+
+def _watch_config(endpoint: str) -> zenoh.Config:
+    config = zenoh.Config()
+    for key, value in {
+        "mode": '"peer"', "scouting/multicast/enabled": "false",
+        "listen/endpoints": "[]", "connect/endpoints": json.dumps([endpoint]),
+    }.items():
+        config.insert_json5(key, value)
+    return config
+
+
+def _watch(session: zenoh.Session, say: _Printer, commands: list[str], end_seen: threading.Event) -> list[zenoh.Subscriber]:
+    def on_obs(sample: zenoh.Sample) -> None:
+        say("observed", _observed(str(sample.key_expr).rsplit("/", 1)[1], json.loads(sample.payload.to_bytes())))
+
+    def on_belief(sample: zenoh.Sample) -> None:
+        snapshot = json.loads(sample.payload.to_bytes())
+        say(f"turn {snapshot['turn']}", _belief_line(snapshot))
+
+    pending: dict[str, str] = {}
+
+    def on_command(sample: zenoh.Sample) -> None:
+        command = json.loads(sample.payload.to_bytes())
+        commands.append(command["action"])
+        pending[command["id"]] = command["action"]
+
+    def on_result(sample: zenoh.Sample) -> None:
+        result = json.loads(sample.payload.to_bytes())
+        action = pending.get(result["id"], "?")
+        if result["status"] in ("failed", "rejected"):
+            say("pepper", f"{action}: {result['status']} ({result.get('reason', '')})")
+        if action == "End" and result["status"] in ("done", "failed", "rejected"):
+            end_seen.set()
+
+    return [
+        session.declare_subscriber(keys.observation(ROBOT, "*"), on_obs),
+        session.declare_subscriber(keys.belief(ROBOT), on_belief),
+        session.declare_subscriber(keys.command(ROBOT), on_command),
+        session.declare_subscriber(keys.result(ROBOT), on_result),
+    ]

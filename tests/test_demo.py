@@ -1,0 +1,43 @@
+"""`make demo` as a new user sees it: the whole loop, the paper's scenario, exit 0."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from .zenoh_probe import free_port
+
+
+@pytest.mark.timeout(150)
+def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "service", "demo", "--time-scale", "0.5", "--zenoh-port", str(free_port())],
+        capture_output=True, text=True, timeout=140, env={**os.environ, "QI_LOG_LEVEL": "error"},
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = proc.stdout
+    assert "Pepper did: Call, Speak to, Greet, Cheer, Shy, End (as in the paper's Table 1)" in out
+    # Turn by turn: what the user did, what Pepper observed, the beliefs, what Pepper said and did.
+    order = [
+        "user      turn 1: a user stands far away",
+        "observed  distance 3.0 m",
+        "-> Call",
+        "pepper    says 'Come on, here!'",
+        "-> Speak to",
+        "observed  speech: 'hello'",
+        "pepper    says 'Hello.'",
+        "observed  face: sad",
+        "-> Cheer",
+        "pepper    plays animations/Stand/Waiting/FunnyDancer_1",
+        "observed  touch: head",
+        "pepper    says 'I am shy'",
+        "user      turn 6: the user walks away",
+        "-> End",
+    ]
+    positions = [out.find(text) for text in order]
+    assert -1 not in positions, [t for t, p in zip(order, positions, strict=True) if p == -1]
+    assert positions == sorted(positions)
+    assert "Traceback" not in proc.stderr

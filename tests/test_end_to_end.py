@@ -1,0 +1,196 @@
+"""The whole loop, for real: virtual Pepper → bridge → zenoh → service → zenoh → bridge → virtual Pepper.
+
+Each part runs as its own process, as in production: the virtual Pepper
+(`python -m bridge_naoqi.virtual`), the bridge (`pepper-bridge`) and the
+service (`pepper-pomdp serve`). What the robot was asked to do is read from
+the virtual Pepper's journal lines; the bus is watched with a zenoh probe.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from .zenoh_probe import Probe, free_port
+
+pytestmark = pytest.mark.timeout(180)
+
+SCALE = 0.5  # the paper's scenario twice as fast
+PAPER_SAYS = ["Come on, here!", "Let's talk with me.", "Hello.", "You look so sad! I will encourage you!", "I am shy", "Goodbye."]
+CALL = re.compile(r"\]\s+robot\s+(\w+)\.(\w+)\((.*)\)$")
+ENV = {**os.environ, "QI_LOG_LEVEL": "error", "PYTHONUNBUFFERED": "1"}
+
+
+class Process:
+    """A child process whose output lines are collected as they come."""
+
+    def __init__(self, args: list[str], *, ready: str, stream: str = "stderr", timeout: float = 60) -> None:
+        self.args = args
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        for pipe in (self.proc.stdout, self.proc.stderr):
+            threading.Thread(target=self._read, args=(pipe,), daemon=True).start()
+        self.wait_line(lambda line: ready in line, timeout, what=f"{ready!r} from {args[2]}")
+
+    def _read(self, pipe) -> None:  # type: ignore[no-untyped-def]
+        for line in pipe:
+            with self._cond:
+                self.lines.append(line.rstrip("\n"))
+                self._cond.notify_all()
+
+    def wait_line(self, match: Callable[[str], bool], timeout: float, *, what: str = "a line", start: int = 0) -> str:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for line in self.lines[start:]:
+                    if match(line):
+                        return line
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self.proc.poll() is not None and not remaining > 0:
+                    tail = "\n".join(self.lines[-30:])
+                    raise AssertionError(f"no {what} within {timeout} s; last lines:\n{tail}")
+                self._cond.wait(min(remaining, 0.2))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.proc.wait()
+        for pipe in (self.proc.stdout, self.proc.stderr):
+            if pipe is not None:
+                pipe.close()
+
+
+def robot_calls(pepper: Process, method: str | None = None) -> list[tuple[str, list[object]]]:
+    out = []
+    for line in list(pepper.lines):
+        m = CALL.search(line)
+        if m and (method is None or f"{m[1]}.{m[2]}" == method):
+            out.append((f"{m[1]}.{m[2]}", json.loads(f"[{m[3]}]")))
+    return out
+
+
+def said(pepper: Process) -> list[str]:
+    return [str(args[0]) for name, args in robot_calls(pepper) if name.endswith(".say")]
+
+
+def virtual_pepper(port: int, *, start_from: float = 0.0) -> Process:
+    return Process([sys.executable, "-m", "bridge_naoqi.virtual", "--listen", f"tcp://127.0.0.1:{port}",
+                    "--scenario", "paper", "--time-scale", str(SCALE), "--from", str(start_from)],
+                   ready="ready tcp://", timeout=30)
+
+
+@pytest.fixture
+def loop(tmp_path: Path) -> Iterator[dict[str, object]]:
+    """Service and bridge up; the virtual Pepper is started by each test."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    qi_port = free_port()
+    bridge_config = tmp_path / "bridge.toml"
+    bridge_config.write_text(
+        f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{qi_port}"\n'
+        "[robot_settings]\nwatchdog_period_s = 0.2\nwatchdog_timeout_s = 0.5\nreconnect_max_s = 0.5\n"
+        '[log]\nformat = "json"\n'
+    )
+    started: list[Process] = []
+    try:
+        service = Process([sys.executable, "-m", "service", "--log-format", "json", "serve", "--listen", endpoint],
+                          ready="service ready")
+        started.append(service)
+        probe = Probe(endpoint)
+        parts: dict[str, object] = {"service": service, "probe": probe, "qi_port": qi_port, "started": started,
+                                    "endpoint": endpoint, "bridge_config": bridge_config}
+        yield parts
+    finally:
+        for p in reversed(started):
+            p.stop()
+        if "probe" in locals():
+            probe.close()
+
+
+def start_bridge(loop: dict[str, object]) -> Process:
+    bridge = Process([sys.executable, "-m", "bridge_naoqi", "--config", str(loop["bridge_config"]),
+                      "--connect", str(loop["endpoint"])], ready="bridge ready")
+    loop["started"].append(bridge)  # type: ignore[attr-defined]
+    return bridge
+
+
+def test_the_papers_scenario_end_to_end(loop: dict[str, object]) -> None:
+    pepper = virtual_pepper(loop["qi_port"])  # type: ignore[arg-type]
+    loop["started"].append(pepper)  # type: ignore[attr-defined]
+    start_bridge(loop)
+    pepper.wait_line(lambda line: '.say("Goodbye.")' in line, 60, what="the goodbye")
+    assert said(pepper) == PAPER_SAYS
+    animations = [args[0] for _, args in robot_calls(pepper, "ALAnimationPlayer.run")]
+    assert "animations/Stand/Waiting/FunnyDancer_1" in animations  # Cheer dances
+    assert [name for name, _ in robot_calls(pepper) if name.startswith("ALSpeechRecognition")][:4] == [
+        "ALSpeechRecognition.pause", "ALSpeechRecognition.setVocabulary",
+        "ALSpeechRecognition.pause", "ALSpeechRecognition.subscribe",
+    ]
+    probe: Probe = loop["probe"]  # type: ignore[assignment]
+    assert probe.actions("r1") == ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
+    # Every command ran; the only one that may not finish is the one the user's leaving cut short.
+    end = probe.of("r1", "cmd")[-1]["id"]
+    results = probe.of("r1", "result")
+    for r in results:
+        assert r["status"] in ("started", "done") or r["reason"] == f"preempted by {end}", r
+
+
+def test_a_killed_robot_is_reported_and_the_dialogue_goes_on_after_restart(loop: dict[str, object]) -> None:
+    port: int = loop["qi_port"]  # type: ignore[assignment]
+    probe: Probe = loop["probe"]  # type: ignore[assignment]
+    pepper = virtual_pepper(port)
+    bridge = start_bridge(loop)
+    pepper.wait_line(lambda line: ".say(\"Let's talk with me.\")" in line, 60, what="turn 2")
+    time.sleep(0.5)
+    mark = len(bridge.lines)
+    pepper.proc.kill()  # the robot dies mid-scenario
+    pepper.stop()
+    bridge.wait_line(lambda line: "robot disconnected" in line, 10, what="the outage report", start=mark)
+
+    # A command meanwhile is rejected, not lost.
+    probe.session.put("pepper/r1/cmd/action", json.dumps(
+        {"id": "while-down", "robot": "r1", "turn": 99, "stratum": "dialogue", "action": "Greet", "say": "Hello."}))
+    deadline = time.monotonic() + 10
+    while not any(r["id"] == "while-down" for r in probe.of("r1", "result")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    (down,) = [r for r in probe.of("r1", "result") if r["id"] == "while-down"]
+    assert down["status"] == "rejected"
+
+    # The robot comes back on the same address; the user goes on from turn 3.
+    again = virtual_pepper(port, start_from=5.9)
+    loop["started"].append(again)  # type: ignore[attr-defined]
+    bridge.wait_line(lambda line: "robot connected" in line, 20, what="the reconnection", start=mark)
+    again.wait_line(lambda line: '.say("Goodbye.")' in line, 60, what="the rest of the dialogue")
+    assert said(again) == PAPER_SAYS[2:]
+    service_commands = [c["action"] for c in probe.of("r1", "cmd") if c["id"] != "while-down"]
+    assert service_commands == ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
+
+
+def test_a_hung_robot_is_caught_by_the_watchdog(loop: dict[str, object]) -> None:
+    pepper = virtual_pepper(loop["qi_port"])  # type: ignore[arg-type]
+    loop["started"].append(pepper)  # type: ignore[attr-defined]
+    bridge = start_bridge(loop)
+    bridge.wait_line(lambda line: "robot connected" in line, 20, what="the connection")
+    mark = len(bridge.lines)
+    pepper.proc.send_signal(signal.SIGSTOP)  # hangs without closing its socket
+    stopped = time.monotonic()
+    line = bridge.wait_line(lambda line: "robot disconnected" in line, 10, what="the watchdog", start=mark)
+    assert time.monotonic() - stopped < 3.0
+    assert "watchdog" in line
+    pepper.proc.send_signal(signal.SIGCONT)
+    bridge.wait_line(lambda line: "robot connected" in line, 20, what="the reconnection", start=mark)
