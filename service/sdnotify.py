@@ -20,7 +20,9 @@ effort, and the caller has nothing better to do when it fails.
         ...
     sdnotify.stopping()
 
-The protocol is described in ``sd_notify(3)``.
+The protocol is described in ``sd_notify(3)``. Outside systemd (a container),
+``$PEPPER_HEARTBEAT_FILE`` names a file that :func:`watchdog_loop` touches
+every few seconds instead, for a health check to look at.
 """
 
 from __future__ import annotations
@@ -28,13 +30,17 @@ from __future__ import annotations
 import os
 import socket
 from collections.abc import Awaitable, Callable
+from pathlib import Path
 
 __all__ = [
+    "HEARTBEAT_PERIOD",
+    "heartbeat_file",
     "notify",
     "ready",
     "reloading",
     "status",
     "stopping",
+    "touch_heartbeat",
     "watchdog_interval",
     "watchdog_loop",
     "watchdog_ping",
@@ -127,23 +133,60 @@ def watchdog_interval() -> float | None:
     return value / 1_000_000
 
 
+HEARTBEAT_PERIOD = 5.0
+"""Seconds between touches of ``$PEPPER_HEARTBEAT_FILE`` when there is no systemd watchdog."""
+
+
+def heartbeat_file() -> Path | None:
+    """The file named by ``$PEPPER_HEARTBEAT_FILE``, touched by :func:`watchdog_loop`; ``None`` if unset.
+
+    For containers, where there is no systemd: the image's HEALTHCHECK tests
+    that the file's modification time is recent (deploy/docker/Dockerfile).
+    """
+    value = os.environ.get("PEPPER_HEARTBEAT_FILE")
+    return Path(value) if value else None
+
+
+def touch_heartbeat(path: Path) -> bool:
+    """Set ``path``'s modification time to now, creating the file; whether it worked."""
+    try:
+        path.touch()  # creates the file, or sets an existing one's times to now
+    except OSError:
+        return False
+    return True
+
+
 async def watchdog_loop(sleep: Callable[[float], Awaitable[object]] | None = None) -> None:
-    """Ping the watchdog at half its interval, forever; return at once if there is no watchdog.
+    """Ping the watchdog at half its interval and touch the heartbeat file, forever.
+
+    Returns at once when there is neither a systemd watchdog for this
+    process (:func:`watchdog_interval` and ``$NOTIFY_SOCKET``) nor a
+    heartbeat file (:func:`heartbeat_file`). The period is half the watchdog
+    interval, or :data:`HEARTBEAT_PERIOD` with only a heartbeat file (the
+    shorter of the two with both).
 
     Run it in the task group that owns the service's tasks: if the event loop
-    stalls, the pings stop and systemd restarts the process, which is the
-    point. ``sleep`` is for tests (default ``anyio.sleep``).
+    stalls, the pings stop and systemd (or the container's health check)
+    notices, which is the point. ``sleep`` is for tests (default ``anyio.sleep``).
     """
     interval = watchdog_interval()
-    if interval is None or "NOTIFY_SOCKET" not in os.environ:
+    systemd = interval is not None and bool(os.environ.get("NOTIFY_SOCKET"))
+    heartbeat = heartbeat_file()
+    if not systemd and heartbeat is None:
         return
     if sleep is None:
         import anyio
 
         sleep = anyio.sleep
-    period = interval / 2
+    periods = [interval / 2] if systemd and interval is not None else []
+    if heartbeat is not None:
+        periods.append(HEARTBEAT_PERIOD)
+    period = min(periods)
     while True:
-        watchdog_ping()
+        if systemd:
+            watchdog_ping()
+        if heartbeat is not None:
+            touch_heartbeat(heartbeat)
         await sleep(period)
 
 

@@ -30,6 +30,8 @@ __all__ = ["Role", "add_zenoh_arguments", "zenoh_config"]
 #: Whether a program listens on the default endpoint (the service) or connects to it.
 Role = Literal["listen", "connect"]
 
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
 _EMBEDDED = {
     "mode": '"peer"',
     "scouting/multicast/enabled": "false",
@@ -65,6 +67,9 @@ def zenoh_config(
     args: argparse.Namespace | None = None,
 ) -> zenoh.Config:
     """The zenoh configuration for a program of the given ``role``."""
+    # zenoh says why a connection was refused (credentials, certificates) only
+    # in its own log: let RUST_LOG=zenoh=info show it.
+    zenoh.try_init_log_from_env()
     spec = spec or ZenohSpec()
     file = getattr(args, "zenoh_config", None) or spec.config
     if file:
@@ -76,8 +81,13 @@ def zenoh_config(
         config = zenoh.Config()
         for key, value in _EMBEDDED.items():
             _insert(config, key, value, "embedded default")
-        endpoints = "listen/endpoints" if role == "listen" else "connect/endpoints"
-        _insert(config, endpoints, json.dumps([DEFAULT_ENDPOINT]), "embedded default")
+        if role == "listen":
+            _insert(config, "listen/endpoints", json.dumps([DEFAULT_ENDPOINT]), "embedded default")
+        else:
+            _insert(config, "connect/endpoints", json.dumps([DEFAULT_ENDPOINT]), "embedded default")
+            # zenoh's own default would listen on every interface; a connecting peer
+            # still listens (other peers may reach it), but on loopback only.
+            _insert(config, "listen/endpoints", json.dumps([LOOPBACK_ANY_PORT]), "embedded default")
     if spec.mode is not None:
         _insert(config, "mode", json.dumps(spec.mode), "[zenoh] mode")
     for name, endpoints in (("listen", spec.listen), ("connect", spec.connect)):

@@ -57,7 +57,7 @@ def abstract_socket(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeSystemd]:
 
 @pytest.fixture(autouse=True)
 def _clean_env(monkeypatch: pytest.MonkeyPatch) -> None:
-    for name in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"):
+    for name in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "PEPPER_HEARTBEAT_FILE"):
         monkeypatch.delenv(name, raising=False)
 
 
@@ -212,3 +212,73 @@ def test_watchdog_loop_for_another_pid_returns(
 
     anyio.run(main)
     assert path_socket.received() == []
+
+
+class _Rounds:
+    """A fake sleep that records its periods and stops the loop after ``n`` rounds."""
+
+    class Enough(Exception):
+        """Raised by the fake sleep to end the endless loop."""
+
+    def __init__(self, n: int, each=None) -> None:
+        self.n = n
+        self.each = each
+        self.periods: list[float] = []
+
+    async def __call__(self, seconds: float) -> None:
+        self.periods.append(seconds)
+        if self.each is not None:
+            self.each()
+        if len(self.periods) == self.n:
+            raise self.Enough
+
+    def run(self) -> None:
+        async def main() -> None:
+            with pytest.raises(self.Enough):
+                await sdnotify.watchdog_loop(sleep=self)
+
+        anyio.run(main)
+
+
+def test_heartbeat_file_without_systemd(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    beat = tmp_path / "heartbeat"
+    monkeypatch.setenv("PEPPER_HEARTBEAT_FILE", str(beat))
+    mtimes: list[float] = []
+
+    def age_and_record() -> None:
+        mtimes.append(beat.stat().st_mtime)
+        os.utime(beat, (0, 0))  # make it look old: the next round must refresh it
+
+    rounds = _Rounds(3, each=age_and_record)
+    rounds.run()
+    assert rounds.periods == [sdnotify.HEARTBEAT_PERIOD] * 3
+    assert all(m > 0 for m in mtimes)
+    assert sdnotify.heartbeat_file() == beat
+
+
+def test_heartbeat_and_watchdog_use_the_shorter_period(
+    path_socket: FakeSystemd, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "30000000")  # 30 s: pings every 15 s, heartbeat every 5 s
+    monkeypatch.setenv("PEPPER_HEARTBEAT_FILE", str(tmp_path / "beat"))
+    rounds = _Rounds(2)
+    rounds.run()
+    assert rounds.periods == [sdnotify.HEARTBEAT_PERIOD] * 2
+    assert path_socket.received() == ["WATCHDOG=1"] * 2
+    assert (tmp_path / "beat").exists()
+
+    monkeypatch.setenv("WATCHDOG_USEC", "4000000")  # 4 s: pings every 2 s, shorter than 5 s
+    rounds = _Rounds(2)
+    rounds.run()
+    assert rounds.periods == [2.0, 2.0]
+
+
+def test_unwritable_heartbeat_does_not_stop_the_loop(
+    path_socket: FakeSystemd, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
+    monkeypatch.setenv("PEPPER_HEARTBEAT_FILE", str(tmp_path / "missing-dir" / "beat"))
+    assert sdnotify.touch_heartbeat(tmp_path / "missing-dir" / "beat") is False
+    rounds = _Rounds(3)
+    rounds.run()
+    assert path_socket.received() == ["WATCHDOG=1"] * 3
