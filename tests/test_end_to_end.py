@@ -194,3 +194,23 @@ def test_a_hung_robot_is_caught_by_the_watchdog(loop: dict[str, object]) -> None
     assert "watchdog" in line
     pepper.proc.send_signal(signal.SIGCONT)
     bridge.wait_line(lambda line: "robot connected" in line, 20, what="the reconnection", start=mark)
+
+
+def test_losing_the_service_stops_the_robot_in_its_idle_posture_until_it_is_back(loop: dict[str, object]) -> None:
+    pepper = virtual_pepper(loop["qi_port"])  # type: ignore[arg-type]
+    loop["started"].append(pepper)  # type: ignore[attr-defined]
+    bridge = start_bridge(loop)
+    pepper.wait_line(lambda line: '.say("Come on, here!")' in line, 30, what="turn 1")
+    mark, calls = len(bridge.lines), len(pepper.lines)
+    service: Process = loop["service"]  # type: ignore[assignment]
+    service.proc.kill()  # the service crashes while Pepper is calling the user over
+    bridge.wait_line(lambda line: "dialogue service lost" in line, 5, what="the loss", start=mark)
+    pepper.wait_line(lambda line: "ALTextToSpeech.stopAll" in line, 5, what="the stop", start=calls)
+    pepper.wait_line(lambda line: 'ALRobotPosture.goToPosture("Stand"' in line, 5, what="the idle posture", start=calls)
+
+    # The service comes back (systemd would restart it): the dialogue resumes with it.
+    again = Process([sys.executable, "-m", "service", "--log-format", "json", "serve",
+                     "--listen", str(loop["endpoint"])], ready="service ready")
+    loop["started"].append(again)  # type: ignore[attr-defined]
+    bridge.wait_line(lambda line: "dialogue service is up" in line, 10, what="the service back", start=mark)
+    pepper.wait_line(lambda line: '.say("Goodbye.")' in line, 30, what="a command of the new service", start=calls)
