@@ -10,23 +10,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 from collections.abc import Sequence
 
 import anyio
-import structlog
 
 from service.errors import ConfigError, PepperPomdpError
+from service.lifecycle import run_until_signalled
 from service.logs import configure_logging
 from service.zenoh_config import add_zenoh_arguments, zenoh_config
 
 from .config import BridgeConfig, load_bridge_config
 
 __all__ = ["build_parser", "main"]
-
-log = structlog.get_logger("pepper_pomdp.bridge")
-
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -65,20 +61,6 @@ def _link(config: BridgeConfig):  # type: ignore[no-untyped-def]
         raise ConfigError(f"{config.source}: robot_settings: {exc}") from None
 
 
-async def _serve(bridge) -> None:  # type: ignore[no-untyped-def]
-    async with anyio.create_task_group() as tg:
-
-        async def stop_on_signal() -> None:
-            with anyio.open_signal_receiver(signal.SIGINT, signal.SIGTERM) as signals:
-                async for signum in signals:
-                    log.info("stopping", signal=signal.Signals(signum).name)
-                    tg.cancel_scope.cancel()
-                    return
-
-        tg.start_soon(stop_on_signal)
-        await bridge.run()
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("QI_LOG_LEVEL", "error")
@@ -92,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .bridge import Bridge
 
         bridge = Bridge(config, zenoh_config("connect", config.zenoh, args), _link(config))
-        anyio.run(_serve, bridge)
+        anyio.run(run_until_signalled, bridge.run)
     except PepperPomdpError as exc:
         print(f"pepper-bridge: error: {exc}", file=sys.stderr)
         return 1

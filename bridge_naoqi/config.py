@@ -19,13 +19,13 @@ Example::
 from __future__ import annotations
 
 import os
-from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import msgspec
 
-from service.config import ZenohSpec, default_actions, default_vocabulary
+from service.config import LogSpec, ZenohSpec, default_actions, default_vocabulary
 from service.errors import ConfigError
+from service.tomlfile import decode_toml, read_file
 
 __all__ = ["BridgeConfig", "load_bridge_config"]
 
@@ -33,11 +33,6 @@ __all__ = ["BridgeConfig", "load_bridge_config"]
 def _known_actions() -> list[str]:
     motion = ["wake_up", "rest"]
     return [name for name, spec in default_actions().items() if spec.send] + motion
-
-
-class LogSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    format: Literal["auto", "console", "json"] = "auto"
-    level: Literal["debug", "info", "warning", "error"] = "info"
 
 
 class BridgeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -69,15 +64,6 @@ class BridgeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 def load_bridge_config(path: str | os.PathLike[str] | None) -> BridgeConfig:
     if path is None:
         return BridgeConfig().check()
-    try:
-        text = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror}") from None
-    try:
-        config = msgspec.toml.decode(text, type=BridgeConfig)
-    except msgspec.ValidationError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
-    except msgspec.DecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    config = decode_toml(read_file(path, "configuration", ConfigError), BridgeConfig, str(path), ConfigError)
     config.source = str(path)
     return config.check()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import signal
 import time
 from collections import defaultdict
 from collections.abc import Iterable
@@ -17,6 +16,7 @@ from . import sdnotify
 from .bus import Bus, Inbound
 from .config import ServiceConfig
 from .evidence import check_against_model
+from .lifecycle import run_until_signalled
 from .model import Model
 from .model_file import load_model
 from .policy import Policy, load_policy, train
@@ -134,15 +134,4 @@ class DialogueService:
 
 async def serve(service: DialogueService) -> None:
     """Run until SIGINT or SIGTERM; stop cleanly."""
-    async with anyio.create_task_group() as tg:
-
-        async def stop_on_signal() -> None:
-            with anyio.open_signal_receiver(signal.SIGINT, signal.SIGTERM) as signals:
-                async for signum in signals:
-                    log.info("stopping", signal=signal.Signals(signum).name)
-                    tg.cancel_scope.cancel()
-                    return
-
-        tg.start_soon(stop_on_signal)
-        await service.run()
-        tg.cancel_scope.cancel()
+    await run_until_signalled(service.run)

@@ -29,12 +29,12 @@ Example (every key optional)::
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
 
 from .errors import ConfigError
+from .tomlfile import decode_toml, read_file
 
 __all__ = [
     "ActionSpec",
@@ -190,12 +190,7 @@ class ServiceConfig(_Spec):
 
 
 def parse_config(text: str | bytes, source: str) -> ServiceConfig:
-    try:
-        config = msgspec.toml.decode(text, type=ServiceConfig)
-    except msgspec.ValidationError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
-    except msgspec.DecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    config = decode_toml(text, ServiceConfig, source, ConfigError)
     defaults = default_actions()
     # Actions named in the file replace the default of that action only.
     config.actions = {**defaults, **config.actions}
@@ -216,8 +211,4 @@ def load_config(path: str | os.PathLike[str] | None) -> ServiceConfig:
     """The configuration in ``path``, or the defaults when it is None."""
     if path is None:
         return ServiceConfig()
-    try:
-        text = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror}") from None
-    return parse_config(text, str(path))
+    return parse_config(read_file(path, "configuration", ConfigError), str(path))

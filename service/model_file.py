@@ -34,6 +34,7 @@ import numpy as np
 
 from .errors import ModelError
 from .model import FloatArray, Modality, Model, Stratum
+from .tomlfile import decode_toml, read_file
 from .validate import validate_model, validate_stratum
 
 __all__ = ["PAPER_MODEL", "load_model", "load_model_file", "parse_model"]
@@ -215,12 +216,7 @@ def _stratum(name: str, spec: StratumSpec, source: str) -> Stratum:
 
 def parse_model(text: str | bytes, source: str) -> Model:
     """Parse and validate a model file's text; ``source`` names it in errors."""
-    try:
-        spec = msgspec.toml.decode(text, type=ModelSpec)
-    except msgspec.ValidationError as exc:
-        raise ModelError(f"{source}: {exc}") from None
-    except msgspec.DecodeError as exc:
-        raise ModelError(f"{source}: not valid TOML: {exc}") from None
+    spec = decode_toml(text, ModelSpec, source, ModelError)
     strata = tuple(_stratum(name, s, source) for name, s in spec.strata.items())
     model = Model(strata=strata, source=source)
     validate_model(model)
@@ -229,11 +225,7 @@ def parse_model(text: str | bytes, source: str) -> Model:
 
 def load_model_file(path: str | os.PathLike[str]) -> Model:
     """Read a TOML model file."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ModelError(f"{path}: cannot read the model file: {exc.strerror}") from None
-    return parse_model(data, str(path))
+    return parse_model(read_file(path, "model file", ModelError), str(path))
 
 
 def load_model(path: str | os.PathLike[str] | None = None, *, normalise: bool = False) -> Model:
