@@ -36,7 +36,7 @@ from .policy import Policy
 from .strata import StrataController, TurnOutcome
 from .turns import Reading, Turn, TurnAligner
 
-__all__ = ["Publish", "RobotDialogue"]
+__all__ = ["Publish", "RobotDialogue", "Sample"]
 
 log = structlog.get_logger("pepper_pomdp.robot")
 
@@ -47,17 +47,15 @@ class Publish:
     payload: bytes
 
 
-class _SampleLike(Protocol):
-    payload: bytes
-    bus_stamp: float | None
-    arrival: float
+class Sample(Protocol):
+    """What the dialogue needs of a bus sample (``service.bus.Inbound`` is one)."""
 
-
-@dataclass(frozen=True, slots=True)
-class _Sample:
-    payload: bytes
-    bus_stamp: float | None
-    arrival: float
+    @property
+    def payload(self) -> bytes: ...
+    @property
+    def bus_stamp(self) -> float | None: ...
+    @property
+    def arrival(self) -> float: ...
 
 
 @dataclass(slots=True)
@@ -103,12 +101,8 @@ class RobotDialogue:
 
     # -- input -----------------------------------------------------------------
 
-    def observe(self, modality: str, payload: bytes, bus_stamp: float | None, arrival: float, now: float) -> list[Publish]:
-        """One observation payload from ``pepper/{robot}/obs/{modality}``."""
-        return self.observe_batch([(modality, _Sample(payload, bus_stamp, arrival))], now)
-
-    def observe_batch(self, items: Sequence[tuple[str, _SampleLike]], now: float) -> list[Publish]:
-        """Observations that arrived together: decoded, then offered in stamp order."""
+    def observe_batch(self, items: Sequence[tuple[str, Sample]], now: float) -> list[Publish]:
+        """Observations (modality, sample) that arrived together: decoded, then offered in stamp order."""
         readings = [r for modality, item in items if (r := self._reading(modality, item)) is not None]
         readings.sort(key=lambda pair: pair[1].stamp)
         out: list[Publish] = []
@@ -124,7 +118,7 @@ class RobotDialogue:
             out += self.poll(now)
         return out
 
-    def _reading(self, modality: str, item: _SampleLike) -> tuple[str, Reading] | None:
+    def _reading(self, modality: str, item: Sample) -> tuple[str, Reading] | None:
         key = keys.observation(self.robot, modality)
         payload = item.payload
         try:
