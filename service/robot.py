@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -28,7 +28,7 @@ from schemas import (
     keys,
 )
 
-from .config import ServiceConfig
+from .config import DistanceSpec, EmotionSpec, ServiceConfig, SpeechSpec, TouchSpec
 from .errors import EvidenceError
 from .evidence import EvidenceMapper, Mapped
 from .model import Model
@@ -65,12 +65,13 @@ class _Pending:
     started: bool = False
 
 
-def _evidence_json(evidence: dict[str, object]) -> dict[str, str | dict[str, float]]:
+def _evidence_json(evidence: Mapping[str, object]) -> dict[str, str | dict[str, float]]:
+    """Evidence as a snapshot carries it: hard values by name, soft ones as {value: p}."""
     out: dict[str, str | dict[str, float]] = {}
     for modality, value in evidence.items():
         if isinstance(value, str):
             out[modality] = value
-        elif isinstance(value, dict):
+        elif isinstance(value, Mapping):
             out[modality] = {str(k): round(float(v), 6) for k, v in value.items()}
     return out
 
@@ -85,12 +86,14 @@ class RobotDialogue:
         self.controller = StrataController(model, policy)
         self.mapper = EvidenceMapper(config, model)
         obs = config.observations
-        specs = {"distance": obs.distance, "speech": obs.speech, "emotion": obs.emotion, "touch": obs.touch}
+        specs: tuple[DistanceSpec | SpeechSpec | EmotionSpec | TouchSpec, ...] = (
+            obs.distance, obs.speech, obs.emotion, obs.touch,
+        )
         top = set(model.top.modalities)
         self.aligner = TurnAligner(
-            {s.modality: s.kind for s in specs.values()},
+            {s.modality: s.kind for s in specs},
             window=config.turns.window,
-            max_age={s.modality: s.max_age for s in specs.values()},
+            max_age={s.modality: s.max_age for s in specs},
             holdable={m for s in model.strata[1:] for m in s.modalities} - top,
             duplicate_memory=config.turns.duplicate_memory,
         )
@@ -248,7 +251,7 @@ class RobotDialogue:
         self.pending = _Pending(command, now + timeout) if self.bridge_alive else None
         return command
 
-    def _snapshot(self, outcome: TurnOutcome, evidence: dict[str, object], command: ActionCommand | None) -> BeliefSnapshot:
+    def _snapshot(self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None) -> BeliefSnapshot:
         return BeliefSnapshot(
             robot=self.robot,
             turn=outcome.turn,
