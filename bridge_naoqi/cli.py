@@ -20,7 +20,7 @@ from service.lifecycle import run_until_signalled
 from service.logs import configure_logging
 from service.zenoh_config import add_zenoh_arguments, zenoh_config
 
-from .config import BridgeConfig, load_bridge_config
+from .config import BridgeConfig, load_bridge_config, require_qi
 
 __all__ = ["build_parser", "main"]
 
@@ -53,6 +53,7 @@ def _link(config: BridgeConfig):  # type: ignore[no-untyped-def]
         return LineProtoLink(host, port)
     from .robot.link import NaoqiLink
 
+    require_qi(f"talking to NAOqi at {config.robot_url}")
     settings = dict(config.robot_settings)
     settings.setdefault("vocabulary", config.vocabulary)
     try:

@@ -27,7 +27,17 @@ from service.config import LogSpec, ZenohSpec, default_actions, default_vocabula
 from service.errors import ConfigError
 from service.tomlfile import decode_toml, read_file
 
-__all__ = ["BridgeConfig", "load_bridge_config"]
+__all__ = ["BridgeConfig", "load_bridge_config", "require_qi"]
+
+
+def require_qi(what: str) -> None:
+    """Refuse clearly when libqi's Python package is not installed."""
+    try:
+        import qi  # noqa: F401
+    except ImportError:
+        raise ConfigError(
+            f"{what} needs the qi package (libqi): pip install 'pepper-pomdp[robot]'"
+        ) from None
 
 
 def _known_actions() -> list[str]:

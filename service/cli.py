@@ -118,7 +118,9 @@ def _add_virtual_pepper(sub: argparse._SubParsersAction[argparse.ArgumentParser]
 
 def _run_demo(args: argparse.Namespace) -> int:
     from bridge_naoqi import demo
+    from bridge_naoqi.config import require_qi
 
+    require_qi("the demo's virtual Pepper")
     return _without_finalising(demo.run(args))
 
 
@@ -132,8 +134,10 @@ def _without_finalising(code: int) -> int:
 
 
 def _run_virtual_pepper(args: argparse.Namespace) -> int:
+    from bridge_naoqi.config import require_qi
     from bridge_naoqi.virtual import cli as virtual
 
+    require_qi("the virtual Pepper")
     return _without_finalising(virtual.run(args))
 
 

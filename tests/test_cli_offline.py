@@ -93,5 +93,20 @@ def test_trace_table_of_a_paper_stratum() -> None:
 
 
 def test_help_on_every_subcommand() -> None:
-    for command in ("trace", "simulate", "train"):
+    for command in ("trace", "simulate", "train", "serve", "inject", "watch", "virtual-pepper", "demo"):
         assert "usage: pepper-pomdp " + command in run(command, "--help").stdout
+
+
+@pytest.mark.parametrize(
+    ("code", "message"),
+    [
+        ("from service.cli import main; sys.exit(main(['virtual-pepper']))", "the virtual Pepper needs the qi package"),
+        ("from service.cli import main; sys.exit(main(['demo']))", "the demo's virtual Pepper needs the qi package"),
+        ("from bridge_naoqi.cli import main; sys.exit(main([]))", "needs the qi package"),
+    ],
+)
+def test_without_libqi_the_robot_commands_say_what_to_install(code: str, message: str) -> None:
+    proc = subprocess.run([sys.executable, "-c", f"import sys; sys.modules['qi'] = None\n{code}"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 1
+    assert message in proc.stderr and "pepper-pomdp[robot]" in proc.stderr and "Traceback" not in proc.stderr
