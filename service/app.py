@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 
 import anyio
 import structlog
@@ -52,6 +53,7 @@ class DialogueService:
         self.any_robot = "*" in config.robots
         self.robots: dict[str, RobotDialogue] = {}
         self.invalid_keys = 0
+        self.internal_errors = 0
         self._bus: Bus | None = None
 
     # -- per-robot state -------------------------------------------------------
@@ -117,15 +119,27 @@ class DialogueService:
                 self.invalid_keys += 1
                 log.warning("sample on an unexpected key", key=item.key)
                 continue
-            if item.kind == "alive":
-                out += robot.on_bridge(item.alive, now)
-            elif item.kind == "result":
-                out += robot.on_result(item.payload, now)
-            else:
+            if item.kind == "obs":
                 observations[robot.robot].append((parts[3], item))
+                continue
+            with self._contained(robot.robot, item.key):
+                if item.kind == "alive":
+                    out += robot.on_bridge(item.alive, now)
+                else:
+                    out += robot.on_result(item.payload, now)
         for robot_id, items in observations.items():
-            out += self.robots[robot_id].observe_batch(items, now)
+            with self._contained(robot_id, keys.observation(robot_id, "*")):
+                out += self.robots[robot_id].observe_batch(items, now)
         return out
+
+    @contextlib.contextmanager
+    def _contained(self, robot: str, key: str) -> Iterator[None]:
+        """A bug met while handling one robot's input is logged; the service goes on."""
+        try:
+            yield
+        except Exception:
+            self.internal_errors += 1
+            log.exception("internal error; the service goes on", robot=robot, key=key)
 
     def _publish(self, bus: Bus, out: list[Publish]) -> None:
         for message in out:

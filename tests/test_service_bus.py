@@ -190,3 +190,20 @@ async def test_dialogue_waits_for_the_robot_but_the_user_leaving_does_not() -> N
         await probe.wait_for("r1", "cmd", 4)
         await asyncio.sleep(0.5)
         assert probe.actions("r1") == ["Speak to", "Greet", "Cheer", "End"]
+
+
+async def test_a_bug_met_on_one_robots_input_is_logged_and_the_service_goes_on() -> None:
+    async with running('["r1", "r2"]') as (service, probe):
+        def broken(payload: bytes, now: float) -> list[object]:
+            raise RuntimeError("a bug")
+
+        service.robots["r1"].on_result = broken  # type: ignore[method-assign]
+        with capture_logs() as logs:
+            probe.result("r1", "some-id")
+            await asyncio.sleep(0.3)
+            probe.put("r2", "distance", {"band": "far"})
+            probe.put("r1", "distance", {"band": "far"})
+            await probe.wait_for("r1", "cmd", 1)
+            await probe.wait_for("r2", "cmd", 1)
+        assert service.internal_errors == 1
+        assert any(e["event"] == "internal error; the service goes on" and e["robot"] == "r1" for e in logs)
