@@ -122,7 +122,10 @@ class Bus:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        await anyio.to_thread.run_sync(self.close)
+        # Shielded: leaving is usually a cancellation, and a session left open
+        # keeps zenoh's callback threads alive, so the process would never exit.
+        with anyio.CancelScope(shield=True):
+            await anyio.to_thread.run_sync(self.close)
 
     def close(self) -> None:
         for item in reversed(self._declared):

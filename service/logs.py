@@ -16,6 +16,35 @@ __all__ = ["LogFormat", "configure_logging"]
 LogFormat = Literal["auto", "console", "json"]
 
 
+class _Unbreakable:
+    """A log stream that a closed reader cannot break (``serve | head``, a dead collector).
+
+    Losing log lines is better than losing the service: a write to a closed
+    pipe is dropped instead of raising into whatever was being logged.
+    """
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except (BrokenPipeError, ValueError):  # ValueError: the stream was closed
+            return 0
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except (BrokenPipeError, ValueError):
+            pass
+
+    def isatty(self) -> bool:
+        try:
+            return self._stream.isatty()
+        except ValueError:
+            return False
+
+
 def configure_logging(fmt: LogFormat = "auto", level: str = "info", stream: TextIO | None = None) -> None:
     """Configure structlog once for a process."""
     stream = stream or sys.stderr
@@ -33,6 +62,6 @@ def configure_logging(fmt: LogFormat = "auto", level: str = "info", stream: Text
     structlog.configure(
         processors=processors,
         wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelNamesMapping()[level.upper()]),
-        logger_factory=structlog.PrintLoggerFactory(stream),
+        logger_factory=structlog.PrintLoggerFactory(_Unbreakable(stream)),  # type: ignore[arg-type]
         cache_logger_on_first_use=False,
     )

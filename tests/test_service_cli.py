@@ -119,3 +119,24 @@ def test_serve_json_logs_are_json_lines(served: tuple[str, subprocess.Popen[str]
     _, err = proc.communicate(timeout=5)
     events = [json.loads(line) for line in err.splitlines() if line.startswith("{")]
     assert any(e["event"] == "serving robot" and e["robot"] == "r9" for e in events)
+
+
+def test_a_closed_log_reader_does_not_keep_the_service_from_stopping(tmp_path: Path) -> None:
+    # `pepper-pomdp serve | head`, or a log collector that died.
+    config = tmp_path / "service.toml"
+    config.write_text(f'[zenoh]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n[log]\nformat = "json"\n')
+    proc = subprocess.Popen(pepper("serve", "--config", str(config)), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if '"service ready"' in line:
+                break
+        proc.stderr.close()
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
