@@ -23,20 +23,24 @@ def pepper(*args: str) -> list[str]:
     return [sys.executable, "-m", "service", *args]
 
 
-@pytest.fixture
-def served(tmp_path: Path) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+def start_service(tmp_path: Path) -> tuple[str, subprocess.Popen[str]]:
+    """`pepper-pomdp serve` on a free loopback port, once it says it is ready."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = tmp_path / "service.toml"
     config.write_text(f'robots = ["*"]\n[zenoh]\nlisten = ["{endpoint}"]\n[log]\nformat = "json"\n')
     proc = subprocess.Popen(pepper("serve", "--config", str(config)), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if '"service ready"' in line:
+            return endpoint, proc
+    raise AssertionError(f"the service did not start: {proc.wait()}")
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+    endpoint, proc = start_service(tmp_path)
     try:
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            if '"service ready"' in line:
-                break
-        else:
-            raise AssertionError(f"the service did not start: {proc.wait()}")
         yield endpoint, proc
     finally:
         if proc.poll() is None:
@@ -123,16 +127,11 @@ def test_serve_json_logs_are_json_lines(served: tuple[str, subprocess.Popen[str]
 
 def test_a_closed_log_reader_does_not_keep_the_service_from_stopping(tmp_path: Path) -> None:
     # `pepper-pomdp serve | head`, or a log collector that died.
-    config = tmp_path / "service.toml"
-    config.write_text(f'[zenoh]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\n[log]\nformat = "json"\n')
-    proc = subprocess.Popen(pepper("serve", "--config", str(config)), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    _, proc = start_service(tmp_path)
     try:
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            if '"service ready"' in line:
-                break
+        assert proc.stderr is not None and proc.stdout is not None
         proc.stderr.close()
+        proc.stdout.close()
         time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=5) == 0
