@@ -35,6 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--robot", help="the robot's id on the bus (default: pepper)")
     parser.add_argument("--robot-url", metavar="URL",
                         help="NAOqi address for in-process qi, e.g. tcp://HOST:9559 (NAOqi 2.5)")
+    parser.add_argument("--robot-user", metavar="USER",
+                        help="NAOqi 2.9 login (with --robot-url tcps://HOST:9503); the password comes from "
+                        "the PEPPER_ROBOT_PASSWORD environment variable")
     parser.add_argument("--robot-side", metavar="HOST:PORT",
                         help="use the robot side running elsewhere (python -m bridge_naoqi.robot --listen) "
                         "over its line protocol instead of in-process qi")
@@ -56,6 +59,8 @@ def _link(config: BridgeConfig):  # type: ignore[no-untyped-def]
     require_qi(f"talking to NAOqi at {config.robot_url}")
     settings = dict(config.robot_settings)
     settings.setdefault("vocabulary", config.vocabulary)
+    if settings.get("user") and not settings.get("password"):
+        settings["password"] = os.environ.get("PEPPER_ROBOT_PASSWORD", "")
     try:
         return NaoqiLink(url=config.robot_url, **settings)
     except ValueError as exc:
@@ -70,6 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in ("robot", "robot_url", "robot_side"):
             if getattr(args, name):
                 setattr(config, name, getattr(args, name))
+        if args.robot_user:
+            config.robot_settings["user"] = args.robot_user
         config.check()
         configure_logging(args.log_format or config.log.format, args.log_level or config.log.level)
         from .bridge import Bridge

@@ -8,7 +8,9 @@ from .compat import string_types
 
 # name -> (default, help). Times are in seconds.
 DEFAULTS = [
-    ("url", "tcp://127.0.0.1:9559", "NAOqi address (NAOqi 2.5: tcp://HOST:9559)"),
+    ("url", "tcp://127.0.0.1:9559", "NAOqi address (NAOqi 2.5: tcp://HOST:9559; 2.9: tcps://HOST:9503)"),
+    ("user", None, "NAOqi 2.9 login user (e.g. nao); None: no login, as NAOqi 2.5"),
+    ("password", None, "NAOqi 2.9 login password (prefer the PEPPER_ROBOT_PASSWORD environment variable)"),
     ("connect_timeout_s", 3.0, "give up one connection attempt after this long"),
     ("reconnect_initial_s", 0.2, "first back-off delay after a lost or failed connection"),
     ("reconnect_max_s", 5.0, "back-off doubles up to this delay"),
@@ -84,4 +86,7 @@ class RobotConfig(object):
         return dict((name, getattr(self, name)) for name in _NAMES)
 
     def __repr__(self):
-        return "RobotConfig(%s)" % ", ".join("%s=%r" % (n, getattr(self, n)) for n in _NAMES)
+        def shown(name):
+            value = getattr(self, name)
+            return "***" if name == "password" and value else repr(value)
+        return "RobotConfig(%s)" % ", ".join("%s=%s" % (n, shown(n)) for n in _NAMES)

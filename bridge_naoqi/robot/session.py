@@ -98,6 +98,28 @@ def future_error(future):
     return None
 
 
+class Authenticator(object):
+    """What libqi asks a client for when the robot wants a login (NAOqi 2.9)."""
+
+    def __init__(self, user, password):
+        self.user = user
+        self.password = password
+
+    def initialAuthData(self):
+        return {"user": self.user, "token": self.password}
+
+
+class AuthenticatorFactory(object):
+    """Given to ``qi.Session.setClientAuthenticatorFactory``: one authenticator per connection."""
+
+    def __init__(self, user, password):
+        self.user = user
+        self.password = password
+
+    def newAuthenticator(self):
+        return Authenticator(self.user, self.password)
+
+
 class Connection(object):
     """One supervised qi session to the robot. Thread-safe."""
 
@@ -202,6 +224,10 @@ class Connection(object):
         except ImportError as exc:  # reported as a failed attempt, and retried
             return None, "cannot import qi: %s" % exc
         session = qi.Session()
+        if self.config.user:
+            # NAOqi 2.9 (tcps://HOST:9503) asks for a user and a password.
+            session.setClientAuthenticatorFactory(
+                AuthenticatorFactory(self.config.user, self.config.password or ""))
         timeout = float(self.config.connect_timeout_s)
         try:
             try:
