@@ -110,7 +110,7 @@ class Bridge:
     def _observation(self, bus: Bus, obs: dict[str, Any]) -> None:
         modality = obs.get("modality")
         kind = OBSERVATION_TYPES.get(modality) if isinstance(modality, str) else None
-        if kind is None:
+        if kind is None or not isinstance(modality, str):
             self.counts["invalid_observations"] += 1
             self.log.warning("robot observation of an unknown modality", modality=modality)
             return

@@ -21,6 +21,7 @@ from service.logs import configure_logging
 from service.zenoh_config import add_zenoh_arguments, zenoh_config
 
 from .config import BridgeConfig, load_bridge_config, require_qi
+from .robot.link import RobotLink
 
 __all__ = ["build_parser", "main"]
 
@@ -47,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _link(config: BridgeConfig):  # type: ignore[no-untyped-def]
+def _link(config: BridgeConfig) -> RobotLink:
     """The robot link the configuration asks for."""
     if config.robot_side:
         from .robot.lineproto import LineProtoLink, parse_address

@@ -158,8 +158,17 @@ def run(args: argparse.Namespace) -> int:
         with VirtualPepper("tcp://127.0.0.1:0", scenario=args.scenario, autoplay="subscribe",
                            time_scale=args.time_scale) as pepper:
             print(f"  virtual Pepper: {pepper.url}   zenoh: {endpoint} (peer, loopback only)\n")
-            pepper.on_user(lambda action: action.note and say("user", action.note))
-            pepper.on_call(lambda call: (line := _pepper_line(call)) and say("pepper", line))
+            def on_user(action: Any) -> None:
+                if action.note:
+                    say("user", action.note)
+
+            def on_call(call: Any) -> None:
+                line = _pepper_line(call)
+                if line:
+                    say("pepper", line)
+
+            pepper.on_user(on_user)
+            pepper.on_call(on_call)
             with _process([sys.executable, "-m", "service", "--log-format", "console", "serve", *zenoh_flags],
                           logs / "service.log", "service ready", 60):
                 with zenoh.open(_watch_config(endpoint)) as session:

@@ -509,11 +509,13 @@ class _Parser:
                 "an R entry needs at least 'R: a : s' (the 'R: a' matrix form is for MDPs only)",
             )
         state = rest[0]
+        value: FloatArray | str | float
         if len(rest) == 3:
-            value = self.body(st, i, (), "a single R entry")
+            single = self.body(st, i, (), "a single R entry")
+            assert not isinstance(single, str)
             next_state, obs = rest[1], rest[2]
             level = 2 if isinstance(obs, int) else 1 if isinstance(next_state, int) else 0
-            value = float(value)
+            value = float(single)
         elif len(rest) == 2:
             value = self.body(st, i, (O,), "an R row (one number per observation)")
             next_state, obs, level = rest[1], _ALL, 2

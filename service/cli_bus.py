@@ -100,6 +100,11 @@ def _open(args: argparse.Namespace) -> zenoh.Session:
         raise ConfigError(f"cannot open the zenoh session: {exc}") from None
 
 
+def _matching(status: object) -> bool:
+    """Whether a zenoh MatchingStatus says a subscriber matches (the object itself is always truthy)."""
+    return bool(getattr(status, "matching", False))
+
+
 def inject_command(args: argparse.Namespace) -> int:
     try:
         observation = decode_observation(args.modality, args.json)
@@ -111,8 +116,13 @@ def inject_command(args: argparse.Namespace) -> int:
             key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK,
         )
         matched = threading.Event()
-        listener = publisher.declare_matching_listener(lambda status: status.matching and matched.set())
-        if publisher.matching_status.matching:
+
+        def on_matching(status: object) -> None:
+            if _matching(status):
+                matched.set()
+
+        listener = publisher.declare_matching_listener(on_matching)
+        if _matching(publisher.matching_status):
             matched.set()
         if not matched.wait(args.wait):
             listener.undeclare()

@@ -234,8 +234,8 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
         pepper.start()
     except VirtualPepperError as exc:
         printer.close()
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
         err.write(f"error: {exc}\n")
         return 1
     try:
@@ -249,8 +249,8 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
         pepper.stop()
         printer.line("stopped", force=True)
         drained = printer.close()
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
     if not drained and stdout is None:
         # Nobody reads our stdout and its pipe is full: the interpreter's last
         # flush would block the exit forever.

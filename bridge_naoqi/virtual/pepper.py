@@ -151,8 +151,10 @@ class ScenarioRun:
                 target = origin + step.at * scale
             else:
                 wanted = step.waits_for()
-                call = journal.wait_done(lambda c, w=wanted: (c.service, c.method) in w and c.error is None,
-                                         mark, step.timeout * scale, self._stop)
+                def awaited(c: Call, w: Any = wanted) -> bool:
+                    return (c.service, c.method) in w and c.error is None
+
+                call = journal.wait_done(awaited, mark, step.timeout * scale, self._stop)
                 if self._stop.is_set():
                     return
                 if call is None:
@@ -391,9 +393,10 @@ def control(returns: str = "v", params: str = "", name: str | None = None) -> Ca
 
         wrapper.__name__ = function.__name__
         wrapper.__doc__ = function.__doc__
-        wrapper.__qi_name__ = method
-        wrapper.__qi_signature__ = f"({params})"
-        wrapper.__qi_return_signature__ = returns
+        # libqi reads these to register the method under NAOqi's name and signature.
+        setattr(wrapper, "__qi_name__", method)  # noqa: B010
+        setattr(wrapper, "__qi_signature__", f"({params})")  # noqa: B010
+        setattr(wrapper, "__qi_return_signature__", returns)  # noqa: B010
         return wrapper
 
     return decorate

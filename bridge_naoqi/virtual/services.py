@@ -203,9 +203,10 @@ def naoqi(returns: str = "v", params: str = "", name: str | None = None) -> Call
             return result
 
         del wrapper.__wrapped__  # libqi must see (self, *args), not the original arguments
-        wrapper.__qi_name__ = method
-        wrapper.__qi_signature__ = f"({params})"
-        wrapper.__qi_return_signature__ = returns
+        # libqi reads these to register the method under NAOqi's name and signature.
+        setattr(wrapper, "__qi_name__", method)  # noqa: B010
+        setattr(wrapper, "__qi_signature__", f"({params})")  # noqa: B010
+        setattr(wrapper, "__qi_return_signature__", returns)  # noqa: B010
         return wrapper
 
     return decorate
