@@ -31,7 +31,12 @@ __all__ = ["BridgeConfig", "load_bridge_config", "require_qi"]
 
 
 def require_qi(what: str) -> None:
-    """Refuse clearly when libqi's Python package is not installed."""
+    """Refuse clearly when libqi's Python package is not installed.
+
+    Loading libqi here, its log level is set first: errors only, unless
+    ``QI_LOG_LEVEL`` says otherwise.
+    """
+    os.environ.setdefault("QI_LOG_LEVEL", "error")
     try:
         import qi  # noqa: F401
     except ImportError:

@@ -15,7 +15,8 @@ from .zenoh_probe import free_port
 def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "service", "demo", "--time-scale", "0.5", "--zenoh-port", str(free_port())],
-        capture_output=True, text=True, timeout=140, env={**os.environ, "QI_LOG_LEVEL": "error"},
+        capture_output=True, text=True, timeout=140,
+        env={k: v for k, v in os.environ.items() if k != "QI_LOG_LEVEL"},  # as a new user runs it
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = proc.stdout
@@ -41,3 +42,4 @@ def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
     assert -1 not in positions, [t for t, p in zip(order, positions, strict=True) if p == -1]
     assert positions == sorted(positions)
     assert "Traceback" not in proc.stderr
+    assert "qimessaging" not in proc.stdout + proc.stderr  # libqi's chatter stays out of the story
