@@ -22,24 +22,28 @@ def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
     out = proc.stdout
     assert "Pepper did: Call, Speak to, Greet, Cheer, Shy, End (as in the paper's Table 1)" in out
     # Turn by turn: what the user did, what Pepper observed, the beliefs, what Pepper said and did.
-    order = [
-        "user      turn 1: a user stands far away",
-        "observed  distance 3.0 m",
-        "-> Call",
-        "pepper    says 'Come on, here!'",
-        "-> Speak to",
-        "observed  speech: 'hello'",
-        "pepper    says 'Hello.'",
-        "observed  face: sad",
-        "-> Cheer",
-        "pepper    plays animations/Stand/Waiting/FunnyDancer_1",
-        "observed  touch: head",
-        "pepper    says 'I am shy'",
-        "user      turn 6: the user walks away",
-        "-> End",
+    # Cause comes before effect; a decision and the robot carrying it out arrive by two
+    # paths, so only their place between the observation and the next turn is fixed.
+    chain = [
+        "user      turn 1: a user stands far away", "observed  distance 3.0 m", "pepper    says 'Come on, here!'",
+        "user      turn 2", "pepper    says \"Let's talk with me.\"",
+        "user      turn 3", "observed  speech: 'hello'", "pepper    says 'Hello.'",
+        "user      turn 4", "observed  face: sad", "pepper    plays animations/Stand/Waiting/FunnyDancer_1",
+        "user      turn 5", "observed  touch: head", "pepper    says 'I am shy'",
+        "user      turn 6: the user walks away", "pepper    says 'Goodbye.'",
     ]
-    positions = [out.find(text) for text in order]
-    assert -1 not in positions, [t for t, p in zip(order, positions, strict=True) if p == -1]
-    assert positions == sorted(positions)
+    positions = [out.find(text) for text in chain]
+    assert -1 not in positions, [t for t, p in zip(chain, positions, strict=True) if p == -1]
+    assert positions == sorted(positions), out
+    decisions = [
+        ("-> Call", "observed  distance 3.0 m", "user      turn 2"),
+        ("-> Speak to", "user      turn 2", "user      turn 3"),
+        ("-> Greet", "observed  speech: 'hello'", "user      turn 4"),
+        ("-> Cheer", "observed  face: sad", "user      turn 5"),
+        ("-> Shy", "observed  touch: head", "user      turn 6"),
+        ("-> End", "user      turn 6", "Pepper did:"),
+    ]
+    for decision, after, before in decisions:
+        assert out.find(after) < out.find(decision) < out.find(before), decision
     assert "Traceback" not in proc.stderr
     assert "qimessaging" not in proc.stdout + proc.stderr  # libqi's chatter stays out of the story
