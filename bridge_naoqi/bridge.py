@@ -88,7 +88,10 @@ class Bridge:
                     tg.start_soon(sdnotify.watchdog_loop)
                     while True:
                         for item in await bus.handoff.batch():
-                            self._handle(bus, item)
+                            try:
+                                self._handle(bus, item)
+                            except Exception:  # a bug: logged, and the robot stays served
+                                self.log.exception("internal error; the bridge goes on", kind=item.kind)
             finally:
                 sdnotify.stopping()
                 await anyio.to_thread.run_sync(self.link.close)
@@ -121,7 +124,9 @@ class Bridge:
             self.log.warning("robot observation does not fit the schema", modality=modality, error=str(exc))
             return
         self.counts["observations"] += 1
-        bus.put(keys.observation(self.robot, modality), encode(message), reliable=True)
+        # Not blocking on a congested link: the next reading supersedes this one, and a
+        # blocked put would stall the loop that carries commands and results.
+        bus.put(keys.observation(self.robot, modality), encode(message))
 
     def _publish_result(self, bus: Bus, command_id: str, status: str, reason: str, action: str | None = None) -> None:
         if status == "rejected":
@@ -166,10 +171,10 @@ class Bridge:
             return f"command for robot {command.robot!r} reached the bridge of {self.robot!r}"
         if command.action not in self.known:
             return f"unknown action {command.action!r} (known: {', '.join(sorted(self.known))})"
-        if not self.limit.allow():
-            return f"rate limited: more than {self.config.rate_limit:g} commands/s"
         if not self.service_alive:
             return "no dialogue service is alive for this robot"
+        if not self.limit.allow():  # last: only commands that would run use up the rate
+            return f"rate limited: more than {self.config.rate_limit:g} commands/s"
         return ""
 
     def _service(self, alive: bool) -> None:

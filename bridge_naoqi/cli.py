@@ -59,12 +59,14 @@ def _link(config: BridgeConfig) -> RobotLink:
 
     require_qi(f"talking to NAOqi at {config.robot_url}")
     settings = dict(config.robot_settings)
+    if "url" in settings:
+        raise ConfigError(f"{config.source}: robot_settings: give the robot's address as robot_url, not url")
     settings.setdefault("vocabulary", config.vocabulary)
     if settings.get("user") and not settings.get("password"):
         settings["password"] = os.environ.get("PEPPER_ROBOT_PASSWORD", "")
     try:
         return NaoqiLink(url=config.robot_url, **settings)
-    except ValueError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"{config.source}: robot_settings: {exc}") from None
 
 

@@ -191,6 +191,8 @@ def watch_command(args: argparse.Namespace) -> int:
                     cond.wait_for(lambda: bool(lines), timeout=0.5)
                     batch, lines[:] = lines[:], []
                 for line in batch:
+                    if args.count and seen >= args.count:
+                        break
                     print(line, flush=True)
                     seen += 1
         except KeyboardInterrupt:

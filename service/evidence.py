@@ -16,6 +16,8 @@ start-up:
 
 A mapping returns ``Mapped`` (the model modality and its evidence) or
 ``Unmapped`` (why there is none), never raises for a well-formed message.
+``commit`` tells the mapper a reading was taken: only then does it become
+the band the hysteresis starts from.
 """
 
 from __future__ import annotations
@@ -94,6 +96,11 @@ class EvidenceMapper:
             return self._touch(self._obs.touch, obs)
         return Unmapped(f"no mapping for {modality}")  # pragma: no cover - the union is exhaustive
 
+    def commit(self, mapped: Mapped) -> None:
+        """The reading was taken (not dropped as late or duplicate): it becomes the current band."""
+        if mapped.modality == self._obs.distance.modality:
+            self._band = mapped.label
+
     # -- distance --------------------------------------------------------------
 
     def band_of(self, metres: float) -> str:
@@ -124,7 +131,6 @@ class EvidenceMapper:
         else:
             assert obs.metres is not None
             band = self.band_of(obs.metres)
-        self._band = band
         return Mapped(spec.modality, band, band)
 
     # -- speech ----------------------------------------------------------------

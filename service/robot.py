@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -21,6 +21,7 @@ from schemas import (
     ActionCommand,
     ActionResult,
     BeliefSnapshot,
+    Observation,
     StratumBelief,
     decode_observation,
     decoder_for,
@@ -40,6 +41,9 @@ __all__ = ["Publish", "RobotDialogue", "Sample"]
 
 log = structlog.get_logger("pepper_pomdp.robot")
 
+#: How far ahead of its arrival an observation's stamp may be (clock skew allowed).
+MAX_CLOCK_AHEAD = 2.0
+
 
 @dataclass(frozen=True, slots=True)
 class Publish:
@@ -56,6 +60,15 @@ class Sample(Protocol):
     def bus_stamp(self) -> float | None: ...
     @property
     def arrival(self) -> float: ...
+
+
+@dataclass(frozen=True, slots=True)
+class _Decoded:
+    key: str
+    modality: str
+    obs: Observation
+    stamp: float
+    identity: Hashable
 
 
 @dataclass(slots=True)
@@ -99,29 +112,39 @@ class RobotDialogue:
         )
         self.pending: _Pending | None = None
         self.bridge_alive = False
-        self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "commands": 0, "lost": 0, "results": 0}
+        self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "future": 0, "commands": 0, "lost": 0,
+                       "results": 0}
         self.log = log.bind(robot=robot)
 
     # -- input -----------------------------------------------------------------
 
     def observe_batch(self, items: Sequence[tuple[str, Sample]], now: float) -> list[Publish]:
-        """Observations (modality, sample) that arrived together: decoded, then offered in stamp order."""
-        readings = [r for modality, item in items if (r := self._reading(modality, item)) is not None]
-        readings.sort(key=lambda pair: pair[1].stamp)
+        """Observations (modality, sample) that arrived together: decoded, then taken in stamp order."""
+        decoded = [d for modality, item in items if (d := self._decode(modality, item)) is not None]
+        decoded.sort(key=lambda d: d.stamp)
         out: list[Publish] = []
-        for key, reading in readings:
+        for d in decoded:
+            # Mapped one at a time, in order: distance hysteresis depends on the band before.
+            mapped = self.mapper.map(d.modality, d.obs)
+            if not isinstance(mapped, Mapped):
+                self.counts["unmapped"] += 1
+                self.log.info("observation gives no evidence", key=d.key, reason=mapped.reason)
+                continue
+            reading = Reading(mapped.modality, mapped.value, mapped.label, d.stamp, d.identity)
             hold = self.pending is not None and self.config.turns.hold_while_busy
             outcome = self.aligner.offer(reading, now, hold=hold)
             if outcome in ("duplicate", "late"):
-                self.log.info(f"{outcome} observation dropped", key=key, stamp=reading.stamp,
+                self.log.info(f"{outcome} observation dropped", key=d.key, stamp=d.stamp,
                               total=self.aligner.counts[outcome])
-            elif outcome == "held":
-                self.log.debug("observation held while the robot acts", key=key)
+                continue
+            self.mapper.commit(mapped)  # only a reading taken moves the hysteresis
+            if outcome == "held":
+                self.log.debug("observation held while the robot acts", key=d.key)
             # A turn may be complete after any reading: decide before the next one.
             out += self.poll(now)
         return out
 
-    def _reading(self, modality: str, item: Sample) -> tuple[str, Reading] | None:
+    def _decode(self, modality: str, item: Sample) -> _Decoded | None:
         key = keys.observation(self.robot, modality)
         payload = item.payload
         try:
@@ -135,14 +158,16 @@ class RobotDialogue:
             self.log.warning("invalid observation", key=key, error=str(exc), payload=payload[:200].decode("utf-8", "replace"))
             return None
         self.counts["observations"] += 1
-        mapped = self.mapper.map(modality, obs)
-        if not isinstance(mapped, Mapped):
-            self.counts["unmapped"] += 1
-            self.log.info("observation gives no evidence", key=key, reason=mapped.reason)
-            return None
         stamp = obs.stamp if obs.stamp is not None else item.bus_stamp if item.bus_stamp is not None else item.arrival
+        if stamp > item.arrival + MAX_CLOCK_AHEAD:
+            # A clock far ahead (or a stamp in milliseconds) would make every later
+            # reading look late: trust the arrival time instead.
+            self.counts["future"] += 1
+            self.log.warning("observation stamped in the future; using its arrival time", key=key,
+                             stamp=stamp, arrival=item.arrival)
+            stamp = item.arrival
         identity = ("seq", obs.seq) if obs.seq is not None else ("content", stamp, payload)
-        return key, Reading(mapped.modality, mapped.value, mapped.label, stamp, identity)
+        return _Decoded(key, modality, obs, stamp, identity)
 
     def on_result(self, payload: bytes, now: float) -> list[Publish]:
         """A result from ``pepper/{robot}/evt/action``."""
@@ -171,6 +196,7 @@ class RobotDialogue:
         if alive == self.bridge_alive:
             return []
         self.bridge_alive = alive
+        self.aligner.new_source()  # a restarted bridge numbers its observations from 1 again
         self.log.info("bridge " + ("up" if alive else "gone"))
         if not alive and self.pending is not None:
             self.log.warning("command abandoned: the bridge is gone", id=self.pending.command.id)

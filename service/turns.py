@@ -20,9 +20,12 @@ monotonic clock):
   window's start, while it is still open), are dropped and counted: that
   turn's decision has been made without them.
 - **Held** readings: while the robot is still carrying out a command, the
-  readings of ``holdable`` modalities (the dialogue's) wait and open the
-  next turn when the command is over. Other modalities (the top stratum's:
-  the user leaving) are never held back.
+  readings of ``holdable`` modalities (the dialogue's) wait; when the
+  command is over they make one turn, with the latest reading of each
+  modality. Other modalities (the top stratum's: the user leaving) are
+  never held back.
+- When the sender restarts (``new_source``), duplicate memory and the late
+  horizon start afresh: its sequence numbers begin again.
 """
 
 from __future__ import annotations
@@ -143,11 +146,35 @@ class TurnAligner:
         self._open = None
 
     def release_held(self, now: float) -> int:
-        """The robot is free again: held readings enter, in stamp order."""
+        """The robot is free again: what the user did meanwhile becomes one turn.
+
+        The turn holds the latest held reading of each modality: a robot that
+        acted for a while answers once, not once per flicker of a face.
+        """
         held, self._held = sorted(self._held, key=lambda r: r.stamp), []
-        for reading in held:
-            self._place(reading, now)
+        latest = {r.modality: r for r in held}
+        readings: dict[str, Reading] = {}
+        for modality, reading in latest.items():
+            if self.kinds.get(modality, "event") == "state":
+                previous = self._latest.get(modality)
+                if previous is not None and reading.stamp < previous.stamp:
+                    self.counts["late"] += 1
+                    continue
+                self._latest[modality] = reading
+            readings[modality] = reading
+        if readings:
+            if self._open is not None:
+                self._close()
+            first = min(readings.values(), key=lambda r: r.stamp)
+            self._open = Turn(opened=first.stamp, opened_at=now, cause="held", readings=readings)
+            self._horizon = max(self._horizon, first.stamp)
         return len(held)
+
+    def new_source(self) -> None:
+        """The sender restarted (the bridge came back): its sequence numbers and stamps start afresh."""
+        for recent in self._recent.values():
+            recent.clear()
+        self._horizon = float("-inf")
 
     def drop_held(self) -> int:
         """Forget held readings (their dialogue is over)."""

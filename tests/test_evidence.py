@@ -40,12 +40,14 @@ def mapper_for(toml: str, model: Model) -> EvidenceMapper:
 
 
 def distance_bands(mapper: EvidenceMapper, metres: list[float]) -> list[str]:
+    """Bands of successive readings, each taken (committed) as the service does."""
     out = []
     for m in metres:
         mapped = mapper.map("distance", DistanceObservation(metres=m))
         assert isinstance(mapped, Mapped)
         assert mapped.modality == "distance"
         assert mapped.value == mapped.label
+        mapper.commit(mapped)
         out.append(mapped.label)
     return out
 
@@ -107,8 +109,16 @@ def test_a_band_given_by_name_passes_through(mapper: EvidenceMapper, band: str, 
 
 
 def test_a_band_given_by_name_becomes_the_current_band_for_hysteresis(mapper: EvidenceMapper) -> None:
-    mapper.map("distance", DistanceObservation(band="near"))
+    mapped = mapper.map("distance", DistanceObservation(band="near"))
+    assert isinstance(mapped, Mapped)
+    mapper.commit(mapped)
     assert distance_bands(mapper, [1.6, 1.8]) == ["near", "far"]
+
+
+def test_a_reading_not_taken_does_not_move_the_hysteresis(mapper: EvidenceMapper) -> None:
+    assert distance_bands(mapper, [1.0]) == ["near"]
+    mapper.map("distance", DistanceObservation(metres=3.0))  # mapped, then dropped as late: no commit
+    assert distance_bands(mapper, [1.4]) == ["near"]
 
 
 def test_an_unknown_band_name_gives_no_evidence(mapper: EvidenceMapper) -> None:

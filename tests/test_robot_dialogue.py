@@ -102,3 +102,23 @@ def test_bad_payloads_are_counted_and_change_nothing(dialogue: RobotDialogue) ->
         assert dialogue.observe_batch([(modality, Sample(payload, None, clock.now))], clock.now) == []
     assert dialogue.on_result(b"[]", clock.now) == []
     assert dialogue.counts["invalid"] == 4 and dialogue.controller.turn == 0
+
+
+def test_a_stamp_in_the_future_does_not_blind_the_dialogue(dialogue: RobotDialogue) -> None:
+    clock = Clock()
+    now_unix = 1_700_000_000 + clock.now
+    milliseconds = Sample(json.dumps({"band": "far", "stamp": now_unix * 1000}).encode(), None, now_unix)
+    assert [c["action"] for c in commands(dialogue.observe_batch([("distance", milliseconds)], clock.now))] == ["Call"]
+    assert dialogue.counts["future"] == 1
+    # Later readings on the right clock are not "late" because of it.
+    assert [c["action"] for c in commands(put(dialogue, clock, "distance", {"band": "none"}))] == ["End"]
+
+
+def test_a_restarted_bridge_numbering_from_1_again_is_heard(dialogue: RobotDialogue) -> None:
+    clock = Clock()
+    dialogue.on_bridge(True, clock.now)
+    first = commands(put(dialogue, clock, "distance", {"band": "far", "seq": 1}))
+    dialogue.on_result(json.dumps({"id": first[0]["id"], "status": "done"}).encode(), clock.now)
+    dialogue.on_bridge(False, clock.tick(1))
+    dialogue.on_bridge(True, clock.tick(1))
+    assert [c["action"] for c in commands(put(dialogue, clock, "distance", {"band": "near", "seq": 1}))] == ["Speak to"]

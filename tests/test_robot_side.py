@@ -1026,6 +1026,25 @@ def test_line_protocol_over_stdio(robot):
     assert process.returncode == 0
 
 
+def test_a_command_in_flight_fails_when_the_line_goes_down(robot):
+    from bridge_naoqi.robot.lineproto import LineProtoLink
+
+    argv = [sys.executable, "-m", "bridge_naoqi.robot", "--url", robot.url, "--stdio"]
+    argv += [f"--set={k}={json.dumps(v)}" for k, v in FAST.items()]
+    rec = Recorder()
+    client = LineProtoLink(command=argv, reconnect_initial_s=5.0).start(rec.on_observation, rec.on_result, rec.on_state)
+    try:
+        assert wait_for(lambda: client.connected, 5.0), rec.states
+        client.execute(command("f1", say="long sentence, said until stopped"))
+        assert rec.result("f1", "started")
+        client._transport.process.kill()  # the robot side dies mid-sentence
+        failed = rec.result("f1", "failed")
+        assert failed is not None, (rec.results, rec.states)
+        assert "robot side link lost" in failed[2]
+    finally:
+        client.close()
+
+
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--serve":
         serve_minimal(sys.argv[2])

@@ -318,16 +318,35 @@ def test_a_modality_that_is_not_holdable_is_never_held() -> None:
     assert labels(turn) == {"distance": "none"}
 
 
-def test_released_readings_open_the_next_turns_in_stamp_order() -> None:
+def test_released_readings_make_one_turn_with_the_latest_of_each_modality() -> None:
     aligner = make_aligner()
     aligner.offer(reading("speech", "sad", 10.2), now=0.0, hold=True)
     aligner.offer(reading("touch", "hand", 10.1), now=0.0, hold=True)
     aligner.offer(reading("speech", "greet", 10.0), now=0.0, hold=True)
     assert aligner.release_held(now=3.0) == 3
     assert aligner.held == 0
-    turns = drain(aligner, now=3.0 + WINDOW)
-    assert [labels(t) for t in turns] == [{"speech": "greet", "touch": "hand"}, {"speech": "sad"}]
-    assert [t.opened_at for t in turns] == [3.0, 3.0]
+    (turn,) = drain(aligner, now=3.0 + WINDOW)
+    # What the user did while the robot acted is answered once, with what is newest.
+    assert labels(turn) == {"speech": "sad", "touch": "hand"}
+    assert turn.opened == 10.1 and turn.opened_at == 3.0
+
+
+def test_a_flickering_face_while_the_robot_acts_is_one_turn_not_many() -> None:
+    aligner = make_aligner()
+    for i in range(10):
+        aligner.offer(reading("emotion", "sad" if i % 2 else "neutral", 10.0 + 0.2 * i), now=0.0, hold=True)
+    aligner.release_held(now=3.0)
+    (turn,) = drain(aligner, now=3.0 + WINDOW)
+    assert labels(turn) == {"emotion": "sad"}
+
+
+def test_a_restarted_sender_may_reuse_its_sequence_numbers_and_older_clock() -> None:
+    aligner = make_aligner()
+    aligner.offer(Reading("speech", "greet", "greet", 100.0, ("seq", 1)), now=0.0)
+    drain(aligner, now=1.0)
+    assert aligner.offer(Reading("speech", "sad", "sad", 90.0, ("seq", 1)), now=2.0) == "duplicate"
+    aligner.new_source()
+    assert aligner.offer(Reading("speech", "sad", "sad", 90.0, ("seq", 1)), now=2.0) == "opened"
 
 
 def test_drop_held_forgets_the_held_readings() -> None:

@@ -145,6 +145,7 @@ class LineProtoLink(RobotLink):
         self._reported = None
         self._closed = threading.Event()
         self._thread = None
+        self._unfinished = set()  # ids sent to the robot side with no final result yet
         self.hello = None
 
     # --- RobotLink ----------------------------------------------------------------
@@ -157,9 +158,13 @@ class LineProtoLink(RobotLink):
         return self
 
     def execute(self, command):
-        command_id = command.get("id", "") if isinstance(command, dict) else ""
+        command_id = text(command.get("id", "") if isinstance(command, dict) else "")
+        with self._lock:
+            self._unfinished.add(command_id)
         if not self._send({"type": "cmd", "command": command}):
-            self._call(self._on_result, text(command_id), "rejected", "robot link not connected")
+            with self._lock:
+                self._unfinished.discard(command_id)
+            self._call(self._on_result, command_id, "rejected", "robot link not connected")
 
     def stop_current(self):
         self._send({"type": "stop"})
@@ -247,6 +252,11 @@ class LineProtoLink(RobotLink):
                 break
             log.warning("line protocol down: %s", reason)
             self._report_state("disconnected", "robot side link lost: %s" % reason)
+            # Commands in flight will never get their result over this line.
+            with self._lock:
+                unfinished, self._unfinished = sorted(self._unfinished), set()
+            for command_id in unfinished:
+                self._call(self._on_result, command_id, "failed", "robot side link lost: %s" % reason)
             if self._closed.wait(delay):
                 break
             delay = min(delay * 2, self.reconnect_max_s)
@@ -275,6 +285,9 @@ class LineProtoLink(RobotLink):
             self._call(self._on_observation,
                        {"modality": message.get("modality"), "payload": message.get("payload")})
         elif kind == "result":
+            if message.get("status") in ("done", "failed", "rejected"):
+                with self._lock:
+                    self._unfinished.discard(text(message.get("id", "")))
             self._call(self._on_result, message.get("id"), message.get("status"),
                        message.get("reason", ""))
         elif kind == "state":

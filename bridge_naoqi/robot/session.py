@@ -324,7 +324,7 @@ class Connection(object):
             pass
 
     def _make_probe(self, session, timeout):
-        """A function that starts one probe call, or ``None`` (no ALMemory, or no answer)."""
+        """A function that starts one probe call; ``False`` when there is no ALMemory, ``None`` when it did not answer."""
         try:
             try:
                 future = session.service("ALMemory", _async=True)
