@@ -98,6 +98,33 @@ def future_error(future):
     return None
 
 
+_abandoned = []  # sessions whose close() did not return in time; kept referenced on purpose
+
+
+def close_quietly(session, wait=1.0):
+    """Close a qi session without letting a hung robot hang the caller.
+
+    ``session.close()`` can block while the peer is stopped (SIGSTOP, a
+    frozen robot); it runs on a thread of its own, and after ``wait``
+    seconds the caller goes on (to reconnect) while the close finishes
+    whenever the peer lets it.
+    """
+    def close():
+        try:
+            session.close()
+        except Exception:
+            pass
+
+    closer = threading.Thread(target=close, name="qi-session-close")
+    closer.daemon = True
+    closer.start()
+    closer.join(wait)
+    if closer.is_alive():
+        log.warning("closing the qi session is taking long; going on without it")
+        _abandoned.append(session)
+        del _abandoned[:-16]  # bounded: a few stuck sessions at most
+
+
 class Authenticator(object):
     """What libqi asks a client for when the robot wants a login (NAOqi 2.9)."""
 
@@ -243,10 +270,7 @@ class Connection(object):
                 raise RuntimeError(error)
             return session, None
         except Exception as exc:
-            try:
-                session.close()
-            except Exception:
-                pass
+            close_quietly(session)
             return None, error_text(exc)
 
     def _run(self):
@@ -318,10 +342,7 @@ class Connection(object):
                 on_lost(reason)
             except Exception:
                 log.exception("cleaning up after a loss failed")
-        try:
-            session.close()
-        except Exception:
-            pass
+        close_quietly(session)
 
     def _make_probe(self, session, timeout):
         """A function that starts one probe call; ``False`` when there is no ALMemory, ``None`` when it did not answer."""
@@ -346,10 +367,7 @@ class Connection(object):
 
     def _hung(self, session, generation, timeout):
         self.mark_lost("watchdog: robot did not answer within %.1f s" % timeout, generation)
-        try:
-            session.close()  # unblocks every call still waiting on the robot
-        except Exception:
-            pass
+        close_quietly(session)  # unblocks every call still waiting on the robot
 
     def _watchdog(self, session, generation):
         """Probe the robot every period; no answer within the timeout: close the session."""
