@@ -244,6 +244,15 @@ def test_strict_sensors_drop_events_of_unsubscribed_extractors(client: Any) -> N
 # --- the journal and the control service ----------------------------------------------------
 
 
+def test_speech_and_recognition_keep_their_own_language(client: Any) -> None:
+    tts, asr = client.service("ALTextToSpeech"), client.service("ALSpeechRecognition")
+    tts.setLanguage("French")
+    assert (tts.getLanguage(), asr.getLanguage()) == ("French", "English")
+    with pytest.raises(RuntimeError, match='Language "Klingon" is not available'):
+        asr.setLanguage("Klingon")
+    assert "French" in asr.getAvailableLanguages()
+
+
 def test_journal_records_every_call_in_order(pepper: VirtualPepper, client: Any) -> None:
     memory, tts = client.service("ALMemory"), client.service("ALTextToSpeech")
     mark = len(pepper.journal)

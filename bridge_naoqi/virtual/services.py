@@ -613,6 +613,32 @@ class _Service:
         return NAOQI_VERSION
 
 
+class _Languages:
+    """setLanguage / getLanguage / getAvailableLanguages, as ALTextToSpeech and ALSpeechRecognition both have.
+
+    Each keeps its own language on the robot, in the attribute ``_language_attribute`` names.
+    """
+
+    _language_attribute = ""
+    _robot: Robot
+
+    @naoqi("v", "s")
+    def setLanguage(self, language: Any) -> None:
+        language = _text(language, "language")
+        if language not in LANGUAGES:
+            raise NaoqiError(f'Language "{language}" is not available')
+        with self._robot.lock:
+            setattr(self._robot, self._language_attribute, language)
+
+    @naoqi("s")
+    def getLanguage(self) -> str:
+        return str(getattr(self._robot, self._language_attribute))
+
+    @naoqi("[s]")
+    def getAvailableLanguages(self) -> list[str]:
+        return list(LANGUAGES)
+
+
 @qi.multiThreaded()
 class ALMemory(_Service):
     _service = "ALMemory"
@@ -707,8 +733,9 @@ class ALMemory(_Service):
 
 
 @qi.multiThreaded()
-class ALTextToSpeech(_Service):
+class ALTextToSpeech(_Languages, _Service):
     _service = "ALTextToSpeech"
+    _language_attribute = "tts_language"
 
     @naoqi("v", "s")
     def say(self, text: Any) -> Action:
@@ -725,22 +752,6 @@ class ALTextToSpeech(_Service):
     @naoqi("v")
     def stopAll(self) -> None:
         self._robot.voice.stop_all()
-
-    @naoqi("v", "s")
-    def setLanguage(self, language: Any) -> None:
-        language = _text(language, "language")
-        if language not in LANGUAGES:
-            raise NaoqiError(f'Language "{language}" is not available')
-        with self._robot.lock:
-            self._robot.tts_language = language
-
-    @naoqi("s")
-    def getLanguage(self) -> str:
-        return self._robot.tts_language
-
-    @naoqi("[s]")
-    def getAvailableLanguages(self) -> list[str]:
-        return list(LANGUAGES)
 
     @naoqi("v", "f")
     def setVolume(self, volume: Any) -> None:
@@ -1028,10 +1039,11 @@ GRAMMAR_EXISTS = 'NuanceContext::addContext\n\tA grammar named "modifiable_gramm
 
 
 @qi.multiThreaded()
-class ALSpeechRecognition(_Extractor):
+class ALSpeechRecognition(_Languages, _Extractor):
     """ASR with the real one's trap: setVocabulary while it runs (subscribed, not paused) fails."""
 
     _service = "ALSpeechRecognition"
+    _language_attribute = "asr_language"
 
     @naoqi("v", "b")
     def pause(self, paused: Any) -> None:
@@ -1052,22 +1064,6 @@ class ALSpeechRecognition(_Extractor):
     def getVocabulary(self) -> list[str]:
         with self._robot.lock:
             return list(self._robot.asr_vocabulary)
-
-    @naoqi("v", "s")
-    def setLanguage(self, language: Any) -> None:
-        language = _text(language, "language")
-        if language not in LANGUAGES:
-            raise NaoqiError(f'Language "{language}" is not available')
-        with self._robot.lock:
-            self._robot.asr_language = language
-
-    @naoqi("s")
-    def getLanguage(self) -> str:
-        return self._robot.asr_language
-
-    @naoqi("[s]")
-    def getAvailableLanguages(self) -> list[str]:
-        return list(LANGUAGES)
 
     @naoqi("v", "b")
     def setAudioExpression(self, enabled: Any) -> None:
