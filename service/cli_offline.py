@@ -49,8 +49,8 @@ def parse_turn(text: str) -> dict[str, EvidenceValue]:
     return evidence
 
 
-def _load(args: argparse.Namespace, attr: str = "model") -> Model:
-    return load_model(getattr(args, attr), normalise=getattr(args, "normalise", False))
+def _load(args: argparse.Namespace) -> Model:
+    return load_model(args.model, normalise=getattr(args, "normalise", False))
 
 
 def _fmt_belief(states: Sequence[str], belief: FloatArray) -> str:

@@ -99,14 +99,6 @@ class Model:
     def children(self, name: str) -> tuple[Stratum, ...]:
         return tuple(s for s in self.strata if s.parent == name)
 
-    def modality_owner(self) -> dict[str, str]:
-        """Which stratum each modality name belongs to (a modality may serve several)."""
-        owners: dict[str, str] = {}
-        for stratum in self.strata:
-            for name in stratum.modalities:
-                owners.setdefault(name, stratum.name)
-        return owners
-
     def content_hash(self) -> str:
         """A hash of what the model means (names and numbers), not of how its file looks.
 

@@ -95,7 +95,6 @@ class RobotDialogue:
     def __init__(self, robot: str, config: ServiceConfig, model: Model, policy: Policy) -> None:
         self.robot = robot
         self.config = config
-        self.model = model
         self.controller = StrataController(model, policy)
         self.mapper = EvidenceMapper(config, model)
         obs = config.observations

@@ -92,6 +92,7 @@ class StrataController:
         self.policy = policy
         self._nodes = {s.name: _Node(s) for s in model.strata}
         self._children = {s.name: model.children(s.name) for s in model.strata}
+        self._modalities = frozenset(m for s in model.strata for m in s.modalities)
         self.turn = 0
 
     def reset(self) -> None:
@@ -122,10 +123,11 @@ class StrataController:
         Evidence is checked before anything changes: a bad value raises
         ``EvidenceError`` and leaves every belief as it was.
         """
-        known = {m for s in self.model.strata for m in s.modalities}
-        unknown = [m for m in evidence if m not in known]
+        unknown = [m for m in evidence if m not in self._modalities]
         if unknown:
-            raise EvidenceError(f"no stratum has modality {unknown[0]!r} (modalities: {', '.join(sorted(known))})")
+            raise EvidenceError(
+                f"no stratum has modality {unknown[0]!r} (modalities: {', '.join(sorted(self._modalities))})"
+            )
         chain = self.active_strata()
         resolved = {
             s.name: resolve_evidence(s, {m: v for m, v in evidence.items() if m in s.modalities}) for s in chain
