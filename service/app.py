@@ -64,7 +64,7 @@ from pepper_pomdp.runtime.health import (
     status_line,
 )
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
-from pepper_pomdp.schemas import encode, keys
+from pepper_pomdp.schemas import OBSERVATION_TYPES, encode, keys
 
 if TYPE_CHECKING:
     from pepper_pomdp.runtime.metrics import MetricsEndpoint
@@ -216,8 +216,14 @@ class DialogueService:
             self._last_input[robot_id] = now
         if self._bus is not None:
             self._bus.token(keys.alive(robot_id, "service"))
+            self._bus.expect(self._input_keys(robot_id))
         log.info("serving robot", robot=robot_id, listed=listed)
         return robot
+
+    @staticmethod
+    def _input_keys(robot_id: str) -> list[str]:
+        """The keys a robot's input arrives on: one per modality, and its results."""
+        return [*(keys.observation(robot_id, m) for m in OBSERVATION_TYPES), keys.result(robot_id)]
 
     def _forget(self, robot_id: str) -> None:
         self.robots.pop(robot_id, None)
@@ -226,7 +232,7 @@ class DialogueService:
         self._health_sent.pop(robot_id, None)
         if self._bus is not None:
             self._bus.release([keys.alive(robot_id, "service"), keys.command(robot_id), keys.belief(robot_id),
-                               health_key(robot_id)])
+                               health_key(robot_id), *self._input_keys(robot_id)])
         self.expired += 1
         log.info("robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry)
 

@@ -106,7 +106,9 @@ def on_command(sample):
             lags.append(now - q.popleft())
             received[0] += 1
 with zenoh.open(c) as s:
-    sub = s.declare_subscriber("pepper/*/cmd/action", on_command)
+    # one subscription per robot, as each robot's bridge has (and a wildcard would cost this
+    # process a route computation per command: see Bus.expect)
+    subs = [s.declare_subscriber("pepper/%s/cmd/action" % n, on_command) for n in names]
     pubs = [s.declare_publisher("pepper/%s/obs/distance" % n, congestion_control=zenoh.CongestionControl.BLOCK) for n in names]
     bands = [b'{"band": "far"}', b'{"band": "none"}']
     for p in pubs:  # every robot exists and has left: the next "far" is a turn

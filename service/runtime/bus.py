@@ -210,6 +210,7 @@ class Bus(Generic[T]):
         self._declared: list[zenoh.Subscriber | zenoh.LivelinessToken | zenoh.Publisher] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
+        self._expected: dict[str, zenoh.KeyExpr] = {}
 
     async def __aenter__(self) -> Bus[T]:
         self.handoff.bind(asyncio.get_running_loop())
@@ -232,6 +233,7 @@ class Bus(Generic[T]):
         self._declared.clear()
         self._publishers.clear()
         self._tokens.clear()
+        self._expected.clear()  # a key expression goes with its session
         if self.session is not None and not self.session.is_closed():
             self.session.close()
 
@@ -283,6 +285,21 @@ class Bus(Generic[T]):
             self._declared.append(publisher)
         publisher.put(payload)
 
+    def expect(self, keys: list[str]) -> None:
+        """Declare concrete keys that samples will arrive on through a wildcard subscription.
+
+        Zenoh caches a sample's route on the key's resource in the session's
+        tables; a key matched only by a wildcard has none, so every sample on it
+        is routed afresh by matching it against every declared key expression,
+        which at a thousand robots costs ~100 µs a sample and caps the service
+        near 10,000 samples/s. Declaring the key makes the resource, so the
+        route is computed once (see ``benchmarks/wildcard_routes.py``).
+        """
+        session = self._open()
+        for key in keys:
+            if key not in self._expected:
+                self._expected[key] = session.declare_keyexpr(key)
+
     def token(self, key: str) -> None:
         """Hold a liveliness token on ``key`` for as long as the bus is open (or until ``release``)."""
         if key not in self._tokens:
@@ -290,9 +307,20 @@ class Bus(Generic[T]):
             self._tokens[key] = token
             self._declared.append(token)
 
+    def held(self) -> set[str]:
+        """Every key this bus has a publisher, token or expected key declared on."""
+        return {*self._publishers, *self._tokens, *self._expected}
+
     def release(self, keys: list[str]) -> None:
-        """Undeclare the publishers and tokens of ``keys`` (a robot that went away)."""
+        """Undeclare the publishers, tokens and expected keys of ``keys`` (a robot that went away)."""
+        session = self.session
         for key in keys:
+            expected = self._expected.pop(key, None)
+            if expected is not None and session is not None and not session.is_closed():
+                try:
+                    session.undeclare(expected)
+                except Exception:  # the session is closing
+                    pass
             for declared in (self._publishers.pop(key, None), self._tokens.pop(key, None)):
                 if declared is not None:
                     self._declared.remove(declared)

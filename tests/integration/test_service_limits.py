@@ -18,6 +18,7 @@ from structlog.testing import capture_logs
 from pepper_pomdp.app import SERVICE_TOKEN_PREFIX, DialogueService, load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.runtime.zenoh_config import zenoh_config
+from pepper_pomdp.schemas import keys
 from tests.integration.test_service_bus import PAPER_ACTIONS, play_paper
 from tests.support.zenoh_probe import Probe, free_port
 
@@ -131,6 +132,10 @@ async def test_robots_made_on_the_fly_expire_when_idle_and_make_room() -> None:
         assert sorted(service.robots) == ["a", "b", "k", "r1"] and service.refused["robot_cap"] == 1
         await wait_until(lambda: "a" not in service.robots and "b" not in service.robots, "expiry", timeout=5)
         assert not probe.service_alive("a")
+        # Nothing of theirs is left declared: a fleet that comes and goes does not grow the session.
+        assert service._bus is not None
+        assert [k for k in service._bus.held() if k.split("/")[1] in ("a", "b")] == []
+        assert {keys.observation("r1", "speech"), keys.result("r1")} <= service._bus.held()
         probe.put("c", "distance", {"band": "far"})
         await probe.wait_for("c", "cmd", 1)
         assert "r1" in service.robots  # listed: never expires
