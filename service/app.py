@@ -27,7 +27,6 @@ no robot id can be it.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hashlib
 import heapq
 import itertools
@@ -35,7 +34,7 @@ import os
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -183,6 +182,9 @@ class DialogueService:
         self._overflow: dict[str, int] = {}  # filled on zenoh's threads (under _overflow_lock)
         self._overflow_lock = threading.Lock()
         self._invalid_logged: dict[str, float] = {}
+        #: Keys already taken apart, of robots served (a key is parsed once, not per sample).
+        self._parsed: dict[str, keys.BusKey] = {}
+        self._parsed_cap = 8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
         self._refusal_logged: dict[str, float] = {}
         self._health_sent: dict[str, tuple[int, float]] = {}
         self._status = ""
@@ -226,6 +228,7 @@ class DialogueService:
         return [*(keys.observation(robot_id, m) for m in OBSERVATION_TYPES), keys.result(robot_id)]
 
     def _forget(self, robot_id: str) -> None:
+        self._parsed = {k: v for k, v in self._parsed.items() if v.robot != robot_id}
         self.robots.pop(robot_id, None)
         self._last_input.pop(robot_id, None)
         self._due.pop(robot_id, None)
@@ -369,39 +372,57 @@ class DialogueService:
         return self._deadlines[0][0] if self._deadlines else None
 
     def _dispatch(self, batch: Iterable[Inbound], now: float) -> tuple[list[Publish], set[str]]:
-        """Results and liveliness first, then each robot's observations in stamp order."""
+        """Results and liveliness first, then each robot's observations in stamp order.
+
+        Returns what to publish and the robots still to be polled: those the
+        batch touched but whose observations did not end in a poll already.
+        """
         out: list[Publish] = []
         observations: dict[str, list[tuple[str, Inbound]]] = defaultdict(list)
         caps, result_cap = self._caps, self._result_cap
         touched: set[str] = set()
+        parsed = self._parsed
         for item in batch:
-            try:
-                key = keys.parse(item.key)
-            except ValueError:
-                self._invalid_key(item.key, now)
-                continue
+            key = parsed.get(item.key)
+            if key is None:
+                try:
+                    key = keys.parse(item.key)
+                except ValueError:
+                    self._invalid_key(item.key, now)
+                    continue
             robot = self._robot(key.robot, now)
             if robot is None:
                 continue
-            touched.add(key.robot)
+            if len(parsed) < self._parsed_cap:  # keys of robots served only: bounded
+                parsed[item.key] = key
             if item.kind == "obs":
                 cap = caps.get(key.name, result_cap)
                 if item.size > cap:
+                    touched.add(key.robot)
                     robot.drop("over_cap", now, key=item.key, error=f"payload of {item.size} bytes, over the cap of {cap}")
                     continue
                 observations[key.robot].append((key.name, item))
                 continue
-            with self._contained(key.robot, item.key):
+            touched.add(key.robot)
+            try:
                 if item.kind == "alive":
                     out += robot.on_bridge(item.alive, now)
                 elif item.size > result_cap:
                     robot.drop("over_cap", now, key=item.key, error=f"payload of {item.size} bytes, over the cap of {result_cap}")
                 else:
                     out += robot.on_result(item.payload, now)
+            except Exception:
+                self._internal_error(key.robot, item.key)
+        robots = self.robots
         for robot_id, items in observations.items():
-            with self._contained(robot_id, keys.observation(robot_id, "*")):
-                out += self.robots[robot_id].observe_batch(items, now)
-        return out, touched
+            try:
+                out += robots[robot_id].observe_batch(items, now)  # ends with a poll at ``now``
+            except Exception:
+                self._internal_error(robot_id, keys.observation(robot_id, "*"))
+                touched.add(robot_id)
+            else:
+                self._note_deadline(robot_id)
+        return out, touched - observations.keys()
 
     def _poll(self, robot_ids: Iterable[str], now: float) -> list[Publish]:
         """Close what is due for these robots, and note their next deadlines."""
@@ -410,15 +431,20 @@ class DialogueService:
             robot = self.robots.get(robot_id)
             if robot is None:
                 continue
-            with self._contained(robot_id, keys.observation(robot_id, "*")):
+            try:
                 out += robot.poll(now)
-            deadline = robot.deadline()
-            if deadline is None:
-                self._due.pop(robot_id, None)
-            elif self._due.get(robot_id) != deadline:
-                self._due[robot_id] = deadline
-                heapq.heappush(self._deadlines, (deadline, next(self._tiebreak), robot_id))
+            except Exception:
+                self._internal_error(robot_id, keys.observation(robot_id, "*"))
+            self._note_deadline(robot_id)
         return out
+
+    def _note_deadline(self, robot_id: str) -> None:
+        deadline = self.robots[robot_id].deadline()
+        if deadline is None:
+            self._due.pop(robot_id, None)
+        elif self._due.get(robot_id) != deadline:
+            self._due[robot_id] = deadline
+            heapq.heappush(self._deadlines, (deadline, next(self._tiebreak), robot_id))
 
     def _arm(self) -> None:
         """One loop timer, for the earliest deadline of any robot."""
@@ -445,14 +471,10 @@ class DialogueService:
                 log.exception("internal error; the service goes on")
             self._arm()
 
-    @contextlib.contextmanager
-    def _contained(self, robot: str, key: str) -> Iterator[None]:
+    def _internal_error(self, robot: str, key: str) -> None:
         """A bug met while handling one robot's input is logged; the service goes on."""
-        try:
-            yield
-        except Exception:
-            self.internal_errors += 1
-            log.exception("internal error; the service goes on", robot=robot, key=key)
+        self.internal_errors += 1
+        log.exception("internal error; the service goes on", robot=robot, key=key)
 
     def _publish(self, out: list[Publish]) -> None:
         """Congestion control per key, so that no slow peer ever blocks the loop:
@@ -466,7 +488,7 @@ class DialogueService:
         if bus is None:
             return
         for message in out:
-            bus.put(message.key, message.payload, urgent=message.key.endswith("/cmd/action"))
+            bus.put(message.key, message.payload, urgent=message.urgent)
 
     # -- housekeeping: expiry, health, status, metrics ----------------------------------
 

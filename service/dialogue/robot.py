@@ -62,6 +62,8 @@ MAX_CLOCK_AHEAD = 2.0
 class Publish:
     key: str
     payload: bytes
+    #: Sent ahead of other traffic (commands): see ``DialogueService._publish``.
+    urgent: bool = False
 
 
 class Sample(Protocol):
@@ -124,6 +126,7 @@ class RobotDialogue:
         self.drops = Drops(self.limits.log_interval)
         self._command_key = keys.command(robot)
         self._belief_key = keys.belief(robot)
+        self._keys: dict[str, str] = {}  # modality → its key, for what is logged
         self.controller = StrataController(model, policy)
         self.mapper = EvidenceMapper(config, model)
         obs = config.observations
@@ -147,10 +150,15 @@ class RobotDialogue:
     # -- input -----------------------------------------------------------------
 
     def observe_batch(self, items: Sequence[tuple[str, Sample]], now: float) -> list[Publish]:
-        """Observations (modality, sample) that arrived together: decoded, then taken in stamp order."""
+        """Observations (modality, sample) that arrived together: decoded, then taken in stamp order.
+
+        Ends with a poll at ``now``, as if ``poll(now)`` were called after it.
+        """
         decoded = [d for modality, item in items if (d := self._decode(modality, item, now)) is not None]
-        decoded.sort(key=lambda d: d.stamp)
+        if len(decoded) > 1:
+            decoded.sort(key=lambda d: d.stamp)
         out: list[Publish] = []
+        polled = False
         for d in decoded:
             # Mapped one at a time, in order: distance hysteresis depends on the band before.
             mapped = self.mapper.map(d.modality, d.obs)
@@ -169,6 +177,9 @@ class RobotDialogue:
                 self.log.debug("observation held while the robot acts", key=d.key)
             # A turn may be complete after any reading: decide before the next one.
             out += self.poll(now)
+            polled = True
+        if not polled:
+            out += self.poll(now)  # a turn's window may be over, whatever came
         return out
 
     def drop(self, cause: Cause, now: float, n: int = 1, **why: object) -> None:
@@ -178,8 +189,16 @@ class RobotDialogue:
             self.log.warning(f"input dropped: {cause.replace('_', ' ')}", cause=cause, dropped=since,
                              total=self.drops.counts[cause], **why)
 
+    def _key(self, modality: str) -> str:
+        key = self._keys.get(modality)
+        if key is None:
+            key = keys.observation(self.robot, modality)
+            if modality in OBSERVATION_TYPES:  # bounded: only the modalities there are
+                self._keys[modality] = key
+        return key
+
     def _decode(self, modality: str, item: Sample, now: float) -> _Decoded | None:
-        key = keys.observation(self.robot, modality)
+        key = self._key(modality)
         payload = item.payload
         try:
             obs = decode_observation(modality, payload)
@@ -249,8 +268,10 @@ class RobotDialogue:
 
     def deadline(self) -> float | None:
         """The next monotonic time ``poll`` has something to do."""
-        times = [t for t in (self.aligner.deadline(), self.pending and self.pending.deadline) if t]
-        return min(times) if times else None
+        turn = self.aligner.deadline()
+        if self.pending is None:
+            return turn
+        return self.pending.deadline if turn is None else min(turn, self.pending.deadline)
 
     def poll(self, now: float) -> list[Publish]:
         """Close what is due: command timeouts first, then ready turns."""
@@ -265,8 +286,8 @@ class RobotDialogue:
             out += self._decide(turn, now)
         return out
 
-    def _expected(self) -> set[str]:
-        return set(self.controller.active_strata()[-1].modalities)
+    def _expected(self) -> frozenset[str]:
+        return self.controller.acting_modalities()
 
     def _free(self, now: float) -> list[Publish]:
         self.pending = None
@@ -293,7 +314,7 @@ class RobotDialogue:
         out: list[Publish] = []
         command = self._command(outcome, now)
         if command is not None:
-            out.append(Publish(self._command_key, encode(command)))
+            out.append(Publish(self._command_key, encode(command), urgent=True))
         snapshot = self._snapshot(outcome, evidence, command)
         out.append(Publish(self._belief_key, encode(snapshot)))
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
@@ -326,7 +347,7 @@ class RobotDialogue:
             robot=self.robot,
             turn=outcome.turn,
             strata=[
-                StratumBelief(name=r.stratum, belief=r.belief_dict(), updated=r.updated,
+                StratumBelief(name=r.stratum, belief=dict(zip(r.states, r.belief.tolist(), strict=True)), updated=r.updated,
                               action=r.action, value=r.value, impossible=r.impossible,
                               runner_up=r.runner_up, runner_up_value=r.runner_up_value)
                 for r in outcome.reports

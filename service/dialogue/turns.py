@@ -242,7 +242,8 @@ class TurnAligner:
         """A closed turn, if one is ready: closed earlier, by its window, or complete."""
         if not self._closed and self._open is not None:
             turn = self._open
-            if now >= turn.opened_at + self._window(turn) or set(expected) <= self._reported(turn):
+            wanted = expected if isinstance(expected, (set, frozenset)) else set(expected)
+            if now >= turn.opened_at + self._window(turn) or wanted <= self._reported(turn):
                 self._close()
         return self._closed.popleft() if self._closed else None
 

@@ -63,6 +63,12 @@ class QTablePolicy:
         best = int(np.argmax(values))
         return best, float(values[best])
 
+    def choose_with_values(self, belief: FloatArray) -> tuple[int, float, FloatArray]:
+        """``choose`` and ``action_values`` at once, from one product."""
+        values = belief @ self.Q
+        best = int(np.argmax(values))
+        return best, float(values[best]), values
+
     def choose_many(self, beliefs: FloatArray, states: npt.NDArray[np.intp] | None = None) -> npt.NDArray[np.intp]:
         """``choose`` for each row of ``beliefs``: the action indices only. With ``states``, the
         beliefs' columns are those states (the others have probability 0)."""
@@ -107,6 +113,14 @@ class AlphaVectorPolicy:
         values = self.vectors @ belief
         best = int(np.argmax(values))
         return int(self.vector_actions[best]), float(values[best])
+
+    def choose_with_values(self, belief: FloatArray) -> tuple[int, float, FloatArray]:
+        """``choose`` and ``action_values`` at once, from one product."""
+        values = self.vectors @ belief
+        best = int(np.argmax(values))
+        out = np.full(len(self.actions), -np.inf)
+        np.maximum.at(out, self.vector_actions, values)
+        return int(self.vector_actions[best]), float(values[best]), out
 
     def choose_many(self, beliefs: FloatArray, states: npt.NDArray[np.intp] | None = None) -> npt.NDArray[np.intp]:
         """``choose`` for each row of ``beliefs``: the action indices only. With ``states``, the

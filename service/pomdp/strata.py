@@ -24,8 +24,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-import numpy as np
-
 from pepper_pomdp.errors import EvidenceError, PolicyError
 from pepper_pomdp.pomdp.belief import (
     BeliefUpdate,
@@ -79,10 +77,11 @@ class TurnOutcome:
 class _Node:
     """Mutable per-stratum state: belief, last executed action, active child."""
 
-    __slots__ = ("active_child", "belief", "decision", "last_action", "runner_up", "stratum")
+    __slots__ = ("active_child", "belief", "decision", "last_action", "modalities", "runner_up", "stratum")
 
     def __init__(self, stratum: Stratum) -> None:
         self.stratum = stratum
+        self.modalities = frozenset(stratum.modalities)
         self.belief: FloatArray = stratum.b0.copy()
         self.last_action: int | None = None  # None until the stratum's first step
         self.decision: tuple[int, float] | None = None
@@ -108,7 +107,20 @@ class StrataController:
         self.policy = policy
         self._nodes = {s.name: _Node(s) for s in model.strata}
         self._children = {s.name: model.children(s.name) for s in model.strata}
+        #: The child a stratum's action enters, by action name (the first child that names it).
+        self._entered: dict[str, dict[str, str]] = {}
+        for s in model.strata:
+            entered: dict[str, str] = {}
+            for c in self._children[s.name]:
+                if c.enter is not None:
+                    entered.setdefault(c.enter, c.name)
+            self._entered[s.name] = entered
         self._modalities = frozenset(m for s in model.strata for m in s.modalities)
+        #: (modality, value name) → value index, per stratum: hard evidence without a search.
+        self._hard = {
+            s.name: {(m, v): i for m, mod in s.modalities.items() for i, v in enumerate(mod.values)}
+            for s in model.strata
+        }
         self.turn = 0
 
     def reset(self) -> None:
@@ -130,8 +142,28 @@ class StrataController:
         """The modalities the active strata take evidence from."""
         return {m for s in self.active_strata() for m in s.modalities}
 
+    def acting_modalities(self) -> frozenset[str]:
+        """The modalities of the lowest active stratum: the one that acts on the next turn."""
+        node = self._nodes[self.model.top.name]
+        while node.active_child is not None:
+            node = node.active_child
+        return node.modalities
+
     def belief(self, stratum: str) -> FloatArray:
         return self._nodes[stratum].belief.copy()
+
+    def _resolve(self, stratum: Stratum, evidence: Mapping[str, EvidenceValue]) -> Resolved:
+        """``resolve_evidence`` for this stratum's part of ``evidence``; hard values by a table."""
+        hard = self._hard[stratum.name]
+        out: list[tuple[str, int | FloatArray]] = []
+        for name, value in evidence.items():  # in the evidence's order, as resolve_evidence takes it
+            if name not in stratum.modalities:
+                continue
+            index = hard.get((name, value)) if isinstance(value, str) else None
+            if index is None:
+                return resolve_evidence(stratum, {m: v for m, v in evidence.items() if m in stratum.modalities})
+            out.append((name, index))
+        return out
 
     def step(self, evidence: Mapping[str, EvidenceValue]) -> TurnOutcome:
         """Run one turn on ``evidence`` (modality name → hard or soft evidence).
@@ -145,10 +177,7 @@ class StrataController:
                 f"no stratum has modality {unknown[0]!r} (modalities: {', '.join(sorted(self._modalities))})"
             )
         chain = self.active_strata()
-        resolved = {
-            s.name: resolve_evidence(s, {m: v for m, v in evidence.items() if m in s.modalities}) for s in chain
-        }
-        used = {m for s in chain for m in s.modalities}
+        resolved = {s.name: self._resolve(s, evidence) for s in chain}
         self.turn += 1
         reports: list[StratumReport] = []
         action = stratum_name = None
@@ -158,14 +187,14 @@ class StrataController:
             stratum = node.stratum
             ev = resolved.get(stratum.name, ())
             impossible = False
+            chosen = second = None
             if ev:
                 result = self._update(node, ev)
                 node.belief, impossible = result.belief, result.impossible
-                node.decision = self.policy[stratum.name].choose(node.belief)
-                node.runner_up = _runner_up(self.policy[stratum.name].action_values(node.belief), node.decision[0])
+                best, best_value, values = self.policy[stratum.name].choose_with_values(node.belief)
+                chosen = node.decision = (best, best_value)
+                second = node.runner_up = _runner_up(values.tolist(), best)
             child = node.active_child
-            chosen = node.decision if ev else None
-            second = node.runner_up if ev else None
             reports.append(StratumReport(
                 stratum.name, node.belief.copy(), stratum.states, bool(ev),
                 stratum.actions[chosen[0]] if chosen else None, chosen[1] if chosen else None, impossible,
@@ -183,14 +212,18 @@ class StrataController:
             if chosen is not None:
                 node.last_action = chosen[0]
                 action, stratum_name, value = stratum.actions[chosen[0]], stratum.name, chosen[1]
-                entered = next((c for c in self._children[stratum.name] if c.enter == action), None)
+                entered = self._entered[stratum.name].get(action)
                 if entered is not None:
-                    child_node = self._nodes[entered.name]
+                    child_node = self._nodes[entered]
                     child_node.reset()
                     node.active_child = child_node
             break
-        ignored = tuple(m for m in evidence if m not in used)
+        ignored = tuple(m for m in evidence if m not in self._used(chain))
         return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored)
+
+    @staticmethod
+    def _used(chain: list[Stratum]) -> set[str]:
+        return {m for s in chain for m in s.modalities}
 
     def _update(self, node: _Node, evidence: Resolved) -> BeliefUpdate:
         stratum = node.stratum
@@ -214,11 +247,10 @@ class StrataController:
             current = child
 
 
-def _runner_up(values: FloatArray, best: int) -> tuple[int, float] | None:
+def _runner_up(values: list[float], best: int) -> tuple[int, float] | None:
     """The action of highest value but ``best`` (the first on ties), or None when there is no other."""
-    if len(values) < 2:
-        return None
-    others = values.copy()
-    others[best] = -np.inf
-    second = int(np.argmax(others))
-    return second, float(values[second])
+    second = -1
+    for i, v in enumerate(values):
+        if i != best and (second < 0 or v > values[second]):
+            second = i
+    return None if second < 0 else (second, values[second])
