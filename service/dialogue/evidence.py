@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+
+import msgspec
 
 from pepper_pomdp.dialogue.settings import (
     DialogueSettings,
@@ -51,16 +52,14 @@ from pepper_pomdp.schemas.catalogue import default_actions
 __all__ = ["EvidenceMapper", "Mapped", "Unmapped", "calibrate", "check_against_model"]
 
 
-@dataclass(frozen=True, slots=True)
-class Mapped:
+class Mapped(msgspec.Struct, frozen=True):
     modality: str
     value: EvidenceValue
     #: The value for change detection (the band, the intent, the dominant emotion).
     label: str
 
 
-@dataclass(frozen=True, slots=True)
-class Unmapped:
+class Unmapped(msgspec.Struct, frozen=True):
     reason: str
 
 

@@ -58,8 +58,7 @@ log = structlog.get_logger("pepper_pomdp.robot")
 MAX_CLOCK_AHEAD = 2.0
 
 
-@dataclass(frozen=True, slots=True)
-class Publish:
+class Publish(msgspec.Struct, frozen=True):
     key: str
     payload: bytes
     #: Sent ahead of other traffic (commands): see ``DialogueService._publish``.
@@ -77,8 +76,7 @@ class Sample(Protocol):
     def arrival(self) -> float: ...
 
 
-@dataclass(frozen=True, slots=True)
-class _Decoded:
+class _Decoded(msgspec.Struct, frozen=True):
     key: str
     modality: str
     obs: Observation

@@ -48,6 +48,8 @@ from collections.abc import Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
+import msgspec
+
 from pepper_pomdp.pomdp.belief import EvidenceValue
 
 __all__ = ["Kind", "Reading", "Turn", "TurnAligner"]
@@ -57,8 +59,7 @@ _STATES = ("state", "change")
 Outcome = Literal["opened", "joined", "stored", "held", "duplicate", "late"]
 
 
-@dataclass(frozen=True, slots=True)
-class Reading:
+class Reading(msgspec.Struct, frozen=True):
     """One observation, mapped to a model modality's evidence."""
 
     modality: str

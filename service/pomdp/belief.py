@@ -17,8 +17,8 @@ belief and flags the result instead of producing NaN.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 
@@ -45,8 +45,7 @@ EvidenceValue = str | int | Mapping[str, float] | Sequence[float] | npt.NDArray[
 Resolved = Sequence[tuple[str, int | FloatArray]]
 
 
-@dataclass(frozen=True, slots=True)
-class BeliefUpdate:
+class BeliefUpdate(msgspec.Struct, frozen=True):
     """The outcome of one update: the new belief, and whether the evidence was impossible."""
 
     belief: FloatArray

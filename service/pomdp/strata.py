@@ -22,7 +22,8 @@ Rules, for any tree of strata (the paper's two are one instance):
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+
+import msgspec
 
 from pepper_pomdp.errors import EvidenceError, PolicyError
 from pepper_pomdp.pomdp.belief import (
@@ -39,8 +40,7 @@ from pepper_pomdp.pomdp.policy import Policy
 __all__ = ["StrataController", "StratumReport", "TurnOutcome"]
 
 
-@dataclass(frozen=True, slots=True)
-class StratumReport:
+class StratumReport(msgspec.Struct, frozen=True):
     """One stratum's part in a turn."""
 
     stratum: str
@@ -58,8 +58,7 @@ class StratumReport:
         return {s: float(p) for s, p in zip(self.states, self.belief, strict=True)}
 
 
-@dataclass(frozen=True, slots=True)
-class TurnOutcome:
+class TurnOutcome(msgspec.Struct, frozen=True):
     """What a turn did: every active stratum's report and the action to carry out."""
 
     turn: int

@@ -21,10 +21,10 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 import anyio
+import msgspec
 import structlog
 import zenoh
 
@@ -37,8 +37,7 @@ log = structlog.get_logger("pepper_pomdp.bus")
 T = TypeVar("T")
 
 
-@dataclass(frozen=True, slots=True)
-class Inbound:
+class Inbound(msgspec.Struct, frozen=True):
     """One zenoh sample or liveliness change as the loop sees it.
 
     ``kind`` is the label its subscription was declared with (``Bus.subscribe``),
