@@ -1,8 +1,11 @@
 """The dialogue service: one event loop serving any number of robots over zenoh.
 
-The hot path: zenoh's threads append samples to the hand-off, which calls
+The hot path: a thread per observation subscription takes the samples zenoh
+has queued and, when the robots' lock is free, decides at once in that thread
+(``_on_batch``); when it is busy they wait in the hand-off, which calls
 ``_on_batch`` on the loop once per batch (one ``call_soon_threadsafe``, no
-task woken in between). A batch is dispatched to the robots it names; only
+task woken in between). Results and liveliness changes come by the hand-off
+from zenoh's own threads. A batch is dispatched to the robots it names; only
 those robots' deadlines are looked at again (a heap of deadlines and one loop
 timer for the earliest), so the work per batch is proportional to the batch,
 not to the number of robots served.

@@ -104,6 +104,7 @@ class StrataController:
             raise PolicyError(f"the policy has nothing for stratum {missing[0]!r} (solve or train every stratum)")
         self.model = model
         self.policy = policy
+        self._policies = policy.strata
         self._nodes = {s.name: _Node(s) for s in model.strata}
         self._children = {s.name: model.children(s.name) for s in model.strata}
         #: The child a stratum's action enters, by action name (the first child that names it).
@@ -190,7 +191,7 @@ class StrataController:
             if ev:
                 result = self._update(node, ev)
                 node.belief, impossible = result.belief, result.impossible
-                best, best_value, values = self.policy[stratum.name].choose_with_values(node.belief)
+                best, best_value, values = self._policies[stratum.name].choose_with_values(node.belief)
                 chosen = node.decision = (best, best_value)
                 second = node.runner_up = _runner_up(values.tolist(), best)
             child = node.active_child
@@ -217,12 +218,8 @@ class StrataController:
                     child_node.reset()
                     node.active_child = child_node
             break
-        ignored = tuple(m for m in evidence if m not in self._used(chain))
+        ignored = tuple(m for m in evidence if not any(m in s.modalities for s in chain))
         return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored)
-
-    @staticmethod
-    def _used(chain: list[Stratum]) -> set[str]:
-        return {m for s in chain for m in s.modalities}
 
     def _update(self, node: _Node, evidence: Resolved) -> BeliefUpdate:
         stratum = node.stratum

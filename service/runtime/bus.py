@@ -1,9 +1,12 @@
 """All zenoh I/O of the service: the session, subscriptions, publications, liveliness.
 
-Zenoh calls back on its own threads. Samples cross into the event loop in
-exactly one place, ``Handoff``: the callback appends to a deque under a lock
-and wakes the loop once per batch (``call_soon_threadsafe`` only when the
-loop is not already due to look), so the cost per message is an append.
+Samples cross into the event loop in exactly one place, ``Handoff``.
+Observations, the many, are drained: zenoh queues them in a channel
+without the GIL, and a thread per subscription takes all that came and
+hands them on in one go, deciding at once when the robots' lock is free.
+Results and liveliness changes, the few, call back on zenoh's thread,
+which appends to a deque under a lock and wakes the loop once per batch
+(``call_soon_threadsafe`` only when the loop is not already due to look).
 
 Overflow rule: items pushed as droppable (observations) are bounded
 (``capacity``); when the loop falls that far behind, the *oldest* is dropped
@@ -35,6 +38,12 @@ __all__ = ["Bus", "Handoff", "Inbound"]
 log = structlog.get_logger("pepper_pomdp.bus")
 
 T = TypeVar("T")
+
+#: Samples a drained subscription's channel holds while its drainer is busy (zenoh's
+#: receiving thread waits beyond that: the overflow rule applies well before).
+DRAIN_CHANNEL = 1 << 16
+#: At most this many samples looked at in one go (beyond the hand-off's capacity, the oldest are dropped).
+DRAIN_LIMIT = 1 << 16
 
 
 class Inbound(msgspec.Struct, frozen=True):
@@ -154,6 +163,37 @@ class Handoff(Generic[T]):
         except RuntimeError:  # the loop is closing: the program is shutting down
             pass
 
+    def drop(self, item: T) -> None:
+        """Count a droppable item lost to the overflow rule before it was pushed."""
+        with self._lock:
+            self.dropped += 1
+            if self.on_drop is not None:
+                self.on_drop(item)
+
+    def push_many(self, items: list[T]) -> None:
+        """Droppable items taken together by one thread (a subscription's drainer).
+
+        With ``inline`` and its lock free, the items and whatever waits here go to
+        ``callback`` at once, in this thread: the drainer is not zenoh's receiving
+        thread, so deciding here holds nothing up, and the loop is left alone.
+        Otherwise they queue as ``push`` would, bounded and counted, with one wake.
+        """
+        inline = self._inline
+        if inline is not None and inline.acquire(blocking=False):
+            try:
+                with self._lock:
+                    waiting = self._take() if (self._control or self._data) else []
+                    callback = self._callback
+                if callback is not None:
+                    callback(waiting + items if waiting else items)
+                    return
+                with self._lock:  # stopped meanwhile: keep what was taken, for batch()
+                    self._control.extendleft(reversed(waiting))
+            finally:
+                inline.release()
+        for item in items:
+            self.push(item, droppable=True)
+
     def _take(self) -> list[T]:
         items = [*self._control, *self._data]
         self._control.clear()
@@ -210,6 +250,7 @@ class Bus(Generic[T]):
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
         self._expected: dict[str, zenoh.KeyExpr] = {}
+        self._drainers: list[threading.Thread] = []
 
     async def __aenter__(self) -> Bus[T]:
         self.handoff.bind(asyncio.get_running_loop())
@@ -230,6 +271,9 @@ class Bus(Generic[T]):
             except Exception:  # already gone with a closing session
                 pass
         self._declared.clear()
+        for thread in self._drainers:  # their channels closed with their subscriptions
+            thread.join(timeout=5.0)
+        self._drainers.clear()
         self._publishers.clear()
         self._tokens.clear()
         self._expected.clear()  # a key expression goes with its session
@@ -241,18 +285,54 @@ class Bus(Generic[T]):
         return self.session
 
     def subscribe(self, key_expr: str, kind: str, *, droppable: bool = False) -> None:
-        """Samples on ``key_expr`` become ``Inbound(kind, ...)`` items (bounded ones if ``droppable``)."""
-        push = self.handoff.push
+        """Samples on ``key_expr`` become ``Inbound(kind, ...)`` items (bounded ones if ``droppable``).
+
+        A droppable subscription (the observations: the many) is drained by a
+        thread of its own: zenoh queues its samples in a channel without taking
+        the GIL, and the drainer takes whatever has come in one go. A callback
+        would take the GIL once per sample on zenoh's receiving thread, and under
+        load wait for it behind the thread deciding: a convoy that capped the
+        service near 15,000 samples/s. The others (results, few) call back.
+        """
         limit = self.max_payload
 
-        def on_sample(sample: zenoh.Sample) -> None:
+        def inbound(sample: zenoh.Sample) -> Inbound:
             zbytes = sample.payload
             size = len(zbytes)
             payload = b"" if limit is not None and size > limit else zbytes.to_bytes()
-            push(Inbound(kind, str(sample.key_expr), payload, _stamp(sample), time.time(), size=size),
-                 droppable=droppable)
+            return Inbound(kind, str(sample.key_expr), payload, _stamp(sample), time.time(), size=size)
 
-        self._declared.append(self._open().declare_subscriber(key_expr, on_sample))
+        session = self._open()
+        if not droppable:
+            push = self.handoff.push
+            self._declared.append(session.declare_subscriber(key_expr, lambda sample: push(inbound(sample))))
+            return
+        subscriber = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(DRAIN_CHANNEL))
+        self._declared.append(subscriber)
+        thread = threading.Thread(target=self._drain, args=(subscriber.handler, inbound),
+                                  name=f"drain {key_expr}", daemon=True)
+        thread.start()
+        self._drainers.append(thread)
+
+    def _drain(self, handler: zenoh.handlers.Handler[zenoh.Sample], inbound: Callable[[zenoh.Sample], Inbound]) -> None:
+        """Until the subscription is undeclared: wait for a sample, take all that came, hand them on."""
+        handoff = self.handoff
+        try:
+            while True:
+                items = deque([inbound(handler.recv())])
+                # All that came, the newest ``capacity`` of it: the overflow rule, as push() keeps it.
+                for _ in range(DRAIN_LIMIT):
+                    sample = handler.try_recv()
+                    if sample is None:
+                        break
+                    items.append(inbound(sample))
+                    if len(items) > handoff.capacity:
+                        handoff.drop(items.popleft())
+                handoff.push_many(list(items))
+        except zenoh.ZError:
+            return  # the channel is closed: undeclared with the bus
+        except Exception:
+            log.exception("the drainer of a subscription failed; its samples are no longer taken")
 
     def watch_liveliness(self, key_expr: str) -> None:
         """Liveliness tokens under ``key_expr`` appearing (PUT) and vanishing (DELETE)."""

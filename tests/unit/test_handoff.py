@@ -382,3 +382,45 @@ async def test_inline_delivery_decides_in_the_pushing_thread_when_free_and_queue
     assert sorted(got) == sorted((t, i) for t in range(THREADS) for i in range(PER_THREAD))
     for t in range(THREADS):
         assert [i for th, i in got if th == t] == list(range(PER_THREAD))
+
+
+@pytest.mark.asyncio
+async def test_a_drained_batch_is_decided_in_the_drainer_with_what_waited_first() -> None:
+    handoff: Handoff[Inbound] = Handoff(capacity=4)
+    loop = CountingLoop(asyncio.get_running_loop())
+    handoff.bind(loop)  # type: ignore[arg-type]
+    state = threading.Lock()
+    batches: list[tuple[bool, list[tuple[str, int]]]] = []
+    loop_thread = threading.get_ident()
+
+    def take(items: list[Inbound]) -> None:
+        assert state.locked(), "the callback always runs under the state's lock"
+        batches.append((threading.get_ident() != loop_thread, [(i.kind, int(i.payload)) for i in items]))
+
+    handoff.deliver_to(take, inline=state)
+    with state:  # busy: a result waits in the hand-off, and so does a first drained batch
+        handoff.push(result(0, 7))
+        handoff.push_many([obs(0, 1), obs(0, 2)])
+    drainer = threading.Thread(target=handoff.push_many, args=([obs(0, 3), obs(0, 4)],))
+    drainer.start()
+    drainer.join()
+    # In the drainer's thread, at once: what waited (the result first), then the new samples.
+    assert batches == [(True, [("result", 7), ("obs", 1), ("obs", 2), ("obs", 3), ("obs", 4)])]
+    await asyncio.sleep(0.01)
+    assert len(batches) == 1  # the loop's wake, if one was asked for, finds nothing left
+
+
+@pytest.mark.asyncio
+async def test_a_drained_batch_that_finds_the_state_busy_queues_under_the_overflow_rule() -> None:
+    handoff: Handoff[Inbound] = Handoff(capacity=3)
+    handoff.bind(asyncio.get_running_loop())
+    state = threading.Lock()
+    taken: list[int] = []
+    dropped: list[int] = []
+    handoff.on_drop = lambda item: dropped.append(int(item.payload))
+    handoff.deliver_to(lambda items: taken.extend(int(i.payload) for i in items), inline=state)
+    with state:
+        handoff.push_many([obs(0, i) for i in range(5)])
+        handoff.drop(obs(0, 99))  # what a drainer sheds before pushing is counted the same way
+    await asyncio.sleep(0.01)
+    assert taken == [2, 3, 4] and dropped == [0, 1, 99] and handoff.dropped == 3
