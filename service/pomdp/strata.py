@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import msgspec
+import numpy as np
 
 from pepper_pomdp.errors import EvidenceError, PolicyError
 from pepper_pomdp.pomdp.belief import (
@@ -36,6 +37,7 @@ from pepper_pomdp.pomdp.belief import (
 )
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, FloatArray, Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy
+from pepper_pomdp.pomdp.small import SmallKernel, kernel_for
 
 __all__ = ["StrataController", "StratumReport", "TurnOutcome"]
 
@@ -105,6 +107,8 @@ class StrataController:
         self.model = model
         self.policy = policy
         self._policies = policy.strata
+        #: Small strata with Q tables decide in plain floats; the others through numpy.
+        self._kernels = {s.name: kernel_for(s, policy.strata[s.name]) for s in model.strata}
         self._nodes = {s.name: _Node(s) for s in model.strata}
         self._children = {s.name: model.children(s.name) for s in model.strata}
         #: The child a stratum's action enters, by action name (the first child that names it).
@@ -189,11 +193,20 @@ class StrataController:
             impossible = False
             chosen = second = None
             if ev:
-                result = self._update(node, ev)
-                node.belief, impossible = result.belief, result.impossible
-                best, best_value, values = self._policies[stratum.name].choose_with_values(node.belief)
+                kernel = self._kernels[stratum.name]
+                if kernel is not None:
+                    belief, impossible = self._update_small(node, kernel, ev)
+                    node.belief = np.array(belief)
+                    values = kernel.values(belief)
+                    best = max(range(len(values)), key=values.__getitem__)  # the first on ties, as argmax
+                    best_value = values[best]
+                else:
+                    result = self._update(node, ev)
+                    node.belief, impossible = result.belief, result.impossible
+                    best, best_value, array = self._policies[stratum.name].choose_with_values(node.belief)
+                    values = array.tolist()
                 chosen = node.decision = (best, best_value)
-                second = node.runner_up = _runner_up(values.tolist(), best)
+                second = node.runner_up = _runner_up(values, best)
             child = node.active_child
             reports.append(StratumReport(
                 stratum.name, node.belief.copy(), stratum.states, bool(ev),
@@ -220,6 +233,21 @@ class StrataController:
             break
         ignored = tuple(m for m in evidence if not any(m in s.modalities for s in chain))
         return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored)
+
+    def _update_small(self, node: _Node, kernel: SmallKernel, evidence: Resolved) -> tuple[list[float], bool]:
+        """``_update`` in plain floats (``pomdp.small``)."""
+        stratum = node.stratum
+        belief = node.belief.tolist()
+        action = node.last_action
+        if action is None:
+            if stratum.first_step == FIRST_OBSERVE:
+                return kernel.weigh(belief, kernel.likelihood(0, evidence))
+            if stratum.first_step == FIRST_BY_POLICY:
+                values = kernel.values(belief)
+                action = max(range(len(values)), key=values.__getitem__)
+            else:
+                action = stratum.action_index(stratum.first_step)
+        return kernel.weigh(kernel.predict(belief, action), kernel.likelihood(action, evidence))
 
     def _update(self, node: _Node, evidence: Resolved) -> BeliefUpdate:
         stratum = node.stratum
