@@ -3,6 +3,13 @@
 Run: .venv/bin/python benchmarks/belief_update.py
 Reports the median and p99 of batches of single updates for the paper's
 two strata and for hallway2.POMDP (92 states, when ../shared is present).
+
+Then, for a fleet of 1,000 robots each taking one turn, the update and the
+policy's choice per robot three ways: in plain floats (``pomdp.small``, the
+service's path for small strata), through numpy one robot at a time, and
+through numpy for all robots at once (their beliefs as rows of one array,
+one call per step of the update, the work a vectorised service would do per
+batch). Medians of 30 rounds, per robot.
 """
 
 from __future__ import annotations
@@ -16,6 +23,8 @@ import numpy as np
 from pepper_pomdp.pomdp.belief import resolve_evidence, update, update_resolved
 from pepper_pomdp.pomdp.io.model_file import load_model
 from pepper_pomdp.pomdp.model import Stratum
+from pepper_pomdp.pomdp.policy import QTablePolicy
+from pepper_pomdp.pomdp.small import kernel_for
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "pomdp"
 BATCH = 1000
@@ -42,6 +51,48 @@ def bench(label: str, stratum: Stratum, evidence: dict[str, object]) -> None:
         print(f"{label:<34} {stratum.n_states:>4} states  {kind:<13} median {median:7.2f} µs   p99 of batch means {p99:7.2f} µs")
 
 
+def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int = 1000) -> None:
+    rng = np.random.default_rng(0)
+    Q = rng.normal(size=(stratum.n_states, stratum.n_actions))
+    policy = QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)
+    beliefs = rng.dirichlet(np.ones(stratum.n_states), size=robots)
+    actions = rng.integers(stratum.n_actions, size=robots)
+    kernel = kernel_for(stratum, policy)
+    T, Z = np.asarray(stratum.T), stratum.modalities[modality].Z
+    evidence = [(modality, value)]
+    rows = [b.copy() for b in beliefs]
+
+    def plain() -> None:
+        assert kernel is not None
+        for b, a in zip(rows, actions.tolist(), strict=True):
+            post, _ = kernel.weigh(kernel.predict(b.tolist(), a), kernel.likelihood(a, evidence))
+            values = kernel.values(post)
+            max(range(len(values)), key=values.__getitem__)
+
+    def numpy_each() -> None:
+        for b, a in zip(rows, actions.tolist(), strict=True):
+            policy.choose(update_resolved(stratum, b, a, evidence).belief)
+
+    def numpy_all() -> None:
+        B = np.stack(rows)  # gather the rows, as a batch would
+        predicted = np.einsum("rs,rst->rt", B, T[actions])
+        posterior = predicted * Z[actions, :, value]
+        posterior /= posterior.sum(axis=1, keepdims=True)
+        np.argmax(posterior @ Q, axis=1)
+        list(posterior)  # and give each robot its row back
+
+    ways = {"plain floats": plain, "numpy per robot": numpy_each, "numpy, all rows at once": numpy_all}
+    if kernel is None:
+        del ways["plain floats"]
+    for way, run in ways.items():
+        samples = []
+        for _ in range(ROUNDS):
+            t0 = time.perf_counter()
+            run()
+            samples.append((time.perf_counter() - t0) / robots)
+        print(f"{label:<34} {stratum.n_states:>4} states  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per robot")
+
+
 def main() -> None:
     paper = load_model()
     print(f"numpy {np.__version__}; {ROUNDS} batches of {BATCH} updates each")
@@ -54,6 +105,11 @@ def main() -> None:
         bench("hallway2.POMDP", stratum, {"obs": stratum.modalities["obs"].values[0]})
     else:
         print(f"hallway2.POMDP skipped: {hallway2} is absent")
+    print("a fleet of 1,000 robots, one turn each: update and choice")
+    fleet("paper: distance", paper.stratum("distance"), "distance", 0)
+    fleet("paper: dialogue", paper.stratum("dialogue"), "speech", 0)
+    if hallway2.exists():
+        fleet("hallway2.POMDP", load_model(hallway2).top, "obs", 0)
 
 
 if __name__ == "__main__":
