@@ -83,66 +83,121 @@ with zenoh.open(c) as s:
     sys.stdin.read()
 """
 
-LOAD = """
-import json, sys, threading, time
-from collections import deque
+# The load runs as two processes, so that neither the sending nor the receiving
+# waits for the other's GIL: a sender that puts observation i (robot i mod N) at
+# start + i/rate, and a receiver that takes the commands from a zenoh channel,
+# each robot's k-th command answering its k-th observation after the start. A
+# command's lag is its arrival less the time its observation was due: a sender
+# falling behind its schedule counts as lag too.
+LOAD_SENDER = """
+import json, sys, time
 import zenoh
-endpoint, robots, rate, duration = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
-prefix = sys.argv[5] if len(sys.argv) > 5 else "b"
+endpoint, robots, rate, duration, prefix, start = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), \\
+    float(sys.argv[4]), sys.argv[5], float(sys.argv[6])
 c = zenoh.Config()
 for k, v in {"mode": '"peer"', "scouting/multicast/enabled": "false", "scouting/gossip/enabled": "false",
              "connect/endpoints": '["%s"]' % endpoint}.items():
     c.insert_json5(k, v)
-names = ["%s%d" % (prefix, i) for i in range(robots)]
-sent = {n: deque() for n in names}
-lags, lock = [], threading.Lock()
-received = [0]
-def on_command(sample):
-    now = time.perf_counter()
-    robot = str(sample.key_expr).split("/")[1]
-    with lock:
-        q = sent.get(robot)
-        if q:
-            lags.append(now - q.popleft())
-            received[0] += 1
 with zenoh.open(c) as s:
-    # one subscription per robot, as each robot's bridge has (and a wildcard would cost this
-    # process a route computation per command: see Bus.expect)
-    subs = [s.declare_subscriber("pepper/%s/cmd/action" % n, on_command) for n in names]
-    pubs = [s.declare_publisher("pepper/%s/obs/distance" % n, congestion_control=zenoh.CongestionControl.BLOCK) for n in names]
+    pubs = [s.declare_publisher("pepper/%s%d/obs/distance" % (prefix, i), congestion_control=zenoh.CongestionControl.BLOCK)
+            for i in range(robots)]
     bands = [b'{"band": "far"}', b'{"band": "none"}']
     for p in pubs:  # every robot exists and has left: the next "far" is a turn
         p.put(bands[1])
-    time.sleep(1.5)
-    with lock:
-        lags.clear(); received[0] = 0
-    total = int(rate * duration)
-    start = time.perf_counter()
-    i = 0
+    time.sleep(max(0.0, start - time.time()))
+    total, i = int(rate * duration), 0
     while i < total:
-        due = min(total, int((time.perf_counter() - start) * rate) + 1)
+        due = min(total, int((time.time() - start) * rate) + 1)
         while i < due:
-            r = i % robots
-            with lock:
-                sent[names[r]].append(time.perf_counter())
-            pubs[r].put(bands[(i // robots) % 2])
+            pubs[i % robots].put(bands[(i // robots) % 2])
             i += 1
         time.sleep(0.0005)
-    elapsed = time.perf_counter() - start
-    quiet = time.perf_counter() + 10.0  # the last commands: until all came, or none for 2 s (within 10 s)
-    last = (received[0], time.perf_counter())
-    while received[0] < total and time.perf_counter() < quiet:
-        time.sleep(0.05)
-        if received[0] != last[0]:
-            last = (received[0], time.perf_counter())
-        elif time.perf_counter() > last[1] + 2.0:
-            break
-    with lock:
-        got, ordered = received[0], sorted(lags)
-    q = lambda x: ordered[min(len(ordered) - 1, int(x * len(ordered)))] if ordered else None
-    print(json.dumps({"sent": total, "received": got, "send_seconds": elapsed,
-                      "p50": q(0.5), "p99": q(0.99), "max": ordered[-1] if ordered else None}), flush=True)
+    print(json.dumps({"sent": total, "send_seconds": time.time() - start}), flush=True)
+    time.sleep(0.5)
 """
+
+LOAD_RECEIVER = """
+import json, sys, threading, time
+import zenoh
+endpoint, robots, rate, duration, prefix, start = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), \\
+    float(sys.argv[4]), sys.argv[5], float(sys.argv[6])
+c = zenoh.Config()
+for k, v in {"mode": '"peer"', "scouting/multicast/enabled": "false", "scouting/gossip/enabled": "false",
+             "connect/endpoints": '["%s"]' % endpoint}.items():
+    c.insert_json5(k, v)
+total = int(rate * duration)
+counts = [0] * robots
+lags = []
+def receive(handler):
+    try:
+        while True:
+            sample = handler.recv()
+            now = time.time()
+            if now < start:
+                continue  # an answer to the warm-up
+            key = str(sample.key_expr)
+            name = key[7:key.index("/", 7)]
+            if not name.startswith(prefix) or not name[len(prefix):].isdigit():
+                continue  # another robot's
+            r = int(name[len(prefix):])
+            i = counts[r] * robots + r
+            counts[r] += 1
+            lags.append(now - (start + i / rate))
+    except zenoh.ZError:
+        return  # undeclared: the run is over
+with zenoh.open(c) as s:
+    # as each robot's bridge has its own key: declared, so that zenoh keeps their routes (Bus.expect)
+    declared = [s.declare_keyexpr("pepper/%s%d/cmd/action" % (prefix, i)) for i in range(robots)]
+    sub = s.declare_subscriber("pepper/*/cmd/action", zenoh.handlers.FifoChannel(1 << 20))
+    thread = threading.Thread(target=receive, args=(sub.handler,), daemon=True)
+    thread.start()
+    print("ready", flush=True)
+    end = start + duration
+    time.sleep(max(0.0, end - time.time()))
+    last, quiet = (len(lags), time.time()), end + 10.0  # the last commands: all, or none for 2 s (within 10 s)
+    while len(lags) < total and time.time() < quiet:
+        time.sleep(0.05)
+        if len(lags) != last[0]:
+            last = (len(lags), time.time())
+        elif time.time() > last[1] + 2.0:
+            break
+    sub.undeclare()
+    thread.join(5)
+    ordered = sorted(lags)
+    q = lambda x: ordered[min(len(ordered) - 1, int(x * len(ordered)))] if ordered else None
+    print(json.dumps({"received": len(ordered), "p50": q(0.5), "p99": q(0.99),
+                      "max": ordered[-1] if ordered else None}), flush=True)
+"""
+
+
+def _load(endpoint: str, robots: int, rate: float, duration: float, prefix: str = "b",
+          service_pid: int | None = None) -> dict[str, Any]:
+    """Offer ``rate`` observations/s over ``robots`` robots for ``duration`` s; what came back.
+
+    With ``service_pid``, also the service's CPU (in cores) while the load was offered.
+    """
+    start = time.time() + 2.5  # both processes connected and warmed up by then
+    args = [endpoint, str(robots), str(rate), str(duration), prefix, repr(start)]
+    receiver = subprocess.Popen([sys.executable, "-c", LOAD_RECEIVER, *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    assert receiver.stdout is not None
+    if receiver.stdout.readline().strip() != "ready":
+        receiver.kill()
+        raise RuntimeError(f"the load's receiver did not start: {receiver.communicate()[1].strip()[-500:]}")
+    sender = subprocess.Popen([sys.executable, "-c", LOAD_SENDER, *args], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    cpu = None
+    if service_pid is not None:
+        time.sleep(max(0.0, start - time.time()))
+        cpu0 = _proc_stats(service_pid)[0]
+        time.sleep(max(0.0, start + duration - time.time()))
+        cpu = (_proc_stats(service_pid)[0] - cpu0) / duration
+    sent_out, sent_err = sender.communicate(timeout=duration + 120)
+    out, err = receiver.communicate(timeout=duration + 120)
+    if sender.returncode != 0 or receiver.returncode != 0:
+        raise RuntimeError(f"the load generator failed: {(sent_err + err).strip()[-500:]}")
+    return {**json.loads(sent_out.strip().splitlines()[-1]), **json.loads(out.strip().splitlines()[-1]),
+            "cpu_cores": cpu}
 
 
 def _peer(connect: list[str]) -> Any:
@@ -275,32 +330,20 @@ def _light_load(new_ep: str, new_pid: int, old_ep: str, old_pid: int, rounds: in
     out: dict[str, Any] = {"robots": LIGHT_ROBOTS, "rate": 100, "after": [], "before": []}
     for _ in range(rounds):
         for name, endpoint, pid, prefix in (("after", new_ep, new_pid, "b"), ("before", old_ep, old_pid, "o")):
-            cpu0, _ = _proc_stats(pid)
-            t0 = time.perf_counter()
-            load = subprocess.run([sys.executable, "-c", LOAD, endpoint, str(LIGHT_ROBOTS), "100", "3", prefix],
-                                  capture_output=True, text=True, timeout=120)
-            wall = time.perf_counter() - t0
-            cpu1, _ = _proc_stats(pid)
-            result = json.loads(load.stdout.strip().splitlines()[-1])
-            out[name].append({"cpu_cores": (cpu1 - cpu0) / wall, "p50": result["p50"], "p99": result["p99"],
+            result = _load(endpoint, LIGHT_ROBOTS, 100, 3, prefix, service_pid=pid)
+            out[name].append({"cpu_cores": result["cpu_cores"], "p50": result["p50"], "p99": result["p99"],
                               "lost": result["sent"] - result["received"]})
     return out
 
 
 def _throughput(args: argparse.Namespace, endpoint: str, service_pid: int, metrics_url: str) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
+    time.sleep(1.5)  # the latency's round trips counted in the metrics first (they refresh each second)
     for robots in args.robots:
         for rate in sorted(args.rates):
             before_drops = _drops(metrics_url)
-            cpu0, _ = _proc_stats(service_pid)
-            t0 = time.perf_counter()
-            load = subprocess.run([sys.executable, "-c", LOAD, endpoint, str(robots), str(rate), str(args.duration)],
-                                  capture_output=True, text=True, timeout=300)
-            wall = time.perf_counter() - t0
-            cpu1, rss = _proc_stats(service_pid)
-            if load.returncode != 0:
-                raise RuntimeError(f"load generator failed: {load.stderr.strip()[-500:]}")
-            result = json.loads(load.stdout.strip().splitlines()[-1])
+            result = _load(endpoint, robots, rate, args.duration, service_pid=service_pid)
+            rss = _proc_stats(service_pid)[1]
             after_drops = _drops(metrics_url)
             drops = {k: int(v - before_drops.get(k, 0.0)) for k, v in after_drops.items() if v - before_drops.get(k, 0.0)}
             lost = result["sent"] - result["received"]
@@ -308,7 +351,7 @@ def _throughput(args: argparse.Namespace, endpoint: str, service_pid: int, metri
             rows.append({
                 "robots": robots, "rate": rate, "sent": result["sent"], "received": result["received"],
                 "sustained": result["received"] / result["send_seconds"], "p50": result["p50"], "p99": result["p99"],
-                "lost": lost, "drops": drops, "cpu_cores": (cpu1 - cpu0) / wall, "rss_mb": rss / 2**20, "pass": ok,
+                "lost": lost, "drops": drops, "cpu_cores": result["cpu_cores"], "rss_mb": rss / 2**20, "pass": ok,
             })
             if not ok:
                 break
