@@ -75,6 +75,8 @@ class Turn:
     opened_at: float  # monotonic time it opened
     cause: str
     readings: dict[str, Reading] = field(default_factory=dict)
+    #: How long it stays open: the longest window of its modalities (``TurnAligner._join`` keeps it).
+    window: float = 0.0
 
 
 class TurnAligner:
@@ -152,7 +154,7 @@ class TurnAligner:
                 if in_turn is None and not changed and kind == "change":
                     return "stored"  # the same face again: not new evidence for this turn
                 if in_turn is None or in_turn.label == reading.label:
-                    self._open.readings[reading.modality] = reading
+                    self._join(self._open, reading)
                     return "joined"
                 self._close()  # the state changed again: that is the next turn
             elif not changed:
@@ -161,15 +163,22 @@ class TurnAligner:
             return "opened"
         if self._open is not None:
             if reading.modality not in self._open.readings:
-                self._open.readings[reading.modality] = reading
+                self._join(self._open, reading)
                 return "joined"
             self._close()
         self._start(reading, now)
         return "opened"
 
     def _start(self, reading: Reading, now: float) -> None:
-        self._open = Turn(opened=reading.stamp, opened_at=now, cause=reading.modality, readings={reading.modality: reading})
+        self._open = Turn(opened=reading.stamp, opened_at=now, cause=reading.modality, readings={reading.modality: reading},
+                          window=self.windows.get(reading.modality, self.window))
         self._horizon = max(self._horizon, reading.stamp)
+
+    def _join(self, turn: Turn, reading: Reading) -> None:
+        turn.readings[reading.modality] = reading
+        window = self.windows.get(reading.modality, self.window)
+        if window > turn.window:
+            turn.window = window
 
     def _close(self) -> None:
         assert self._open is not None
@@ -201,7 +210,8 @@ class TurnAligner:
             if self._open is not None:
                 self._close()
             first = min(readings.values(), key=lambda r: r.stamp)
-            self._open = Turn(opened=first.stamp, opened_at=now, cause="held", readings=readings)
+            self._open = Turn(opened=first.stamp, opened_at=now, cause="held", readings=readings,
+                              window=max(self.windows.get(m, self.window) for m in readings))
             self._horizon = max(self._horizon, first.stamp)
         return len(held)
 
@@ -222,9 +232,10 @@ class TurnAligner:
         """Monotonic time at which the open turn closes by its window."""
         return None if self._open is None else self._open.opened_at + self._window(self._open)
 
-    def _window(self, turn: Turn) -> float:
+    @staticmethod
+    def _window(turn: Turn) -> float:
         """How long ``turn`` stays open: the longest window of the modalities in it."""
-        return max((self.windows.get(m, self.window) for m in turn.readings), default=self.window)
+        return turn.window
 
     def _reported(self, turn: Turn) -> set[str]:
         carried = {m for m, r in self._latest.items() if self._fresh(r, turn)}
@@ -244,7 +255,7 @@ class TurnAligner:
         if not self._closed and self._open is not None:
             turn = self._open
             wanted = expected if isinstance(expected, (set, frozenset)) else set(expected)
-            if now >= turn.opened_at + self._window(turn) or wanted <= self._reported(turn):
+            if now >= turn.opened_at + turn.window or turn.readings.keys() >= wanted or wanted <= self._reported(turn):
                 self._close()
         return self._closed.popleft() if self._closed else None
 

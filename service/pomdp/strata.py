@@ -110,6 +110,8 @@ class StrataController:
         #: Small strata with Q tables decide in plain floats; the others through numpy.
         self._kernels = {s.name: kernel_for(s, policy.strata[s.name]) for s in model.strata}
         self._nodes = {s.name: _Node(s) for s in model.strata}
+        self._top = self._nodes[model.top.name]
+        self._listening_now: frozenset[str] | None = None
         self._children = {s.name: model.children(s.name) for s in model.strata}
         #: The child a stratum's action enters, by action name (the first child that names it).
         self._entered: dict[str, dict[str, str]] = {}
@@ -132,6 +134,7 @@ class StrataController:
         for node in self._nodes.values():
             node.reset()
         self.turn = 0
+        self._listening_now = None
 
     def active_strata(self) -> list[Stratum]:
         """The chain of active strata, top first."""
@@ -144,7 +147,13 @@ class StrataController:
 
     def listening_modalities(self) -> set[str]:
         """The modalities the active strata take evidence from."""
-        return {m for s in self.active_strata() for m in s.modalities}
+        return set(self._listening())
+
+    def _listening(self) -> frozenset[str]:
+        """``listening_modalities``, kept until the chain of active strata changes."""
+        if self._listening_now is None:
+            self._listening_now = frozenset(m for s in self.active_strata() for m in s.modalities)
+        return self._listening_now
 
     def acting_modalities(self) -> frozenset[str]:
         """The modalities of the lowest active stratum: the one that acts on the next turn."""
@@ -175,18 +184,22 @@ class StrataController:
         Evidence is checked before anything changes: a bad value raises
         ``EvidenceError`` and leaves every belief as it was.
         """
-        unknown = [m for m in evidence if m not in self._modalities]
-        if unknown:
+        if not self._modalities.issuperset(evidence):
+            unknown = [m for m in evidence if m not in self._modalities]
             raise EvidenceError(
                 f"no stratum has modality {unknown[0]!r} (modalities: {', '.join(sorted(self._modalities))})"
             )
-        chain = self.active_strata()
-        resolved = {s.name: self._resolve(s, evidence) for s in chain}
+        listening = self._listening()
+        resolved: dict[str, Resolved] = {}
+        node: _Node | None = self._top
+        while node is not None:
+            resolved[node.stratum.name] = self._resolve(node.stratum, evidence)
+            node = node.active_child
         self.turn += 1
         reports: list[StratumReport] = []
         action = stratum_name = None
         value: float | None = None
-        node: _Node | None = self._nodes[chain[0].name]
+        node = self._top
         while node is not None:
             stratum = node.stratum
             ev = resolved.get(stratum.name, ())
@@ -217,6 +230,7 @@ class StrataController:
                 if chosen is not None and stratum.actions[chosen[0]] == child.stratum.exit:
                     self._leave(child)
                     node.active_child = None
+                    self._listening_now = None
                     node.last_action = chosen[0]
                     action, stratum_name, value = stratum.actions[chosen[0]], stratum.name, chosen[1]
                     break
@@ -230,8 +244,9 @@ class StrataController:
                     child_node = self._nodes[entered]
                     child_node.reset()
                     node.active_child = child_node
+                    self._listening_now = None
             break
-        ignored = tuple(m for m in evidence if not any(m in s.modalities for s in chain))
+        ignored = () if listening.issuperset(evidence) else tuple(m for m in evidence if m not in listening)
         return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored)
 
     def _update_small(self, node: _Node, kernel: SmallKernel, evidence: Resolved) -> tuple[list[float], bool]:
