@@ -147,7 +147,6 @@ class DialogueService:
         self.model = model
         self.policy = policy
         self.limits = config.limits
-        self._caps = dict(config.limits.payload_bytes)
         self._result_cap = config.limits.payload_cap("result")
         self.any_robot = "*" in config.robots
         self.listed = frozenset(r for r in config.robots if r != "*")
@@ -387,7 +386,7 @@ class DialogueService:
         """
         out: list[Publish] = []
         observations: dict[str, list[tuple[str, Inbound]]] = defaultdict(list)
-        caps, result_cap = self._caps, self._result_cap
+        result_cap = self._result_cap
         touched: set[str] = set()
         parsed = self._parsed
         for item in batch:
@@ -403,12 +402,7 @@ class DialogueService:
                 continue
             if len(parsed) < self._parsed_cap:  # keys of robots served only: bounded
                 parsed[item.key] = key
-            if item.kind == "obs":
-                cap = caps.get(key.name, result_cap)
-                if item.size > cap:
-                    touched.add(key.robot)
-                    robot.drop("over_cap", now, key=item.key, error=f"payload of {item.size} bytes, over the cap of {cap}")
-                    continue
+            if item.kind == "obs":  # checked against its cap by the robot, in arrival order
                 observations[key.robot].append((key.name, item))
                 continue
             touched.add(key.robot)

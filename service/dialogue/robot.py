@@ -125,6 +125,8 @@ class RobotDialogue:
         self.new_id = new_id
         self.limits = limits if limits is not None else LimitSpec()
         self.drops = Drops(self.limits.log_interval)
+        self._caps = dict(self.limits.payload_bytes)
+        self._other_cap = self.limits.payload_cap("result")  # for a modality with no cap of its own
         self._command_key = keys.command(robot)
         self._belief_key = keys.belief(robot)
         self._keys: dict[str, str] = {}  # modality → its key, for what is logged
@@ -200,6 +202,11 @@ class RobotDialogue:
 
     def _decode(self, modality: str, item: Sample, now: float) -> _Decoded | None:
         key = self._key(modality)
+        size = getattr(item, "size", None) or len(item.payload)  # an Inbound over its cap carries no payload
+        cap = self._caps.get(modality, self._other_cap)
+        if size > cap:
+            self.drop("over_cap", now, key=key, error=f"payload of {size} bytes, over the cap of {cap}")
+            return None
         payload = item.payload
         try:
             obs = decode_observation(modality, payload)
