@@ -215,7 +215,6 @@ class DialogueService:
                 return None
         robot = self.robots[robot_id] = RobotDialogue(
             robot_id, self.config, self.model, self.policy, clock=self.clock, new_id=self.new_id, limits=self.limits,
-            listened=self._listened,
         )
         if not listed:
             self._last_input[robot_id] = now
@@ -229,10 +228,6 @@ class DialogueService:
     def _input_keys(robot_id: str) -> list[str]:
         """The keys a robot's input arrives on: one per modality, and its results."""
         return [*(keys.observation(robot_id, m) for m in OBSERVATION_TYPES), keys.result(robot_id)]
-
-    def _listened(self, key: str) -> bool:
-        bus = self._bus
-        return bus is None or bus.listened(key)
 
     def _forget(self, robot_id: str) -> None:
         self._parsed = {k: v for k, v in self._parsed.items() if v.robot != robot_id}

@@ -115,11 +115,8 @@ class RobotDialogue:
         clock: Callable[[], float],
         new_id: Callable[[], str],
         limits: LimitSpec | None = None,
-        listened: Callable[[str], bool] | None = None,
     ) -> None:
         self.robot = robot
-        #: Whether anybody hears a key now: a belief snapshot nobody would receive is not made.
-        self.listened = listened
         self.config = config
         self.clock = clock  # Unix time, for the stamps of what it publishes
         self.new_id = new_id
@@ -323,8 +320,8 @@ class RobotDialogue:
         command = self._command(outcome, now)
         if command is not None:
             out.append(Publish(self._command_key, encode(command), urgent=True))
-        if self.listened is None or self.listened(self._belief_key):
-            out.append(Publish(self._belief_key, encode(self._snapshot(outcome, evidence, command))))
+        snapshot = self._snapshot(outcome, evidence, command)
+        out.append(Publish(self._belief_key, encode(snapshot)))
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
             self.log.debug("turn", turn=outcome.turn, cause=turn.cause, evidence=_evidence_json(evidence),
                            action=outcome.action, stratum=outcome.stratum, value=outcome.value,

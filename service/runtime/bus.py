@@ -354,31 +354,15 @@ class Bus(Generic[T]):
         """
         publisher = self._publishers.get(key)
         if publisher is None:
-            publisher = self._publisher(key, reliable=reliable, urgent=urgent)
+            publisher = self._open().declare_publisher(
+                key,
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.INTERACTIVE_HIGH if urgent else zenoh.Priority.DATA,
+            )
+            self._publishers[key] = publisher
+            self._declared.append(publisher)
         publisher.put(payload)
-
-    def listened(self, key: str) -> bool:
-        """Whether any subscriber matches ``key`` now (zenoh's matching status of its publisher).
-
-        A publisher with nobody to hear it can skip making what it would say; a
-        subscriber that arrives is seen from then on, as it would be by a put.
-        """
-        publisher = self._publishers.get(key)
-        if publisher is None:
-            publisher = self._publisher(key)
-        status = publisher.matching_status  # a MatchingStatus in zenoh 1.x; its stub says bool
-        return bool(getattr(status, "matching", status))
-
-    def _publisher(self, key: str, *, reliable: bool = False, urgent: bool = False) -> zenoh.Publisher:
-        publisher = self._open().declare_publisher(
-            key,
-            encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.INTERACTIVE_HIGH if urgent else zenoh.Priority.DATA,
-        )
-        self._publishers[key] = publisher
-        self._declared.append(publisher)
-        return publisher
 
     def expect(self, keys: list[str]) -> None:
         """Declare concrete keys that samples will arrive on through a wildcard subscription.

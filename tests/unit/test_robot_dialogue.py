@@ -60,26 +60,6 @@ def test_a_band_change_is_decided_at_once_and_published_with_its_belief(dialogue
     assert put(dialogue, clock, "distance", {"metres": 3.2}) == []  # same band: no turn
 
 
-def test_no_belief_snapshot_is_made_while_nobody_listens_and_the_dialogue_is_the_same(brain) -> None:
-    heard: dict[str, bool] = {keys.belief("r1"): False}
-    quiet = RobotDialogue("r1", *brain, clock=lambda: 1_700_000_000.0, new_id=CommandIds("test"), listened=heard.__getitem__)
-    loud = RobotDialogue("r1", *brain, clock=lambda: 1_700_000_000.0, new_id=CommandIds("test"))
-    clock = Clock()
-
-    def both(band: str) -> list[Publish]:
-        got, expected = put(quiet, clock, "distance", {"band": band}), put(loud, clock, "distance", {"band": band})
-        assert commands(got) == commands(expected)
-        clock.now += 1.0
-        return got
-
-    for band in ("far", "near", "none"):  # Call, Speak to, then a turn the window closes
-        assert [p.key for p in both(band)] == [keys.command("r1")] * (band != "none")  # no snapshot
-    heard[keys.belief("r1")] = True  # a watcher came
-    out = both("far")  # End (the user left), then Call
-    assert [p.key for p in out] == [keys.command("r1"), keys.belief("r1")] * 2
-    assert [json.loads(p.payload)["turn"] for p in out if p.key == keys.belief("r1")] == [3, 4]
-
-
 def test_the_window_closes_a_turn_that_waits_for_more(dialogue: RobotDialogue) -> None:
     clock = Clock()
     put(dialogue, clock, "distance", {"band": "near"})
