@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import heapq
+import itertools
 import json
 import os
 import re
@@ -68,15 +70,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class _Printer:
-    """Lines from several threads, one at a time, in the order they happen."""
+    """Lines from several threads, one at a time, in the order they happened.
+
+    What happened reaches the demo by several paths (the user's notes and
+    Pepper's calls in this process, observations from the bridge, decisions
+    from the service), so a decision can arrive before the observation it
+    was made on. Each line carries the time it happened (the message's own
+    stamp, all clocks being this machine's) and is printed ``HOLD`` seconds
+    later, in the order of those times.
+    """
+
+    HOLD = 0.2
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
+        self._lines: list[tuple[float, int, str]] = []
+        self._order = itertools.count()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="demo printer", daemon=True)
+        self._thread.start()
 
-    def __call__(self, who: str, text: str) -> None:
+    def __call__(self, who: str, text: str, stamp: float | None = None) -> None:
         with self._lock:
-            sys.stdout.write(f"{who:<9} {text}\n")
+            heapq.heappush(self._lines, (time.time() if stamp is None else stamp, next(self._order), f"{who:<9} {text}"))
+
+    def _flush(self, before: float) -> None:
+        with self._lock:
+            while self._lines and self._lines[0][0] <= before:
+                sys.stdout.write(heapq.heappop(self._lines)[2] + "\n")
             sys.stdout.flush()
+
+    def _run(self) -> None:
+        while not self._done.wait(0.05):
+            self._flush(time.time() - self.HOLD)
+
+    def close(self) -> None:
+        """Print what is left, and stop (again: nothing more)."""
+        self._done.set()
+        self._thread.join()
+        self._flush(float("inf"))
 
 
 def _port_free(port: int) -> bool:
@@ -157,13 +189,20 @@ def _process(args: list[str], log: Path, ready: str, timeout: float) -> Iterator
 
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("QI_LOG_LEVEL", "error")  # before libqi loads
-    from .virtual.pepper import VirtualPepper
-
-    say = _Printer()
     port = args.zenoh_port
     if not _port_free(port):
         raise ConfigError(f"127.0.0.1:{port} is in use (a service or zenoh router already running?); "
                           "stop it or pick another port with --zenoh-port")
+    say = _Printer()
+    try:
+        return _play(args, say, port)
+    finally:
+        say.close()  # whatever happened, every line is out
+
+
+def _play(args: argparse.Namespace, say: _Printer, port: int) -> int:
+    from .virtual.pepper import VirtualPepper
+
     endpoint = f"tcp/127.0.0.1:{port}"
     zenoh_flags = [] if endpoint == DEFAULT_ENDPOINT else ["--listen", endpoint]
     if args.record:
@@ -219,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
                         time.sleep(1.0 * args.time_scale)  # let the last action finish on screen
                     for s in subs:
                         s.undeclare()
+                    say.close()
                 if view_url and args.keep_view:
                     print(f"\nthe scenario is over; the live view stays at {view_url} (Ctrl-C to stop)", flush=True)
                     _until_signalled()
@@ -269,6 +309,12 @@ def _view_url(log: Path) -> str | None:
     return match[1] if match else None
 
 
+def _stamp_of(message: dict[str, Any]) -> float | None:
+    """When a message says it happened (Unix seconds), if it says so in a usable way."""
+    stamp = message.get("stamp")
+    return float(stamp) if isinstance(stamp, int | float) and not isinstance(stamp, bool) else None
+
+
 def _watch_config(endpoint: str) -> zenoh.Config:
     config = zenoh.Config()
     for key, value in {
@@ -281,11 +327,12 @@ def _watch_config(endpoint: str) -> zenoh.Config:
 
 def _watch(session: zenoh.Session, say: _Printer, commands: list[str], end_seen: threading.Event) -> list[zenoh.Subscriber]:
     def on_obs(sample: zenoh.Sample) -> None:
-        say("observed", _observed(str(sample.key_expr).rsplit("/", 1)[1], json.loads(sample.payload.to_bytes())))
+        body = json.loads(sample.payload.to_bytes())
+        say("observed", _observed(str(sample.key_expr).rsplit("/", 1)[1], body), _stamp_of(body))
 
     def on_belief(sample: zenoh.Sample) -> None:
         snapshot = json.loads(sample.payload.to_bytes())
-        say(f"turn {snapshot['turn']}", _belief_line(snapshot))
+        say(f"turn {snapshot['turn']}", _belief_line(snapshot), _stamp_of(snapshot))
 
     pending: dict[str, str] = {}
 
