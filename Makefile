@@ -41,6 +41,7 @@ test: $(STAMP) lint
 bench: $(STAMP)
 	$(BIN)/python benchmarks/belief_update.py
 	$(BIN)/python benchmarks/startup.py
+	$(BIN)/python benchmarks/wildcard_routes.py
 	$(BIN)/python -m pepper_pomdp --log-level warning bench
 	$(BIN)/python benchmarks/view_latency.py
 	$(BIN)/python benchmarks/recording_overhead.py
