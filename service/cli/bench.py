@@ -89,8 +89,9 @@ with zenoh.open(c) as s:
 # each robot's k-th command answering its k-th observation after the start. A
 # command's lag is its arrival less the time its observation was due: a sender
 # falling behind its schedule counts as lag too.
-LOAD_SENDER = """
-import json, sys, time
+# Both halves: their arguments and a peer session connected to the service only.
+LOAD_COMMON = """
+import json, sys, threading, time
 import zenoh
 endpoint, robots, rate, duration, prefix, start = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), \\
     float(sys.argv[4]), sys.argv[5], float(sys.argv[6])
@@ -98,6 +99,9 @@ c = zenoh.Config()
 for k, v in {"mode": '"peer"', "scouting/multicast/enabled": "false", "scouting/gossip/enabled": "false",
              "connect/endpoints": '["%s"]' % endpoint}.items():
     c.insert_json5(k, v)
+"""
+
+LOAD_SENDER = LOAD_COMMON + """
 with zenoh.open(c) as s:
     pubs = [s.declare_publisher("pepper/%s%d/obs/distance" % (prefix, i), congestion_control=zenoh.CongestionControl.BLOCK)
             for i in range(robots)]
@@ -116,16 +120,7 @@ with zenoh.open(c) as s:
     time.sleep(0.5)
 """
 
-LOAD_RECEIVER = """
-import json, sys, threading, time
-import zenoh
-endpoint, robots, rate, duration, prefix, start = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), \\
-    float(sys.argv[4]), sys.argv[5], float(sys.argv[6])
-c = zenoh.Config()
-for k, v in {"mode": '"peer"', "scouting/multicast/enabled": "false", "scouting/gossip/enabled": "false",
-             "connect/endpoints": '["%s"]' % endpoint}.items():
-    c.insert_json5(k, v)
-total = int(rate * duration)
+LOAD_RECEIVER = LOAD_COMMON + """total = int(rate * duration)
 counts = [0] * robots
 lags = []
 def receive(handler):
