@@ -317,8 +317,8 @@ class Bus(Generic[T]):
     def _drain(self, handler: zenoh.handlers.Handler[zenoh.Sample], inbound: Callable[[zenoh.Sample], Inbound]) -> None:
         """Until the subscription is undeclared: wait for a sample, take all that came, hand them on."""
         handoff = self.handoff
-        try:
-            while True:
+        while True:
+            try:
                 items = deque([inbound(handler.recv())])
                 # All that came, the newest ``capacity`` of it: the overflow rule, as push() keeps it.
                 for _ in range(DRAIN_LIMIT):
@@ -329,10 +329,10 @@ class Bus(Generic[T]):
                     if len(items) > handoff.capacity:
                         handoff.drop(items.popleft())
                 handoff.push_many(list(items))
-        except zenoh.ZError:
-            return  # the channel is closed: undeclared with the bus
-        except Exception:
-            log.exception("the drainer of a subscription failed; its samples are no longer taken")
+            except zenoh.ZError:
+                return  # the channel is closed: undeclared with the bus
+            except Exception:  # a bug: what this batch held is lost, the next ones are taken
+                log.exception("internal error while taking samples; the subscription goes on")
 
     def watch_liveliness(self, key_expr: str) -> None:
         """Liveliness tokens under ``key_expr`` appearing (PUT) and vanishing (DELETE)."""
