@@ -183,6 +183,9 @@ class DialogueService:
         self._timer_at = float("inf")
         self._overflow: dict[str, int] = {}  # filled on zenoh's threads (under _overflow_lock)
         self._overflow_lock = threading.Lock()
+        #: Overflow drops since the last line about them, and the robots they were for.
+        self._overflow_since = 0
+        self._overflow_robots: set[str] = set()
         self._invalid_logged: dict[str, float] = {}
         #: Keys already taken apart, of robots served (a key is parsed once, not per sample).
         self._parsed: dict[str, keys.BusKey] = {}
@@ -512,14 +515,28 @@ class DialogueService:
             log.exception("internal error in housekeeping; the service goes on")
 
     def _count_overflow(self, now: float) -> None:
+        """Overflow drops, counted per robot; logged as one line for them all per ``log_interval``.
+
+        An overload is the service's, not a robot's: a thousand robots behind one
+        full queue make one line, not a thousand.
+        """
         with self._overflow_lock:
             counts, self._overflow = self._overflow, {}
         for robot_id, n in counts.items():
             robot = self.robots.get(robot_id)
             if robot is not None:
-                robot.drop("overflow", now, n, queue_size=self.config.turns.queue_size)
+                robot.drops.note("overflow", now, n)
+                self._overflow_since += n
+                self._overflow_robots.add(robot_id)
             else:
                 self.refused["overflow"] += n
+        last = self._refusal_logged.get("overflow drops")
+        if self._overflow_since and (last is None or now >= last + self.limits.log_interval):
+            self._refusal_logged["overflow drops"] = now
+            log.warning("input dropped: overflow", cause="overflow", dropped=self._overflow_since,
+                        robots=len(self._overflow_robots), example=min(self._overflow_robots),
+                        queue_size=self.config.turns.queue_size)
+            self._overflow_since, self._overflow_robots = 0, set()
 
     def _expire(self, now: float) -> None:
         if self.limits.idle_expiry <= 0:

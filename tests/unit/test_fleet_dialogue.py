@@ -12,6 +12,7 @@ import random
 
 import pytest
 import zenoh
+from structlog.testing import capture_logs
 
 from pepper_pomdp.app import DialogueService, load_brain
 from pepper_pomdp.config import parse_config
@@ -93,3 +94,23 @@ def test_each_robots_dialogue_is_the_same_alone_and_among_1000(brain) -> None:
     assert actions == ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
     assert among["r0"] == served_alone
     assert [{**b, "robot": "r0"} for _, b in among["r7"]] == [b for _, b in served_alone]
+
+
+def test_an_overflow_across_many_robots_is_counted_per_robot_and_said_once_per_interval() -> None:
+    config = parse_config(b'robots = ["*"]\n[limits]\nlog_interval = 60\n', "test.toml")
+    service = DialogueService(config, zenoh.Config(), *load_brain(config))
+    robots = [f"r{i}" for i in range(300)]
+    service.handle([Inbound("obs", keys.observation(r, "distance"), b'{"band": "far"}', None, STAMP0, size=15)
+                    for r in robots], 10.0)
+    with capture_logs() as logs:
+        service._overflow = dict.fromkeys(robots, 2)  # what the hand-off dropped, by robot
+        service._count_overflow(10.0)
+        service._overflow = {"r7": 5}
+        service._count_overflow(20.0)  # within the interval: counted, not said
+        service._overflow = {"r8": 1}
+        service._count_overflow(71.0)
+    lines = [e for e in logs if e["event"] == "input dropped: overflow"]
+    assert [(e["dropped"], e["robots"]) for e in lines] == [(600, 300), (6, 2)]
+    assert service.robots["r7"].drops.counts["overflow"] == 7
+    assert service.robots["r8"].drops.counts["overflow"] == 3
+    assert sum(r.drops.counts["overflow"] for r in service.robots.values()) == 606
