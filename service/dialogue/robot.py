@@ -126,7 +126,6 @@ class RobotDialogue:
         self._other_cap = self.limits.payload_cap("result")  # for a modality with no cap of its own
         self._command_key = keys.command(robot)
         self._belief_key = keys.belief(robot)
-        self._keys: dict[str, str] = {}  # modality → its key, for what is logged
         self.controller = StrataController(model, policy)
         self.mapper = EvidenceMapper(config, model)
         obs = config.observations
@@ -189,16 +188,8 @@ class RobotDialogue:
             self.log.warning(f"input dropped: {cause.replace('_', ' ')}", cause=cause, dropped=since,
                              total=self.drops.counts[cause], **why)
 
-    def _key(self, modality: str) -> str:
-        key = self._keys.get(modality)
-        if key is None:
-            key = keys.observation(self.robot, modality)
-            if modality in OBSERVATION_TYPES:  # bounded: only the modalities there are
-                self._keys[modality] = key
-        return key
-
     def _decode(self, modality: str, item: Sample, now: float) -> _Decoded | None:
-        key = self._key(modality)
+        key = keys.observation(self.robot, modality)
         size = getattr(item, "size", None) or len(item.payload)  # an Inbound over its cap carries no payload
         cap = self._caps.get(modality, self._other_cap)
         if size > cap:
@@ -352,7 +343,7 @@ class RobotDialogue:
             robot=self.robot,
             turn=outcome.turn,
             strata=[
-                StratumBelief(name=r.stratum, belief=dict(zip(r.states, r.belief.tolist(), strict=True)), updated=r.updated,
+                StratumBelief(name=r.stratum, belief=r.belief_dict(), updated=r.updated,
                               action=r.action, value=r.value, impossible=r.impossible,
                               runner_up=r.runner_up, runner_up_value=r.runner_up_value)
                 for r in outcome.reports

@@ -112,14 +112,14 @@ class TurnAligner:
 
     def offer(self, reading: Reading, now: float, *, hold: bool = False) -> Outcome:
         """Take one reading (offer a batch in stamp order)."""
-        if self._open is not None and now >= self._open.opened_at + self._window(self._open):
+        if self._open is not None and now >= self._open.opened_at + self._open.window:
             self._close()  # its window is over, whether or not anybody asked yet
         recent = self._recent.setdefault(reading.modality, OrderedDict())
         late = self._late.setdefault(reading.modality, OrderedDict())
         if reading.key in recent or reading.key in late:
             self.counts["duplicate"] += 1
             return "duplicate"
-        horizon = self._horizon - (self._window(self._open) if self._open is not None else 0.0)
+        horizon = self._horizon - (self._open.window if self._open is not None else 0.0)
         if reading.stamp < horizon:
             outcome: Outcome = "late"
             self.counts["late"] += 1
@@ -171,12 +171,12 @@ class TurnAligner:
 
     def _start(self, reading: Reading, now: float) -> None:
         self._open = Turn(opened=reading.stamp, opened_at=now, cause=reading.modality, readings={reading.modality: reading},
-                          window=self.windows.get(reading.modality, self.window))
+                          window=self._window_of(reading.modality))
         self._horizon = max(self._horizon, reading.stamp)
 
     def _join(self, turn: Turn, reading: Reading) -> None:
         turn.readings[reading.modality] = reading
-        window = self.windows.get(reading.modality, self.window)
+        window = self._window_of(reading.modality)
         if window > turn.window:
             turn.window = window
 
@@ -211,7 +211,7 @@ class TurnAligner:
                 self._close()
             first = min(readings.values(), key=lambda r: r.stamp)
             self._open = Turn(opened=first.stamp, opened_at=now, cause="held", readings=readings,
-                              window=max(self.windows.get(m, self.window) for m in readings))
+                              window=max(self._window_of(m) for m in readings))
             self._horizon = max(self._horizon, first.stamp)
         return len(held)
 
@@ -230,12 +230,11 @@ class TurnAligner:
 
     def deadline(self) -> float | None:
         """Monotonic time at which the open turn closes by its window."""
-        return None if self._open is None else self._open.opened_at + self._window(self._open)
+        return None if self._open is None else self._open.opened_at + self._open.window
 
-    @staticmethod
-    def _window(turn: Turn) -> float:
-        """How long ``turn`` stays open: the longest window of the modalities in it."""
-        return turn.window
+    def _window_of(self, modality: str) -> float:
+        """How long a turn with this modality in it stays open at least."""
+        return self.windows.get(modality, self.window)
 
     def _reported(self, turn: Turn) -> set[str]:
         carried = {m for m, r in self._latest.items() if self._fresh(r, turn)}

@@ -103,7 +103,10 @@ class AlphaVectorPolicy:
 
     def action_values(self, belief: FloatArray) -> FloatArray:
         """For each action, the best value of its vectors under ``belief`` (−inf if it has none)."""
-        values = self.vectors @ belief
+        return self._by_action(self.vectors @ belief)
+
+    def _by_action(self, values: FloatArray) -> FloatArray:
+        """For each action, the best of ``values`` (one per vector) among its vectors (−inf if none)."""
         out = np.full(len(self.actions), -np.inf)
         np.maximum.at(out, self.vector_actions, values)
         return out
@@ -118,9 +121,7 @@ class AlphaVectorPolicy:
         """``choose`` and ``action_values`` at once, from one product."""
         values = self.vectors @ belief
         best = int(np.argmax(values))
-        out = np.full(len(self.actions), -np.inf)
-        np.maximum.at(out, self.vector_actions, values)
-        return int(self.vector_actions[best]), float(values[best]), out
+        return int(self.vector_actions[best]), float(values[best]), self._by_action(values)
 
     def choose_many(self, beliefs: FloatArray, states: npt.NDArray[np.intp] | None = None) -> npt.NDArray[np.intp]:
         """``choose`` for each row of ``beliefs``: the action indices only. With ``states``, the

@@ -24,7 +24,7 @@ import numpy as np
 from pepper_pomdp.pomdp.model import Stratum
 from pepper_pomdp.pomdp.policy import QTablePolicy, StratumPolicy
 
-__all__ = ["MAX_ACTIONS", "MAX_STATES", "SmallKernel", "kernel_for"]
+__all__ = ["MAX_ACTIONS", "MAX_STATES", "SmallKernel", "first_max", "kernel_for"]
 
 #: Strata up to this size take the plain-float path.
 MAX_STATES = 8
@@ -78,6 +78,11 @@ class SmallKernel:
     def values(self, belief: list[float]) -> list[float]:
         """Σ_s b(s) · Q(s, a) for every action a."""
         return [sum(map(mul, belief, column)) for column in self._q]
+
+
+def first_max(values: list[float]) -> int:
+    """The index of the largest value, the first on ties (as ``numpy.argmax``)."""
+    return max(range(len(values)), key=values.__getitem__)
 
 
 @functools.lru_cache(maxsize=64)

@@ -21,7 +21,7 @@ Rules, for any tree of strata (the paper's two are one instance):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import msgspec
 import numpy as np
@@ -37,7 +37,7 @@ from pepper_pomdp.pomdp.belief import (
 )
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, FloatArray, Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy
-from pepper_pomdp.pomdp.small import SmallKernel, kernel_for
+from pepper_pomdp.pomdp.small import SmallKernel, first_max, kernel_for
 
 __all__ = ["StrataController", "StratumReport", "TurnOutcome"]
 
@@ -57,7 +57,7 @@ class StratumReport(msgspec.Struct, frozen=True):
     runner_up_value: float | None = None
 
     def belief_dict(self) -> dict[str, float]:
-        return {s: float(p) for s, p in zip(self.states, self.belief, strict=True)}
+        return dict(zip(self.states, self.belief.tolist(), strict=True))
 
 
 class TurnOutcome(msgspec.Struct, frozen=True):
@@ -78,22 +78,18 @@ class TurnOutcome(msgspec.Struct, frozen=True):
 class _Node:
     """Mutable per-stratum state: belief, last executed action, active child."""
 
-    __slots__ = ("active_child", "belief", "decision", "last_action", "modalities", "runner_up", "stratum")
+    __slots__ = ("active_child", "belief", "last_action", "modalities", "stratum")
 
     def __init__(self, stratum: Stratum) -> None:
         self.stratum = stratum
         self.modalities = frozenset(stratum.modalities)
         self.belief: FloatArray = stratum.b0.copy()
         self.last_action: int | None = None  # None until the stratum's first step
-        self.decision: tuple[int, float] | None = None
-        self.runner_up: tuple[int, float] | None = None
         self.active_child: _Node | None = None
 
     def reset(self) -> None:
         self.belief = self.stratum.b0.copy()
         self.last_action = None
-        self.decision = None
-        self.runner_up = None
         self.active_child = None
 
 
@@ -112,12 +108,11 @@ class StrataController:
         self._nodes = {s.name: _Node(s) for s in model.strata}
         self._top = self._nodes[model.top.name]
         self._listening_now: frozenset[str] | None = None
-        self._children = {s.name: model.children(s.name) for s in model.strata}
         #: The child a stratum's action enters, by action name (the first child that names it).
         self._entered: dict[str, dict[str, str]] = {}
         for s in model.strata:
             entered: dict[str, str] = {}
-            for c in self._children[s.name]:
+            for c in model.children(s.name):
                 if c.enter is not None:
                     entered.setdefault(c.enter, c.name)
             self._entered[s.name] = entered
@@ -157,7 +152,7 @@ class StrataController:
 
     def acting_modalities(self) -> frozenset[str]:
         """The modalities of the lowest active stratum: the one that acts on the next turn."""
-        node = self._nodes[self.model.top.name]
+        node = self._top
         while node.active_child is not None:
             node = node.active_child
         return node.modalities
@@ -211,15 +206,15 @@ class StrataController:
                     belief, impossible = self._update_small(node, kernel, ev)
                     node.belief = np.array(belief)
                     values = kernel.values(belief)
-                    best = max(range(len(values)), key=values.__getitem__)  # the first on ties, as argmax
+                    best = first_max(values)
                     best_value = values[best]
                 else:
                     result = self._update(node, ev)
                     node.belief, impossible = result.belief, result.impossible
                     best, best_value, array = self._policies[stratum.name].choose_with_values(node.belief)
                     values = array.tolist()
-                chosen = node.decision = (best, best_value)
-                second = node.runner_up = _runner_up(values, best)
+                chosen = (best, best_value)
+                second = _runner_up(values, best)
             child = node.active_child
             reports.append(StratumReport(
                 stratum.name, node.belief.copy(), stratum.states, bool(ev),
@@ -251,30 +246,33 @@ class StrataController:
 
     def _update_small(self, node: _Node, kernel: SmallKernel, evidence: Resolved) -> tuple[list[float], bool]:
         """``_update`` in plain floats (``pomdp.small``)."""
-        stratum = node.stratum
         belief = node.belief.tolist()
-        action = node.last_action
+        action = self._action_before(node, lambda: first_max(kernel.values(belief)))
         if action is None:
-            if stratum.first_step == FIRST_OBSERVE:
-                return kernel.weigh(belief, kernel.likelihood(0, evidence))
-            if stratum.first_step == FIRST_BY_POLICY:
-                values = kernel.values(belief)
-                action = max(range(len(values)), key=values.__getitem__)
-            else:
-                action = stratum.action_index(stratum.first_step)
+            return kernel.weigh(belief, kernel.likelihood(0, evidence))
         return kernel.weigh(kernel.predict(belief, action), kernel.likelihood(action, evidence))
+
+    def _action_before(self, node: _Node, policy_choice: Callable[[], int]) -> int | None:
+        """The action to predict with before this step's evidence; None: weigh it against the belief as is.
+
+        The last action taken, or on a stratum's first step what ``first_step`` says
+        (``policy_choice`` gives the policy's action at the belief, for ``FIRST_BY_POLICY``).
+        """
+        stratum = node.stratum
+        if node.last_action is not None:
+            return node.last_action
+        if stratum.first_step == FIRST_OBSERVE:
+            return None
+        if stratum.first_step == FIRST_BY_POLICY:
+            return policy_choice()
+        return stratum.action_index(stratum.first_step)
 
     def _update(self, node: _Node, evidence: Resolved) -> BeliefUpdate:
         stratum = node.stratum
-        if node.last_action is not None:
-            return update_resolved(stratum, node.belief, node.last_action, evidence)
-        if stratum.first_step == FIRST_OBSERVE:
+        action = self._action_before(node, lambda: self._policies[stratum.name].choose(node.belief)[0])
+        if action is None:
             return observe_resolved(stratum, node.belief, evidence)
-        if stratum.first_step == FIRST_BY_POLICY:
-            first = self.policy[stratum.name].choose(node.belief)[0]
-        else:
-            first = stratum.action_index(stratum.first_step)
-        return update_resolved(stratum, node.belief, first, evidence)
+        return update_resolved(stratum, node.belief, action, evidence)
 
     @staticmethod
     def _leave(node: _Node) -> None:

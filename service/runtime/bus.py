@@ -182,13 +182,11 @@ class Handoff(Generic[T]):
         if inline is not None and inline.acquire(blocking=False):
             try:
                 with self._lock:
-                    waiting = self._take() if (self._control or self._data) else []
                     callback = self._callback
+                    waiting = self._take() if callback is not None and (self._control or self._data) else []
                 if callback is not None:
                     callback(waiting + items if waiting else items)
                     return
-                with self._lock:  # stopped meanwhile: keep what was taken, for batch()
-                    self._control.extendleft(reversed(waiting))
             finally:
                 inline.release()
         for item in items:
