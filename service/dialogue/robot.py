@@ -294,13 +294,12 @@ class RobotDialogue:
 
     def _decide(self, turn: Turn, now: float) -> list[Publish]:
         evidence = self.aligner.evidence(turn)
-        before = len(self.controller.active_strata())
         try:
             outcome = self.controller.step(evidence)
         except EvidenceError as exc:  # the start-up checks make this a bug, but never a crash
             self.log.error("turn refused by the model", error=str(exc))
             return []
-        if len(self.controller.active_strata()) < before:
+        if outcome.left:
             dropped = self.aligner.drop_held()
             if dropped:
                 self.log.info("held observations dropped: their stratum was left", count=dropped)

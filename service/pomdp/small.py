@@ -82,7 +82,7 @@ class SmallKernel:
 
 def first_max(values: list[float]) -> int:
     """The index of the largest value, the first on ties (as ``numpy.argmax``)."""
-    return max(range(len(values)), key=values.__getitem__)
+    return values.index(max(values))
 
 
 @functools.lru_cache(maxsize=64)

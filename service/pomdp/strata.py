@@ -69,28 +69,45 @@ class TurnOutcome(msgspec.Struct, frozen=True):
     stratum: str | None
     value: float | None
     ignored: tuple[str, ...] = ()
-
-    @property
-    def impossible(self) -> bool:
-        return any(r.impossible for r in self.reports)
+    #: Some stratum's evidence was impossible under the model (its predicted belief was kept).
+    impossible: bool = False
+    #: A stratum was left this turn (its parent chose its exit action).
+    left: bool = False
 
 
 class _Node:
-    """Mutable per-stratum state: belief, last executed action, active child."""
+    """Mutable per-stratum state: belief, last executed action, active child.
 
-    __slots__ = ("active_child", "belief", "last_action", "modalities", "stratum")
+    A belief is replaced on every update, never written in place, so reports
+    share it rather than copy it (it is read-only). ``plain`` is the same
+    belief as a list, for the plain-float path.
+    """
+
+    __slots__ = ("active_child", "belief", "last_action", "modalities", "plain", "stratum")
+    belief: FloatArray
+    plain: list[float] | None
 
     def __init__(self, stratum: Stratum) -> None:
         self.stratum = stratum
         self.modalities = frozenset(stratum.modalities)
-        self.belief: FloatArray = stratum.b0.copy()
         self.last_action: int | None = None  # None until the stratum's first step
         self.active_child: _Node | None = None
+        self.reset()
 
     def reset(self) -> None:
-        self.belief = self.stratum.b0.copy()
+        self.set_belief(self.stratum.b0.tolist())
         self.last_action = None
         self.active_child = None
+
+    def set_belief(self, belief: list[float]) -> None:
+        array = np.array(belief, dtype=np.float64)
+        array.flags.writeable = False
+        self.belief, self.plain = array, belief
+
+    def set_array(self, belief: FloatArray) -> None:
+        array = belief.copy() if belief.flags.writeable else belief
+        array.flags.writeable = False
+        self.belief, self.plain = array, None
 
 
 class StrataController:
@@ -158,7 +175,7 @@ class StrataController:
         return node.modalities
 
     def belief(self, stratum: str) -> FloatArray:
-        return self._nodes[stratum].belief.copy()
+        return self._nodes[stratum].belief.copy()  # writeable, the caller's own
 
     def _resolve(self, stratum: Stratum, evidence: Mapping[str, EvidenceValue]) -> Resolved:
         """``resolve_evidence`` for this stratum's part of ``evidence``; hard values by a table."""
@@ -194,6 +211,7 @@ class StrataController:
         reports: list[StratumReport] = []
         action = stratum_name = None
         value: float | None = None
+        any_impossible = left = False
         node = self._top
         while node is not None:
             stratum = node.stratum
@@ -204,20 +222,22 @@ class StrataController:
                 kernel = self._kernels[stratum.name]
                 if kernel is not None:
                     belief, impossible = self._update_small(node, kernel, ev)
-                    node.belief = np.array(belief)
+                    node.set_belief(belief)
                     values = kernel.values(belief)
                     best = first_max(values)
                     best_value = values[best]
                 else:
                     result = self._update(node, ev)
-                    node.belief, impossible = result.belief, result.impossible
+                    node.set_array(result.belief)
+                    impossible = result.impossible
                     best, best_value, array = self._policies[stratum.name].choose_with_values(node.belief)
                     values = array.tolist()
                 chosen = (best, best_value)
                 second = _runner_up(values, best)
+                any_impossible = any_impossible or impossible
             child = node.active_child
             reports.append(StratumReport(
-                stratum.name, node.belief.copy(), stratum.states, bool(ev),
+                stratum.name, node.belief, stratum.states, bool(ev),
                 stratum.actions[chosen[0]] if chosen else None, chosen[1] if chosen else None, impossible,
                 stratum.actions[second[0]] if second else None, second[1] if second else None,
             ))
@@ -226,6 +246,7 @@ class StrataController:
                     self._leave(child)
                     node.active_child = None
                     self._listening_now = None
+                    left = True
                     node.last_action = chosen[0]
                     action, stratum_name, value = stratum.actions[chosen[0]], stratum.name, chosen[1]
                     break
@@ -242,11 +263,11 @@ class StrataController:
                     self._listening_now = None
             break
         ignored = () if listening.issuperset(evidence) else tuple(m for m in evidence if m not in listening)
-        return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored)
+        return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored, any_impossible, left)
 
     def _update_small(self, node: _Node, kernel: SmallKernel, evidence: Resolved) -> tuple[list[float], bool]:
         """``_update`` in plain floats (``pomdp.small``)."""
-        belief = node.belief.tolist()
+        belief = node.plain if node.plain is not None else node.belief.tolist()
         action = self._action_before(node, lambda: first_max(kernel.values(belief)))
         if action is None:
             return kernel.weigh(belief, kernel.likelihood(0, evidence))
