@@ -9,7 +9,8 @@ so zenoh's file is ``--zenoh-config``.)
 
 The embedded default is one machine, no router: peer mode, multicast
 scouting off, timestamps on, a one-second lease so a hung peer is noticed
-within about a second. The service listens on ``tcp/127.0.0.1:7447``; the
+within about a second, and room on each link for a burst of commands
+(``TX_QUEUE_BATCHES``). The service listens on ``tcp/127.0.0.1:7447``; the
 other programs connect there. Nothing listens beyond loopback unless told to.
 
 ``open_session`` opens a session and, when zenoh cannot, says in one line
@@ -32,7 +33,10 @@ import zenoh
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.tomlfile import Table
 
-__all__ = ["DEFAULT_ENDPOINT", "Role", "ZenohSpec", "add_zenoh_arguments", "open_session", "zenoh_config", "zenoh_reason"]
+__all__ = [
+    "DEFAULT_ENDPOINT", "TX_QUEUE_BATCHES", "Role", "ZenohSpec", "add_zenoh_arguments", "open_session", "zenoh_config",
+    "zenoh_reason",
+]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
@@ -48,12 +52,22 @@ class ZenohSpec(Table):
 
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
+#: Batches (of up to 64 KiB) a link may queue for the priorities the service publishes
+#: on: commands (interactive-high) and snapshots and health (data). Zenoh's default, 2,
+#: holds a few hundred commands; when the process is short of CPU its transmit thread
+#: falls behind a burst of decisions, and zenoh then drops DROP-controlled messages
+#: (every command) with nothing said nor counted. 16 is zenoh's maximum; batches are
+#: allocated only when needed ("lazy", zenoh's default), so an idle link costs nothing.
+TX_QUEUE_BATCHES = 16
+
 _EMBEDDED = {
     "mode": '"peer"',
     "scouting/multicast/enabled": "false",
     "timestamping/enabled": "true",
     "transport/link/tx/lease": "1000",
     "transport/link/tx/keep_alive": "4",
+    "transport/link/tx/queue/size/interactive_high": str(TX_QUEUE_BATCHES),
+    "transport/link/tx/queue/size/data": str(TX_QUEUE_BATCHES),
 }
 
 

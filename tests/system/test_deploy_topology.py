@@ -22,6 +22,7 @@ from typing import Any
 
 import pytest
 
+from pepper_pomdp.runtime.zenoh_config import TX_QUEUE_BATCHES, zenoh_config
 from tests.support.zenoh_router_proc import (
     DEPLOY_ZENOH,
     Inbox,
@@ -98,6 +99,18 @@ def test_short_lease(name: str) -> None:
     config = deploy_config(name)
     assert _json(config, "transport/link/tx/lease") == 1000
     assert _json(config, "transport/link/tx/keep_alive") == 4
+
+
+SERVICE_CONFIGS = ["peer-loopback.json5", *(name for name in CLIENTS if name.startswith("service-"))]
+
+
+@pytest.mark.parametrize("name", [*SERVICE_CONFIGS, None])
+def test_the_services_links_have_room_for_a_burst_of_commands(name: str | None) -> None:
+    """Commands and snapshots may queue 16 batches per link, not zenoh's 2 (None: the embedded default)."""
+    config = zenoh_config("listen") if name is None else deploy_config(name)
+    sizes = _json(config, "transport/link/tx/queue/size")
+    assert sizes["interactive_high"] == sizes["data"] == TX_QUEUE_BATCHES == 16
+    assert _json(config, "transport/link/tx/queue/allocation/mode") == "lazy"  # allocated only when needed
 
 
 # --- (a) one machine, peers on loopback ---------------------------------------------------------
