@@ -19,8 +19,10 @@ two hops with no work), all peers on loopback.
    robot). A rate passes when every observation got its command and the p99
    command lag is at most ``--max-lag``; the sweep of a robot count stops at
    the first rate that fails. Each line: the sustained rate, p50/p99 lag,
-   drops by cause (from the service's ``--metrics-listen``), the service's
-   CPU (in cores) and RSS.
+   observations that got no command (lost), commands the service made that
+   never arrived (unseen: lost in zenoh, where nobody counts them), drops by
+   cause (from the service's ``--metrics-listen``), the service's CPU (in
+   cores) and RSS.
 
 ``--json`` prints the same figures as one JSON document.
 """
@@ -44,6 +46,8 @@ __all__ = ["add_commands"]
 
 DEFAULT_ROBOTS = (1, 100, 1000)
 DEFAULT_RATES = (1000, 2000, 5000, 10000, 20000, 50000)
+#: Seconds between two refreshes of the service's metrics (its housekeeping period).
+METRICS_REFRESH = 1.0
 
 
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -123,17 +127,19 @@ with zenoh.open(c) as s:
 LOAD_RECEIVER = LOAD_COMMON + """total = int(rate * duration)
 counts = [0] * robots
 lags = []
+early = [0]  # answers to the warm-up, counted for the commands the service made
 def receive(handler):
     try:
         while True:
             sample = handler.recv()
             now = time.time()
-            if now < start:
-                continue  # an answer to the warm-up
             key = str(sample.key_expr)
             name = key[7:key.index("/", 7)]
             if not name.startswith(prefix) or not name[len(prefix):].isdigit():
                 continue  # another robot's
+            if now < start:
+                early[0] += 1  # an answer to the warm-up
+                continue
             r = int(name[len(prefix):])
             i = counts[r] * robots + r
             counts[r] += 1
@@ -160,7 +166,7 @@ with zenoh.open(c) as s:
     thread.join(5)
     ordered = sorted(lags)
     q = lambda x: ordered[min(len(ordered) - 1, int(x * len(ordered)))] if ordered else None
-    print(json.dumps({"received": len(ordered), "p50": q(0.5), "p99": q(0.99),
+    print(json.dumps({"received": len(ordered), "early": early[0], "p50": q(0.5), "p99": q(0.99),
                       "max": ordered[-1] if ordered else None}), flush=True)
 """
 
@@ -223,16 +229,35 @@ def _proc_stats(pid: int) -> tuple[float, int]:
     return cpu, rss
 
 
-def _drops(url: str) -> dict[str, float]:
-    """Drops and refusals summed over robots, by cause, from the service's metrics."""
-    out: dict[str, float] = {}
+def _settled(url: str, robots: int) -> tuple[dict[str, float], float]:
+    """``_counters`` once the service's metrics have caught up: the same in two refreshes running."""
+    last = None
+    for _ in range(5):
+        time.sleep(METRICS_REFRESH + 0.1)
+        now = _counters(url, robots)
+        if now == last:
+            break
+        last = now
+    return now
+
+
+def _counters(url: str, robots: int = 0, prefix: str = "b") -> tuple[dict[str, float], float]:
+    """From the service's metrics: drops and refusals summed over robots, by cause; the commands
+    made for the load's robots (``{prefix}0`` to ``{prefix}{robots - 1}``)."""
+    drops: dict[str, float] = {}
+    commands = 0.0
+    load = {f'robot="{prefix}{i}"' for i in range(robots)}
     with urllib.request.urlopen(url, timeout=5) as response:
         for line in response.read().decode().splitlines():
             if line.startswith(("pepper_pomdp_dropped_total{", "pepper_pomdp_refused_total{")):
                 labels, value = line.rsplit(" ", 1)
                 cause = labels.split('cause="' if "dropped" in labels else 'reason="', 1)[1].split('"', 1)[0]
-                out[cause] = out.get(cause, 0.0) + float(value)
-    return out
+                drops[cause] = drops.get(cause, 0.0) + float(value)
+            elif line.startswith("pepper_pomdp_commands_total{"):
+                labels, value = line.rsplit(" ", 1)
+                if labels[len("pepper_pomdp_commands_total{"):-1] in load:
+                    commands += float(value)
+    return drops, commands
 
 
 # --- the measurements ----------------------------------------------------------------------
@@ -336,17 +361,19 @@ def _throughput(args: argparse.Namespace, endpoint: str, service_pid: int, metri
     time.sleep(1.5)  # the latency's round trips counted in the metrics first (they refresh each second)
     for robots in args.robots:
         for rate in sorted(args.rates):
-            before_drops = _drops(metrics_url)
+            before_drops, before_made = _counters(metrics_url, robots)
             result = _load(endpoint, robots, rate, args.duration, service_pid=service_pid)
             rss = _proc_stats(service_pid)[1]
-            after_drops = _drops(metrics_url)
+            after_drops, after_made = _settled(metrics_url, robots)
             drops = {k: int(v - before_drops.get(k, 0.0)) for k, v in after_drops.items() if v - before_drops.get(k, 0.0)}
             lost = result["sent"] - result["received"]
+            # Commands the service made that never reached the load: lost in zenoh, counted by nobody.
+            unseen = int(after_made - before_made) - result["received"] - result["early"]
             ok = lost == 0 and result["p99"] is not None and result["p99"] <= args.max_lag
             rows.append({
                 "robots": robots, "rate": rate, "sent": result["sent"], "received": result["received"],
                 "sustained": result["received"] / result["send_seconds"], "p50": result["p50"], "p99": result["p99"],
-                "lost": lost, "drops": drops, "cpu_cores": result["cpu_cores"], "rss_mb": rss / 2**20, "pass": ok,
+                "lost": lost, "unseen": unseen, "drops": drops, "cpu_cores": result["cpu_cores"], "rss_mb": rss / 2**20, "pass": ok,
             })
             if not ok:
                 break
@@ -400,7 +427,7 @@ def bench_command(args: argparse.Namespace) -> int:
             deadline = time.monotonic() + 60
             while True:
                 try:
-                    _drops(metrics_url)
+                    _counters(metrics_url)
                     break
                 except OSError:
                     if time.monotonic() > deadline or service.poll() is not None:
@@ -474,12 +501,12 @@ def _text(report: dict[str, Any]) -> str:
     if rows:
         lines.append("throughput (a rate passes with every command received and p99 lag within the limit):")
         lines.append(f"  {'robots':>6} {'rate/s':>7} {'sustained/s':>11} {'p50 ms':>7} {'p99 ms':>7} {'lost':>6} "
-                     f"{'CPU':>5} {'RSS MB':>6}  drops")
+                     f"{'unseen':>6} {'CPU':>5} {'RSS MB':>6}  drops")
         for r in rows:
             p50 = f"{r['p50'] * 1000:7.1f}" if r["p50"] is not None else "      -"
             p99 = f"{r['p99'] * 1000:7.1f}" if r["p99"] is not None else "      -"
             drops = ", ".join(f"{k} {v}" for k, v in r["drops"].items()) or "none"
             lines.append(f"  {r['robots']:>6} {r['rate']:>7} {r['sustained']:>11.0f} {p50} {p99} {r['lost']:>6} "
-                         f"{r['cpu_cores']:>5.2f} {r['rss_mb']:>6.0f}  {drops}{'' if r['pass'] else '  <- fails'}")
+                         f"{r['unseen']:>6} {r['cpu_cores']:>5.2f} {r['rss_mb']:>6.0f}  {drops}{'' if r['pass'] else '  <- fails'}")
     lines.append(f"service RSS at the end: {report['service_rss_mb']:.0f} MB")
     return "\n".join(lines)

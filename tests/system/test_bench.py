@@ -30,5 +30,6 @@ def test_the_bench_measures_latency_and_a_load_that_gets_every_command() -> None
     for row in rows:
         # Each robot's commands were matched one for one to its observations, none missing.
         assert row["sent"] == 200 and row["received"] == row["sent"] and row["lost"] == 0, row
+        assert row["unseen"] == 0, row  # every command the service made (its metrics) arrived
         assert row["drops"] == {} and row["p50"] is not None and row["cpu_cores"] is not None
     assert report["service_rss_mb"] > 0
