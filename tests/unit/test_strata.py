@@ -36,6 +36,20 @@ def test_the_papers_scenario_chooses_table_1s_actions(paper) -> None:
     assert [s.name for s in controller.active_strata()] == ["distance"]
 
 
+def test_an_outcome_says_when_a_stratum_was_left_and_beliefs_are_not_writable(paper) -> None:
+    controller = StrataController(*paper)
+    got = [controller.step(evidence) for evidence, _ in SCENARIO]
+    # Only End (the distance stratum's exit of the dialogue) leaves a stratum.
+    assert [o.left for o in got] == [False, False, False, False, False, True]
+    assert not any(o.impossible for o in got)
+    report = got[3].reports[1]
+    with pytest.raises(ValueError):  # shared with the controller, not copied: read-only
+        report.belief[0] = 1.0
+    belief = controller.belief("distance")  # the caller's own copy
+    belief[0] = 42.0
+    assert controller.belief("distance")[0] != 42.0
+
+
 def test_each_decision_names_the_next_best_action_and_its_value(paper) -> None:
     model, policy = paper
     controller = StrataController(model, policy)
