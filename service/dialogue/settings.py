@@ -158,4 +158,5 @@ class DialogueSettings(_Spec):
 
     def action(self, name: str) -> ActionSpec:
         """What to do for an action; an action not configured is sent with no line."""
-        return self.actions.get(name, ActionSpec())
+        spec = self.actions.get(name)
+        return spec if spec is not None else ActionSpec()

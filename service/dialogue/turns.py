@@ -114,8 +114,11 @@ class TurnAligner:
         """Take one reading (offer a batch in stamp order)."""
         if self._open is not None and now >= self._open.opened_at + self._open.window:
             self._close()  # its window is over, whether or not anybody asked yet
-        recent = self._recent.setdefault(reading.modality, OrderedDict())
-        late = self._late.setdefault(reading.modality, OrderedDict())
+        recent = self._recent.get(reading.modality)
+        if recent is None:  # a modality not named at the start (its defaults were not made per call)
+            recent = self._recent[reading.modality] = OrderedDict()
+            self._late[reading.modality] = OrderedDict()
+        late = self._late[reading.modality]
         if reading.key in recent or reading.key in late:
             self.counts["duplicate"] += 1
             return "duplicate"
