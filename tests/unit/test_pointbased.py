@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pepper_pomdp.errors import ModelError
 from pepper_pomdp.pomdp.io.cassandra import parse_cassandra
 from pepper_pomdp.pomdp.io.model_file import load_model
 from pepper_pomdp.pomdp.simulate import evaluate
@@ -48,6 +49,22 @@ def test_bounds_bracket_the_value_of_tiger_and_close_to_the_precision(tiger) -> 
     assert bounds.lower <= TIGER_VALUE + 2e-4
     assert bounds.upper >= TIGER_VALUE - 2e-4
     assert bounds.upper - bounds.lower <= 1e-3
+
+
+@pytest.mark.parametrize("discount", [0.0, 0.75])
+def test_the_search_closes_the_gap_rather_than_stall_until_the_time_limit(discount: float) -> None:
+    """A trial that stopped where only a backup would close the gap repeated itself until the time limit."""
+    stratum = parse_cassandra(TIGER.replace("discount: 0.95", f"discount: {discount}"), "tiger.pomdp").top
+    _, bounds = PointBased(time_limit=20).search(stratum)
+    assert bounds.reason == "precision reached", bounds
+    if discount == 0.0:  # one step: listening's -1 is the value
+        assert bounds.lower == pytest.approx(-1.0) and bounds.upper == pytest.approx(-1.0)
+
+
+def test_a_discount_of_1_is_refused_with_the_stratum_named() -> None:
+    stratum = parse_cassandra(TIGER.replace("discount: 0.95", "discount: 1"), "tiger.pomdp").top
+    with pytest.raises(ModelError, match=r"stratum 'tiger'.*discount in \[0, 1\), not 1"):
+        PointBased(time_limit=5).search(stratum)
 
 
 def test_the_lower_bound_never_falls_and_the_upper_never_rises(tiger) -> None:

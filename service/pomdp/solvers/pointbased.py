@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pepper_pomdp.errors import ModelError
 from pepper_pomdp.pomdp.model import FloatArray, Stratum
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy
 from pepper_pomdp.pomdp.solvers.arrays import FlatPomdp, flatten, settings_of
@@ -291,6 +292,10 @@ class PointBased:
     def search(
         self, stratum: Stratum, progress: Callable[[Progress], None] | None = None
     ) -> tuple[SearchState, Bounds]:
+        if not 0.0 <= stratum.discount < 1.0:
+            # Both bounds start from sums over an infinite horizon: R / (1 - γ) has no value at γ = 1.
+            raise ModelError(f"stratum {stratum.name!r}: the point-based solver needs a discount in [0, 1), "
+                             f"not {stratum.discount:g} (Q-learning and QMDP take any)")
         start = time.monotonic()
         deadline = start + self.time_limit
         pomdp = flatten(stratum)
@@ -336,11 +341,13 @@ class PointBased:
         threshold = epsilon
         for _depth in range(self.max_depth):
             look = _look_ahead(state, b)
-            if min(look.upper_here, float(look.q_upper.max())) - look.lower_here <= threshold:
+            # The node's own bounds, as SARSOP stops: a gap that only a backup here would
+            # close is closed by backing it up, or every later trial stops here unchanged.
+            if look.upper_here - look.lower_here <= threshold:
                 break
             path.append(b)
             a = int(np.argmax(look.q_upper))
-            threshold /= gamma
+            threshold = threshold / gamma if gamma > 0.0 else float("inf")  # γ = 0: nothing below counts
             rows = look.children.rows_of(a)
             if len(rows) == 0:
                 break
