@@ -118,10 +118,8 @@ def load_brain(config: ServiceConfig) -> tuple[Model, Policy]:
     policy = default_policy(model)
     try:
         cached.parent.mkdir(parents=True, exist_ok=True)
-        partial = cached.with_suffix(f".{os.getpid()}.tmp")
-        policy.save(partial)
-        partial.replace(cached)  # atomic: a concurrent start reads the old file or the whole new one
-    except OSError as exc:
+        policy.save(cached)  # atomic: a concurrent start reads the old file or the whole new one
+    except (OSError, PepperPomdpError) as exc:  # a read-only home, a full disk: serve all the same
         log.info("policy not cached", path=str(cached), error=str(exc))
     return model, policy
 

@@ -40,3 +40,14 @@ def test_an_unusable_cached_policy_is_trained_again(tmp_path: Path, monkeypatch:
     assert policy.method == "qlearning"
     assert app.policy_cache_path(model).read_text().startswith("{")
     assert "not a policy" not in app.policy_cache_path(model).read_text()
+
+
+def test_a_cache_that_cannot_be_written_does_not_stop_the_service(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A read-only home or a full disk: the policy is trained and served, only not kept."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    model, _ = app.load_brain(ServiceConfig())
+    cached = app.policy_cache_path(model)
+    cached.unlink()
+    cached.mkdir()  # in the way: neither read as a policy nor replaced by one
+    _, policy = app.load_brain(ServiceConfig())
+    assert policy.method == "qlearning" and cached.is_dir()

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +17,8 @@ from pepper_pomdp.pomdp.io.policy_file import load_policy
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy, Policy
 from pepper_pomdp.pomdp.solvers import QMDP, PointBased, solve_model
 from tests.unit.test_pointbased import TIGER
+
+REPO = Path(__file__).resolve().parents[2]
 
 # Five vectors in the layout SARSOP's pomdpsol writes (no names, no model hash):
 # listen in the middle, open the door away from the tiger at either end.
@@ -135,3 +140,39 @@ def test_a_permuted_alpha_vector_policy_acts_the_same(tiger, tmp_path) -> None:
     loaded = load_policy(path, tiger)[stratum.name]
     for b in (np.array([0.5, 0.5]), np.array([0.01, 0.99]), np.array([0.99, 0.01])):
         assert loaded.choose(b) == original.choose(b)
+
+
+def test_a_stratum_named_with_a_double_hyphen_still_gives_a_readable_file(tmp_path) -> None:
+    """A Cassandra stratum is named after its file ("tiger--v2.POMDP"); "--" may not appear in an XML comment."""
+    model = parse_cassandra(TIGER, "tiger--v2.POMDP")
+    policy = solve_model(model, PointBased(time_limit=5, max_trials=20))
+    path = tmp_path / "t.policy"
+    policy.save(path)
+    assert set(load_policy(path, model).strata) == {"tiger--v2"}
+
+
+def test_a_write_that_fails_half_way_leaves_the_old_policy_whole(tiger, tmp_path) -> None:
+    """A full disk, in a child process: its files may grow to half the new policy's size."""
+    path = tmp_path / "tiger.policy"
+    solve_model(tiger, QMDP()).save(path)
+    before = path.read_bytes()
+    child = f"""
+import resource, signal, sys
+from pepper_pomdp.errors import PolicyError
+from pepper_pomdp.pomdp.io.cassandra import parse_cassandra
+from pepper_pomdp.pomdp.solvers import PointBased, solve_model
+from tests.unit.test_pointbased import TIGER
+policy = solve_model(parse_cassandra(TIGER, "tiger.pomdp"), PointBased(time_limit=5, max_trials=20))
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write over the limit fails (EFBIG) instead of killing
+resource.setrlimit(resource.RLIMIT_FSIZE, ({len(before) // 2}, resource.RLIM_INFINITY))
+try:
+    policy.save({str(path)!r})
+except PolicyError as exc:
+    print(exc)
+    sys.exit(3)
+"""
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert done.returncode == 3, done.stderr[-2000:]
+    assert "cannot write the policy" in done.stdout
+    assert path.read_bytes() == before and load_policy(path, tiger).method == "qmdp"
+    assert [p.name for p in tmp_path.iterdir()] == ["tiger.policy"]  # nothing left beside it

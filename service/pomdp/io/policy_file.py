@@ -27,6 +27,7 @@ does not have is refused, as is a policy made for another model.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -74,9 +75,16 @@ def save_policy(policy: Policy, path: str | os.PathLike[str]) -> None:
         data = _xml_bytes(policy)
     else:
         raise PolicyError("a policy file holds Q tables or alpha vectors, not both")
+    # Atomic: written beside the target, then renamed over it, so that a reader (or a
+    # write that fails half-way, on a full disk) never leaves a policy cut short.
+    target = Path(path)
+    partial = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     try:
-        Path(path).write_bytes(data)
+        partial.write_bytes(data)
+        os.replace(partial, target)
     except OSError as exc:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
         raise PolicyError(f"{path}: cannot write the policy: {exc.strerror}") from None
 
 
@@ -117,7 +125,8 @@ def _xml_bytes(policy: Policy) -> bytes:
         root.extend(elements)
     ET.indent(root, space="")
     body = ET.tostring(root, encoding="unicode")
-    return (f'<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- {policy.method} policy; {bounds} -->\n'
+    comment = f"{policy.method} policy; {bounds}".replace("--", "- -")  # "--" may not appear in a comment
+    return (f'<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- {comment} -->\n'
             f"{body}\n").encode("latin-1", errors="xmlcharrefreplace")
 
 
