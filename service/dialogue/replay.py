@@ -202,7 +202,7 @@ def check(
                 command = decoder_for(ActionCommand).decode(payload)
                 robot.recorded_ids.append(command.id)
                 recorded_commands[parsed.robot].append(command)
-            elif parsed.channel == "state":
+            elif parsed.channel == "state" and parsed.name == "belief":  # not the robot's health
                 recorded_snapshots[parsed.robot].append(decoder_for(BeliefSnapshot).decode(payload))
         except (msgspec.DecodeError, ValueError, AttributeError):
             report.skipped += 1

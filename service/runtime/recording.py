@@ -23,6 +23,7 @@ which MCAP allows readers to do without).
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -77,7 +78,9 @@ def schema_name(key: str) -> str | None:
     channel, name = (parts[2], parts[3]) if len(parts) == 4 else ("", "")
     if channel == "obs":
         return f"{name}-observation"
-    return {"cmd": "action-command", "evt": "action-result", "state": "belief-snapshot"}.get(channel)
+    if channel == "state":  # the belief snapshots; a robot's health has no schema file
+        return "belief-snapshot" if name == "belief" else f"robot-{name}"
+    return {"cmd": "action-command", "evt": "action-result"}.get(channel)
 
 
 def _schema(name: str | None) -> tuple[str, bytes]:
@@ -90,8 +93,16 @@ def _schema(name: str | None) -> tuple[str, bytes]:
     return name, data
 
 
-def _ns(seconds: float) -> int:
-    return max(0, int(round(seconds * 1e9)))
+#: MCAP's times are unsigned 64-bit nanoseconds: up to the year 2554.
+_MAX_NS = 2**64 - 1
+
+
+def _ns(seconds: float) -> int | None:
+    """Unix seconds as MCAP's nanoseconds; None for a time it cannot hold (a stamp in ms, say)."""
+    if not math.isfinite(seconds):
+        return None
+    ns = int(round(seconds * 1e9))
+    return ns if 0 <= ns <= _MAX_NS else None
 
 
 class RecordingWriter:
@@ -213,7 +224,12 @@ class _OpenFile:
                 schema = self.schemas[name] = self.writer.register_schema(title, "jsonschema", data) if data else 0
             channel = self.channels[entry.key] = self.writer.register_channel(entry.key, "json", schema)
         self.sequence += 1
-        self.writer.add_message(channel, _ns(entry.log_time), entry.payload, _ns(entry.publish_time), self.sequence)
+        # Checked before anything is written: a time MCAP cannot hold would fail half-way
+        # through the record and leave the chunk, and the messages in it, unreadable.
+        log_time = _ns(entry.log_time) or 0
+        publish_time = _ns(entry.publish_time)
+        self.writer.add_message(channel, log_time, entry.payload, log_time if publish_time is None else publish_time,
+                                self.sequence)
 
     def flush(self, now: float) -> None:
         self.writer.flush()

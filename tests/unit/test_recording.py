@@ -63,6 +63,32 @@ def test_every_message_comes_back_with_its_times_and_a_json_schema_per_channel(t
     assert by_topic["pepper/r1/alive/bridge"].name == "Liveliness"
 
 
+def test_a_stamp_mcap_cannot_hold_is_recorded_at_its_arrival_and_spoils_nothing(tmp_path: Path) -> None:
+    """A sender stamping in milliseconds: 1.7e12 s is past MCAP's 64-bit nanoseconds."""
+    odd = Entry(2.5, 1.7e12, "pepper/r1/obs/speech", b'{"text": "in ms", "stamp": 1.7e12}')
+    with RecordingWriter(tmp_path) as writer:
+        for entry in [*MIXED[:2], odd, *MIXED[2:]]:
+            writer.write(entry)
+    recording = read_recording(*writer.files)
+    assert recording.complete and recording.problem == ""
+    assert recording.entries == [*MIXED[:2], odd._replace(publish_time=2.5), *MIXED[2:]]
+
+
+def test_a_robots_health_is_recorded_without_the_snapshots_schema(tmp_path: Path) -> None:
+    health = Entry(3.0, 3.0, "pepper/r1/state/health", b'{"robot": "r1", "dropped": {}, "bridge_alive": true}')
+    with RecordingWriter(tmp_path) as writer:
+        writer.write(MIXED[4])
+        writer.write(health)
+    (path,) = writer.files
+    assert read_recording(path).entries == [MIXED[4], health]
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    schema_of = {c.topic: c.schema_id for c in summary.channels.values()}
+    assert summary.schemas[schema_of["pepper/r2/state/belief"]].name == "belief-snapshot"
+    assert schema_of["pepper/r1/state/health"] == 0  # no schema: not a belief snapshot
+
+
 def test_files_rotate_by_size(tmp_path: Path) -> None:
     with RecordingWriter(tmp_path, max_bytes=4000, flush_every=0.0) as writer:
         for i in range(300):

@@ -70,6 +70,16 @@ def test_replaying_a_dialogue_with_the_same_policy_differs_nowhere(brain, sessio
     assert sum(report.turns.values()) == sum(s.turns for s in sessions)
 
 
+def test_the_robots_health_in_a_recording_is_neither_a_snapshot_nor_invalid(brain, sessions: list[SyntheticSession]) -> None:
+    recorded = entries(sessions[:3])
+    health = b'{"robot": "sim-0001", "dropped": {"late": 1}, "observations": 3, "commands": 1, "lost": 0, ' \
+        b'"bridge_alive": true, "stamp": 1800000000.5}'
+    with_health = [*recorded[:5], (recorded[4][0], "pepper/sim-0001/state/health", health), *recorded[5:]]
+    report = check(with_health, *brain)
+    assert report.skipped == 0 and report.differences == []
+    assert report.turns == check(recorded, *brain).turns
+
+
 def swapped(policy: Policy, stratum: str, a: str, b: str) -> Policy:
     sp = policy[stratum]
     assert isinstance(sp, QTablePolicy)
