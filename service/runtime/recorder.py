@@ -139,9 +139,15 @@ class Recorder:
                 pass
         self._declared.clear()
         self._samples = None
-        self.writer.close()
-        if self.owns_session and not self.session.is_closed():
-            self.session.close()
+        try:
+            self.writer.close()
+        except Exception as exc:  # a full disk: the file ends without its summary, read up to its last flush
+            if self.error is None:
+                self.error = exc
+            log.error("recording not closed cleanly", error=str(exc))
+        finally:
+            if self.owns_session and not self.session.is_closed():
+                self.session.close()
         log.info("recording stopped", messages=self.writer.messages, files=[str(p) for p in self.writer.files])
 
     @classmethod

@@ -122,3 +122,4 @@ async def test_the_services_own_recorder_waits_for_it_and_costs_its_peers_no_lin
     keys = [e.key for e in entries]
     assert keys.index("pepper/r9/obs/distance") < keys.index("pepper/r9/cmd/action")
     assert "pepper/r9/state/belief" in keys and "pepper/r9/alive/service" in keys
+
