@@ -398,8 +398,13 @@ def simulate_users_command(args: argparse.Namespace) -> int:
     config.model = args.model
     if args.policy:
         config.policy = args.policy
-    model, policy = load_brain(config)
     out = Path(args.output)
+    if (out / "labels.csv").exists() or any(out.glob("*.mcap")):
+        # Another run's robots are numbered and timed the same: mixed in one folder, learn would
+        # take its turns for this run's and pair them with this run's labels.
+        raise ConfigError(f"{out}: already holds simulated users (labels.csv, recordings); "
+                          "write to another folder, or remove these first")
+    model, policy = load_brain(config)
     clock = [0.0]  # the sessions' simulated time, so flushing follows it
     writer = RecordingWriter(out, prefix="synthetic", flush_every=5.0, clock=lambda: clock[0])
     rows: list[tuple[str, int, str, str]] = []

@@ -101,6 +101,9 @@ def test_synthetic_users_and_learning_from_the_command_line(tmp_path: Path) -> N
 
     checked = run("replay", "--check", str(tmp_path / "users"))
     assert checked.returncode == 0 and ": no difference" in checked.stdout, checked.stdout + checked.stderr
+    again = run("simulate-users", "--sessions", "2", "--seed", "2", "-o", str(tmp_path / "users"))
+    assert again.returncode == 1 and "already holds simulated users" in again.stderr, again.stderr
+    assert len(list((tmp_path / "users").glob("*.mcap"))) == 1  # the first run, alone
 
     for extra, kind in ((["--labels", str(tmp_path / "users" / "labels.csv")], "with labels"), ([], "without labels")):
         out = tmp_path / f"learned-{len(extra)}.toml"
