@@ -267,6 +267,13 @@ def replay_command(args: argparse.Namespace) -> int:
         return _check(args, entries, _recorded_settings(recordings))
     if args.fast and args.to_bus:
         raise ConfigError("--fast paces observations by the service's answers; with --to-bus use --speed")
+    if args.robot:
+        recorded = sorted({keys.robot_of(e.key) for e in entries if "/obs/" in e.key})
+        if len(recorded) > 1:
+            # Several dialogues played as one robot would interleave into a dialogue nobody had.
+            shown = ", ".join(recorded[:5]) + (f" and {len(recorded) - 5} more" if len(recorded) > 5 else "")
+            raise ConfigError(f"--robot plays one recorded robot as another, but the recording holds {len(recorded)} "
+                              f"({shown}): record one robot (record ROBOT), or replay without --robot")
     session = _session(args)
     try:
         from pepper_pomdp.runtime.replayer import play_into_service, play_to_bus

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from pepper_pomdp.pomdp.io.model_file import load_model
-from pepper_pomdp.runtime.recording import read_recording
+from pepper_pomdp.runtime.recording import Entry, RecordingWriter, read_recording
 from tests.integration.test_service_bus import PAPER_TURNS
 from tests.support.processes import ENV, Process
 from tests.support.zenoh_probe import Probe, free_port
@@ -117,3 +117,13 @@ def test_synthetic_users_and_learning_from_the_command_line(tmp_path: Path) -> N
     bad = run("learn", str(tmp_path / "nowhere"), "-o", str(tmp_path / "x.toml"))
     assert bad.returncode == 1 and bad.stderr.strip().endswith("nowhere: no such recording")
     assert "Traceback" not in bad.stderr
+
+
+def test_replaying_a_recording_of_several_robots_as_one_robot_is_refused(tmp_path: Path) -> None:
+    with RecordingWriter(tmp_path) as writer:
+        for i, robot in enumerate(["r1", "r2", "r1"]):
+            writer.write(Entry(10.0 + i, 10.0 + i, f"pepper/{robot}/obs/distance", b'{"band": "near"}'))
+    (path,) = writer.files
+    refused = run("replay", str(path), "--robot", "x3", "--fast")
+    assert refused.returncode == 1, refused.stdout + refused.stderr
+    assert "the recording holds 2 (r1, r2)" in refused.stderr and "Traceback" not in refused.stderr
