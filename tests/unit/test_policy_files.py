@@ -176,3 +176,14 @@ except PolicyError as exc:
     assert "cannot write the policy" in done.stdout
     assert path.read_bytes() == before and load_policy(path, tiger).method == "qmdp"
     assert [p.name for p in tmp_path.iterdir()] == ["tiger.policy"]  # nothing left beside it
+
+
+def test_bounds_given_as_numpy_floats_are_written_as_numbers(tiger, tmp_path) -> None:
+    stratum = tiger.top
+    vectors = np.array([[-81.6, 28.4], [19.37, 19.37], [28.4, -81.6]])
+    policy = AlphaVectorPolicy(stratum.name, stratum.states, stratum.actions, vectors, np.array([1, 0, 2]),
+                               lower=np.float64(19.25), upper=np.float64(19.5))
+    path = tmp_path / "np.policy"
+    Policy(tiger.content_hash(), "test", {stratum.name: policy}).save(path)
+    loaded = load_policy(path, tiger)[stratum.name]
+    assert isinstance(loaded, AlphaVectorPolicy) and (loaded.lower, loaded.upper) == (19.25, 19.5)

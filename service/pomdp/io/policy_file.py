@@ -103,7 +103,7 @@ def _policy_element(policy: Policy, p: AlphaVectorPolicy, source: str) -> ET.Ele
         "version": "0.1", "type": "value", "model": source, "modelHash": policy.model_hash,
         "stratum": p.stratum, "states": json.dumps(list(p.states)), "actions": json.dumps(list(p.actions)),
         "solver": policy.method, "settings": json.dumps(policy.settings),
-        "lowerBound": repr(p.lower), "upperBound": repr(p.upper),
+        "lowerBound": repr(float(p.lower)), "upperBound": repr(float(p.upper)),  # np.float64 would write its repr
     })
     vectors = ET.SubElement(root, "AlphaVector", {
         "vectorLength": str(len(p.states)), "numObsValue": "1", "numVectors": str(len(p.vectors)),
