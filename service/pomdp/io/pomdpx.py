@@ -90,6 +90,11 @@ def parse_pomdpx(data: bytes | str, source: str, *, normalise: bool = False, max
     return _Reader(root, source, MAX_FACTORED_STATES if max_states is None else max_states).model(normalise)
 
 
+def _table_name(element: ET.Element, kind: str) -> str:
+    """How errors name a <CondProb> or <Func>: its kind and its variables, e.g. "reward of reward_listen"."""
+    return f"{kind} of {' '.join(_text(element.find('Var')).split()) or '?'}"
+
+
 def _text(element: ET.Element | None) -> str:
     return (element.text or "").strip() if element is not None else ""
 
@@ -159,7 +164,7 @@ class _Reader:
         var_names = _text(element.find("Var")).split()
         parent_text = _text(element.find("Parent"))
         parent_names = [] if parent_text in ("", "null") else parent_text.split()
-        where = f"{kind} of {' '.join(var_names) or '?'}"
+        where = _table_name(element, kind)
         dims: list[_Var] = []
         for name in parent_names + var_names:
             if name in self.rewards and kind == "reward":
@@ -227,12 +232,13 @@ class _Reader:
 
     # -- the flat model ---------------------------------------------------------
 
-    def expand(self, dims: list[_Var], numbers: FloatArray, order: list[_Var]) -> FloatArray:
+    def expand(self, dims: list[_Var], numbers: FloatArray, order: list[_Var], where: str) -> FloatArray:
         """The table laid out over ``order`` (broadcasting over dimensions it does not use)."""
         positions = []
         for d in dims:
             if d not in order:
-                raise self.fail(f"a table depends on {d.name!r}, which is not allowed there")
+                allowed = ", ".join(repr(v.name) for v in order)
+                raise self.fail(f"{where}: depends on {d.name!r}, which is not allowed there (only {allowed})")
             positions.append(order.index(d))
         arranged = np.transpose(numbers, np.argsort(positions))
         shape = [1] * len(order)
@@ -252,7 +258,8 @@ class _Reader:
             if children[0].name in factors:
                 raise self.fail(f"<StateTransitionFunction> has two tables for {children[0].name!r}")
             order = [self.action, *prev, children[0]]
-            full = np.broadcast_to(self.expand(dims, numbers, order), [d.size for d in order])
+            full = np.broadcast_to(self.expand(dims, numbers, order, _table_name(cond, "transition")),
+                                   [d.size for d in order])
             factors[children[0].name] = full.reshape(A * S, children[0].size)
         missing = [v.name for v in curr if v.name not in factors]
         if missing:
@@ -300,7 +307,7 @@ class _Reader:
         for cond in self.section("InitialStateBelief").findall("CondProb"):
             dims, numbers = self.table(cond, "initial belief")
             covered |= {d.name for d in dims}
-            b0 = b0 * self.expand(dims, numbers, prev)
+            b0 = b0 * self.expand(dims, numbers, prev, _table_name(cond, "initial belief"))
         missing = [v.name for v in prev if v.name not in covered]
         if missing:
             raise self.fail(f"<InitialStateBelief> gives no distribution for {missing[0]!r}")
@@ -315,7 +322,8 @@ class _Reader:
                 raise self.fail(f"<ObsFunction> needs one table for {o.name!r}, found {len(conds)}")
             dims, numbers = self.table(conds[0], "observation")
             zorder = [self.action, *curr, o]
-            Z = np.broadcast_to(self.expand(dims, numbers, zorder), [d.size for d in zorder]).reshape(A, S, o.size)
+            Z = np.broadcast_to(self.expand(dims, numbers, zorder, _table_name(conds[0], "observation")),
+                                [d.size for d in zorder]).reshape(A, S, o.size)
             modalities[o.name] = Modality(o.name, o.values, Z)
         for i, v in enumerate(self.states):
             if v.fully_observed:
@@ -332,7 +340,8 @@ class _Reader:
         R = np.zeros((A, S))
         for func in self.section("RewardFunction").findall("Func"):
             dims, numbers = self.table(func, "reward")
-            R = R + np.broadcast_to(self.expand(dims, numbers, [self.action, *prev]), [A, *self.shape]).reshape(A, S)
+            laid_out = self.expand(dims, numbers, [self.action, *prev], _table_name(func, "reward"))
+            R = R + np.broadcast_to(laid_out, [A, *self.shape]).reshape(A, S)
 
         if len(self.states) == 1:
             names = self.states[0].curr.values
