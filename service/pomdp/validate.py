@@ -34,6 +34,12 @@ def _check_finite_nonnegative(array: FloatArray, where: str, labels: Sequence[Se
         raise ModelError(f"{where}, entry [{named}]: {value!r} is {kind}; probabilities must be finite and >= 0")
 
 
+#: How a TOML model file asks for a table to be rescaled; other readers say their own way.
+TOML_REMEDY = "list {table!r} under 'normalise'"
+#: The same for files that cannot say it (Cassandra's, POMDPX): the commands' flag.
+FLAG_REMEDY = "pass --normalise"
+
+
 def _stochastic(
     array: FloatArray,
     where: str,
@@ -43,6 +49,7 @@ def _stochastic(
     stratum: str,
     tolerance: float,
     notes: list[str],
+    remedy: str = TOML_REMEDY,
 ) -> FloatArray:
     """Check (or, when asked, rescale) the last axis of ``array`` to sum to 1."""
     _check_finite_nonnegative(array, where, labels)
@@ -60,7 +67,7 @@ def _stochastic(
     if not normalise:
         raise ModelError(
             f"{where}{row_text}: sums to {float(sums[index]):.6g}, expected 1 (within {tolerance:g}); "
-            f"fix the numbers, or list {table!r} under 'normalise' to have them rescaled"
+            f"fix the numbers, or {remedy.format(table=table)} to have them rescaled"
         )
     notes.append(f"{where}: rescaled {int(off.sum())} probability row(s) to sum to 1 "
                  f"(the first{row_text.removeprefix(',')} summed to {float(sums[index]):.6g})")
@@ -75,6 +82,7 @@ def _sparse_stochastic(
     normalise: bool,
     tolerance: float,
     notes: list[str],
+    remedy: str = TOML_REMEDY,
 ) -> SparseTransitions:
     """``_stochastic`` for sparse transitions: the stored numbers and the row sums."""
     if T.shape != expected:
@@ -92,7 +100,8 @@ def _sparse_stochastic(
     a, s = (int(i) for i in np.argwhere(off)[0])
     if not normalise:
         raise ModelError(f"{where}, row [{labels[0][a]!r}, {labels[1][s]!r}]: sums to {float(sums[a, s]):.6g}, "
-                         f"expected 1 (within {tolerance:g})")
+                         f"expected 1 (within {tolerance:g}); fix the numbers, or {remedy.format(table='T')} "
+                         "to have them rescaled")
     notes.append(f"{where}: rescaled {int(off.sum())} probability row(s) to sum to 1")
     return T.scaled_rows(1.0 / sums)
 
@@ -102,13 +111,15 @@ def validate_stratum(
     source: str,
     normalise: Collection[str] = (),
     tolerance: float = ROW_TOLERANCE,
+    remedy: str = TOML_REMEDY,
 ) -> Stratum:
     """Validate a stratum's arrays; return it, rescaled where ``normalise`` asks.
 
     ``normalise`` may hold ``"T"``, ``"b0"`` and ``"Z"`` (every modality) or
     ``"Z.<modality>"`` (one of them). ``tolerance`` is how far a probability
     row may stray from 1 and still be accepted as it is. What was rescaled is
-    returned in the stratum's ``notes``, for the caller to report.
+    returned in the stratum's ``notes``, for the caller to report. ``remedy``
+    says how the file's reader asks for a rescaling (``{table}``: the table).
     """
     notes: list[str] = []
     S, A = stratum.n_states, stratum.n_actions
@@ -129,10 +140,12 @@ def validate_stratum(
 
     if isinstance(stratum.T, SparseTransitions):
         T: FloatArray | SparseTransitions = _sparse_stochastic(
-            stratum.T, _where(source, name, "T"), (A, S, S), (actions, states), "T" in normalise, tolerance, notes)
+            stratum.T, _where(source, name, "T"), (A, S, S), (actions, states), "T" in normalise, tolerance, notes,
+            remedy)
     else:
         shape(stratum.T, (A, S, S), "T")
-        T = _stochastic(stratum.T, _where(source, name, "T"), (actions, states, states), "T" in normalise, "T", name, tolerance, notes)
+        T = _stochastic(stratum.T, _where(source, name, "T"), (actions, states, states), "T" in normalise, "T", name,
+                        tolerance, notes, remedy)
     shape(stratum.R, (S, A), "R")
     if not np.isfinite(stratum.R).all():
         s, a = (int(i) for i in np.argwhere(~np.isfinite(stratum.R))[0])
@@ -141,7 +154,8 @@ def validate_stratum(
     _check_finite_nonnegative(stratum.b0, _where(source, name, "b0"), (states,))
     if stratum.b0.sum() == 0:
         raise ModelError(f"{_where(source, name, 'b0')}: all zeros; the initial belief needs some mass")
-    b0 = _stochastic(stratum.b0, _where(source, name, "b0"), (states,), "b0" in normalise, "b0", name, tolerance, notes)
+    b0 = _stochastic(stratum.b0, _where(source, name, "b0"), (states,), "b0" in normalise, "b0", name, tolerance, notes,
+                     remedy)
     if not 0.0 <= stratum.discount <= 1.0:
         raise ModelError(f"{source}: stratum {name!r}: discount {stratum.discount!r} is outside [0, 1]")
 
@@ -153,7 +167,7 @@ def validate_stratum(
         shape(m.Z, (A, S, len(m.values)), table)
         Z = _stochastic(
             m.Z, _where(source, name, table), (actions, states, m.values),
-            "Z" in normalise or table in normalise, table, name, tolerance, notes,
+            "Z" in normalise or table in normalise, table, name, tolerance, notes, remedy,
         )
         modalities[m.name] = replace(m, Z=Z) if Z is not m.Z else m
     return replace(stratum, T=T, b0=b0, modalities=modalities, notes=(*stratum.notes, *notes))

@@ -479,6 +479,7 @@ def test_row_that_does_not_sum_to_one_names_the_row() -> None:
     text = TIGER.replace("0.15 0.85", "0.15 0.75")
     message = error(text)
     assert "test.pomdp: stratum 'test', table Z.obs, row ['listen', 'tiger-right']: sums to 0.9" in message
+    assert message.endswith("or pass --normalise to have them rescaled")  # the remedy for this kind of file
     s = parse(text, normalise=True)
     np.testing.assert_allclose(s.modalities["obs"].Z[0, 1], [0.15 / 0.9, 0.75 / 0.9])
     bad_t = TIGER + "T: open-left : tiger-left\n0.5 0.4\n"

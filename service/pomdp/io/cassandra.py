@@ -66,7 +66,7 @@ from pepper_pomdp.pomdp.model import (
     Model,
     Stratum,
 )
-from pepper_pomdp.pomdp.validate import validate_stratum
+from pepper_pomdp.pomdp.validate import FLAG_REMEDY, validate_stratum
 from pepper_pomdp.tomlfile import read_file
 
 __all__ = ["ROW_TOLERANCE", "load_cassandra", "parse_cassandra"]
@@ -144,6 +144,7 @@ def parse_cassandra(text: str, source: str, *, normalise: bool = False, max_stat
         source,
         normalise={"T", "Z", "b0"} if normalise else (),
         tolerance=ROW_TOLERANCE,
+        remedy=FLAG_REMEDY,
     )
     assert isinstance(stratum.T, np.ndarray)  # this reader builds dense tables
     R = _expected_reward(parser.rewards, stratum.T, stratum.modalities["obs"].Z)

@@ -41,7 +41,7 @@ import numpy as np
 from pepper_pomdp.errors import ModelError
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FloatArray, Modality, Model, Stratum
 from pepper_pomdp.pomdp.transitions import SparseTransitions, TransitionTable, scipy_sparse
-from pepper_pomdp.pomdp.validate import validate_stratum
+from pepper_pomdp.pomdp.validate import FLAG_REMEDY, validate_stratum
 from pepper_pomdp.tomlfile import read_file
 
 __all__ = ["load_pomdpx", "parse_pomdpx"]
@@ -358,7 +358,7 @@ class _Reader:
             discount=gamma, first_step=FIRST_BY_POLICY,
         )
         stratum = validate_stratum(stratum, self.source, normalise={"T", "Z", "b0"} if normalise else (),
-                                   tolerance=ROW_TOLERANCE)
+                                   tolerance=ROW_TOLERANCE, remedy=FLAG_REMEDY)
         return Model(strata=(stratum,), source=self.source)
 
 
