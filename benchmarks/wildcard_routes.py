@@ -35,12 +35,13 @@ ROBOTS = 1000
 RATES = (5000, 20000, 50000)
 SECONDS = 3.0
 
-# Each process is a peer listening on ENDPOINT, or with "client" a client of the router there.
+# Each process is a peer listening on or connecting to ENDPOINT, the router there, or its client.
 SESSION = """
 import json, sys, time, zenoh
 def session(endpoint, role):
     c = zenoh.Config()
-    mode, side = {"listen": ("peer", "listen"), "connect": ("peer", "connect"), "client": ("client", "connect")}[role]
+    mode, side = {"listen": ("peer", "listen"), "connect": ("peer", "connect"), "router": ("router", "listen"),
+                  "client": ("client", "connect")}[role]
     for k, v in {"mode": json.dumps(mode), "scouting/multicast/enabled": "false",
                  side + "/endpoints": json.dumps([endpoint])}.items():
         c.insert_json5(k, v)
@@ -48,10 +49,10 @@ def session(endpoint, role):
 """
 
 ROUTER = SESSION + """
-with session(sys.argv[1], "listen") as s:
+with session(sys.argv[1], "router") as s:
     print("ready", flush=True)
     sys.stdin.read()
-""".replace('("peer", "listen")', '("router", "listen")')
+"""
 
 RECEIVER = SESSION + """
 endpoint, robots, declare, role = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1", sys.argv[4]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +46,7 @@ def test_an_unusable_cached_policy_is_trained_again(tmp_path: Path, monkeypatch:
 
 
 def test_a_cache_that_cannot_be_written_does_not_stop_the_service(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A read-only home or a full disk: the policy is trained and served, only not kept."""
+    """Something in the cache's way: the policy is trained and served, only not kept."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     model, _ = app.load_brain(ServiceConfig())
     cached = app.policy_cache_path(model)
@@ -51,3 +54,22 @@ def test_a_cache_that_cannot_be_written_does_not_stop_the_service(tmp_path: Path
     cached.mkdir()  # in the way: neither read as a policy nor replaced by one
     _, policy = app.load_brain(ServiceConfig())
     assert policy.method == "qlearning" and cached.is_dir()
+
+
+def test_a_full_disk_under_the_cache_does_not_stop_the_service(tmp_path: Path) -> None:
+    """In a child process whose files may not grow past 1 KB: the write itself fails (EFBIG)."""
+    child = """
+import resource, signal
+from pepper_pomdp import app
+from pepper_pomdp.config import ServiceConfig
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails instead of killing
+resource.setrlimit(resource.RLIMIT_FSIZE, (1000, resource.RLIM_INFINITY))
+model, policy = app.load_brain(ServiceConfig())
+print(policy.method, app.policy_cache_path(model).exists())
+"""
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "XDG_CACHE_HOME": str(tmp_path)})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-2:] == ["qlearning", "False"]
+    assert "policy not cached" in done.stdout  # said, in the service's log
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]  # nothing half-written left behind

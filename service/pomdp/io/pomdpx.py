@@ -90,11 +90,6 @@ def parse_pomdpx(data: bytes | str, source: str, *, normalise: bool = False, max
     return _Reader(root, source, MAX_FACTORED_STATES if max_states is None else max_states).model(normalise)
 
 
-def _table_name(element: ET.Element, kind: str) -> str:
-    """How errors name a <CondProb> or <Func>: its kind and its variables, e.g. "reward of reward_listen"."""
-    return f"{kind} of {' '.join(_text(element.find('Var')).split()) or '?'}"
-
-
 def _text(element: ET.Element | None) -> str:
     return (element.text or "").strip() if element is not None else ""
 
@@ -159,12 +154,12 @@ class _Reader:
 
     # -- one table ------------------------------------------------------------
 
-    def table(self, element: ET.Element, kind: str) -> tuple[list[_Var], FloatArray]:
+    def table(self, element: ET.Element, kind: str) -> tuple[list[_Var], FloatArray, str]:
         """The dense table of a <CondProb> or <Func>: its dimensions (parents, then variables) and numbers."""
         var_names = _text(element.find("Var")).split()
         parent_text = _text(element.find("Parent"))
         parent_names = [] if parent_text in ("", "null") else parent_text.split()
-        where = _table_name(element, kind)
+        where = f"{kind} of {' '.join(var_names) or '?'}"
         dims: list[_Var] = []
         for name in parent_names + var_names:
             if name in self.rewards and kind == "reward":
@@ -182,7 +177,7 @@ class _Reader:
             raise self.fail(f"{where}: parameter type {parameter.get('type')!r}; only TBL tables are supported")
         for k, entry in enumerate(parameter.findall("Entry"), start=1):
             self.entry(entry, dims, numbers, f"{where}, entry {k}", kind == "reward", len(var_names))
-        return dims, numbers
+        return dims, numbers, where
 
     def entry(self, entry: ET.Element, dims: list[_Var], numbers: FloatArray, where: str, reward: bool,
               n_vars: int) -> None:
@@ -251,15 +246,14 @@ class _Reader:
         A, S = self.action.size, self.n_states
         factors: dict[str, FloatArray] = {}
         for cond in self.section("StateTransitionFunction").findall("CondProb"):
-            dims, numbers = self.table(cond, "transition")
+            dims, numbers, where = self.table(cond, "transition")
             children = [d for d in dims if d in curr]
             if len(children) != 1 or dims[-1] is not children[0]:
                 raise self.fail("each transition table must give one current state variable, after its parents")
             if children[0].name in factors:
                 raise self.fail(f"<StateTransitionFunction> has two tables for {children[0].name!r}")
             order = [self.action, *prev, children[0]]
-            full = np.broadcast_to(self.expand(dims, numbers, order, _table_name(cond, "transition")),
-                                   [d.size for d in order])
+            full = np.broadcast_to(self.expand(dims, numbers, order, where), [d.size for d in order])
             factors[children[0].name] = full.reshape(A * S, children[0].size)
         missing = [v.name for v in curr if v.name not in factors]
         if missing:
@@ -305,9 +299,9 @@ class _Reader:
         b0 = np.ones(self.shape)
         covered: set[str] = set()
         for cond in self.section("InitialStateBelief").findall("CondProb"):
-            dims, numbers = self.table(cond, "initial belief")
+            dims, numbers, where = self.table(cond, "initial belief")
             covered |= {d.name for d in dims}
-            b0 = b0 * self.expand(dims, numbers, prev, _table_name(cond, "initial belief"))
+            b0 = b0 * self.expand(dims, numbers, prev, where)
         missing = [v.name for v in prev if v.name not in covered]
         if missing:
             raise self.fail(f"<InitialStateBelief> gives no distribution for {missing[0]!r}")
@@ -320,10 +314,9 @@ class _Reader:
             conds = [c for c in obs_section.findall("CondProb") if _text(c.find("Var")) == o.name] if obs_section else []
             if len(conds) != 1:
                 raise self.fail(f"<ObsFunction> needs one table for {o.name!r}, found {len(conds)}")
-            dims, numbers = self.table(conds[0], "observation")
+            dims, numbers, where = self.table(conds[0], "observation")
             zorder = [self.action, *curr, o]
-            Z = np.broadcast_to(self.expand(dims, numbers, zorder, _table_name(conds[0], "observation")),
-                                [d.size for d in zorder]).reshape(A, S, o.size)
+            Z = np.broadcast_to(self.expand(dims, numbers, zorder, where), [d.size for d in zorder]).reshape(A, S, o.size)
             modalities[o.name] = Modality(o.name, o.values, Z)
         for i, v in enumerate(self.states):
             if v.fully_observed:
@@ -339,9 +332,8 @@ class _Reader:
 
         R = np.zeros((A, S))
         for func in self.section("RewardFunction").findall("Func"):
-            dims, numbers = self.table(func, "reward")
-            laid_out = self.expand(dims, numbers, [self.action, *prev], _table_name(func, "reward"))
-            R = R + np.broadcast_to(laid_out, [A, *self.shape]).reshape(A, S)
+            dims, numbers, where = self.table(func, "reward")
+            R = R + np.broadcast_to(self.expand(dims, numbers, [self.action, *prev], where), [A, *self.shape]).reshape(A, S)
 
         if len(self.states) == 1:
             names = self.states[0].curr.values
