@@ -155,8 +155,11 @@ def test_a_killed_robot_is_reported_and_the_dialogue_goes_on_after_restart(loop:
     (down,) = [r for r in probe.of("r1", "result") if r["id"] == "while-down"]
     assert down["status"] == "rejected"
 
-    # The robot comes back on the same address; the user goes on from turn 3.
-    again = virtual_pepper(port, start_from=5.9)
+    # The robot comes back on the same address; the user goes on from turn 3, once the bridge has
+    # subscribed again: the scenario plays from the first subscription, and turn 3 (at 6.0) comes
+    # 0.5 s after (at this scale). From 5.9 it came 50 ms after, while the bridge was still setting
+    # the vocabulary, and NAOqi hears nothing while the recogniser is paused.
+    again = virtual_pepper(port, start_from=5.0)
     loop["started"].append(again)  # type: ignore[attr-defined]
     bridge.wait_line(lambda line: "robot connected" in line, 20, what="the reconnection", start=mark)
     again.wait_line(lambda line: '.say("Goodbye.")' in line, 60, what="the rest of the dialogue")
