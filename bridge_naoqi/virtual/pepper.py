@@ -155,6 +155,8 @@ class ScenarioRun:
                 skipping = False
             if step.after == "start":
                 target = origin + step.at * scale
+            elif step.after == "previous":
+                target = (last or self.started) + step.at * scale
             else:
                 wanted = step.waits_for()
                 def awaited(c: Call, w: Any = wanted) -> bool:

@@ -20,7 +20,10 @@ and a list of ``[[step]]`` tables::
 
 Steps are played in file order. A step without ``after`` (or with
 ``after = "start"``) happens ``at`` seconds after the start; those steps
-must be in time order. A step with ``after = "say"`` (either
+must be in time order. A step with ``after = "previous"`` happens ``at``
+seconds after the step before it was played (after the start, for the
+first step): a pat that follows the words it goes with, whenever they came.
+A step with ``after = "say"`` (either
 ``ALTextToSpeech.say`` or ``ALAnimatedSpeech.say``) or
 ``after = "Service.method"`` waits, from the moment the previous step
 happened, for the next such call of the robot to finish (at most
@@ -93,7 +96,7 @@ class Step(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
     def waits_for(self) -> tuple[tuple[str, str], ...]:
         """The (service, method) calls an ``after`` step waits for; empty for ``after = "start"``."""
-        if self.after == "start":
+        if self.after in ("start", "previous"):
             return ()
         if self.after == "say":
             return SAY_CALLS
@@ -219,9 +222,9 @@ def _check_step(step: Step, where: str) -> Step:
         raise ScenarioError(f"{where}: at = {step.at!r} must be a number of seconds >= 0")
     if not (math.isfinite(step.timeout) and step.timeout > 0):
         raise ScenarioError(f"{where}: timeout = {step.timeout!r} must be a number of seconds > 0")
-    if step.after not in ("start", "say") and not re.fullmatch(r"AL[A-Za-z]+\.[A-Za-z]+", step.after):
-        raise ScenarioError(f"{where}: after = {step.after!r}: expected \"start\", \"say\" or "
-                            "\"Service.method\" (e.g. \"ALAnimationPlayer.run\")")
+    if step.after not in ("start", "previous", "say") and not re.fullmatch(r"AL[A-Za-z]+\.[A-Za-z]+", step.after):
+        raise ScenarioError(f"{where}: after = {step.after!r}: expected \"start\", \"previous\", \"say\" "
+                            "or \"Service.method\" (e.g. \"ALAnimationPlayer.run\")")
     if not step.event or step.event != step.event.strip():
         raise ScenarioError(f"{where}: event = {step.event!r} must be an ALMemory key without spaces around it")
     bad = _not_plain(step.value)

@@ -267,6 +267,25 @@ def test_a_step_can_wait_for_the_robots_say(pepper: VirtualPepper, client: Any) 
     assert replied[0].value(1000) is None
 
 
+def test_a_step_can_follow_the_step_before_it_whenever_that_came(pepper: VirtualPepper, client: Any) -> None:
+    scenario = parse_scenario(
+        '[[step]]\nat = 0\nevent = "WordRecognized"\nvalue = ["hello", 0.9]\n\n'
+        '[[step]]\nafter = "say"\nat = 0.5\nevent = "WordRecognized"\nvalue = ["thank you", 0.6]\n\n'
+        '[[step]]\nafter = "previous"\nat = 0.4\nevent = "FrontTactilTouched"\nvalue = 1\n', "previous.toml")
+    memory, tts = client.service("ALMemory"), client.service("ALTextToSpeech")
+    recorder = Recorder(memory, ["WordRecognized", "FrontTactilTouched"])
+    words = memory.subscriber("WordRecognized")
+    replies = []
+    words.signal.connect(lambda value: replies.append(tts.say("Hi! " + "a" * 36, _async=True))
+                         if value[0] == "hello" else None)
+    pepper.play(scenario)
+    recorder.wait(3)
+    thanked = recorder.first("WordRecognized", ["thank you", 0.6])
+    touched = recorder.first("FrontTactilTouched", 1.0)
+    assert touched - thanked == pytest.approx(0.4 * SCALE, abs=0.03)
+    assert replies[0].value(1000) is None
+
+
 # --- services: timing, concurrency, NAOqi behaviour --------------------------------------
 
 
