@@ -10,7 +10,9 @@ Modules, one concern each:
 - ``events``: pure conversion of NAOqi payloads to observation payloads;
 - ``obsqueue``: the one queue that stamps and numbers observations;
 - ``session``: the qi session, its fault detection, watchdog and reconnection;
-- ``sensing``: ALMemory subscriptions and speech recognition set-up;
+- ``sensing``: ALMemory subscriptions;
+- ``recognition``: ALSpeechRecognition: the vocabulary, and whether it listens;
+- ``feedback``: the eye LEDs' answer to a phrase or a touch perceived;
 - ``actions``: action commands to NAOqi calls (with ``_async=True``);
 - ``link``: ``RobotLink``, the bus side's interface, and ``NaoqiLink``;
 - ``lineproto``: the line protocol and its client ``LineProtoLink``;
@@ -39,7 +41,9 @@ PROTOCOL
 ========
 
 ``python -m bridge_naoqi.robot --url tcp://127.0.0.1:9559 [--listen
-HOST:PORT | --stdio] [--vocabulary hello,goodbye]`` serves the robot over
+HOST:PORT | --stdio] [--vocabulary hello,goodbye]`` (from the folder that
+holds ``bridge_naoqi/``; where the package is installed, ``python -m
+pepper_pomdp.bridge_naoqi.robot``) serves the robot over
 newline-delimited JSON: one UTF-8 (in practice ASCII, non-ASCII escaped)
 JSON object per line, ``\\n``-terminated, each with a ``type``. The
 default listen address is ``127.0.0.1:9600`` (loopback only; give
@@ -48,7 +52,7 @@ network -- the protocol has no authentication, so prefer an ssh tunnel or
 ``--stdio`` through ssh). Port 0 picks a free port. In ``--listen`` mode
 the first line on stdout is ``{"type": "listening", "host": H, "port": P}``.
 
-Robot -> bus (the server sends ``hello`` then ``state`` to each new client):
+Robot -> bus (the server sends ``hello``, ``state`` and ``asr`` to each new client):
 
 - ``{"type": "hello", "protocol": 1, "url": "tcp://..."}``
 - ``{"type": "state", "state": "connected"|"disconnected", "reason": "..."}``
@@ -60,6 +64,13 @@ Robot -> bus (the server sends ``hello`` then ``state`` to each new client):
   ``failed`` (reason: NAOqi's error text, "stopped", "preempted by <id>",
   "timeout after N s", "robot disconnected: ..."), or only ``rejected``
   (robot not connected, malformed command);
+- ``{"type": "asr", "state": "listening"|"deaf"|"unknown", "reason": "...",
+  "words": 3}`` -- the robot's speech recognition (sent on every change):
+  ``deaf`` when the vocabulary is empty, when ALSpeechRecognition refuses it
+  or the subscription (NAOqi's error as the reason), or while ALDialog
+  (Autonomous Life's dialogue) holds the recogniser; ``unknown`` while the
+  robot side is not connected to NAOqi; ``words``: the phrases of the
+  vocabulary;
 - ``{"type": "pong"}`` -- answer to ``ping``;
 - ``{"type": "error", "reason": "..."}`` -- a line the server could not use.
 
@@ -73,6 +84,11 @@ Bus -> robot:
 - ``{"type": "stop"}`` -- interrupt the running command;
 - ``{"type": "idle", "posture": "Stand"}`` -- stop, then go to the posture
   (the safe idle; only logged, no result);
+- ``{"type": "vocabulary", "words": ["hello", "thank you"]}`` -- the phrases
+  to listen for from now on, replacing ``--vocabulary`` (the bus side sends
+  its vocabulary on every connection; the last one any client sent wins);
+  applied to ALSpeechRecognition at once and on every reconnection to
+  NAOqi; anything but a list of strings gets an ``error`` line;
 - ``{"type": "ping"}``.
 
 Observations that arrive while no client is connected are dropped. Unknown

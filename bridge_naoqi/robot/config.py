@@ -4,7 +4,7 @@
 JSON file); unknown names are refused so a typo is an error, not a no-op.
 """
 
-from .compat import string_types
+from .compat import is_number, string_types
 
 MYPY = False
 if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type comments
@@ -39,6 +39,21 @@ DEFAULTS = [  # type: List[Tuple[str, Any, str]]
     ("word_spotting", True, "ALSpeechRecognition word spotting"),
     ("asr_language", None, "ALSpeechRecognition.setLanguage, e.g. 'English' (None: leave as is)"),
     ("speech_min_confidence", 0.4, "ignore recognitions below this confidence"),
+    ("asr_check_s", 2.0,
+     "check this often that ALSpeechRecognition still listens for the vocabulary (ALDialog holding it, "
+     "our subscription gone); 0: only when it is set up"),
+    ("hear_feedback", "eyes",
+     "show that a vocabulary phrase or a touch was perceived: 'eyes' (ALLeds.fadeRGB of hear_feedback_leds, "
+     "then ALLeds.reset) or 'off'"),
+    ("hear_feedback_leds", "FaceLeds", "the ALLeds group the feedback lights (FaceLeds: the eyes)"),
+    ("hear_feedback_colour", "#00ff00",
+     "the feedback's colour, '#rrggbb' or 0xRRGGBB (green: what Pepper's dialogue shows while it processes "
+     "what it heard)"),
+    ("hear_feedback_s", 0.6, "how long the feedback colour stays before the eyes go back to their default"),
+    ("hear_feedback_fade_s", 0.05, "fade time of ALLeds.fadeRGB into the feedback colour"),
+    ("hear_feedback_while_acting", False,
+     "also give the feedback while a command is carried out (Pepper's dialogue does not listen while it speaks, "
+     "so it shows none then)"),
     ("subscriber_name", "PepperPomdpBridge", "name used to subscribe ASR, sonar and extractors"),
     ("subscribe_extractors", True, "subscribe ALPeoplePerception and ALFaceCharacteristics"),
     ("animated_speech", False, "always speak with ALAnimatedSpeech (otherwise only for ^ markers)"),
@@ -50,6 +65,49 @@ DEFAULTS = [  # type: List[Tuple[str, Any, str]]
 ]
 
 _NAMES = [entry[0] for entry in DEFAULTS]
+FEEDBACK_MODES = ("eyes", "off")
+
+
+def check_vocabulary(words, allow_text=True):
+    # type: (Any, bool) -> List[Any]
+    """``words`` as a list of phrases: a list of strings, or (``allow_text``) one comma-separated string.
+
+    Blank phrases are dropped and duplicates kept once (in order); anything
+    else than strings is refused with a ValueError naming it.
+    """
+    if allow_text and isinstance(words, string_types):
+        words = words.split(",")
+    if not isinstance(words, (list, tuple)):
+        raise ValueError("a vocabulary is a list of phrases, got %s %r" % (type(words).__name__, words))
+    phrases = []  # type: List[Any]
+    for word in words:
+        if not isinstance(word, string_types):
+            raise ValueError("a vocabulary phrase must be a string, got %s %r" % (type(word).__name__, word))
+        word = word.strip()
+        if word and word not in phrases:
+            phrases.append(word)
+    return phrases
+
+
+def colour_code(value):
+    # type: (Any) -> int
+    """A colour as ALLeds.fadeRGB takes it (``0x00RRGGBB``) from ``"#rrggbb"``, ``"0xrrggbb"`` or an int."""
+    if is_number(value) and int(value) == value:
+        code = int(value)
+    elif isinstance(value, string_types):
+        digits = value.strip().lower()
+        for prefix in ("#", "0x"):
+            if digits.startswith(prefix):
+                digits = digits[len(prefix):]
+        try:
+            code = int(digits, 16) if len(digits) == 6 else -1
+        except ValueError:
+            code = -1
+    else:
+        code = -1
+    if not 0 <= code <= 0xFFFFFF:
+        raise ValueError("a colour is '#rrggbb' or a number from 0 to 0xFFFFFF, got %r" % (value,))
+    return code
 
 
 class RobotConfig(object):
@@ -93,13 +151,22 @@ class RobotConfig(object):
             if not float(getattr(self, name)) > 0:
                 raise ValueError("%s must be > 0" % name)
         for name in ("watchdog_period_s", "sonar_poll_s", "touch_merge_s", "stop_grace_s",
-                     "speech_min_confidence", "people_timeout_s"):
+                     "speech_min_confidence", "people_timeout_s", "asr_check_s", "hear_feedback_s",
+                     "hear_feedback_fade_s"):
             if float(getattr(self, name)) < 0:
                 raise ValueError("%s must be >= 0" % name)
         vocabulary = self.__dict__["vocabulary"]  # type: Any
         if isinstance(vocabulary, string_types):
             vocabulary = [w.strip() for w in vocabulary.split(",") if w.strip()]
-        self.vocabulary = list(vocabulary)
+        self.vocabulary = check_vocabulary(vocabulary)
+        if self.hear_feedback not in FEEDBACK_MODES:
+            raise ValueError("hear_feedback must be one of %s, got %r"
+                             % (", ".join(FEEDBACK_MODES), self.hear_feedback))
+        if not isinstance(self.hear_feedback_leds, string_types) or not self.hear_feedback_leds.strip():
+            raise ValueError("hear_feedback_leds must name an ALLeds group such as FaceLeds, got %r"
+                             % (self.hear_feedback_leds,))
+        colour = self.__dict__["hear_feedback_colour"]  # type: Any
+        self.hear_feedback_colour = colour_code(colour)
 
     def as_dict(self):
         # type: () -> Dict[str, Any]

@@ -6,7 +6,9 @@ side's ``RobotLink`` over that protocol (a TCP connection to ``python -m
 bridge_naoqi.robot --listen HOST:PORT``, or the stdin/stdout of a
 ``... --stdio`` command it starts, e.g. through ``ssh``). It reconnects
 by itself with back-off (0.2 s doubling up to 5 s); while the line is
-down it reports ``on_state("disconnected", ...)`` and rejects commands.
+down it reports ``on_state("disconnected", ...)`` and ``on_asr`` unknown,
+and rejects commands. The vocabulary given to ``set_vocabulary`` is sent
+on every (re)connection, so a restarted robot side hears it again.
 """
 
 import json
@@ -17,6 +19,7 @@ import threading
 import time
 
 from .compat import text
+from .config import check_vocabulary
 from .link import RobotLink
 
 MYPY = False
@@ -29,8 +32,8 @@ PROTOCOL_VERSION = 1
 DEFAULT_PORT = 9600
 MAX_LINE = 1 << 20
 
-ROBOT_TO_BUS = ("listening", "hello", "obs", "result", "state", "pong", "error")
-BUS_TO_ROBOT = ("cmd", "stop", "idle", "ping")
+ROBOT_TO_BUS = ("listening", "hello", "obs", "result", "state", "asr", "pong", "error")
+BUS_TO_ROBOT = ("cmd", "stop", "idle", "vocabulary", "ping")
 
 
 def encode_line(message):
@@ -149,7 +152,8 @@ class LineProtoLink(RobotLink):
         self.connect_timeout = connect_timeout
         self.reconnect_initial_s = reconnect_initial_s
         self.reconnect_max_s = reconnect_max_s
-        self._on_observation = self._on_result = self._on_state = None
+        self._on_observation = self._on_result = self._on_state = self._on_asr = None
+        self._vocabulary = None  # type: Optional[List[Any]]  # sent on every connection once set
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
         self._transport = None
@@ -162,9 +166,10 @@ class LineProtoLink(RobotLink):
 
     # --- RobotLink ----------------------------------------------------------------
 
-    def start(self, on_observation, on_result=None, on_state=None):
-        # type: (Callable[[Dict[str, Any]], None], Optional[Callable[[str, str, str], None]], Optional[Callable[[str, str], None]]) -> LineProtoLink
+    def start(self, on_observation, on_result=None, on_state=None, on_asr=None):
+        # type: (Callable[[Dict[str, Any]], None], Optional[Callable[[str, str, str], None]], Optional[Callable[[str, str], None]], Optional[Callable[[Dict[str, Any]], None]]) -> LineProtoLink
         self._on_observation, self._on_result, self._on_state = on_observation, on_result, on_state
+        self._on_asr = on_asr
         self._thread = threading.Thread(target=self._run, name="lineproto-client")
         self._thread.daemon = True
         self._thread.start()
@@ -179,6 +184,13 @@ class LineProtoLink(RobotLink):
             with self._lock:
                 self._unfinished.discard(command_id)
             self._call(self._on_result, command_id, "rejected", "robot link not connected")
+
+    def set_vocabulary(self, words):
+        # type: (List[str]) -> None
+        words = check_vocabulary(words, allow_text=False)
+        with self._lock:
+            self._vocabulary = words
+        self._send({"type": "vocabulary", "words": words})  # when the line is up; else at connection
 
     def stop_current(self):
         # type: () -> None
@@ -262,6 +274,10 @@ class LineProtoLink(RobotLink):
                     break
                 self._transport = transport
             log.info("line protocol up: %s", transport.name)
+            with self._lock:
+                vocabulary = self._vocabulary
+            if vocabulary is not None:
+                self._send({"type": "vocabulary", "words": vocabulary})
             delay = self.reconnect_initial_s
             reason = self._read(transport)
             with self._lock:
@@ -273,6 +289,8 @@ class LineProtoLink(RobotLink):
                 break
             log.warning("line protocol down: %s", reason)
             self._report_state("disconnected", "robot side link lost: %s" % reason)
+            self._call(self._on_asr, {"state": "unknown", "reason": "robot side link lost: %s" % reason,
+                                      "words": len(self._vocabulary or [])})
             # Commands in flight will never get their result over this line.
             with self._lock:
                 unfinished, self._unfinished = sorted(self._unfinished), set()
@@ -316,6 +334,10 @@ class LineProtoLink(RobotLink):
             with self._lock:
                 self._robot_state = message.get("state")
             self._report_state(message.get("state"), message.get("reason", ""))
+        elif kind == "asr":
+            words = message.get("words")
+            self._call(self._on_asr, {"state": message.get("state"), "reason": message.get("reason", ""),
+                                      "words": words if isinstance(words, int) else 0})
         elif kind == "hello":
             self.hello = message
             if message.get("protocol") != PROTOCOL_VERSION:

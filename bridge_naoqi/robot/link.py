@@ -13,7 +13,17 @@ Callbacks (all may run on the link's own threads, never the caller's):
 - ``on_observation(obs)``: ``obs = {"modality": "distance"|"emotion"|"touch"|"speech",
   "payload": {... "stamp": unix_s, "seq": n}}``, in ``seq`` order;
 - ``on_result(id, status, reason)``: ``status`` is started, done, failed or rejected;
-- ``on_state(state, reason)``: ``state`` is "connected" or "disconnected".
+- ``on_state(state, reason)``: ``state`` is "connected" or "disconnected";
+- ``on_asr(status)``: ``status = {"state": "listening"|"deaf"|"unknown",
+  "reason": "...", "words": n}``, the robot's speech recognition, once at
+  start and on every change (see ``recognition``): deaf when the vocabulary
+  is empty, when ALSpeechRecognition refuses it or cannot be subscribed, or
+  while ALDialog (Autonomous Life's dialogue) holds the recogniser; unknown
+  while the robot is not connected.
+
+``set_vocabulary(words)`` may be called at any time, before or after
+``start``: the phrases ALSpeechRecognition listens for, applied at once
+when connected and again on every reconnection.
 """
 
 import logging
@@ -21,7 +31,8 @@ import threading
 import time
 
 from .actions import ActionExecutor
-from .config import RobotConfig
+from .config import RobotConfig, check_vocabulary
+from .feedback import HearingFeedback
 from .obsqueue import ObservationQueue
 from .sensing import Sensing
 from .session import Connection
@@ -36,9 +47,17 @@ log = logging.getLogger("bridge_naoqi.robot.link")
 class RobotLink(object):
     """Abstract: how the bus side talks to one robot."""
 
-    def start(self, on_observation, on_result=None, on_state=None):
-        # type: (Callable[[Dict[str, Any]], None], Optional[Callable[[str, str, str], None]], Optional[Callable[[str, str], None]]) -> RobotLink
+    def start(self, on_observation, on_result=None, on_state=None, on_asr=None):
+        # type: (Callable[[Dict[str, Any]], None], Optional[Callable[[str, str, str], None]], Optional[Callable[[str, str], None]], Optional[Callable[[Dict[str, Any]], None]]) -> RobotLink
         """Connect (in the background) and start delivering; returns immediately."""
+        raise NotImplementedError
+
+    def set_vocabulary(self, words):
+        # type: (List[str]) -> None
+        """The phrases to listen for (a list of strings); any time, before or after ``start``.
+
+        Raises ValueError for anything but a list of strings.
+        """
         raise NotImplementedError
 
     def execute(self, command):
@@ -96,24 +115,41 @@ class NaoqiLink(RobotLink):
         self._state_cond = threading.Condition()
         self._state = None  # type: Optional[str]
         self._closed = threading.Event()
+        self._on_asr = None  # type: Optional[Callable[[Dict[str, Any]], None]]
         self.connection = Connection(config, on_state=self._state_changed)
-        self.sensing = Sensing(config, self.queue, self.connection)
         self.actions = ActionExecutor(config, self.connection)
+        self.feedback = HearingFeedback(config, self.connection, busy=lambda: self.actions.busy)
+        self.sensing = Sensing(config, self.queue, self.connection, self.feedback)
         self._dispatcher = None  # type: Optional[threading.Thread]
 
     # --- RobotLink ----------------------------------------------------------------
 
-    def start(self, on_observation, on_result=None, on_state=None):
-        # type: (Callable[[Dict[str, Any]], None], Optional[Callable[[str, str, str], None]], Optional[Callable[[str, str], None]]) -> RobotLink
+    def start(self, on_observation, on_result=None, on_state=None, on_asr=None):
+        # type: (Callable[[Dict[str, Any]], None], Optional[Callable[[str, str, str], None]], Optional[Callable[[str, str], None]], Optional[Callable[[Dict[str, Any]], None]]) -> RobotLink
         self._on_observation = on_observation
         self._on_result = on_result
         self._on_state = on_state
+        self._on_asr = on_asr
         self._dispatcher = threading.Thread(target=self._dispatch, name="naoqi-observations")
         self._dispatcher.daemon = True
         self._dispatcher.start()
+        self.sensing.recognition.set_on_status(self._asr_changed)
+        self.feedback.start()
         self.sensing.start()
         self.connection.start()
         return self
+
+    def set_vocabulary(self, words):
+        # type: (List[str]) -> None
+        words = check_vocabulary(words, allow_text=False)
+        self.config.vocabulary = words
+        self.sensing.recognition.set_vocabulary(words)
+
+    @property
+    def asr(self):
+        # type: () -> Dict[str, Any]
+        """The speech recognition's status, as ``on_asr`` last got it."""
+        return self.sensing.recognition.status
 
     def execute(self, command):
         # type: (Dict[str, Any]) -> None
@@ -132,6 +168,7 @@ class NaoqiLink(RobotLink):
         if self._closed.is_set():
             return
         self.sensing.close()
+        self.feedback.close()
         self.actions.close()
         self._closed.set()
         self.connection.close()
@@ -173,6 +210,14 @@ class NaoqiLink(RobotLink):
                 self._on_state(state, reason)
             except Exception:
                 log.exception("on_state callback failed")
+
+    def _asr_changed(self, status):
+        # type: (Dict[str, Any]) -> None
+        if self._on_asr is not None and not self._closed.is_set():
+            try:
+                self._on_asr(status)
+            except Exception:
+                log.exception("on_asr callback failed")
 
     def _result(self, command_id, status, reason):
         # type: (str, str, str) -> None

@@ -30,10 +30,11 @@ are kept: a dropped one silently stops delivering) to
 - ``TouchChanged``, ``Front/Middle/RearTactilTouched``,
   ``HandLeft/RightBackTouched`` -> touch (presses only, merged per part,
   see ``events.TouchMerger``);
-- ``WordRecognized`` -> speech, with ALSpeechRecognition set up for
-  ``vocabulary`` (pause(True), setVocabulary, pause(False), subscribe);
-  a failure such as "modifiable_grammar already exists" left by an unclean
-  exit is handled by unsubscribing and retrying once;
+- ``WordRecognized`` -> speech (always subscribed: the vocabulary may come
+  later), with ALSpeechRecognition set up for the vocabulary by
+  ``recognition.Recognition`` (pause(True), setVocabulary, pause(False),
+  subscribe; retried once after a failure such as "modifiable_grammar
+  already exists"; deaf reported when it cannot listen);
 - the front sonar key, when ``sonar`` is on (ALSonar subscribed): the
   key's events are used, and where none come (on a real robot the DCM
   updates the key without raising it) it is read every ``sonar_poll_s`` and
@@ -55,7 +56,9 @@ the next ``PeopleDetected`` says who is there.
 
 Subscriptions and reads run on the connection's thread (at connect) or on
 the sensing worker thread, never inside a qi callback. The qi callbacks
-only convert and enqueue.
+only convert and enqueue, and ask ``feedback`` (``feedback.HearingFeedback``,
+if given) to show that a phrase or a touch was perceived; that too only
+queues.
 """
 
 import logging
@@ -64,6 +67,7 @@ import time
 
 from . import events
 from .compat import Empty, TaskQueue, native
+from .recognition import Recognition
 from .session import call_async, error_text, is_connection_error, wait_future
 
 MYPY = False
@@ -77,11 +81,13 @@ _MISSING = object()
 
 
 class Sensing(object):
-    def __init__(self, config, obs_queue, connection):
-        # type: (Any, Any, Any) -> None
+    def __init__(self, config, obs_queue, connection, feedback=None, on_asr=None):
+        # type: (Any, Any, Any, Any, Optional[Callable[[Dict[str, Any]], None]]) -> None
         self.config = config
         self.queue = obs_queue
         self.connection = connection
+        self.feedback = feedback
+        self.recognition = Recognition(config, connection, on_asr)
         self._lock = threading.RLock()
         self._touch = events.TouchMerger(config.touch_merge_s)
         self._tasks = TaskQueue()
@@ -106,7 +112,6 @@ class Sensing(object):
             self._nobody_reported = False  # "band none" was reported since the last detection
             self._last_seen = 0.0
             self._last_distance = None  # type: Optional[float]
-            self._asr = None
             self._sonar = None
             self._extractors = []  # type: List[Any]
             self._last_sonar_event = 0.0
@@ -121,6 +126,7 @@ class Sensing(object):
 
     def start(self):
         # type: () -> None
+        self.recognition.start()
         if self._worker is None:
             self._worker = threading.Thread(target=self._work, name="naoqi-sensing")
             self._worker.daemon = True
@@ -131,6 +137,7 @@ class Sensing(object):
         """Unsubscribe what can be (ASR, sonar, extractors) and stop the worker."""
         self._stop.set()
         self._tasks.put(None)
+        self.recognition.close()
         if self._worker is not None and self._worker is not threading.current_thread():
             self._worker.join(5.0)
         self._cleanup_robot()
@@ -167,9 +174,8 @@ class Sensing(object):
                 module = self._subscribe_module(session, name)
                 if module is not None:
                     self._extractors.append(module)
-        if self.config.vocabulary:
-            self._subscribe(events.WORD_RECOGNIZED, self._on_word)
-            self._setup_asr(session)
+        self._subscribe(events.WORD_RECOGNIZED, self._on_word)
+        self.recognition.on_connected(session)
         if people:
             self._read_people_list(generation)
         polled = sorted(k for k, path in self.paths.items() if path == "polling")
@@ -177,9 +183,10 @@ class Sensing(object):
                  len(self._subscribers), len(polled),
                  (" (%s)" % ", ".join(polled)) if polled else "")
 
-    def _on_lost(self, _reason):
+    def _on_lost(self, reason):
         # type: (Any) -> None
         self._reset()  # the session is gone: nothing to unsubscribe from; ids may change
+        self.recognition.on_lost(reason)
 
     def _read_people_list(self, generation):
         # type: (object) -> None
@@ -255,44 +262,14 @@ class Sensing(object):
             log.warning("cannot subscribe %s: %s", name, error_text(exc))
             return None
 
-    def _setup_asr(self, session):
-        # type: (Any) -> None
-        name = native(self.config.subscriber_name)
-        words = [native(w) for w in self.config.vocabulary]
-        asr = session.service("ALSpeechRecognition")
-        for attempt in (1, 2):
-            try:
-                asr.pause(True)
-                if self.config.asr_language:
-                    asr.setLanguage(native(self.config.asr_language))
-                asr.setVocabulary(words, bool(self.config.word_spotting))
-                asr.pause(False)
-                asr.subscribe(name)
-                self._asr = asr
-                log.info("speech recognition on: %d words, word spotting %s",
-                         len(words), bool(self.config.word_spotting))
-                return
-            except Exception as exc:
-                if is_connection_error(exc):
-                    raise
-                if attempt == 2:
-                    log.error("speech recognition not set up: %s", error_text(exc))
-                    return
-                log.warning("setting up speech recognition failed (%s); "
-                            "unsubscribing %r and retrying once", error_text(exc), name)
-                for method, args in (("unsubscribe", (name,)), ("removeAllContext", ())):
-                    try:
-                        getattr(asr, method)(*args)
-                    except Exception as cleanup_exc:
-                        log.debug("ASR %s: %s", method, error_text(cleanup_exc))
-
     def _cleanup_robot(self):
         # type: () -> None
         """Unsubscribe from the robot's modules, each call bounded in time."""
         if not self.connection.connected:
             return
         name = native(self.config.subscriber_name)
-        modules = [m for m in [self._asr, self._sonar] + list(self._extractors) if m is not None]
+        modules = [m for m in [self.recognition.module, self._sonar] + list(self._extractors)
+                   if m is not None]
         futures = []
         for module in modules:
             try:
@@ -410,6 +387,7 @@ class Sensing(object):
             for group, payload in events.touch_changed(value):
                 if self._touch.accept(group, now):
                     self.queue.put("touch", payload)
+                    self._perceived("touch")
 
     def _tactile_callback(self, name):
         # type: (str) -> Callable[[Any], None]
@@ -420,6 +398,7 @@ class Sensing(object):
             with self._lock:
                 if self._touch.accept(press[0], time.time()):
                     self.queue.put("touch", press[1])
+                    self._perceived("touch")
         return on_tactile
 
     def _on_word(self, value):
@@ -429,6 +408,12 @@ class Sensing(object):
             log.debug("ignoring WordRecognized %r", value)
             return
         self.queue.put("speech", payload)
+        self._perceived("speech")
+
+    def _perceived(self, what):
+        # type: (str) -> None
+        if self.feedback is not None:
+            self.feedback.show(what)
 
     def _on_sonar(self, value):
         # type: (Any) -> None

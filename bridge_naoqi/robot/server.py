@@ -1,10 +1,11 @@
 """The robot side's end of the line protocol: serve one ``NaoqiLink`` to line clients.
 
 ``LineServer(link)`` starts the link, then ``serve_tcp(host, port)`` accepts
-any number of clients (each gets a ``hello`` and the current ``state``;
-observations, results and state changes go to every client; commands
-from any client are carried out), or ``serve_stdio()`` talks to one
-client on stdin/stdout. Observations that come while no client is
+any number of clients (each gets a ``hello``, the current ``state`` and
+the current ``asr`` status; observations, results, state and ASR changes go
+to every client; commands from any client are carried out, and the last
+``vocabulary`` any client sent is the one listened for), or
+``serve_stdio()`` talks to one client on stdin/stdout. Observations that come while no client is
 connected are dropped (stale observations would mislead the dialogue).
 A client that lets 1000 lines pile up unread is dropped.
 """
@@ -95,13 +96,14 @@ class LineServer(object):
         self._clients = []  # type: List[_Client]
         self._lock = threading.Lock()
         self._state = ("disconnected", "starting")
+        self._asr = None  # type: Optional[Dict[str, Any]]
         self._closed = threading.Event()
         self._listener = None  # type: Any
         self.dropped = 0
         self.address = None
 
     def start(self):
-        self.link.start(self._on_observation, self._on_result, self._on_state)
+        self.link.start(self._on_observation, self._on_result, self._on_state, self._on_asr)
         return self
 
     # --- link callbacks -------------------------------------------------------------
@@ -132,6 +134,14 @@ class LineServer(object):
             self._state = (state, text(reason or ""))
         self._broadcast({"type": "state", "state": state, "reason": text(reason or "")})
 
+    def _on_asr(self, status):
+        # type: (Dict[str, Any]) -> None
+        message = {"type": "asr", "state": status.get("state"), "reason": text(status.get("reason") or ""),
+                   "words": int(status.get("words") or 0)}
+        with self._lock:  # with _add: a new client gets the latest status, maybe twice
+            self._asr = message
+        self._broadcast(message)
+
     # --- clients ------------------------------------------------------------------
 
     def _add(self, client):
@@ -139,6 +149,8 @@ class LineServer(object):
             client.send({"type": "hello", "protocol": PROTOCOL_VERSION,
                          "url": self.link.config.url})
             client.send({"type": "state", "state": self._state[0], "reason": self._state[1]})
+            if self._asr is not None:
+                client.send(self._asr)
             self._clients.append(client)
         log.info("line client %s connected", client.name)
 
@@ -162,6 +174,12 @@ class LineServer(object):
             self.link.stop_current()
         elif kind == "idle":
             self.link.go_idle(message.get("posture") or "Stand")
+        elif kind == "vocabulary":
+            try:
+                self.link.set_vocabulary(message.get("words"))
+            except (TypeError, ValueError) as exc:
+                client.send({"type": "error",
+                             "reason": "`vocabulary` needs `words`, a list of phrases: %s" % exc})
         elif kind == "ping":
             client.send({"type": "pong"})
         else:

@@ -60,6 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--subscriber-fails", action="store_true",
                         help="ALMemory.subscriber() raises 'Invalid signature', as qi 3 clients report "
                              "against NAOqi 2.5 robots (clients must poll)")
+    parser.add_argument("--autonomous-dialog", action="store_true",
+                        help="Autonomous Life's dialogue runs, as on a Pepper as it comes: ALDialog holds "
+                             "ALSpeechRecognition until ALAutonomousLife.setState('disabled')")
+    parser.add_argument("--asr-fault", choices=("grammar", "subscribe"),
+                        help="ALSpeechRecognition fault: a grammar left behind (setVocabulary fails until "
+                             "unsubscribe/removeAllContext), or subscribe refused")
     parser.add_argument("--lenient-asr", action="store_true",
                         help="let setVocabulary succeed while the ASR runs (a robot refuses)")
     parser.add_argument("--verbose", action="store_true", help="also print getters, ping and version")
@@ -224,7 +230,8 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
     pepper = VirtualPepper(args.listen, time_scale=args.time_scale, speech_rate=args.speech_rate,
                            scenario=scenario, autoplay=args.start, start_from=args.start_from,
                            strict_asr=not args.lenient_asr, strict_sensors=args.strict_sensors,
-                           subscriber_fails=args.subscriber_fails)
+                           subscriber_fails=args.subscriber_fails,
+                           autonomous_dialog=args.autonomous_dialog, asr_fault=args.asr_fault)
     printer = Printer(out, time.monotonic(), verbose=args.verbose, quiet=args.quiet)
     pepper.on_call(printer.call)
     pepper.on_done(printer.done)

@@ -31,7 +31,7 @@ import qi
 from pepper_pomdp.errors import PepperPomdpError
 
 from .journal import Call, Journal, plain
-from .naoqi import SERVICE_CLASSES, MemoryStore, NaoqiError, Robot, Timing, failed
+from .naoqi import ASR_FAULTS, SERVICE_CLASSES, MemoryStore, NaoqiError, Robot, Timing, failed
 from .naoqi.speech import recognise
 from .scenario import Scenario, ScenarioError, Step, expand, load_scenario, parse_scenario
 
@@ -198,6 +198,12 @@ class VirtualPepper:
     signature``, as qi 3 clients report against NAOqi 2.5 robots.
     ``first_person_id``: the id of the first person who appears (default:
     random, as NAOqi's ids differ from one run to the next).
+    ``autonomous_dialog``: Autonomous Life's dialogue runs (in the solitary
+    and interactive states, as on a Pepper as it comes) and so ALDialog
+    holds ALSpeechRecognition until ``ALAutonomousLife.setState("disabled")``
+    (see ``naoqi.life`` and ``naoqi.speech``). ``asr_fault``: ``"grammar"``
+    (a grammar left behind: ``setVocabulary`` fails until ``unsubscribe`` or
+    ``removeAllContext``) or ``"subscribe"`` (``subscribe`` refused).
 
     Steps whose event is ``User/...`` are what the user does, and the
     robot's perception turns them into NAOqi's keys and events
@@ -211,6 +217,7 @@ class VirtualPepper:
                  scenario: str | Path | Scenario | None = None, autoplay: Autoplay = "now",
                  start_from: float = 0.0, strict_asr: bool = True, strict_sensors: bool = False,
                  subscriber_fails: bool = False, first_person_id: int | None = None,
+                 autonomous_dialog: bool = False, asr_fault: str | None = None,
                  control: bool = True) -> None:
         if autoplay not in ("now", "subscribe", "off"):
             raise ValueError(f"autoplay = {autoplay!r}: expected 'now', 'subscribe' or 'off'")
@@ -222,7 +229,8 @@ class VirtualPepper:
         self.journal = Journal()
         self.robot = Robot(self.timing, strict_asr=strict_asr, strict_sensors=strict_sensors,
                            journal=self.journal, subscriber_fails=subscriber_fails,
-                           first_person_id=first_person_id)
+                           first_person_id=first_person_id, autonomous_dialog=autonomous_dialog,
+                           asr_fault=asr_fault)
         self.session: qi.Session | None = None
         self.user_log: list[UserAction] = []
         self.run: ScenarioRun | None = None
@@ -518,7 +526,11 @@ class VirtualPepperControl:
     - ``userLog()``: ``[{t, step, kind, key, value, note, scenario, delivered, reason}, ...]``;
     - ``state()``: the robot's state (posture, ASR, subscribers...);
     - ``now()``; ``timing()``; ``setTiming({name: value})`` (speech_rate,
-      animation, posture, motion, time_scale).
+      animation, posture, motion, time_scale);
+    - ``setAutonomousDialog(on)``: Autonomous Life's dialogue runs (ALDialog
+      holds ALSpeechRecognition while the life state is solitary or
+      interactive) or not; ``setAsrFault(fault)``: ``""``, ``"grammar"`` or
+      ``"subscribe"`` (see ``VirtualPepper``).
     """
 
     def __init__(self, pepper: VirtualPepper) -> None:
@@ -611,6 +623,22 @@ class VirtualPepperControl:
     @control("m")
     def state(self) -> dict[str, Any]:
         return self._pepper.state()
+
+    @control("v", "b")
+    def setAutonomousDialog(self, on: Any) -> None:
+        robot = self._pepper.robot
+        with robot.lock:
+            robot.autonomous_dialog = bool(on)
+        robot.life_changed()
+
+    @control("v", "s")
+    def setAsrFault(self, fault: Any) -> None:
+        value = str(fault) or None
+        if value not in ASR_FAULTS:
+            raise NaoqiError(f"unknown ASR fault {value!r}; faults: grammar, subscribe (or \"\" for none)")
+        robot = self._pepper.robot
+        with robot.lock:
+            robot.asr_fault = value
 
     @control("d")
     def now(self) -> float:

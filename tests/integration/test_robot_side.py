@@ -294,7 +294,7 @@ def test_paper_scenario_on_the_virtual_pepper(qi_module, subscriber_fails, caplo
             assert touch["part"] == "head"
             seqs = [o["payload"]["seq"] for o in rec.observations]
             assert seqs == list(range(1, len(seqs) + 1))
-            asr = [c.method for c in pepper.calls("ALSpeechRecognition")]
+            asr = [c.method for c in pepper.calls("ALSpeechRecognition") if c.method != "getSubscribersInfo"]
             assert asr == ["pause", "setVocabulary", "pause", "subscribe"]
             paths = set(link.sensing.paths.values())
             assert paths == ({"polling"} if subscriber_fails else {"subscriber"})

@@ -5,7 +5,8 @@
 - ``motion``: ALAnimationPlayer, ALRobotPosture, ALMotion;
 - ``perception``: ALPeoplePerception, ALFaceCharacteristics, ALSonar, and the
   people in front of the robot;
-- ``life``: ALAutonomousLife, ALBasicAwareness;
+- ``life``: ALAutonomousLife, ALBasicAwareness, ALDialog;
+- ``leds``: ALLeds;
 - ``common``: the method decorator, errors and argument checks they share;
   ``robot``: the state they share.
 
@@ -16,14 +17,16 @@ of the NAOqi 2.5 documentation says so.
 from __future__ import annotations
 
 from .common import Action, NaoqiError, Service, failed
-from .life import ALAutonomousLife, ALBasicAwareness
+from .leds import ALLeds
+from .life import ALAutonomousLife, ALBasicAwareness, ALDialog
 from .memory import ALMemory, MemoryStore
 from .motion import ALAnimationPlayer, ALMotion, ALRobotPosture
 from .perception import ALFaceCharacteristics, ALPeoplePerception, ALSonar
-from .robot import DEFAULT_TIMING, Robot, Timing
+from .robot import ASR_FAULTS, DEFAULT_TIMING, Robot, Timing
 from .speech import ALAnimatedSpeech, ALSpeechRecognition, ALTextToSpeech, speech_text
 
 __all__ = [
+    "ASR_FAULTS",
     "DEFAULT_TIMING",
     "SERVICE_CLASSES",
     "Action",
@@ -38,5 +41,5 @@ __all__ = [
 SERVICE_CLASSES: tuple[type[Service], ...] = (
     ALMemory, ALTextToSpeech, ALAnimatedSpeech, ALAnimationPlayer, ALRobotPosture, ALMotion,
     ALSpeechRecognition, ALSonar, ALFaceCharacteristics, ALPeoplePerception,
-    ALAutonomousLife, ALBasicAwareness,
+    ALAutonomousLife, ALBasicAwareness, ALDialog, ALLeds,
 )

@@ -15,11 +15,20 @@ from typing import Any
 from ..clock import Scheduler
 from ..journal import Journal
 from .common import Action
+from .leds import DEFAULT_COLOURS
 from .memory import MemoryStore
 from .perception import People
 from .speech import Voice, speech_text
 
-__all__ = ["DEFAULT_TIMING", "SENSOR_OWNERS", "Robot", "Timing"]
+__all__ = ["ASR_FAULTS", "DEFAULT_TIMING", "SENSOR_OWNERS", "Robot", "Timing"]
+
+# Faults of ALSpeechRecognition to imitate (see ``speech``): none, a grammar left
+# behind by an unclean exit, or a subscription refused.
+ASR_FAULTS = (None, "grammar", "subscribe")
+# What ALDialog subscribes to ALSpeechRecognition as while it runs.
+DIALOG_SUBSCRIBER = "ALDialog"
+# The subscriber of ALDialog that Autonomous Life's own dialogue is.
+LIFE_DIALOG = "ALAutonomousLife"
 
 # Which extractor must be subscribed for a key to be updated (with ``strict_sensors``).
 SENSOR_OWNERS = [
@@ -62,9 +71,14 @@ class Robot:
 
     def __init__(self, timing: Timing | None = None, strict_asr: bool = True,
                  strict_sensors: bool = False, journal: Journal | None = None,
-                 subscriber_fails: bool = False, first_person_id: int | None = None) -> None:
+                 subscriber_fails: bool = False, first_person_id: int | None = None,
+                 autonomous_dialog: bool = False, asr_fault: str | None = None) -> None:
+        if asr_fault not in ASR_FAULTS:
+            raise ValueError(f"asr_fault = {asr_fault!r}: expected one of {', '.join(map(repr, ASR_FAULTS))}")
         self.timing = timing or Timing()
         self.strict_asr = strict_asr
+        self.autonomous_dialog = autonomous_dialog
+        self.asr_fault = asr_fault
         self.strict_sensors = strict_sensors
         self.subscriber_fails = subscriber_fails
         self.journal = journal if journal is not None else Journal()
@@ -76,6 +90,7 @@ class Robot:
         self._actions: set[Action] = set()
         self.on_subscribe: list[Callable[[str], object]] = []
         self.reset_state()
+        self.life_changed()
 
     def reset_state(self) -> None:
         with self.lock:
@@ -97,6 +112,8 @@ class Robot:
                 name: {} for name in ("ALSpeechRecognition", "ALSonar", "ALPeoplePerception",
                                       "ALFaceCharacteristics")}
             self.life_state = "solitary"
+            self.leds: dict[str, int] = dict(DEFAULT_COLOURS)
+            self.dialog_subscribers: set[str] = set()
             self.life_abilities: dict[str, bool] = {}
             self.awareness = True
             self.engagement_mode = "Unengaged"
@@ -165,6 +182,31 @@ class Robot:
         with self.lock:
             return bool(self.extractors["ALSpeechRecognition"]) and not self.asr_paused
 
+    # --- the dialogue engine ----------------------------------------------------------
+
+    def life_changed(self) -> None:
+        """Autonomous Life's dialogue runs in its solitary and interactive states (with
+        ``autonomous_dialog``), and stops in the disabled and safeguard states."""
+        with self.lock:
+            if self.autonomous_dialog and self.life_state in ("solitary", "interactive"):
+                self.dialog_subscribers.add(LIFE_DIALOG)
+            else:
+                self.dialog_subscribers.discard(LIFE_DIALOG)
+            self.dialog_changed()
+
+    def dialog_changed(self) -> None:
+        """ALDialog holds ALSpeechRecognition while it has a subscriber (call under the lock)."""
+        with self.lock:
+            if self.dialog_subscribers:
+                self.extractors["ALSpeechRecognition"].setdefault(DIALOG_SUBSCRIBER, [30.0, 0.0])
+            else:
+                self.extractors["ALSpeechRecognition"].pop(DIALOG_SUBSCRIBER, None)
+
+    def asr_holder(self) -> str | None:
+        """The module whose topics ALSpeechRecognition listens for instead of its vocabulary."""
+        with self.lock:
+            return DIALOG_SUBSCRIBER if self.dialog_subscribers else None
+
     def subscribed(self, key: str) -> None:
         for listener in list(self.on_subscribe):
             listener(key)
@@ -201,6 +243,10 @@ class Robot:
                         "subscribers": sorted(self.extractors["ALSpeechRecognition"])},
                 "extractors": {name: sorted(subs) for name, subs in self.extractors.items()},
                 "autonomousLife": self.life_state,
+                "dialog": {"subscribers": sorted(self.dialog_subscribers),
+                           "holdsAsr": bool(self.dialog_subscribers)},
+                "asrFault": self.asr_fault,
+                "leds": dict(self.leds),
                 "basicAwareness": self.awareness,
                 "memorySubscribers": self.memory.subscriber_count(),
                 "legacySubscriptions": self.memory.legacy_subscriptions(),

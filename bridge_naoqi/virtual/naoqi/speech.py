@@ -16,6 +16,21 @@
   phrase is wrapped as ``"<...> hello <...>"``. A phrase outside the
   vocabulary is never recognised. Word-spotting confidences are commonly
   0.4-0.65 (robot teams set thresholds of 0.3-0.5); the scenario sets them.
+- "ALSpeechRecognition" (http://doc.aldebaran.com/2-8/naoqi/audio/alspeechrecognition.html):
+  "a low level module [...] fully integrated in ALDialog". While ALDialog
+  runs (``Robot.dialog_subscribers``: a dialogue application, or
+  Autonomous Life's own dialogue, see ``life``) it is subscribed to
+  ALSpeechRecognition as ``ALDialog`` (``getSubscribersInfo`` lists it),
+  its topics are what is recognised (not the vocabulary another client
+  set), and ``setVocabulary`` fails with the error robot teams report when
+  ALDialog holds the engine ("A grammar named modifiable_grammar already
+  exists"), paused or not; ``removeAllContext`` does not free it.
+
+Faults (``Robot.asr_fault``), as robot teams report them: ``"grammar"``, a
+grammar left behind by an unclean exit: ``setVocabulary`` fails with the
+same error until ``unsubscribe`` or ``removeAllContext`` clears it;
+``"subscribe"``, a subscription refused (a plausible case NAOqi does not
+document: the recogniser reserved by another module), ``subscribe`` fails.
 """
 
 from __future__ import annotations
@@ -292,6 +307,7 @@ class ALAnimatedSpeech(Service):
 
 
 GRAMMAR_EXISTS = 'NuanceContext::addContext\n\tA grammar named "modifiable_grammar" already exists.'
+ENGINE_RESERVED = "the speech recognition engine is reserved by another module"
 
 
 @qi.multiThreaded()
@@ -310,6 +326,8 @@ class ALSpeechRecognition(Languages, Extractor):
     def setVocabulary(self, words: Any, word_spotting: Any) -> None:
         words, spotting = as_texts(words, "vocabulary"), as_flag(word_spotting, "wordSpotting")
         robot = self._robot
+        if robot.asr_holder() is not None or robot.asr_fault == "grammar":
+            raise NaoqiError(GRAMMAR_EXISTS)
         if robot.strict_asr and robot.asr_running():
             raise NaoqiError(GRAMMAR_EXISTS)
         with robot.lock:
@@ -348,6 +366,23 @@ class ALSpeechRecognition(Languages, Extractor):
     def removeAllContext(self) -> None:
         with self._robot.lock:
             self._robot.asr_vocabulary = []
+            if self._robot.asr_fault == "grammar":
+                self._robot.asr_fault = None
+
+    @naoqi("v", "s")
+    def subscribe(self, name: Any) -> None:
+        name = as_text(name, "name")
+        if self._robot.asr_fault == "subscribe":
+            raise NaoqiError(ENGINE_RESERVED)
+        with self._robot.lock:
+            self._robot.extractors[self._service][name] = [30.0, 0.0]
+
+    @naoqi("v", "s")
+    def unsubscribe(self, name: Any) -> None:
+        with self._robot.lock:
+            self._robot.extractors[self._service].pop(as_text(name, "name"), None)
+            if self._robot.asr_fault == "grammar":
+                self._robot.asr_fault = None
 
 
 
@@ -364,6 +399,9 @@ def recognise(robot: Robot, said: str, confidence: float) -> tuple[list[Any] | N
     ``said`` is recognised, wrapped in ``<...>`` markers; without it, ``said``
     must be a vocabulary entry.
     """
+    holder = robot.asr_holder()
+    if holder is not None:
+        return None, f"{holder} holds ALSpeechRecognition: its topics, not the vocabulary, are listened for"
     with robot.lock:
         running = bool(robot.extractors["ALSpeechRecognition"]) and not robot.asr_paused
         paused = robot.asr_paused
