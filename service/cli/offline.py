@@ -12,7 +12,7 @@ import numpy as np
 import structlog
 from tqdm import tqdm
 
-from pepper_pomdp.cli.options import add_model_loading, positive_int
+from pepper_pomdp.cli.options import add_model_loading, model_limits, positive_int
 from pepper_pomdp.errors import EvidenceError, ModelError, PepperPomdpError
 from pepper_pomdp.pomdp.belief import EvidenceValue, resolve_evidence, update
 from pepper_pomdp.pomdp.io.model_file import load_model
@@ -65,8 +65,7 @@ def parse_turn(text: str) -> dict[str, EvidenceValue]:
 
 def load_model_args(args: argparse.Namespace) -> Model:
     """The model a command names, with its loading notes logged."""
-    model = load_model(args.model, normalise=getattr(args, "normalise", False),
-                       max_states=getattr(args, "max_states", None))
+    model = load_model(args.model, normalise=getattr(args, "normalise", False), limits=model_limits(args))
     for note in model.notes:
         log.info("model loaded with rescaled rows", note=note)
     return model
@@ -189,7 +188,7 @@ def trace(args: argparse.Namespace) -> int:
 
 
 def _policy(args: argparse.Namespace, model: Model) -> Policy:
-    return load_policy(args.policy, model) if args.policy else default_policy(model)
+    return load_policy(args.policy, model, max_numbers=model_limits(args).table) if args.policy else default_policy(model)
 
 
 def outcome_json(text: str, outcome: TurnOutcome) -> dict[str, object]:

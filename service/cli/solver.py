@@ -12,6 +12,7 @@ from tqdm import tqdm
 from pepper_pomdp.cli.offline import check_output_path, load_model_args, model_strata
 from pepper_pomdp.cli.options import (
     add_model_loading,
+    model_limits,
     non_negative_int,
     positive_float,
     positive_int,
@@ -83,7 +84,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
     elif args.policy == "qmdp":
         policy = solve_model(model, QMDP())
     else:
-        policy = load_policy(args.policy, model)
+        policy = load_policy(args.policy, model, max_numbers=model_limits(args).table)
     if args.plot:  # before the run, not after it
         from pepper_pomdp.plots import check_plot_path, require_matplotlib
 

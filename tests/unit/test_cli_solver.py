@@ -67,7 +67,7 @@ def test_degenerate_models_are_refused_in_one_line(capsys, tmp_path) -> None:
     assert "10000 states, over the cap" in refused(capsys, "solve", str(seven), "-o", str(tmp_path / "x"))
     wide = tmp_path / "wide.pomdp"
     wide.write_text("discount: 0.9\nstates: 4000\nactions: 10\nobservations: 2\nT: * identity\nO: * uniform\n")
-    assert "GiB of dense tables, over the cap" in refused(capsys, "evaluate", str(wide), "random")
+    assert "GiB), over the cap of 67108864 (--max-table-size lifts it" in refused(capsys, "evaluate", str(wide), "random")
     empty = tmp_path / "empty.pomdp"
     empty.write_text("# nothing here\n")
     assert "empty" in refused(capsys, "evaluate", str(empty), "random")

@@ -58,6 +58,7 @@ from pathlib import PurePath
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
+from pepper_pomdp.pomdp.io.limits import Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import (
     FIRST_BY_POLICY,
     MAX_STATES,
@@ -83,9 +84,6 @@ _RESERVED = frozenset({*_KEYWORDS, *_SPECIALS, "reward", "cost", "include", "exc
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _INTEGER = re.compile(r"\d+")
 _ALL = slice(None)
-#: Dense T and Z together may hold at most this many numbers unless the caller sets its own
-#: cap on states (1 GiB).
-MAX_DENSE_NUMBERS = 1 << 27
 # How many numbers of r(a, s, s', o) to hold at once when a reward depends on s' or o (32 MB).
 _REWARD_BLOCK = 1 << 22
 
@@ -115,28 +113,31 @@ class _Reward:
 
 
 def load_cassandra(
-    path: str | os.PathLike[str], *, normalise: bool = False, max_states: int | None = None
+    path: str | os.PathLike[str], *, normalise: bool = False, max_states: int | None = None,
+    limits: Limits | None = None,
 ) -> Model:
     """Read a Cassandra ``.pomdp`` file into a one-stratum model.
 
     With ``normalise``, probability rows (T, Z and the start belief) that do
     not sum to 1 are rescaled instead of rejected. A file declaring more
-    than ``max_states`` states (default ``MAX_STATES``) is refused before
-    anything is allocated.
+    than ``max_states`` states (default ``MAX_STATES``), more values than
+    ``limits.values`` or tables larger than ``limits.table`` is refused
+    before anything is allocated.
     """
     data = read_file(path, "POMDP file", ModelError)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ModelError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from None
-    return parse_cassandra(text, str(path), normalise=normalise, max_states=max_states)
+    return parse_cassandra(text, str(path), normalise=normalise, max_states=max_states, limits=limits)
 
 
-def parse_cassandra(text: str, source: str, *, normalise: bool = False, max_states: int | None = None) -> Model:
+def parse_cassandra(text: str, source: str, *, normalise: bool = False, max_states: int | None = None,
+                    limits: Limits | None = None) -> Model:
     """Parse the text of a Cassandra ``.pomdp`` file; ``source`` names it in messages."""
     if not text.strip() or not _tokenize(text)[0]:
         raise ModelError(f"{source}: the POMDP file is empty (no declarations, only blanks or comments)")
-    parser = _Parser(text, source, max_states)
+    parser = _Parser(text, source, max_states, limits or Limits())
     parser.parse()
     stratum = parser.stratum(PurePath(source).stem or source)
     stratum = validate_stratum(
@@ -186,11 +187,11 @@ def _names_hint(names: Sequence[str], kind: str) -> str:
 class _Parser:
     """One pass over the statements of a file, filling dense arrays as it goes."""
 
-    def __init__(self, text: str, source: str, max_states: int | None = None) -> None:
+    def __init__(self, text: str, source: str, max_states: int | None = None, limits: Limits | None = None) -> None:
         self.source = source
-        # A cap the caller set is theirs to answer for; the default ones also bound the memory.
-        self.capped = max_states is None
-        self.max_states = MAX_STATES if max_states is None else max_states
+        self.limits = limits or Limits()
+        given = max_states if max_states is not None else self.limits.states
+        self.max_states = MAX_STATES if given is None else given
         self.tokens, self.lines = _tokenize(text)
         self.last_line = self.lines[-1] if self.lines else 1
         self.discount: float | None = None
@@ -296,18 +297,21 @@ class _Parser:
                     "(states, actions and observations must be declared first)",
                 )
         S, A, O = (len(self.names[k]) for k in ("states", "actions", "observations"))
-        numbers = A * S * (S + O)
-        if self.capped and numbers > MAX_DENSE_NUMBERS:
-            raise self.fail(
-                st.line if st is not None else self.last_line,
-                f"{S} states, {A} actions and {O} observations need {numbers * 8 / 2**30:.1f} GiB of dense "
-                f"tables, over the cap of {MAX_DENSE_NUMBERS * 8 / 2**30:.1f} GiB (--max-states lifts it)",
-            )
+        self.check_tables(st.line if st is not None else self.last_line)
         if self.b0 is None:
             self.b0 = np.full(S, 1.0 / S)
         self.T = np.zeros((A, S, S))
         self.Z = np.zeros((A, S, O))
         self.first_entry = st.line if st is not None else None
+
+    def check_tables(self, line: int) -> None:
+        """T (A x S x S) and Z (A x S x O) within the table cap, counting what is not declared yet as 1."""
+        S, A, O = (len(self.names.get(k, ())) or 1 for k in ("states", "actions", "observations"))
+        for table, numbers in (("T", A * S * S), ("O", A * S * O)):
+            message = over_table_cap(numbers, f"the {table} table of {S} states, {A} actions and {O} observations",
+                                     self.limits)
+            if message:
+                raise self.fail(line, message)
 
     # -- preamble -------------------------------------------------------------
 
@@ -341,11 +345,10 @@ class _Parser:
             count = int(body[0])
             if count < 1:
                 raise self.fail(st.line, f"'{st.keyword}:' needs at least 1 {kind}, found {count}")
-            if kind == "state" and count > self.max_states:
-                raise self.fail(st.line, f"{count} states, over the cap of {self.max_states} "
-                                "(--max-states lifts it, if the machine has the memory)")
+            self.check_count(count, st)
             names = tuple(str(i) for i in range(count))
         else:
+            self.check_count(len(body), st)
             names = tuple(body)
             index: dict[str, int] = {}  # only to find duplicates, with their line
             for i, name in enumerate(names):
@@ -359,11 +362,26 @@ class _Parser:
                 if name in index:
                     raise self.fail(where, f"{kind} '{name}' is declared twice")
                 index[name] = i
-        if st.keyword == "states" and len(names) > self.max_states:
-            raise self.fail(st.line, f"{len(names)} states, over the cap of {self.max_states} "
-                            "(--max-states lifts it, if the machine has the memory)")
         self.names[st.keyword] = names
         self.index[st.keyword] = {name: i for i, name in enumerate(names)}
+        self.check_tables(st.line)
+
+    def check_count(self, count: int, st: _Statement) -> None:
+        """A declared count within its cap, before its names are made."""
+        if st.keyword == "states" and count > self.max_states:
+            raise self.fail(st.line, f"{count} states, over the cap of {self.max_states} "
+                            "(--max-states lifts it, if the machine has the memory)")
+        message = None if st.keyword == "states" else over_values_cap(count, st.keyword, self.limits)
+        if message is None:
+            # The tables it implies, with what is declared so far, before the names are made.
+            known = {k: len(v) for k, v in self.names.items()}
+            known[st.keyword] = count
+            S, A, O = (known.get(k, 1) for k in ("states", "actions", "observations"))
+            numbers = max(A * S * S, A * S * O)
+            message = over_table_cap(numbers, f"the tables of {S} states, {A} actions and {O} observations",
+                                     self.limits)
+        if message:
+            raise self.fail(st.line, message)
 
     def read_start(self, st: _Statement) -> None:
         self.no_colon(st)

@@ -24,6 +24,7 @@ first. Each stratum declares:
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from importlib import resources
 from pathlib import Path
@@ -33,6 +34,7 @@ import msgspec
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
+from pepper_pomdp.pomdp.io.limits import Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import (
     FIRST_BY_POLICY,
     FIRST_OBSERVE,
@@ -167,8 +169,23 @@ def _names(names: list[str], kind: str, where: str) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _stratum(name: str, spec: StratumSpec, source: str) -> Stratum:
+def _check_sizes(spec: StratumSpec, where: str, limits: Limits) -> None:
+    """Names and tables within the caps, before any table is built (one matrix can stand for every action)."""
+    S, A = len(spec.states), len(spec.actions)
+    if limits.states is not None and S > limits.states:
+        raise ModelError(f"{where}: {S} states, over the cap of {limits.states} (--max-states lifts it)")
+    checks = [over_values_cap(A, "actions", limits), over_table_cap(A * S * S, "table T", limits)]
+    for mname, mspec in spec.modalities.items():
+        checks += [over_values_cap(len(mspec.values), f"values of Z.{mname}", limits),
+                   over_table_cap(A * S * len(mspec.values), f"table Z.{mname}", limits)]
+    for message in checks:
+        if message:
+            raise ModelError(f"{where}: {message}")
+
+
+def _stratum(name: str, spec: StratumSpec, source: str, limits: Limits | None = None) -> Stratum:
     where = f"{source}: stratum {name!r}"
+    _check_sizes(spec, where, limits or Limits())
     states = list(_names(spec.states, "states", where))
     actions = list(_names(spec.actions, "actions", where))
     S, A = len(states), len(actions)
@@ -233,27 +250,29 @@ def _stratum(name: str, spec: StratumSpec, source: str) -> Stratum:
     return validate_stratum(stratum, source, normalise=set(spec.normalise))
 
 
-def parse_model(text: str | bytes, source: str) -> Model:
+def parse_model(text: str | bytes, source: str, *, limits: Limits | None = None) -> Model:
     """Parse and validate a model file's text; ``source`` names it in errors."""
     spec = decode_toml(text, ModelSpec, source, ModelError)
-    strata = tuple(_stratum(name, s, source) for name, s in spec.strata.items())
+    strata = tuple(_stratum(name, s, source, limits) for name, s in spec.strata.items())
     model = Model(strata=strata, source=source)
     validate_model(model)
     return model
 
 
-def load_model_file(path: str | os.PathLike[str]) -> Model:
+def load_model_file(path: str | os.PathLike[str], *, limits: Limits | None = None) -> Model:
     """Read a TOML model file."""
-    return parse_model(read_file(path, "model file", ModelError), str(path))
+    return parse_model(read_file(path, "model file", ModelError), str(path), limits=limits)
 
 
 def load_model(
-    path: str | os.PathLike[str] | None = None, *, normalise: bool = False, max_states: int | None = None
+    path: str | os.PathLike[str] | None = None, *, normalise: bool = False, max_states: int | None = None,
+    limits: Limits | None = None,
 ) -> Model:
     """Load a model: a shipped model by name (``"paper"``, the default, or ``"asking"``),
     a Cassandra ``.pomdp`` or APPL ``.pomdpx`` file by its suffix, else a TOML model file.
 
-    ``normalise`` applies to Cassandra files (TOML files say it themselves).
+    ``normalise`` applies to Cassandra files (TOML files say it themselves). ``limits`` caps
+    what a file may declare (``max_states``, when given, its states).
     """
     if path is None or str(path) in SHIPPED_MODELS:
         name = PAPER_MODEL if path is None else str(path)
@@ -262,9 +281,11 @@ def load_model(
     if Path(path).suffix.lower() == ".pomdp":
         from pepper_pomdp.pomdp.io.cassandra import load_cassandra
 
-        return load_cassandra(path, normalise=normalise, max_states=max_states)
+        return load_cassandra(path, normalise=normalise, max_states=max_states, limits=limits)
     if Path(path).suffix.lower() == ".pomdpx":
         from pepper_pomdp.pomdp.io.pomdpx import load_pomdpx
 
-        return load_pomdpx(path, normalise=normalise, max_states=max_states)
-    return load_model_file(path)
+        return load_pomdpx(path, normalise=normalise, max_states=max_states, limits=limits)
+    if max_states is not None:
+        limits = dataclasses.replace(limits or Limits(), states=max_states)
+    return load_model_file(path, limits=limits)

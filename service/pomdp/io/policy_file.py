@@ -33,11 +33,13 @@ import math
 import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import BinaryIO
 
 import msgspec
 import numpy as np
 
 from pepper_pomdp.errors import PolicyError
+from pepper_pomdp.pomdp.io.limits import MAX_TABLE_NUMBERS
 from pepper_pomdp.pomdp.model import Model, Stratum
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy, Policy, QTablePolicy, StratumPolicy
 
@@ -52,7 +54,8 @@ class _StratumFile(msgspec.Struct, forbid_unknown_fields=True):
     stratum: str
     states: list[str]
     actions: list[str]
-    Q: list[list[float]]
+    #: Decoded once its size is known to fit (``_read_json``).
+    Q: msgspec.Raw
 
 
 class _PolicyFile(msgspec.Struct, forbid_unknown_fields=True):
@@ -92,7 +95,8 @@ def _json_bytes(policy: Policy) -> bytes:
     strata = []
     for p in policy.strata.values():
         assert isinstance(p, QTablePolicy)
-        strata.append(_StratumFile(stratum=p.stratum, states=list(p.states), actions=list(p.actions), Q=p.Q.tolist()))
+        strata.append(_StratumFile(stratum=p.stratum, states=list(p.states), actions=list(p.actions),
+                                  Q=msgspec.Raw(msgspec.json.encode(p.Q.tolist()))))
     doc = _PolicyFile(format=POLICY_FORMAT, model_hash=policy.model_hash, method=policy.method,
                       settings=policy.settings, strata=strata)
     return msgspec.json.format(msgspec.json.encode(doc)) + b"\n"
@@ -133,20 +137,33 @@ def _xml_bytes(policy: Policy) -> bytes:
 # --- reading ------------------------------------------------------------------
 
 
-def load_policy(path: str | os.PathLike[str], model: Model, *, max_bytes: int = MAX_POLICY_BYTES) -> Policy:
-    """Read a policy file (JSON or SARSOP XML) and match it to ``model`` by names and content hash."""
+def load_policy(path: str | os.PathLike[str], model: Model, *, max_bytes: int = MAX_POLICY_BYTES,
+                max_numbers: int = MAX_TABLE_NUMBERS) -> Policy:
+    """Read a policy file (JSON or SARSOP XML) and match it to ``model`` by names and content hash.
+
+    A policy of more than ``max_numbers`` numbers (alpha vectors x states, or a Q table's
+    states x actions) is refused as soon as that shows, before it is held.
+    """
     try:
         size = Path(path).stat().st_size
         if size > max_bytes:
             raise PolicyError(f"{path}: {size} bytes, larger than the {max_bytes}-byte cap for a policy file")
-        data = Path(path).read_bytes()
+        with open(path, "rb") as f:
+            head = f.read(4096)
+            if head.lstrip().startswith(b"<"):
+                f.seek(0)
+                return _read_xml(f, str(path), model, max_numbers)
+            data = head + f.read(max_bytes + 1 - len(head))
     except OSError as exc:
         raise PolicyError(f"{path}: cannot read the policy file: {exc.strerror}") from None
     if not data.strip():
         raise PolicyError(f"{path}: the policy file is empty")
-    if data.lstrip().startswith(b"<"):
-        return _read_xml(data, str(path), model)
-    return _read_json(data, str(path), model)
+    return _read_json(data, str(path), model, max_numbers)
+
+
+def _over(numbers: int, what: str, where: str, cap: int) -> PolicyError:
+    return PolicyError(f"{where}: {what} would hold {numbers} numbers, over the cap of {cap} "
+                       "(--max-table-size lifts it, if the machine has the memory)")
 
 
 def _check_hash(found: str, model: Model, where: str) -> None:
@@ -173,11 +190,22 @@ def _complete(strata: dict[str, StratumPolicy], model: Model, where: str) -> Non
         raise PolicyError(f"{where}: no policy for stratum {missing[0]!r}")
 
 
-def _read_json(data: bytes, where: str, model: Model) -> Policy:
+#: The most bytes one number of a Q table takes in a policy file (digits, comma, indentation).
+_BYTES_PER_NUMBER = 64
+
+
+def _read_json(data: bytes, where: str, model: Model, max_numbers: int = MAX_TABLE_NUMBERS) -> Policy:
     try:
         doc = msgspec.json.decode(data, type=_PolicyFile)
     except msgspec.DecodeError as exc:
         raise PolicyError(f"{where}: not a policy file: {exc}") from None
+    for entry in doc.strata:
+        numbers = len(entry.states) * len(entry.actions)
+        if numbers > max_numbers:
+            raise _over(numbers, f"stratum {entry.stratum!r}'s Q table", where, max_numbers)
+        if len(entry.Q) > _BYTES_PER_NUMBER * numbers + 1024:
+            raise PolicyError(f"{where}: stratum {entry.stratum!r}: Q must be finite, {len(entry.states)} rows of "
+                              f"{len(entry.actions)} numbers")
     if doc.format != POLICY_FORMAT:
         raise PolicyError(f"{where}: format {doc.format!r}, expected {POLICY_FORMAT!r}")
     _check_hash(doc.model_hash, model, where)
@@ -185,7 +213,11 @@ def _read_json(data: bytes, where: str, model: Model) -> Policy:
     for entry in doc.strata:
         stratum = _stratum_of(model, entry.stratum, where)
         here = f"{where}: stratum {entry.stratum!r}"
-        Q = np.array(entry.Q, dtype=np.float64)
+        try:
+            rows = msgspec.json.decode(entry.Q, type=list[list[float]])
+        except msgspec.DecodeError as exc:
+            raise PolicyError(f"{here}: not a policy file: {exc}") from None
+        Q = np.array(rows, dtype=np.float64)
         if Q.shape != (len(entry.states), len(entry.actions)) or not np.isfinite(Q).all():
             raise PolicyError(f"{here}: Q must be finite, {len(entry.states)} rows of {len(entry.actions)} numbers")
         policy = QTablePolicy(entry.stratum, tuple(entry.states), tuple(entry.actions), Q)
@@ -194,7 +226,7 @@ def _read_json(data: bytes, where: str, model: Model) -> Policy:
     return Policy(model_hash=doc.model_hash, method=doc.method, strata=strata, settings=doc.settings)
 
 
-def _names(element: ET.Element, key: str, where: str) -> tuple[str, ...] | None:
+def _names(element: _Element, key: str, where: str) -> tuple[str, ...] | None:
     text = element.get(key)
     if text is None:
         return None
@@ -207,18 +239,48 @@ def _names(element: ET.Element, key: str, where: str) -> tuple[str, ...] | None:
     return tuple(names)
 
 
-def _read_xml(data: bytes, where: str, model: Model) -> Policy:
+class _Element:
+    """What the reader keeps of a ``<Policy>``: its attributes and its vectors, not its XML."""
+
+    def __init__(self, attrib: dict[str, str]) -> None:
+        self.attrib = attrib
+        self.vectors: AlphaVectorPolicy | None = None
+        self.problem = ""  # why its vectors cannot be read, said once the stratum is known
+
+    def get(self, key: str, default: str | None = None) -> str | None:
+        return self.attrib.get(key, default)
+
+
+def _read_xml(f: BinaryIO, where: str, model: Model, max_numbers: int = MAX_TABLE_NUMBERS) -> Policy:
+    """The policy of an XML file, read element by element: what it holds is checked as it comes."""
+    root: _Element | None = None
+    elements: list[_Element] = []
+    current: _Element | None = None
+    reader: _Vectors | None = None
     try:
-        root = ET.fromstring(data)
+        for event, element in ET.iterparse(f, events=("start", "end")):
+            if root is None:
+                if element.tag not in ("Policy", "Policies"):
+                    raise PolicyError(f"{where}: root element <{element.tag}>, expected <Policy> or <Policies>")
+                root = _Element(dict(element.attrib))
+            if event == "start":
+                if element.tag == "Policy" and current is None:
+                    current = _Element(dict(element.attrib))
+                elif element.tag == "AlphaVector" and current is not None and reader is None:
+                    reader = _Vectors(element.attrib, current, where, max_numbers)
+            elif element.tag == "Vector" and reader is not None:
+                reader.add(element)
+                element.clear()
+            elif element.tag == "AlphaVector" and reader is not None:
+                reader.finish()
+                reader = None
+            elif element.tag == "Policy" and current is not None:
+                elements.append(current)
+                current = None
+                element.clear()
     except ET.ParseError as exc:
         raise PolicyError(f"{where}: not a policy file: {exc}") from None
-    if root.tag == "Policy":
-        elements = [root]
-    elif root.tag == "Policies":
-        elements = root.findall("Policy")
-    else:
-        raise PolicyError(f"{where}: root element <{root.tag}>, expected <Policy> or <Policies>")
-    if not elements:
+    if root is None or not elements:
         raise PolicyError(f"{where}: no <Policy> element")
     model_hash = root.get("modelHash") or elements[0].get("modelHash")
     if model_hash is not None:
@@ -233,7 +295,9 @@ def _read_xml(data: bytes, where: str, model: Model) -> Policy:
             name = model.top.name
         stratum = _stratum_of(model, name, where)
         here = f"{where}: stratum {name!r}"
-        policy = _read_vectors(element, here, name)
+        if element.problem or element.vectors is None:
+            raise PolicyError(f"{here}: {element.problem or 'no <AlphaVector> element'}")
+        policy = element.vectors
         states = _names(element, "states", here) or stratum.states
         actions = _names(element, "actions", here) or stratum.actions
         if policy.vectors.shape[1] != len(states):
@@ -245,7 +309,7 @@ def _read_xml(data: bytes, where: str, model: Model) -> Policy:
                                    _float(element.get("lowerBound")), _float(element.get("upperBound")))
         strata[name] = policy.matched(stratum, here)
         try:
-            settings = json.loads(element.get("settings", "{}"))
+            settings = json.loads(element.get("settings") or "{}")
         except ValueError:
             settings = {}
     _complete(strata, model, where)
@@ -260,29 +324,53 @@ def _float(text: str | None) -> float:
         return math.nan
 
 
-def _read_vectors(element: ET.Element, where: str, name: str) -> AlphaVectorPolicy:
-    block = element.find("AlphaVector")
-    if block is None:
-        raise PolicyError(f"{where}: no <AlphaVector> element")
-    try:
-        length = int(block.get("vectorLength", ""))
-    except ValueError:
-        raise PolicyError(f"{where}: <AlphaVector> needs an integer vectorLength") from None
-    if block.get("numObsValue", "1") != "1":
-        raise PolicyError(f"{where}: numObsValue {block.get('numObsValue')} (factored, fully observed "
-                          "variables) is not supported; only 1")
-    rows: list[np.ndarray] = []
-    actions: list[int] = []
-    for k, vector in enumerate(block.findall("Vector")):
+class _Vectors:
+    """The ``<Vector>`` rows of one ``<AlphaVector>``, counted against the cap as they come."""
+
+    def __init__(self, attrib: dict[str, str], policy: _Element, where: str, cap: int) -> None:
+        self.policy, self.where, self.cap = policy, where, cap
+        self.rows: list[np.ndarray] = []
+        self.actions: list[int] = []
+        self.length = -1
+        try:
+            self.length = int(attrib.get("vectorLength", ""))
+        except ValueError:
+            policy.problem = "<AlphaVector> needs an integer vectorLength"
+            return
+        if attrib.get("numObsValue", "1") != "1":
+            policy.problem = (f"numObsValue {attrib.get('numObsValue')} (factored, fully observed "
+                              "variables) is not supported; only 1")
+            return
+        try:
+            declared = int(attrib.get("numVectors", "0"))
+        except ValueError:
+            declared = 0
+        if declared * max(self.length, 1) > cap:  # what the file says it holds, before reading it
+            raise _over(declared * self.length, f"{declared} alpha vectors of {self.length} states", where, cap)
+
+    def add(self, vector: ET.Element) -> None:
+        if self.policy.problem:
+            return
+        k = len(self.rows)
+        if (k + 1) * max(self.length, 1) > self.cap:
+            raise _over((k + 1) * self.length, f"more than {k} alpha vectors of {self.length} states", self.where,
+                        self.cap)
         try:
             action = int(vector.get("action", ""))
             values = np.array((vector.text or "").split(), dtype=np.float64)
         except ValueError:
-            raise PolicyError(f"{where}: vector {k}: needs an integer action and numbers") from None
-        if values.shape != (length,) or not np.isfinite(values).all() or action < 0:
-            raise PolicyError(f"{where}: vector {k}: expected {length} finite numbers and an action >= 0")
-        rows.append(values)
-        actions.append(action)
-    if not rows:
-        raise PolicyError(f"{where}: no <Vector> in <AlphaVector>")
-    return AlphaVectorPolicy(name, (), (), np.vstack(rows), np.array(actions, dtype=np.int64))
+            self.policy.problem = f"vector {k}: needs an integer action and numbers"
+            return
+        if values.shape != (self.length,) or not np.isfinite(values).all() or action < 0:
+            self.policy.problem = f"vector {k}: expected {self.length} finite numbers and an action >= 0"
+            return
+        self.rows.append(values)
+        self.actions.append(action)
+
+    def finish(self) -> None:
+        if self.policy.problem:
+            return
+        if not self.rows:
+            self.policy.problem = "no <Vector> in <AlphaVector>"
+            return
+        self.policy.vectors = AlphaVectorPolicy("", (), (), np.vstack(self.rows), np.array(self.actions, dtype=np.int64))

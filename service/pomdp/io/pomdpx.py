@@ -31,6 +31,7 @@ the same model. Rewards may depend on the action and the previous state.
 
 from __future__ import annotations
 
+import math
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ from pathlib import PurePath
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
+from pepper_pomdp.pomdp.io.limits import Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FloatArray, Modality, Model, Stratum
 from pepper_pomdp.pomdp.transitions import SparseTransitions, TransitionTable, scipy_sparse
 from pepper_pomdp.pomdp.validate import FLAG_REMEDY, validate_stratum
@@ -74,20 +76,25 @@ class _StateVar:
     fully_observed: bool
 
 
-def load_pomdpx(path: str | os.PathLike[str], *, normalise: bool = False, max_states: int | None = None) -> Model:
-    """Read a POMDPX file into a one-stratum model (refusing more than ``max_states`` flat states)."""
+def load_pomdpx(path: str | os.PathLike[str], *, normalise: bool = False, max_states: int | None = None,
+                limits: Limits | None = None) -> Model:
+    """Read a POMDPX file into a one-stratum model (refusing more than ``max_states`` flat states,
+    and counts and tables over ``limits``, before allocating them)."""
     return parse_pomdpx(read_file(path, "POMDPX file", ModelError), str(path), normalise=normalise,
-                        max_states=max_states)
+                        max_states=max_states, limits=limits)
 
 
-def parse_pomdpx(data: bytes | str, source: str, *, normalise: bool = False, max_states: int | None = None) -> Model:
+def parse_pomdpx(data: bytes | str, source: str, *, normalise: bool = False, max_states: int | None = None,
+                 limits: Limits | None = None) -> Model:
     if not (data.strip() if isinstance(data, str) else data.strip()):
         raise ModelError(f"{source}: the POMDPX file is empty")
     try:
         root = ET.fromstring(data)
     except ET.ParseError as exc:
         raise ModelError(f"{source}: not valid XML: {exc}") from None
-    return _Reader(root, source, MAX_FACTORED_STATES if max_states is None else max_states).model(normalise)
+    limits = limits or Limits()
+    cap = max_states if max_states is not None else limits.states
+    return _Reader(root, source, MAX_FACTORED_STATES if cap is None else cap, limits).model(normalise)
 
 
 def _text(element: ET.Element | None) -> str:
@@ -95,8 +102,10 @@ def _text(element: ET.Element | None) -> str:
 
 
 class _Reader:
-    def __init__(self, root: ET.Element, source: str, max_states: int) -> None:
+    def __init__(self, root: ET.Element, source: str, max_states: int, limits: Limits | None = None) -> None:
         self.source = source
+        self.max_states = max_states
+        self.limits = limits or Limits()
         if root.tag != "pomdpx":
             raise self.fail(f"root element <{root.tag}>, expected <pomdpx>")
         self.root = root
@@ -122,7 +131,7 @@ class _Reader:
         self.action = actions[0]
         self.rewards = {e.get("vname", "") for e in variables.findall("RewardVar")}
         self.shape = tuple(v.curr.size for v in self.states)
-        self.n_states = int(np.prod(self.shape, dtype=np.int64))
+        self.n_states = math.prod(self.shape)  # Python ints: no overflow
         if self.n_states > max_states:
             raise self.fail(f"{self.n_states} states ({' x '.join(map(str, self.shape))}), over the cap of "
                             f"{max_states} (--max-states lifts it, if the machine has the memory)")
@@ -132,25 +141,51 @@ class _Reader:
             self.by_name[v.curr.name] = v.curr
         for o in self.observations:
             self.by_name[o.name] = o
+        # The flat tables the model is made of, each checked before it is built.
+        A, S = self.action.size, self.n_states
+        flat = [("the reward table", A * S)]
+        flat += [(f"the transition table of {v.curr.name!r}", A * S * v.curr.size) for v in self.states]
+        flat += [(f"the observation table of {o.name!r}", A * S * o.size) for o in self.observations]
+        for what, numbers in flat:
+            message = over_table_cap(numbers, what, self.limits)
+            if message:
+                raise self.fail(message)
 
     def fail(self, message: str) -> ModelError:
         return ModelError(f"{self.source}: {message}")
 
     def values(self, element: ET.Element, prefix: str, name: str) -> tuple[str, ...]:
         enum, count = element.find("ValueEnum"), element.find("NumValues")
+        # A state variable has at most as many values as the flat states; another at most the values cap.
+        cap = self.max_states if prefix == "s" else self.limits.values
         if enum is not None:
-            values = tuple(_text(enum).split())
+            names = _text(enum).split(maxsplit=cap)  # at most cap + 1 pieces: enough to see it is over
+            self.check_values(len(names), prefix, name)
+            values = tuple(names)
         elif count is not None:
             try:
                 n = int(_text(count))
             except ValueError:
                 raise self.fail(f"variable {name!r}: <NumValues> must be an integer") from None
+            self.check_values(n, prefix, name)
             values = tuple(f"{prefix}{i}" for i in range(n))
         else:
             raise self.fail(f"variable {name!r} has neither <ValueEnum> nor <NumValues>")
         if not values or len(set(values)) != len(values):
             raise self.fail(f"variable {name!r}: its values must be at least one, each named once")
         return values
+
+    def check_values(self, n: int, prefix: str, name: str) -> None:
+        """``n`` values of the variable within its cap, before their names are made."""
+        if prefix == "s":
+            if n > self.max_states:
+                raise self.fail(f"state variable {name!r}: {n} values, over the cap of {self.max_states} states "
+                                "(--max-states lifts it, if the machine has the memory)")
+            return
+        message = over_values_cap(n, f"values of {'action' if prefix == 'a' else 'observation'} variable {name!r}",
+                                  self.limits)
+        if message:
+            raise self.fail(message)
 
     # -- one table ------------------------------------------------------------
 
@@ -169,6 +204,10 @@ class _Reader:
                 raise self.fail(f"{where}: unknown variable {name!r}")
             dims.append(var)
         shape = tuple(d.size for d in dims)
+        message = over_table_cap(math.prod(shape), f"{where} ({' x '.join(map(str, shape))})",
+                                 self.limits)
+        if message:
+            raise self.fail(message)
         numbers = np.zeros(shape)
         parameter = element.find("Parameter")
         if parameter is None:
