@@ -65,7 +65,6 @@ def _link(config: BridgeConfig) -> RobotLink:
     settings = dict(config.robot_settings)
     if "url" in settings:
         raise ConfigError(f"{config.source}: robot_settings: give the robot's address as robot_url, not url")
-    settings.setdefault("vocabulary", config.vocabulary)
     if settings.get("user") and not settings.get("password"):
         settings["password"] = os.environ.get("PEPPER_ROBOT_PASSWORD", "")
     try:
@@ -96,6 +95,8 @@ def _run(args: argparse.Namespace) -> int:
     configure_logging(args.log_format or config.log.format, args.log_level or config.log.level)
     from .bridge import Bridge
 
+    # The bridge gives the link its vocabulary (the shipped defaults, then the service's
+    # catalogue's) on every route, the robot side's too.
     bridge = Bridge(config, zenoh_config("connect", config.zenoh, args), _link(config))
     anyio.run(run_until_signalled, bridge.run)
     return 0

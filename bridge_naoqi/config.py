@@ -8,11 +8,10 @@ Example::
     idle_posture = "Stand"                 # where the robot goes when the service is lost
 
     # What a command may make the robot do (see "The robot defends itself" below).
-    known_actions = ["Call", "Speak to", "End", "Greet", "Cheer", "Enjoy", "Shy", "Get down"]
     max_say = 300                          # characters of text to say; longer commands are refused
     speech_markup = false                  # true: pass ^start(...), \\pau=500\\ ... on to NAOqi
     postures = ["Stand", "StandInit", "StandZero", "Crouch"]
-    animations = ["animations/Stand/Gestures/*"]   # exact paths, or patterns with *
+    animations = ["animations/Stand/*"]    # exact paths, or patterns with * (which also matches /)
     rate_limit = 5.0                       # commands per second, with a burst of `burst`
     burst = 10
     max_command_bytes = 65536              # a bigger command is refused unread
@@ -26,15 +25,36 @@ Example::
     [zenoh]
     connect = ["tcp/127.0.0.1:7447"]
 
+What the robot hears and which actions there are come from the dialogue
+service: the bridge fetches the service's catalogue
+(``pepper/{robot}/cfg/catalogue``: its vocabulary and its actions' lines,
+animations and postures) when it starts, when a service for its robot
+appears and when the service announces a new one, and uses the shipped
+defaults (``pepper_pomdp.schemas.catalogue``) until one comes. So this file
+has no vocabulary and no list of actions: change them in the service's
+configuration only.
+
 The robot defends itself: whoever can publish on ``pepper/{robot}/cmd/action``
-(see deploy/README.md, "Who can command a robot") can make it do only what
-this file allows: an action of ``known_actions`` (by default the service's
-catalogue, ``pepper_pomdp.schemas.catalogue``), a text of at most
-``max_say`` characters with NAOqi's animation and speech markup removed
-(``^start(...)``, ``^run(...)``, ``\\pau=500\\``, ``\\rspd=50\\``, ...) unless
-``speech_markup`` is true, a posture of ``postures``, an animation that one of
-``animations`` matches (by default exactly the catalogue's), at most
-``rate_limit`` commands a second.
+(see deploy/README.md, "Who can command a robot"), or answer the catalogue
+query, can make it do only what this file allows: an action of the
+catalogue whose animation and posture these allow-lists allow (an action
+they refuse is reported once, by name, in the log and on
+``pepper/{robot}/state/bridge``, and commands for it are rejected), a text of
+at most ``max_say`` characters with NAOqi's animation and speech markup
+removed (``^start(...)``, ``^run(...)``, ``\\pau=500\\``, ``\\rspd=50\\``, ...)
+unless ``speech_markup`` is true, a posture of ``postures``, an animation
+that one of ``animations`` matches, at most ``rate_limit`` commands a second.
+
+``animations`` allows, by default, every stock animation for a standing
+Pepper (``animations/Stand/*``): the postures a dialogue holds are standing
+ones, NAOqi ships these animations tuned to keep the standing robot balanced
+and in place, and a new action can then use any of them (e.g.
+``animations/Stand/Gestures/Hey_3``) by a change to the service's
+configuration alone. Left out: the animations for other postures (``Sit``,
+``SitOnPod``: played from standing they fight the posture) and any installed
+behaviour or application path, which can run arbitrary code on the robot
+(a Choregraphe behaviour may call any module). A path with ``..`` never
+matches. List exact paths to allow fewer.
 """
 
 from __future__ import annotations
@@ -49,10 +69,16 @@ from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.logs import LogSpec
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec
 from pepper_pomdp.schemas import keys
-from pepper_pomdp.schemas.catalogue import default_actions, default_vocabulary
 from pepper_pomdp.tomlfile import decode_toml, read_file
 
 __all__ = ["BridgeConfig", "load_bridge_config", "require_qi"]
+
+#: Settings the bridge no longer has, and where they live now.
+_MOVED = {
+    "known_actions": "the dialogue service now provides the actions (its [actions] tables); to keep an "
+                     "action off this robot, leave its animation or posture out of animations/postures",
+    "vocabulary": "the dialogue service now provides the vocabulary (its [observations.speech] vocabulary)",
+}
 
 
 def require_qi(what: str) -> None:
@@ -70,14 +96,9 @@ def require_qi(what: str) -> None:
         ) from None
 
 
-def _known_actions() -> list[str]:
-    """The catalogue's actions that send a command. ALMotion's wake_up and rest are
-    not among them: a command that makes the robot go limp must be asked for."""
-    return [name for name, spec in default_actions().items() if spec.send]
-
-
 def _animations() -> list[str]:
-    return sorted({spec.animation for spec in default_actions().values() if spec.animation})
+    # Every stock animation for a standing Pepper: see "animations" above.
+    return ["animations/Stand/*"]
 
 
 def _postures() -> list[str]:
@@ -89,7 +110,6 @@ class BridgeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     robot: str = "pepper"
     robot_url: str = "tcp://127.0.0.1:9559"
     robot_side: str = ""
-    known_actions: list[str] = msgspec.field(default_factory=_known_actions)
     max_say: Annotated[int, msgspec.Meta(ge=1)] = 300
     speech_markup: bool = False
     postures: list[str] = msgspec.field(default_factory=_postures)
@@ -99,7 +119,6 @@ class BridgeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     max_command_bytes: Annotated[int, msgspec.Meta(ge=256)] = 65536
     idle_posture: str = "Stand"
     service_wait: Annotated[float, msgspec.Meta(gt=0)] = 10.0
-    vocabulary: list[str] = msgspec.field(default_factory=lambda: list(default_vocabulary()))
     robot_settings: dict[str, Any] = msgspec.field(default_factory=dict)
     zenoh: ZenohSpec = msgspec.field(default_factory=ZenohSpec)
     log: LogSpec = msgspec.field(default_factory=LogSpec)
@@ -121,10 +140,24 @@ class BridgeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         return self
 
 
+def _refuse_moved(raw: dict[str, Any], source: str) -> None:
+    """One line for a setting the service now provides, rather than msgspec's "unknown field"."""
+    settings = raw.get("robot_settings")
+    moved = [name for name in raw if name in _MOVED]
+    if isinstance(settings, dict) and "vocabulary" in settings:
+        moved.append("robot_settings.vocabulary")
+    if moved:
+        name = moved[0]
+        raise ConfigError(f"{source}: {name}: no longer a bridge setting (remove it): "
+                          f"{_MOVED[name.rpartition('.')[2]]}")
+
+
 def load_bridge_config(path: str | os.PathLike[str] | None) -> BridgeConfig:
     if path is None:
         return BridgeConfig().check()
-    config = decode_toml(read_file(path, "configuration", ConfigError), BridgeConfig, str(path), ConfigError)
+    text = read_file(path, "configuration", ConfigError)
+    _refuse_moved(decode_toml(text, dict[str, Any], str(path), ConfigError), str(path))
+    config = decode_toml(text, BridgeConfig, str(path), ConfigError)
     config.source = str(path)
     if config.zenoh.config and not Path(config.zenoh.config).is_absolute():
         config.zenoh.config = str(Path(path).parent / config.zenoh.config)  # read from the file's folder

@@ -7,12 +7,14 @@ JSON Schema files beside this module are generated from them
 """
 
 from . import keys
+from .catalogue import ActionSpec, Catalogue, make_catalogue
 from .messages import (
     MODALITIES,
     OBSERVATION_TYPES,
     ActionCommand,
     ActionResult,
     BeliefSnapshot,
+    BridgeHealth,
     DistanceObservation,
     EmotionObservation,
     ExpressionScores,
@@ -31,7 +33,10 @@ __all__ = [
     "OBSERVATION_TYPES",
     "ActionCommand",
     "ActionResult",
+    "ActionSpec",
     "BeliefSnapshot",
+    "BridgeHealth",
+    "Catalogue",
     "DistanceObservation",
     "EmotionObservation",
     "ExpressionScores",
@@ -44,4 +49,5 @@ __all__ = [
     "decoder_for",
     "encode",
     "keys",
+    "make_catalogue",
 ]

@@ -3,7 +3,7 @@
     python -m pepper_pomdp.schemas.generate            # (re)write schemas/*.schema.json
     python -m pepper_pomdp.schemas.generate --check    # exit 1, listing the files that are out of date
 
-The schemas come from the msgspec Structs in ``schemas.messages`` (via
+The schemas come from the msgspec Structs in ``schemas.messages`` and ``schemas.catalogue`` (via
 ``msgspec.json.schema_components``), so the Structs stay the single source;
 the files are for people and for tools in other languages. Two rules that the
 Structs check in ``__post_init__`` (exactly one of ``metres``/``band`` and of
@@ -26,6 +26,7 @@ from typing import Any
 
 import msgspec
 
+from . import catalogue as c
 from . import keys
 from . import messages as m
 
@@ -138,6 +139,30 @@ MESSAGES: tuple[MessageSpec, ...] = (
                 "turn": 3,
                 "strata": [{"name": "dialogue", "belief": {"Sad": 0.7, "Happy": 0.3}, "action": "Cheer", "value": 46.2}],
                 "action": "Cheer",
+            },
+        ),
+    ),
+    MessageSpec(
+        "bridge-health",
+        m.BridgeHealth,
+        (keys.bridge_state("{robot}"),),
+        (
+            {"robot": "pepper", "asr": "listening", "words": 23, "catalogue": "5f0c2a1d9e8b7a61"},
+            {"robot": "pepper", "asr": "deaf", "reason": "empty vocabulary", "words": 0,
+             "missing_intents": ["greet", "happy"]},
+        ),
+    ),
+    MessageSpec(
+        "catalogue",
+        c.Catalogue,
+        (keys.catalogue("{robot}"),),
+        (
+            {
+                "version": "5f0c2a1d9e8b7a61",
+                "vocabulary": {"hello": "greet", "thank you": "happy"},
+                "intents": ["greet", "happy"],
+                "actions": {"Greet": {"say": "Hello.", "animation": "animations/Stand/Gestures/Hey_1"},
+                            "None": {"send": False}},
             },
         ),
     ),

@@ -6,6 +6,8 @@
 | ``pepper/{robot}/cmd/action`` | service → bridge | ``ActionCommand`` |
 | ``pepper/{robot}/evt/action`` | bridge → service | ``ActionResult`` |
 | ``pepper/{robot}/state/belief`` | service → anyone | ``BeliefSnapshot`` |
+| ``pepper/{robot}/state/bridge`` | bridge → anyone | ``BridgeHealth`` |
+| ``pepper/{robot}/cfg/catalogue`` | service → bridge | ``Catalogue`` (a queryable, and a put at start) |
 | ``pepper/{robot}/alive/service``, ``…/alive/bridge`` | both | liveliness tokens |
 """
 
@@ -20,6 +22,8 @@ __all__ = [
     "BusKey",
     "alive",
     "belief",
+    "bridge_state",
+    "catalogue",
     "check_robot_id",
     "command",
     "is_robot_id",
@@ -55,8 +59,8 @@ class BusKey(NamedTuple):
     """A key of this bus taken apart: ``pepper/{robot}/{channel}/{name}``."""
 
     robot: str
-    channel: str  # obs, cmd, evt, state, alive
-    name: str  # the modality, "action", "belief", or who is alive
+    channel: str  # obs, cmd, evt, state, cfg, alive
+    name: str  # the modality, "action", "belief", "bridge", "catalogue", or who is alive
 
 
 def parse(key: str) -> BusKey:
@@ -82,6 +86,16 @@ def result(robot: str) -> str:
 
 def belief(robot: str) -> str:
     return f"{PREFIX}/{robot}/state/belief"
+
+
+def bridge_state(robot: str) -> str:
+    """The bridge's own health (``BridgeHealth``) for ``robot``."""
+    return f"{PREFIX}/{robot}/state/bridge"
+
+
+def catalogue(robot: str) -> str:
+    """The service's catalogue (``Catalogue``) for ``robot``: queried by its bridge."""
+    return f"{PREFIX}/{robot}/cfg/catalogue"
 
 
 def alive(robot: str, who: str) -> str:

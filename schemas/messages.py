@@ -23,6 +23,7 @@ __all__ = [
     "ActionCommand",
     "ActionResult",
     "BeliefSnapshot",
+    "BridgeHealth",
     "DistanceObservation",
     "EmotionObservation",
     "ExpressionScores",
@@ -183,6 +184,33 @@ class BeliefSnapshot(Message):
     value: float | None = None
     command_id: str | None = None
     evidence: dict[str, str | dict[str, float]] = msgspec.field(default_factory=dict)
+
+
+# --- the bridge's own state ----------------------------------------------------
+
+Short = Annotated[str, msgspec.Meta(max_length=200)]
+Name = Annotated[str, msgspec.Meta(max_length=80)]
+
+
+class BridgeHealth(Message):
+    """What a bridge says about its robot: whether the recogniser can hear, and what it refused.
+
+    Sent when any of it changes, and now and then. ``asr`` is the speech
+    recogniser's state (``deaf`` with the ``reason``: no vocabulary, another
+    module holds ALSpeechRecognition, Autonomous Life's dialogue runs, ...);
+    ``words`` the phrases given to it; ``missing_intents`` the intents the
+    service's model tells apart that no phrase means; ``catalogue`` the version of
+    the service's catalogue in use (empty: the shipped defaults, none came);
+    ``refused`` the catalogue's actions this robot's allow-lists refuse, and why.
+    """
+
+    robot: NonEmpty
+    asr: Literal["listening", "deaf", "unknown"] = "unknown"
+    reason: Short = ""
+    words: Annotated[int, msgspec.Meta(ge=0)] = 0
+    missing_intents: Annotated[list[Name], msgspec.Meta(max_length=64)] = msgspec.field(default_factory=list)
+    catalogue: Annotated[str, msgspec.Meta(max_length=64)] = ""
+    refused: Annotated[dict[Name, Short], msgspec.Meta(max_length=64)] = msgspec.field(default_factory=dict)
 
 
 # --- encoding and decoding ----------------------------------------------------

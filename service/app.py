@@ -21,6 +21,13 @@ Who is served:
   never used to build another key: it is counted, and logged once per key
   per minute.
 
+The service answers ``pepper/{robot}/cfg/catalogue`` for every robot it
+serves (a queryable per listed robot, or one on the wildcard key that
+answers any valid robot id when it serves any), with the ``Catalogue`` of
+its configuration and model: the vocabulary and actions the bridges use.
+It also puts that catalogue once at start, so that bridges already up
+fetch it again.
+
 The service holds ``pepper/@service/{zenoh id}`` for as long as it runs,
 from before it is ready. ``@service`` is a verbatim chunk: no wildcard
 matches it (so it never answers ``pepper/*/alive/*`` or ``pepper/**``) and
@@ -47,6 +54,7 @@ import zenoh
 
 from pepper_pomdp import __version__
 from pepper_pomdp.config import ServiceConfig
+from pepper_pomdp.dialogue.catalogue import catalogue_of
 from pepper_pomdp.dialogue.evidence import check_against_model
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
@@ -145,6 +153,9 @@ class DialogueService:
         self.model = model
         self.policy = policy
         self.limits = config.limits
+        #: What the robots' bridges get on pepper/{robot}/cfg/catalogue (ConfigError over its bounds).
+        self.catalogue = catalogue_of(config, model)
+        self._catalogue_payload = encode(self.catalogue)
         self._result_cap = config.limits.payload_cap("result")
         self.any_robot = "*" in config.robots
         self.listed = frozenset(r for r in config.robots if r != "*")
@@ -280,6 +291,7 @@ class DialogueService:
                 bus.token(self.token_key)  # at once, whoever is served
                 bus.handoff.on_drop = self._on_overflow
                 self._subscribe(bus)
+                self._serve_catalogue(bus)
                 now = self._now()
                 for robot in sorted(self.listed):
                     self._robot(robot, now)
@@ -320,6 +332,34 @@ class DialogueService:
             bus.subscribe(keys.observation(robot, "*"), "obs", droppable=True)
             bus.subscribe(keys.result(robot), "result")
             bus.watch_liveliness(keys.alive(robot, "bridge"))
+
+    def _serve_catalogue(self, bus: Bus[Inbound]) -> None:
+        """A queryable for the catalogue of every robot served, and one put of it now."""
+        shared = self.any_robot or len(self.listed) > OWN_SUBSCRIPTIONS_UP_TO
+        for robot in ["*"] if shared else sorted(self.listed):
+            bus.answer(keys.catalogue(robot), self._catalogue_replies)
+        announced = [keys.catalogue(r) for r in sorted(self.listed)] + ([keys.catalogue("*")] if self.any_robot else [])
+        for key in announced:
+            bus.put(key, self._catalogue_payload, reliable=True)
+        log.info("catalogue served", version=self.catalogue.version, phrases=len(self.catalogue.vocabulary),
+                 actions=len(self.catalogue.actions))
+
+    def _catalogue_replies(self, key: str) -> list[tuple[str, bytes]]:
+        """The replies to a catalogue query on ``key`` (the bus's answering thread: reads only what never changes).
+
+        A robot's key: its catalogue if that robot is served. A key with wildcards: one
+        reply per listed robot it covers (robots taken on the fly are not listed).
+        """
+        parts = key.split("/")
+        if len(parts) == 4 and parts[0] == keys.PREFIX and keys.is_robot_id(parts[1]):
+            served = parts[1] in self.listed or self.any_robot
+            return [(key, self._catalogue_payload)] if served and key == keys.catalogue(parts[1]) else []
+        try:
+            asked = zenoh.KeyExpr(key)
+        except Exception:  # not a key expression zenoh takes: nothing to say
+            return []
+        return [(keys.catalogue(r), self._catalogue_payload) for r in sorted(self.listed)
+                if asked.intersects(zenoh.KeyExpr(keys.catalogue(r)))]
 
     def _on_overflow(self, item: Inbound) -> None:
         """The hand-off dropped ``item`` (on a zenoh thread, under its lock): count it by robot."""

@@ -24,17 +24,25 @@ Example (every key optional)::
     idle_expiry = 600.0            # seconds before an idle unlisted robot is forgotten
 
     [observations.speech]
-    vocabulary = { "hello" = "greet", "thank you" = "happy" }
+    vocabulary = { "howdy" = "greet", "hi" = "" }   # added to the defaults; "" takes one out
+    replace_vocabulary = false     # true: this table is the whole vocabulary
 
-    [actions.Greet]
-    say = "Hello."
-    animation = "animations/Stand/Gestures/Hey_1"
+    [actions.Greet]                # changes only the fields it names: Greet keeps its animation
+    say = "Hi there."
+
+    [actions.Wave]                 # an action of the model's that has no default
+    say = "Bye!"
+    animation = "animations/Stand/Gestures/Hey_3"   # "" removes a default's animation (or posture)
+
+The vocabulary and the actions are what the service's bridges get from it
+(``pepper/{robot}/cfg/catalogue``): change them here, and only here.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
@@ -44,7 +52,7 @@ from pepper_pomdp.pomdp.io.model_file import PAPER_MODEL
 from pepper_pomdp.runtime.logs import LogSpec
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec
 from pepper_pomdp.schemas import keys
-from pepper_pomdp.schemas.catalogue import default_actions
+from pepper_pomdp.schemas.catalogue import default_actions, default_vocabulary
 from pepper_pomdp.tomlfile import decode_toml, read_file
 
 __all__ = ["ServiceConfig", "load_config", "parse_config"]
@@ -61,11 +69,41 @@ class ServiceConfig(DialogueSettings):
     limits: LimitSpec = msgspec.field(default_factory=LimitSpec)
 
 
+def _over_defaults(raw: dict[str, Any]) -> None:
+    """The file's tables laid over the defaults, field by field, in place (before validation).
+
+    ``[actions.Greet] say = "..."`` changes Greet's line and keeps its animation;
+    a vocabulary table adds phrases to the default ones unless
+    ``replace_vocabulary = true``. Anything not shaped as expected is left for
+    the validation to name.
+    """
+    actions = raw.get("actions")
+    if isinstance(actions, dict):
+        merged: dict[str, Any] = {name: msgspec.to_builtins(spec) for name, spec in default_actions().items()}
+        for name, table in actions.items():
+            default = merged.get(name)
+            merged[name] = {**default, **table} if isinstance(default, dict) and isinstance(table, dict) else table
+        raw["actions"] = merged
+    speech = raw.get("observations", {}).get("speech") if isinstance(raw.get("observations"), dict) else None
+    if isinstance(speech, dict) and isinstance(speech.get("vocabulary"), dict):
+        phrases = speech["vocabulary"]
+        if speech.get("replace_vocabulary") is not True:
+            phrases = {**default_vocabulary(), **phrases}
+        speech["vocabulary"] = {phrase: intent for phrase, intent in phrases.items() if intent != ""}
+
+
 def parse_config(text: str | bytes, source: str) -> ServiceConfig:
-    config = decode_toml(text, ServiceConfig, source, ConfigError)
-    defaults = default_actions()
-    # Actions named in the file replace the default of that action only.
-    config.actions = {**defaults, **config.actions}
+    raw = decode_toml(text, dict[str, Any], source, ConfigError)
+    _over_defaults(raw)
+    try:
+        config = msgspec.convert(raw, ServiceConfig)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    if "actions" not in raw:
+        config.actions = default_actions()
+    for spec in config.actions.values():  # "" takes out what the default had
+        spec.animation = spec.animation or None
+        spec.posture = spec.posture or None
     config.source = source
     bands = config.observations.distance.bands
     if not bands or bands[-1].below is not None or any(b.below is None for b in bands[:-1]):

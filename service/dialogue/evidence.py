@@ -47,7 +47,7 @@ from pepper_pomdp.schemas import (
     SpeechObservation,
     TouchObservation,
 )
-from pepper_pomdp.schemas.catalogue import default_actions
+from pepper_pomdp.schemas.catalogue import default_actions, default_vocabulary
 
 __all__ = ["EvidenceMapper", "Mapped", "Unmapped", "calibrate", "check_against_model"]
 
@@ -218,11 +218,14 @@ def check_against_model(config: DialogueSettings, model: Model) -> None:
                 f"{where}: observations.{section}.modality {modality!r} is not a modality of the model "
                 f"(modalities: {', '.join(sorted(values))})"
             )
+        shipped = default_vocabulary() if key == "vocabulary" else {}
         for entry, target in targets.items():
             if target not in values[modality]:
+                hint = ("; it is a default phrase: set observations.speech.replace_vocabulary = true "
+                        "to give the whole vocabulary" if shipped.get(entry) == target else "")
                 raise ConfigError(
                     f"{where}: observations.{section}.{key}: {entry!r} maps to {target!r}, which modality "
-                    f"{modality!r} does not have (values: {', '.join(values[modality])})"
+                    f"{modality!r} does not have (values: {', '.join(values[modality])}){hint}"
                 )
 
     window = config.turns.window

@@ -116,7 +116,11 @@ class SpeechSpec(_Spec):
     #: lines (flat beyond the ends). An empty list takes the confidence as the probability.
     calibration: list[tuple[Probability, Probability]] = msgspec.field(
         default_factory=_word_spotting_calibration)
+    #: Phrase → the model's intent. A configuration's table adds to the default
+    #: phrases (a phrase mapped to "" takes a default out) unless ``replace_vocabulary``.
     vocabulary: dict[str, str] = msgspec.field(default_factory=default_vocabulary)
+    #: True: the configuration's ``vocabulary`` is the whole vocabulary, no default kept.
+    replace_vocabulary: bool = False
 
 
 class EmotionSpec(_Spec):

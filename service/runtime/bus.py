@@ -15,11 +15,16 @@ and liveliness changes are few and are never dropped.
 
 Publishing never waits on a slow peer unless a key asks for it (``put``'s
 ``reliable``): each key's congestion control is chosen by its publisher.
+
+Queries (``answer``) are answered on one thread of the bus's own, never on
+zenoh's: zenoh's callback only queues the query (at most ``QUERY_BACKLOG``;
+beyond, a query is let go unanswered and its querier's timeout tells it).
 """
 
 from __future__ import annotations
 
 import asyncio
+import queue
 import threading
 import time
 from collections import deque
@@ -44,6 +49,11 @@ T = TypeVar("T")
 DRAIN_CHANNEL = 1 << 16
 #: At most this many samples looked at in one go (beyond the hand-off's capacity, the oldest are dropped).
 DRAIN_LIMIT = 1 << 16
+#: Queries waiting for the answering thread; beyond, they go unanswered.
+QUERY_BACKLOG = 256
+
+#: What answers a query: the (key, payload) replies for the query's key expression (may be none).
+Responder = Callable[[str], list[tuple[str, bytes]]]
 
 
 class Inbound(msgspec.Struct, frozen=True):
@@ -244,11 +254,15 @@ class Bus(Generic[T]):
         #: Payloads larger than this are not copied out of zenoh: the item carries only their size.
         self.max_payload = max_payload
         self.session: zenoh.Session | None = None
-        self._declared: list[zenoh.Subscriber | zenoh.LivelinessToken | zenoh.Publisher] = []
+        self._declared: list[zenoh.Subscriber | zenoh.LivelinessToken | zenoh.Publisher | zenoh.Queryable] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
         self._expected: dict[str, zenoh.KeyExpr] = {}
         self._drainers: list[threading.Thread] = []
+        self._queries: queue.Queue[tuple[zenoh.Query, Responder] | None] = queue.Queue(QUERY_BACKLOG)
+        self._answerer: threading.Thread | None = None
+        #: Queries let go unanswered because the answering thread was that far behind.
+        self.unanswered = 0
 
     async def __aenter__(self) -> Bus[T]:
         self.handoff.bind(asyncio.get_running_loop())
@@ -269,6 +283,10 @@ class Bus(Generic[T]):
             except Exception:  # already gone with a closing session
                 pass
         self._declared.clear()
+        if self._answerer is not None:
+            self._queries.put(None)  # waits for room: the thread is taking them
+            self._answerer.join(timeout=5.0)
+            self._answerer = None
         for thread in self._drainers:  # their channels closed with their subscriptions
             thread.join(timeout=5.0)
         self._drainers.clear()
@@ -341,6 +359,46 @@ class Bus(Generic[T]):
             push(Inbound("alive", str(sample.key_expr), b"", None, time.time(), alive))
 
         self._declared.append(self._open().liveliness().declare_subscriber(key_expr, on_change, history=True))
+
+    def answer(self, key_expr: str, respond: Responder) -> None:
+        """Answer queries on ``key_expr`` with what ``respond(query's key expression)`` gives.
+
+        ``respond`` runs on the bus's answering thread (one for every queryable of
+        the bus), so it must only read what other threads do not change.
+        """
+        if self._answerer is None:
+            self._answerer = threading.Thread(target=self._answer, name="answer queries", daemon=True)
+            self._answerer.start()
+        pending = self._queries
+
+        def on_query(query: zenoh.Query) -> None:  # zenoh's thread: only queue it
+            try:
+                pending.put_nowait((query, respond))
+            except queue.Full:
+                self.unanswered += 1
+                query.drop()  # the querier's get ends now, with no reply
+
+        self._declared.append(self._open().declare_queryable(key_expr, on_query))
+
+    def _answer(self) -> None:
+        while True:
+            item = self._queries.get()
+            if item is None:
+                return
+            query, respond = item
+            try:
+                for key, payload in respond(str(query.key_expr)):
+                    query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            except Exception:  # a bug, or a session closing under the reply: the next query is answered
+                log.exception("internal error while answering a query", key=str(query.key_expr)[:120])
+            finally:
+                query.drop()
+
+    def fetch(self, key_expr: str, timeout: float) -> list[tuple[str, bytes]]:
+        """The replies to a query on ``key_expr`` (key, payload), within ``timeout`` s. Blocks:
+        call it from a worker thread. Error replies are left out."""
+        replies = self._open().get(key_expr, timeout=timeout)
+        return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
 
     def put(self, key: str, payload: bytes, *, reliable: bool = False, urgent: bool = False) -> None:
         """Publish on ``key`` through a publisher declared once and kept.

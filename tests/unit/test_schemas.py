@@ -12,7 +12,9 @@ import pytest
 from pepper_pomdp.schemas import (
     ActionCommand,
     ActionResult,
+    ActionSpec,
     BeliefSnapshot,
+    BridgeHealth,
     DistanceObservation,
     EmotionObservation,
     ExpressionScores,
@@ -24,6 +26,7 @@ from pepper_pomdp.schemas import (
     encode,
     generate,
     keys,
+    make_catalogue,
 )
 
 MODALITY_FILES = {
@@ -78,6 +81,8 @@ def test_render_covers_every_message_type() -> None:
         "action-command.schema.json",
         "action-result.schema.json",
         "belief-snapshot.schema.json",
+        "bridge-health.schema.json",
+        "catalogue.schema.json",
     }
 
 
@@ -216,6 +221,11 @@ ROUND_TRIP = [
         ),
     ),
     ("belief-snapshot-empty", BeliefSnapshot(robot="pepper", turn=0, strata=[])),
+    ("bridge-health", BridgeHealth(robot="pepper", asr="deaf", reason="empty vocabulary", missing_intents=["greet"],
+                                   refused={"Dance": "animation 'x' is not allowed"})),
+    ("catalogue", make_catalogue({"hello": "greet"}, ["greet", "happy"],
+                                 {"Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
+                                  "None": ActionSpec(send=False)})),
 ]
 
 
