@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Coroutine
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import anyio
 import msgspec
@@ -29,6 +29,9 @@ from pepper_pomdp.schemas import (
     keys,
 )
 
+if TYPE_CHECKING:
+    from pepper_pomdp.runtime.metrics import MetricsEndpoint
+
 __all__ = ["add_commands"]
 
 
@@ -46,6 +49,9 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
                    "(as `pepper-pomdp record` does, a zenoh client of the service in this process)")
     p.add_argument("--metrics-listen", metavar="HOST:PORT",
                    help="serve Prometheus metrics (per-robot drop counters and more) on http://HOST:PORT/metrics")
+    p.add_argument("--metrics-credentials", metavar="FILE",
+                   help="user:password lines the metrics ask for (HTTP basic authentication, as a Prometheus "
+                   "basic_auth scrape sends them); needed beyond loopback, unless --allow-open")
     add_zenoh_arguments(p)
     add_view_arguments(p, default=None)
     p.set_defaults(handler=serve_command)
@@ -95,8 +101,13 @@ def serve_command(args: argparse.Namespace) -> int:
         from pepper_pomdp.view import beside
 
         view = make_view(beside(zconf), args)
+    metrics = _metrics_endpoint(args)  # checked before the model loads, like the view's flags
     model, policy = load_brain(config)
-    service = DialogueService(config, zconf, model, policy, metrics_listen=args.metrics_listen)
+    service = DialogueService(config, zconf, model, policy)
+    if metrics is not None:
+        # Listening from here, so that a bad or taken address is refused in one line before anything starts.
+        metrics.start()
+        service.metrics, service.metrics_listen = metrics, args.metrics_listen
     recorder = None
     if args.record:
         from pepper_pomdp.cli.data import start_service_recorder
@@ -106,15 +117,28 @@ def serve_command(args: argparse.Namespace) -> int:
         if view is None:
             anyio.run(serve, service)
         else:
-            run_unwrapped(lambda: _service_and_view(service.run, view.run))
+            run_unwrapped(lambda: _service_and_view(service.run, view.run_in_thread))
     finally:
         if recorder is not None:
             recorder.stop()
     return 0
 
 
+def _metrics_endpoint(args: argparse.Namespace) -> MetricsEndpoint | None:
+    if not args.metrics_listen:
+        if args.metrics_credentials:
+            raise ConfigError("--metrics-credentials goes with --metrics-listen")
+        return None
+    from pepper_pomdp.runtime.access import load_credentials
+    from pepper_pomdp.runtime.metrics import MetricsEndpoint
+
+    users = load_credentials(args.metrics_credentials) if args.metrics_credentials else None
+    return MetricsEndpoint(args.metrics_listen, credentials=users, allow_open=args.allow_open)
+
+
 async def _service_and_view(service: Callable[..., Coroutine[Any, Any, None]], view: Callable[..., Coroutine[Any, Any, None]]) -> None:
-    """The service, then the live view beside it once the service listens (it logs "view ready")."""
+    """The service, then the live view beside it once the service listens (it logs "view ready");
+    the view on a thread and an event loop of its own (``View.run_in_thread``)."""
     async with anyio.create_task_group() as tg:
         await tg.start(service)
         await tg.start(view)

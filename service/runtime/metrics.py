@@ -13,14 +13,22 @@ Metrics (all counters since start, except the gauge):
 Only robot ids the service serves become label values, so a flood of made-up
 ids cannot grow the endpoint. A scrape reads the latest ``Snapshot`` the event
 loop published (once a second), never the loop's own dictionaries.
+
+Access: beyond loopback the endpoint needs credentials (``--metrics-credentials``,
+``user:password`` lines, asked for with HTTP basic authentication, as a
+Prometheus ``basic_auth`` scrape sends them) unless ``--allow-open`` says to
+serve it to whoever reaches it; wrong credentials are rate-limited per client
+address (``runtime.access.Gate``): 429 with ``Retry-After``, checked no more.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from pepper_pomdp.errors import ConfigError
+from pepper_pomdp.runtime.access import Gate, check_exposure
 from pepper_pomdp.runtime.health import Snapshot
 
 __all__ = ["MetricsEndpoint", "parse_listen"]
@@ -36,22 +44,41 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 
 class MetricsEndpoint:
-    """An HTTP server thread answering ``/metrics`` from the latest snapshot."""
+    """An HTTP server thread answering ``/metrics`` from the latest snapshot.
 
-    def __init__(self, listen: str) -> None:
+    ``credentials`` (user → password): every request needs one of them. Beyond
+    loopback without credentials, ConfigError unless ``allow_open``.
+    """
+
+    def __init__(self, listen: str, *, credentials: dict[str, str] | None = None, allow_open: bool = False) -> None:
         self.host, self.port = parse_listen(listen)
+        check_exposure("--metrics-listen", listen, self.host, credentials=credentials,
+                       credentials_flag="--metrics-credentials", allow_open=allow_open)
+        self.gate = Gate(credentials) if credentials else None
         self.snapshot = Snapshot()
         self._server: Any = None
 
     def start(self) -> None:
-        from prometheus_client import CollectorRegistry, start_http_server
+        import threading
+        from wsgiref.simple_server import make_server
+
+        from prometheus_client import CollectorRegistry, make_wsgi_app
+        from prometheus_client.exposition import ThreadingWSGIServer, _SilentHandler
 
         registry = CollectorRegistry(auto_describe=False)
         registry.register(self)
+        app = make_wsgi_app(registry)
+        if self.gate is not None:
+            app = _guarded(app, self.gate)
+
+        class Server(ThreadingWSGIServer):
+            address_family = _family(self.host)
+
         try:
-            self._server, _ = start_http_server(self.port, addr=self.host, registry=registry)
+            self._server = make_server(self.host, self.port, app, Server, handler_class=_SilentHandler)
         except OSError as exc:
             raise ConfigError(f"--metrics-listen {self.host}:{self.port}: cannot listen: {exc.strerror or exc}") from None
+        threading.Thread(target=self._server.serve_forever, name="metrics", daemon=True).start()
         if self.port == 0:
             self.port = self._server.server_address[1]
 
@@ -82,3 +109,30 @@ class MetricsEndpoint:
         yield from (dropped, observations, commands, lost, refused)
         yield GaugeMetricFamily("pepper_pomdp_robots", "Robots being served", value=len(snap.robots))
         yield CounterMetricFamily("pepper_pomdp_robots_expired", "Robots forgotten after idling", value=snap.expired)
+
+
+WSGIApp = Callable[[dict[str, Any], Callable[..., Any]], Iterable[bytes]]
+
+
+def _guarded(app: WSGIApp, gate: Gate) -> WSGIApp:
+    """``app`` behind the gate: 401 asking for credentials, 429 after too many wrong ones."""
+
+    def guarded(environ: dict[str, Any], start_response: Callable[..., Any]) -> Iterable[bytes]:
+        verdict, wait = gate.check(environ.get("HTTP_AUTHORIZATION"), environ.get("REMOTE_ADDR"))
+        if verdict == "ok":
+            return app(environ, start_response)
+        if verdict == "too_many":
+            start_response("429 Too Many Requests", [("Content-Type", "text/plain"),
+                                                     ("Retry-After", str(math.ceil(wait)))])
+            return [b"too many wrong credentials from this address: wait and try again\n"]
+        start_response("401 Unauthorized", [("Content-Type", "text/plain"),
+                                            ("WWW-Authenticate", 'Basic realm="pepper-pomdp metrics"')])
+        return [b"credentials needed\n"]
+
+    return guarded
+
+
+def _family(host: str) -> int:
+    import socket
+
+    return socket.AF_INET6 if ":" in host else socket.AF_INET

@@ -7,12 +7,26 @@ is; and a summary (status colour, last turn, last action) for the fleet list.
 
 A command's ``lost`` status is not on the bus: the view gives it, by the
 service's rule, to a command with no final result within its ``timeout``.
+
+Bounds (a hostile peer on the bus cannot grow the view):
+
+- a message larger than ``max_payload`` bytes is refused unread and counted
+  (``oversized``), the robot it names not even created;
+- an event is kept as the JSON a page is sent (encoded once, when it is
+  added), so what the view holds is what it measures: a robot's log keeps at
+  most ``max_events`` events and ``robot_bytes`` bytes, and every robot's log
+  at most its share of ``max_bytes`` (``max_bytes`` / robots seen), the oldest
+  events going first (each log keeps its newest event whatever its size, at
+  most ``max_payload`` and a little);
+- at most ``max_robots`` robots (``robots_refused`` counts the rest), each
+  with at most ``MAX_COMMANDS`` commands remembered.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import re
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -20,9 +34,9 @@ from typing import Any, Literal
 
 import msgspec
 
-from pepper_pomdp.schemas import ActionCommand, ActionResult, BeliefSnapshot, decoder_for, keys
+from pepper_pomdp.schemas import ActionCommand, ActionResult, BeliefSnapshot, BridgeHealth, decoder_for, keys
 
-__all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters"]
+__all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters", "nesting_within"]
 
 #: A command's statuses that end it.
 FINAL = frozenset({"done", "failed", "rejected", "lost"})
@@ -31,17 +45,59 @@ DEFAULT_TIMEOUT = 15.0
 #: A robot whose last command went wrong stays amber this long.
 TROUBLE_MEMORY = 30.0
 TROUBLE = frozenset({"failed", "rejected", "lost"})
+#: Commands a robot remembers (finished ones go first, then the oldest).
+MAX_COMMANDS = 256
+#: Finished commands a robot keeps, for a result that comes late.
+KEEP_FINISHED = 64
+#: A message larger than this is refused unread (``--view-max-payload``).
+MAX_PAYLOAD = 64 * 1024
+#: What a robot's event log may hold, in bytes of JSON (what a page is sent when it selects the robot).
+ROBOT_BYTES = 4 * 1024 * 1024
+#: What all the robots' event logs may hold together (``--view-max-memory``).
+MAX_BYTES = 128 * 1024 * 1024
+
+_encoder = msgspec.json.Encoder()
 
 Status = Literal["ok", "acting", "trouble", "down", "unknown"]
 Event = dict[str, Any]
 
 
+#: Arrays and objects in a health report may nest this deep (its decoder would recurse without end).
+MAX_NESTING = 16
+_STRINGS = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_PAIRS = re.compile(rb"\[\]|\{\}")
+_NOT_BRACKETS = bytes(c for c in range(256) if c not in b"[]{}")
+
+
+def nesting_within(payload: bytes, limit: int) -> bool:
+    """Whether the JSON's arrays and objects nest at most ``limit`` deep (False when they do not balance).
+
+    Without recursion, in a handful of passes at C speed: strings out, every other
+    character but brackets out, then the innermost pairs out, once per level.
+    """
+    brackets = _STRINGS.sub(b"", payload).translate(None, _NOT_BRACKETS)
+    for _ in range(limit):
+        if not brackets:
+            return True
+        brackets, removed = _PAIRS.subn(b"", brackets)
+        if not removed:
+            return False
+    return not brackets
+
+
+#: Counters of a health report the view keeps (the first ones; the service publishes about twenty).
+MAX_COUNTERS = 128
+
+
 def health_counters(payload: bytes) -> dict[str, float]:
     """The numbers in a health report: a JSON object of counters, nested objects flattened
-    with dots (``{"drops": {"obs": 3}}`` → ``{"drops.obs": 3}``); anything else is ignored.
+    with dots (``{"drops": {"obs": 3}}`` → ``{"drops.obs": 3}``); anything else is ignored,
+    and so are counters beyond the first ``MAX_COUNTERS`` and names over 100 characters.
 
-    Raises ValueError when the payload is not a JSON object.
+    Raises ValueError when the payload is not a JSON object, or nests deeper than ``MAX_NESTING``.
     """
+    if not nesting_within(payload, MAX_NESTING):
+        raise ValueError(f"nested deeper than {MAX_NESTING} levels (or unbalanced)")
     try:
         data = msgspec.json.decode(payload)
     except msgspec.DecodeError as exc:
@@ -53,7 +109,7 @@ def health_counters(payload: bytes) -> dict[str, float]:
     def walk(prefix: str, obj: dict[str, Any], depth: int) -> None:
         for name, value in obj.items():
             path = f"{prefix}{name}"
-            if isinstance(value, bool):
+            if isinstance(value, bool) or len(path) > 100 or len(out) >= MAX_COUNTERS:
                 continue
             if isinstance(value, int | float) and math.isfinite(value):
                 out[path] = value
@@ -77,10 +133,14 @@ class _Command:
 
 @dataclass
 class RobotView:
-    """One robot as the view shows it."""
+    """One robot as the view shows it.
+
+    ``log`` holds its events as (seq, JSON bytes), oldest first; ``events`` decodes them.
+    """
 
     robot: str
     max_events: int
+    max_bytes: int = ROBOT_BYTES
     service: bool | None = None  # None: never seen either way
     bridge: bool | None = None
     turn: int | None = None
@@ -89,28 +149,47 @@ class RobotView:
     last_status_at: float = 0.0
     health: dict[str, float] = field(default_factory=dict)
     health_at: float | None = None
-    events: deque[Event] = field(default_factory=deque)
+    #: The bridge's own report (``pepper/{robot}/state/bridge``): what the robot can hear.
+    hearing: dict[str, Any] | None = None
+    log: deque[tuple[int, bytes]] = field(default_factory=deque)
+    log_bytes: int = 0
     next_seq: int = 1
     commands: dict[str, _Command] = field(default_factory=dict)
     updated_at: float = 0.0
+    #: Changes whenever the summary may have (for the fleet list's encoded summaries).
+    version: int = 0
+    _summary: tuple[int, bytes] | None = None
 
     def add(self, kind: str, now: float, **content: Any) -> Event:
         event = {"seq": self.next_seq, "kind": kind, "at": now, **content}
+        encoded = _encoder.encode(event)
         self.next_seq += 1
-        self.events.append(event)
-        while len(self.events) > self.max_events:
-            self.events.popleft()
+        self.log.append((event["seq"], encoded))
+        self.log_bytes += len(encoded)
+        self.trim(self.max_bytes)
         self.updated_at = now
+        self.version += 1
         return event
 
-    def since(self, seq: int) -> tuple[bool, list[Event]]:
-        """(reset, events): the events after event ``seq``; reset when some of those are gone already."""
-        if not self.events:
+    def trim(self, max_bytes: int) -> None:
+        """Forget the oldest events beyond ``max_events`` or ``max_bytes`` (the newest one stays)."""
+        log = self.log
+        while len(log) > 1 and (len(log) > self.max_events or self.log_bytes > max_bytes):
+            self.log_bytes -= len(log.popleft()[1])
+
+    @property
+    def events(self) -> list[Event]:
+        """The log, decoded (for tests and tools; the view itself sends the bytes)."""
+        return [msgspec.json.decode(encoded) for _, encoded in self.log]
+
+    def since(self, seq: int) -> tuple[bool, list[tuple[int, bytes]]]:
+        """(reset, events): the events after event ``seq``, as (seq, JSON); reset when some of those are gone already."""
+        if not self.log:
             return False, []
-        first = self.events[0]["seq"]
+        first = self.log[0][0]
         if seq < first - 1:
-            return True, list(self.events)
-        return False, list(itertools.islice(self.events, seq - first + 1, None))
+            return True, list(self.log)
+        return False, list(itertools.islice(self.log, max(0, seq - first + 1), None))
 
     def status(self, now: float) -> Status:
         if self.service is False or self.bridge is False:
@@ -133,20 +212,34 @@ class RobotView:
             "turn": self.turn, "action": self.action, "last_status": self.last_status, "drops": self.drops(),
         }
 
+    def summary_json(self, now: float) -> bytes:
+        """``summary`` as JSON, encoded once per change (every page's fleet list gets the same bytes)."""
+        cached = self._summary
+        if cached is None or cached[0] != self.version:
+            cached = self._summary = (self.version, _encoder.encode(self.summary(now)))
+        return cached[1]
+
     def detail(self) -> dict[str, Any]:
         return {"robot": self.robot, "service": self.service, "bridge": self.bridge, "health": self.health,
-                "health_at": self.health_at}
+                "health_at": self.health_at, "hearing": self.hearing}
 
 
 class Fleet:
     """Every robot seen on the bus, and the view's own counters."""
 
-    def __init__(self, *, max_events: int = 400, max_robots: int = 1024) -> None:
+    def __init__(self, *, max_events: int = 400, max_robots: int = 1024, max_payload: int = MAX_PAYLOAD,
+                 robot_bytes: int = ROBOT_BYTES, max_bytes: int = MAX_BYTES) -> None:
         self.max_events = max_events
         self.max_robots = max_robots
+        self.max_payload = max_payload
+        self.robot_bytes = robot_bytes
+        self.max_bytes = max_bytes
         self.robots: dict[str, RobotView] = {}
-        self.counters = {"messages": 0, "undecodable": 0, "unexpected_keys": 0, "robots_refused": 0, "dropped": 0}
+        self.counters = {"messages": 0, "undecodable": 0, "unexpected_keys": 0, "robots_refused": 0, "dropped": 0,
+                         "oversized": 0}
         self.last_error: str | None = None
+        #: The key and size of the last message refused as too large.
+        self.last_oversized: tuple[str, int] | None = None
         self._last_tick = 0.0
 
     def robot(self, robot_id: str) -> RobotView | None:
@@ -156,11 +249,30 @@ class Fleet:
                 self.counters["robots_refused"] += 1
                 return None
             view = self.robots[robot_id] = RobotView(robot_id, self.max_events)
+            share = self.share()
+            for other in self.robots.values():  # one robot more: every log's share is smaller
+                other.max_bytes = share
+                other.trim(share)
         return view
 
-    def on_sample(self, key: str, payload: bytes, now: float) -> str | None:
-        """Fold one sample in; the robot it concerns, or None when it was refused."""
+    def share(self) -> int:
+        """What each robot's log may hold now: ``robot_bytes``, or less when there are many robots."""
+        return min(self.robot_bytes, self.max_bytes // max(1, len(self.robots)))
+
+    def held(self) -> int:
+        """Bytes of JSON held in every robot's log."""
+        return sum(view.log_bytes for view in self.robots.values())
+
+    def on_sample(self, key: str, payload: bytes, now: float, size: int | None = None) -> str | None:
+        """Fold one sample in; the robot it concerns, or None when it was refused.
+
+        ``size``: the payload's size as it came, when ``payload`` was left behind for being too large.
+        """
         self.counters["messages"] += 1
+        if (len(payload) if size is None else size) > self.max_payload:
+            self.counters["oversized"] += 1
+            self.last_oversized = (key, len(payload) if size is None else size)
+            return None
         try:
             parsed = keys.parse(key)
         except ValueError:
@@ -175,7 +287,7 @@ class Fleet:
                 return None
         except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as exc:
             self.counters["undecodable"] += 1
-            self.last_error = f"{key}: {exc}"
+            self.last_error = f"{key}: {str(exc)[:200]}"
             return None
         return view.robot
 
@@ -201,6 +313,7 @@ class Fleet:
         since, self._last_tick = self._last_tick, now
         for view in self.robots.values():
             if view.last_status in TROUBLE and since < view.last_status_at + TROUBLE_MEMORY <= now:
+                view.version += 1  # amber turns green: its summary changes with no event
                 changed.append(view.robot)
             for command in view.commands.values():
                 if command.status not in FINAL and now > command.sent + command.timeout:
@@ -215,6 +328,10 @@ class Fleet:
     def summaries(self, robots: Iterable[str], now: float) -> list[dict[str, Any]]:
         return [self.robots[r].summary(now) for r in robots if r in self.robots]
 
+    def summaries_json(self, robots: Iterable[str], now: float) -> bytes:
+        """``summaries`` as a JSON array, from each robot's encoded summary."""
+        return b"[" + b",".join(self.robots[r].summary_json(now) for r in robots if r in self.robots) + b"]"
+
     # -- folding -------------------------------------------------------------------
 
     def _fold(self, view: RobotView, channel: str, name: str, payload: bytes, now: float) -> bool:
@@ -225,6 +342,12 @@ class Fleet:
             view.health = health_counters(payload)
             view.health_at = now
             view.add("health", now, counters=view.health)
+        elif (channel, name) == ("state", "bridge"):
+            hearing = msgspec.to_builtins(decoder_for(BridgeHealth).decode(payload))
+            hearing.pop("stamp", None)
+            if hearing != view.hearing:  # the bridge says it again now and then
+                view.hearing = hearing
+                view.add("hearing", now, **hearing)
         elif (channel, name) == ("cmd", "action"):
             self._command(view, decoder_for(ActionCommand).decode(payload), now)
         elif (channel, name) == ("evt", "action"):
@@ -239,6 +362,7 @@ class Fleet:
             # The command itself may be out of reach (a router's access rules can keep
             # cmd/ from watchers); the snapshot names it, so its statuses still show.
             view.commands[snap.command_id] = _Command(snap.command_id, snap.action, snap.turn, now, DEFAULT_TIMEOUT)
+            self._forget_finished(view)
         view.add(
             "turn", now, turn=snap.turn, stamp=snap.stamp, action=snap.action, stratum=snap.acting_stratum,
             value=snap.value, command=snap.command_id, evidence=snap.evidence,
@@ -263,6 +387,7 @@ class Fleet:
         command = view.commands.get(result.id)
         if command is None:  # a command sent before the view started, or another robot's
             command = view.commands[result.id] = _Command(result.id, result.action or "?", -1, now, DEFAULT_TIMEOUT)
+            self._forget_finished(view)
         if command.status in FINAL and command.status != "lost":
             return
         self._set_status(view, command, result.status, result.reason, now)
@@ -272,7 +397,9 @@ class Fleet:
         view.last_status, view.last_status_at = status, now
         view.add("status", now, id=command.id, action=command.action, status=status, reason=reason)
 
-    def _forget_finished(self, view: RobotView, keep: int = 64) -> None:
+    def _forget_finished(self, view: RobotView, keep: int = KEEP_FINISHED) -> None:
         if len(view.commands) > keep:
             for cid in [c.id for c in view.commands.values() if c.status in FINAL][: len(view.commands) - keep]:
                 del view.commands[cid]
+        while len(view.commands) > MAX_COMMANDS:  # unanswered ones too, the oldest first
+            del view.commands[next(iter(view.commands))]

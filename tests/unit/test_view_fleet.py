@@ -119,19 +119,24 @@ def test_keys_outside_the_bus_layout_are_counted() -> None:
     assert fleet.counters["unexpected_keys"] == 2
 
 
+def turns_of(events: list[tuple[int, bytes]]) -> list[int]:
+    return [json.loads(e)["turn"] for _, e in events]
+
+
 def test_a_page_gets_every_event_after_its_cursor_or_the_whole_log_when_it_fell_behind() -> None:
     fleet = Fleet(max_events=5)
     for turn in range(1, 4):
         fleet.on_sample(keys.belief("r1"), snapshot("r1", turn), now=float(turn))
     view = fleet.robots["r1"]
-    assert view.since(0) == (False, list(view.events))
+    reset, events = view.since(0)
+    assert not reset and [json.loads(e) for _, e in events] == view.events and [s for s, _ in events] == [1, 2, 3]
     reset, events = view.since(2)
-    assert not reset and [e["turn"] for e in events] == [3]
+    assert not reset and turns_of(events) == [3]
     assert view.since(3) == (False, [])
     for turn in range(4, 10):
         fleet.on_sample(keys.belief("r1"), snapshot("r1", turn), now=float(turn))
     reset, events = view.since(2)  # events 3 and 4 are gone
-    assert reset and [e["turn"] for e in events] == [5, 6, 7, 8, 9]
+    assert reset and turns_of(events) == [5, 6, 7, 8, 9]
 
 
 def test_the_number_of_robots_is_bounded() -> None:
@@ -167,3 +172,14 @@ def test_a_command_that_comes_after_its_results_is_still_shown_and_stays_done() 
     [shown] = [e for e in fleet.robots["r1"].events if e["kind"] == "command"]
     assert (shown["id"], shown["action"], shown["turn"]) == ("c3", "Call", 4)
     assert fleet.robots["r1"].status(1.0) == "ok" and fleet.tick(100.0) == []  # done, never lost
+
+
+def test_the_bridges_report_of_what_the_robot_hears_is_in_the_robots_detail() -> None:
+    fleet = Fleet()
+    deaf = {"robot": "r1", "asr": "deaf", "reason": "empty vocabulary", "missing_intents": ["greet"], "stamp": 1.0}
+    assert fleet.on_sample(keys.bridge_state("r1"), json.dumps(deaf).encode(), now=1.0) == "r1"
+    hearing = fleet.robots["r1"].detail()["hearing"]
+    assert hearing["asr"] == "deaf" and hearing["missing_intents"] == ["greet"] and "stamp" not in hearing
+    assert fleet.on_sample(keys.bridge_state("r1"), b'{"robot": "r1", "asr": "asleep"}', now=2.0) is None
+    assert fleet.counters["undecodable"] == 1
+    assert fleet.robots["r1"].detail()["hearing"]["asr"] == "deaf"
