@@ -40,15 +40,21 @@ __all__ = ["PAPER_ACTIONS", "add_arguments", "run"]
 PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 ROBOT = "pepper"
 VIEW = "127.0.0.1:8470"
-# The service's turn windows (its defaults: 0.5 s, 1.5 s for a turn with words),
-# which are the user's timing: a user played faster gets them scaled alike.
-TURN_WINDOWS = {"default": 0.5, "speech": 1.5}
+# The service's default turn timing (``pepper_pomdp.dialogue.settings.TurnSpec``; a test
+# keeps the two alike), which is the user's timing: a user played faster gets it scaled alike.
+TURN_RESPOND = {"default": 0.5}
+TURN_JOIN = {"default": {"default": 0.5}, "speech": {"touch": 1.5}, "touch": {"speech": 1.0}}
 
 
 def service_config(time_scale: float) -> str:
     """The service's configuration for a user played ``time_scale`` times slower (TOML)."""
-    windows = ", ".join(f"{name} = {seconds * time_scale:g}" for name, seconds in TURN_WINDOWS.items())
-    return f"[turns]\nwindow = {{ {windows} }}\n"
+
+    def table(row: dict[str, float]) -> str:
+        return "{ " + ", ".join(f"{m} = {w * time_scale:g}" for m, w in row.items()) + " }"
+
+    lines = ["[turns]", f"respond = {table(TURN_RESPOND)}", "[turns.join]"]
+    lines += [f"{opener} = {table(row)}" for opener, row in TURN_JOIN.items()]
+    return "\n".join(lines) + "\n"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

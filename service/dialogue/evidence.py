@@ -26,7 +26,7 @@ the band the hysteresis starts from.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import msgspec
 
@@ -228,15 +228,24 @@ def check_against_model(config: DialogueSettings, model: Model) -> None:
                     f"{modality!r} does not have (values: {', '.join(values[modality])}){hint}"
                 )
 
-    window = config.turns.window
-    if isinstance(window, dict):
-        known = {"default", *values}
-        for name in window:
+    known = {"default", *values}
+
+    def modality_names(setting: str, names: Iterable[str]) -> None:
+        for name in names:
             if name not in known:
                 raise ConfigError(
-                    f"{where}: turns.window: {name!r} is neither \"default\" nor a modality of the model "
+                    f"{where}: turns.{setting}: {name!r} is neither \"default\" nor a modality of the model "
                     f"(modalities: {', '.join(sorted(values))})"
                 )
+
+    turns = config.turns
+    for setting in ("window", "respond"):
+        table = getattr(turns, setting)
+        if isinstance(table, dict):
+            modality_names(setting, table)
+    modality_names("join", turns.join)
+    for opener, row in turns.join.items():
+        modality_names(f"join.{opener}", row)
     confidences = [c for c, _p in obs.speech.calibration]
     if any(b <= a for a, b in zip(confidences, confidences[1:], strict=False)):
         raise ConfigError(

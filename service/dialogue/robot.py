@@ -33,6 +33,7 @@ from pepper_pomdp.dialogue.settings import (
 )
 from pepper_pomdp.dialogue.turns import Reading, Turn, TurnAligner
 from pepper_pomdp.errors import EvidenceError
+from pepper_pomdp.pomdp.belief import EvidenceValue
 from pepper_pomdp.pomdp.model import Model
 from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.pomdp.strata import StrataController, TurnOutcome
@@ -135,12 +136,14 @@ class RobotDialogue:
         top = set(model.top.modalities)
         self.aligner = TurnAligner(
             {s.modality: s.kind for s in specs},
-            window=config.turns.window,
+            **config.turns.aligner_timing(),
             max_age={s.modality: s.max_age for s in specs},
             holdable={m for s in model.strata[1:] for m in s.modalities} - top,
             duplicate_memory=config.turns.duplicate_memory,
         )
         self.pending: _Pending | None = None
+        #: The turn decided and not yet committed: (turn, outcome, evidence, command).
+        self._deciding: tuple[Turn, TurnOutcome, dict[str, EvidenceValue], ActionCommand | None] | None = None
         self.bridge_alive = False
         self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "future": 0, "commands": 0, "lost": 0,
                        "results": 0}
@@ -270,7 +273,7 @@ class RobotDialogue:
         return self.pending.deadline if turn is None else min(turn, self.pending.deadline)
 
     def poll(self, now: float) -> list[Publish]:
-        """Close what is due: command timeouts first, then ready turns."""
+        """Do what is due: command timeouts first, then turns to decide and turns to commit."""
         out: list[Publish] = []
         if self.pending is not None and now >= self.pending.deadline:
             self.counts["lost"] += 1
@@ -278,8 +281,9 @@ class RobotDialogue:
             self.log.warning("command lost: no result in time", id=command.id, action=command.action,
                              timeout=self.config.turns.command_timeout, started=self.pending.started)
             out += self._free(now)
-        while (turn := self.aligner.next_turn(now, self._expected())) is not None:
-            out += self._decide(turn, now)
+        while (event := self.aligner.next_event(now, self._expected())) is not None:
+            kind, turn = event
+            out += self._decide(turn, now) if kind == "decide" else self._commit(turn)
         return out
 
     def _expected(self) -> frozenset[str]:
@@ -293,12 +297,16 @@ class RobotDialogue:
     # -- decisions -------------------------------------------------------------
 
     def _decide(self, turn: Turn, now: float) -> list[Publish]:
+        """The policy's choice on the evidence so far: the command goes out now, the snapshot when the turn commits."""
+        self._deciding = None
         evidence = self.aligner.evidence(turn)
         try:
             outcome = self.controller.step(evidence)
         except EvidenceError as exc:  # the start-up checks make this a bug, but never a crash
             self.log.error("turn refused by the model", error=str(exc))
+            self.aligner.listen_on(turn, ())
             return []
+        self.aligner.listen_on(turn, self.controller.weighed_modalities())
         if outcome.left:
             dropped = self.aligner.drop_held()
             if dropped:
@@ -310,13 +318,30 @@ class RobotDialogue:
         command = self._command(outcome, now)
         if command is not None:
             out.append(Publish(self._command_key, encode(command), urgent=True))
-        snapshot = self._snapshot(outcome, evidence, command)
-        out.append(Publish(self._belief_key, encode(snapshot)))
+        self._deciding = (turn, outcome, evidence, command)
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
             self.log.debug("turn", turn=outcome.turn, cause=turn.cause, evidence=_evidence_json(evidence),
                            action=outcome.action, stratum=outcome.stratum, value=outcome.value,
                            command=command.id if command else None)
         return out
+
+    def _commit(self, turn: Turn) -> list[Publish]:
+        """The act is over: what joined it after the decision is weighed in, and the turn's snapshot goes out."""
+        deciding, self._deciding = self._deciding, None
+        if deciding is None or deciding[0] is not turn:
+            return []  # its decision was refused
+        _turn, outcome, evidence, command = deciding
+        late = self.aligner.late_evidence(turn)
+        if late:
+            try:
+                outcome = self.controller.amend(outcome, late)
+            except EvidenceError as exc:
+                self.log.error("late evidence refused by the model", error=str(exc))
+            else:
+                evidence = {**evidence, **late}
+                if self.log.is_enabled_for(logging.DEBUG):
+                    self.log.debug("turn amended", turn=outcome.turn, late=_evidence_json(late))
+        return [Publish(self._belief_key, encode(self._snapshot(outcome, evidence, command)))]
 
     def _command(self, outcome: TurnOutcome, now: float) -> ActionCommand | None:
         if outcome.action is None or outcome.stratum is None:

@@ -31,16 +31,44 @@ NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 
-def _default_windows() -> dict[str, Positive]:
-    return {"default": 0.5, "speech": 1.5}
+def _default_respond() -> dict[str, Positive]:
+    # Shiwa et al. ("How quickly should communication robots respond?", HRI 2008) found a
+    # reply 1 s after the end of the user's utterance preferred over quicker and slower
+    # ones; between people the usual gap is about 0.2 s (Stivers et al., PNAS 2009). The
+    # recogniser's event comes after the words, and NAOqi's speech takes a few hundred
+    # milliseconds to be heard, so the decision waits 0.5 s for what goes with the act.
+    return {"default": 0.5}
+
+
+def _default_join() -> dict[str, dict[str, NonNegative]]:
+    # Row: the modality that opened the turn; column: one that may still join it, and for
+    # how many seconds after the opening reading. Readings of one act by different
+    # sensors come a little apart (the bridge reads faces and people every 0.2 s, and a
+    # face that goes with words shows while they are said): 0.5 s for any pair, so a
+    # face that changes 0.8 s or more after the words is the next act. A pat goes with
+    # the words before it (the paper's turn 5: "Thank you." and a pat on the head), up
+    # to 1.5 s after them, and words with the pat before them up to 1 s after it.
+    return {
+        "default": {"default": 0.5},
+        "speech": {"touch": 1.5},
+        "touch": {"speech": 1.0},
+    }
 
 
 class TurnSpec(_Spec):
-    #: Seconds a turn waits for the rest of the user's contribution: one number,
-    #: or a table by modality ("default" for the others); a turn waits the longest
-    #: window of the modalities in it. A turn with words waits longer: people pat
-    #: the robot's head 0.5-1.5 s after the words the pat goes with.
-    window: Positive | dict[str, Positive] = msgspec.field(default_factory=_default_windows)
+    #: Seconds from the reading that opens a turn to Pepper's decision: one number, or a
+    #: table by the opening modality ("default" for the others). A turn in which every
+    #: modality the acting stratum listens to has reported is decided at once.
+    respond: Positive | dict[str, Positive] = msgspec.field(default_factory=_default_respond)
+    #: Seconds after a turn's first reading (the row's modality) within which a reading of
+    #: another modality (the column) is part of the same act, before or after the
+    #: decision: {"speech": {"touch": 1.5}}. "default" as a row or column covers the
+    #: others (the row's own first, then the "default" row); a pair found nowhere does
+    #: not join. After the decision a reading that joins updates the belief only.
+    join: dict[str, dict[str, NonNegative]] = msgspec.field(default_factory=_default_join)
+    #: The single-window rule instead of ``respond`` and ``join``: a turn waits this long
+    #: (one number, or by its first modality) and takes every reading within it.
+    window: Positive | dict[str, Positive] | None = None
     command_timeout: Positive = 15.0
     #: Hold dialogue observations while the robot is still carrying out a command.
     hold_while_busy: bool = True
@@ -51,9 +79,19 @@ class TurnSpec(_Spec):
     duplicate_memory: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 64
 
     @property
-    def longest_window(self) -> float:
-        """The longest a turn can stay open by its window, whatever is in it."""
-        return max(self.window.values()) if isinstance(self.window, dict) else self.window
+    def longest_wait(self) -> float:
+        """The longest a turn can stay open, decided or not, whatever is in it."""
+        if self.window is not None:
+            return max(self.window.values()) if isinstance(self.window, dict) else self.window
+        respond = max(self.respond.values()) if isinstance(self.respond, dict) else self.respond
+        joins = [w for row in self.join.values() for w in row.values()]
+        return max([respond, *joins])
+
+    def aligner_timing(self) -> dict[str, object]:
+        """The keywords of ``TurnAligner`` that set its timing."""
+        if self.window is not None:
+            return {"window": self.window}
+        return {"respond": self.respond, "join": self.join}
 
 
 def _default_payload_caps() -> dict[str, int]:

@@ -1,7 +1,7 @@
 """Turn alignment: from a stream of timestamped readings to turns of evidence.
 
 Rules (all time stamps are Unix seconds: the message's own ``stamp``, else
-zenoh's timestamp, else the arrival time; windows run on the service's
+zenoh's timestamp, else the arrival time; deadlines run on the service's
 monotonic clock):
 
 - **Event** modalities (speech, touch) open a turn with every reading.
@@ -14,31 +14,42 @@ monotonic clock):
   gone for longer than ``max_age``) opens or joins a turn, and the same value
   read again later (a user who still looks sad) is remembered but is not
   evidence again, so it is never held over into later turns.
-- A turn closes ``window`` seconds after it opened, or as soon as every
+- **A turn is one act of the user.** It is *decided* ``respond`` seconds after
+  the reading that opened it (per opening modality), or as soon as every
   modality the acting stratum listens to has reported (held-over state
-  values count, and so does a change modality whose value is known). The
-  window may depend on the modalities in the turn (``{"default": 0.5,
-  "speech": 1.5}``: a turn with words waits longer, because people pat the
-  robot 0.5-1.5 s after their words); a turn's window is the longest of
-  its modalities'. A second reading of an event modality already in the open turn
-  closes that turn and opens the next, and so does a state reading whose
-  value differs from the one already in the open turn.
+  values count, and so does a change modality whose value is known): the
+  policy chooses then, and the robot answers. The turn still *listens on*:
+  a reading of another modality stamped within ``join[opener][joiner]``
+  seconds of the opening reading is part of the same act (the pat that
+  follows "thank you"), before or after the decision. One that joins after
+  the decision cannot change what the robot is already doing; it is weighed
+  into the belief when the turn is *committed*, so the next decision uses
+  it. A turn is committed when no modality can join it any more, or when a
+  reading comes that cannot join (a second reading of a modality already in
+  the turn, a state value that changed again, or one beyond its pair's
+  window: the next act), which opens the next turn.
+- ``window`` (one number or a table by modality) is the older, single-window
+  rule: a turn waits that long and takes everything within it; it is
+  ``respond`` and ``join`` both set to it.
 - **Duplicates** (the same modality and key: the caller's identity of a
   reading, e.g. its sequence number and stamp) are dropped and counted. The
   memory keeps the last ``duplicate_memory`` keys per modality; keys are
   small and fixed-size, so the memory is bounded in bytes too.
-- **Late** readings, stamped before the latest turn opened (before its
-  window's start, while it is still open), are dropped and counted: that
-  turn's decision has been made without them. Their keys are remembered
-  apart from those of readings taken, so a burst of stale readings (a clock
-  in 1970) cannot push real ones out of the duplicate memory.
+- **Late** readings, stamped before the latest turn opened (less its
+  ``respond`` while it is still open), are dropped and counted: that turn's
+  decision has been made without them. Their keys are remembered apart from
+  those of readings taken, so a burst of stale readings (a clock in 1970)
+  cannot push real ones out of the duplicate memory.
 - **Held** readings: while the robot is still carrying out a command, the
-  readings of ``holdable`` modalities (the dialogue's) wait; when the
-  command is over they make one turn, with the latest reading of each
-  modality. Other modalities (the top stratum's: the user leaving) are
-  never held back.
+  readings of ``holdable`` modalities (the dialogue's) wait, unless they
+  join the act the robot is answering; when the command is over they make
+  one turn, decided at once, with the latest reading of each modality.
+  Other modalities (the top stratum's: the user leaving) are never held back.
 - When the sender restarts (``new_source``), duplicate memory and the late
   horizon start afresh: its sequence numbers begin again.
+
+``next_event`` gives, in order, each turn to decide and each turn to
+commit; a turn is always committed before the next one is decided.
 """
 
 from __future__ import annotations
@@ -52,11 +63,13 @@ import msgspec
 
 from pepper_pomdp.pomdp.belief import EvidenceValue
 
-__all__ = ["Kind", "Reading", "Turn", "TurnAligner"]
+__all__ = ["Event", "Kind", "Reading", "Turn", "TurnAligner"]
 
 Kind = Literal["state", "event", "change"]
 _STATES = ("state", "change")
 Outcome = Literal["opened", "joined", "stored", "held", "duplicate", "late"]
+#: What ``next_event`` asks of its caller: decide a turn, or commit one (weigh its late readings).
+Event = tuple[Literal["decide", "commit"], "Turn"]
 
 
 class Reading(msgspec.Struct, frozen=True):
@@ -75,8 +88,21 @@ class Turn:
     opened_at: float  # monotonic time it opened
     cause: str
     readings: dict[str, Reading] = field(default_factory=dict)
-    #: How long it stays open: the longest window of its modalities (``TurnAligner._join`` keeps it).
-    window: float = 0.0
+    #: Seconds after ``opened_at`` at which it is decided, whatever has come.
+    respond: float = 0.0
+    #: The modalities the decision weighed (None until it is decided).
+    decided: frozenset[str] | None = None
+    #: The evidence the decision weighed, fixed when it was decided.
+    decision_evidence: dict[str, EvidenceValue] = field(default_factory=dict)
+    #: The modalities that may still join once it is decided (None: any): those of the
+    #: strata that weighed its evidence, since only they can weigh more (``listen_on``).
+    late_ok: frozenset[str] | None = None
+
+    @property
+    def late(self) -> dict[str, Reading]:
+        """Readings that joined after the decision."""
+        decided = self.decided or frozenset()
+        return {m: r for m, r in self.readings.items() if m not in decided}
 
 
 class TurnAligner:
@@ -84,18 +110,24 @@ class TurnAligner:
         self,
         kinds: Mapping[str, Kind],
         *,
-        window: float | Mapping[str, float],
+        window: float | Mapping[str, float] | None = None,
+        respond: float | Mapping[str, float] | None = None,
+        join: Mapping[str, Mapping[str, float]] | None = None,
         max_age: Mapping[str, float] | None = None,
         holdable: Iterable[str] = (),
         duplicate_memory: int = 256,
     ) -> None:
         self.kinds = dict(kinds)
-        if isinstance(window, Mapping):
-            self.windows = {str(m): float(w) for m, w in window.items() if m != "default"}
-            self.window = float(window.get("default", max(self.windows.values(), default=0.5)))
+        if window is not None:
+            # The single window: decide when it closes, and take everything within it.
+            self._respond, self._respond_default = _by_modality(window)
+            self._join_table: dict[str, dict[str, float]] = {}
+            self._legacy = True
         else:
-            self.windows = {}
-            self.window = float(window)
+            self._respond, self._respond_default = _by_modality(0.5 if respond is None else respond)
+            self._join_table = {str(a): {str(b): float(w) for b, w in row.items()} for a, row in (join or {}).items()}
+            self._legacy = False
+        self._joins: dict[tuple[str, str], float] = {}
         self.max_age = dict(max_age or {})
         self.holdable = frozenset(holdable)
         self._memory = duplicate_memory
@@ -103,17 +135,51 @@ class TurnAligner:
         self._late: dict[str, OrderedDict[Hashable, None]] = {m: OrderedDict() for m in self.kinds}
         self._latest: dict[str, Reading] = {}
         self._open: Turn | None = None
-        self._closed: deque[Turn] = deque()
+        self._events: deque[Event] = deque()
         self._held: list[Reading] = []
         self._horizon = float("-inf")
-        self.counts = {"duplicate": 0, "late": 0, "held": 0, "turns": 0}
+        self.counts = {"duplicate": 0, "late": 0, "held": 0, "turns": 0, "joined_late": 0}
+
+    # -- timing rules ---------------------------------------------------------------
+
+    def respond_of(self, modality: str) -> float:
+        """Seconds a turn opened by ``modality`` waits before it is decided."""
+        return self._respond.get(modality, self._respond_default)
+
+    def join_of(self, opener: str, joiner: str) -> float:
+        """Seconds after a reading of ``opener`` within which one of ``joiner`` is the same act."""
+        key = (opener, joiner)
+        window = self._joins.get(key)
+        if window is None:
+            if self._legacy:
+                window = self.respond_of(opener)
+            else:
+                window = _lookup(self._join_table, opener, joiner)
+            self._joins[key] = window
+        return window
+
+    def _can_join(self, turn: Turn, reading: Reading) -> bool:
+        if turn.decided is not None and turn.late_ok is not None and reading.modality not in turn.late_ok:
+            return False
+        return reading.stamp - turn.opened <= self.join_of(turn.cause, reading.modality)
+
+    def _commit_at(self, turn: Turn) -> float:
+        """Monotonic time after which no modality can join ``turn`` any more."""
+        if self._legacy:
+            return float("-inf")  # the single window: nothing joins after the decision
+        last = float("-inf")
+        for modality in self.kinds:
+            if modality not in turn.readings and (turn.late_ok is None or modality in turn.late_ok):
+                window = self.join_of(turn.cause, modality)
+                if turn.opened_at + window > last:
+                    last = turn.opened_at + window
+        return last
 
     # -- input -----------------------------------------------------------------
 
     def offer(self, reading: Reading, now: float, *, hold: bool = False) -> Outcome:
         """Take one reading (offer a batch in stamp order)."""
-        if self._open is not None and now >= self._open.opened_at + self._open.window:
-            self._close()  # its window is over, whether or not anybody asked yet
+        self._advance(now, None)
         recent = self._recent.get(reading.modality)
         if recent is None:  # a modality not named at the start (its defaults were not made per call)
             recent = self._recent[reading.modality] = OrderedDict()
@@ -122,11 +188,14 @@ class TurnAligner:
         if reading.key in recent or reading.key in late:
             self.counts["duplicate"] += 1
             return "duplicate"
-        horizon = self._horizon - (self._open.window if self._open is not None else 0.0)
+        open_turn = self._open
+        horizon = self._horizon - (open_turn.respond if open_turn is not None else 0.0)
         if reading.stamp < horizon:
             outcome: Outcome = "late"
             self.counts["late"] += 1
-        elif hold and reading.modality in self.holdable:
+        elif hold and reading.modality in self.holdable and not (
+            open_turn is not None and open_turn.decided is not None and self._joinable(open_turn, reading)
+        ):
             outcome = "held"
             self._held.append(reading)
             self.counts["held"] += 1
@@ -140,60 +209,108 @@ class TurnAligner:
             memory.popitem(last=False)
         return outcome
 
+    def _joinable(self, turn: Turn, reading: Reading) -> bool:
+        """Whether ``reading`` would join ``turn`` as part of the same act."""
+        in_turn = turn.readings.get(reading.modality)
+        if in_turn is not None:
+            return self.kinds.get(reading.modality, "event") in _STATES and in_turn.label == reading.label
+        return self._can_join(turn, reading)
+
     def _place(self, reading: Reading, now: float) -> Outcome:
         kind = self.kinds.get(reading.modality, "event")
+        turn = self._open
         if kind in _STATES:
             previous = self._latest.get(reading.modality)
             if previous is not None and reading.stamp < previous.stamp:
                 self.counts["late"] += 1  # an older value never replaces a newer one
                 return "late"
-            self._latest[reading.modality] = reading
             # A value past its max_age is gone (the face left): the same value again is news.
             age = self.max_age.get(reading.modality, 0.0)
             stale = previous is not None and age > 0.0 and previous.stamp < reading.stamp - age
             changed = previous is None or previous.label != reading.label or stale
-            if self._open is not None:
-                in_turn = self._open.readings.get(reading.modality)
+            outcome: Outcome | None = None
+            if turn is not None:
+                in_turn = turn.readings.get(reading.modality)
                 if in_turn is None and not changed and kind == "change":
-                    return "stored"  # the same face again: not new evidence for this turn
-                if in_turn is None or in_turn.label == reading.label:
-                    self._join(self._open, reading)
-                    return "joined"
-                self._close()  # the state changed again: that is the next turn
+                    outcome = "stored"  # the same face again: not new evidence for this turn
+                elif in_turn is not None and in_turn.label == reading.label:
+                    turn.readings[reading.modality] = reading  # the same value, read again
+                    outcome = "joined"
+                elif in_turn is None and self._can_join(turn, reading):
+                    self._join(turn, reading)
+                    outcome = "joined"
+                elif not changed:
+                    outcome = "stored"  # held over anyway; not a new act
+                else:
+                    self._finish()  # the state changed: that is the next act (decided without it)
             elif not changed:
-                return "stored"
+                outcome = "stored"
+            self._latest[reading.modality] = reading
+            if outcome is not None:
+                return outcome
             self._start(reading, now)
             return "opened"
-        if self._open is not None:
-            if reading.modality not in self._open.readings:
-                self._join(self._open, reading)
+        if turn is not None:
+            if reading.modality not in turn.readings and self._can_join(turn, reading):
+                self._join(turn, reading)
                 return "joined"
-            self._close()
+            self._finish()
         self._start(reading, now)
         return "opened"
 
     def _start(self, reading: Reading, now: float) -> None:
-        self._open = Turn(opened=reading.stamp, opened_at=now, cause=reading.modality, readings={reading.modality: reading},
-                          window=self._window_of(reading.modality))
+        self._open = Turn(opened=reading.stamp, opened_at=now, cause=reading.modality,
+                          readings={reading.modality: reading}, respond=self.respond_of(reading.modality))
         self._horizon = max(self._horizon, reading.stamp)
 
     def _join(self, turn: Turn, reading: Reading) -> None:
         turn.readings[reading.modality] = reading
-        window = self._window_of(reading.modality)
-        if window > turn.window:
-            turn.window = window
+        if turn.decided is not None:
+            self.counts["joined_late"] += 1
 
-    def _close(self) -> None:
-        assert self._open is not None
-        self._closed.append(self._open)
+    def _decide(self, turn: Turn) -> None:
+        turn.decided = frozenset(turn.readings)
+        turn.decision_evidence = self._evidence_now(turn)
+        self._events.append(("decide", turn))
+
+    def listen_on(self, turn: Turn, modalities: Iterable[str]) -> None:
+        """Once ``turn`` is decided, only these modalities may still join it (the strata
+        that weighed its evidence: a reading for another stratum is the next turn's)."""
+        turn.late_ok = frozenset(modalities)
+
+    def _finish(self) -> None:
+        """The open turn is over: decided now if it was not yet, and committed."""
+        turn = self._open
+        assert turn is not None
+        if turn.decided is None:
+            self._decide(turn)
+        self._events.append(("commit", turn))
         self.counts["turns"] += 1
         self._open = None
 
+    def _advance(self, now: float, expected: Iterable[str] | None) -> None:
+        """Decide and commit what is due at ``now``."""
+        turn = self._open
+        if turn is None:
+            return
+        if turn.decided is None:
+            due = now >= turn.opened_at + turn.respond
+            if not due and expected is not None:
+                wanted = expected if isinstance(expected, (set, frozenset)) else set(expected)
+                due = turn.readings.keys() >= wanted or wanted <= self._reported(turn)
+            if not due:
+                return
+            self._decide(turn)
+        if now >= self._commit_at(turn):
+            self._finish()
+
     def release_held(self, now: float) -> int:
-        """The robot is free again: what the user did meanwhile becomes one turn.
+        """The robot is free again: what the user did meanwhile becomes one turn, decided at once.
 
         The turn holds the latest held reading of each modality: a robot that
-        acted for a while answers once, not once per flicker of a face.
+        acted for a while answers once, not once per flicker of a face. The
+        person has waited already, so it is not kept waiting for more; what
+        joins it later (by the rules of its first reading) is weighed in.
         """
         held, self._held = sorted(self._held, key=lambda r: r.stamp), []
         latest = {r.modality: r for r in held}
@@ -211,10 +328,10 @@ class TurnAligner:
             readings[modality] = reading
         if readings:
             if self._open is not None:
-                self._close()
+                self._finish()
             first = min(readings.values(), key=lambda r: r.stamp)
-            self._open = Turn(opened=first.stamp, opened_at=now, cause="held", readings=readings,
-                              window=max(self._window_of(m) for m in readings))
+            self._open = Turn(opened=first.stamp, opened_at=now, cause=first.modality, readings=readings,
+                              respond=0.0)
             self._horizon = max(self._horizon, first.stamp)
         return len(held)
 
@@ -232,12 +349,13 @@ class TurnAligner:
     # -- output ----------------------------------------------------------------
 
     def deadline(self) -> float | None:
-        """Monotonic time at which the open turn closes by its window."""
-        return None if self._open is None else self._open.opened_at + self._open.window
-
-    def _window_of(self, modality: str) -> float:
-        """How long a turn with this modality in it stays open at least."""
-        return self.windows.get(modality, self.window)
+        """Monotonic time at which the open turn is next due: its decision, then its commit."""
+        turn = self._open
+        if turn is None:
+            return None
+        if turn.decided is None:
+            return turn.opened_at + turn.respond
+        return self._commit_at(turn)
 
     def _reported(self, turn: Turn) -> set[str]:
         carried = {m for m, r in self._latest.items() if self._fresh(r, turn)}
@@ -252,21 +370,56 @@ class TurnAligner:
         age = self.max_age.get(reading.modality, 0.0)
         return age <= 0.0 or reading.stamp >= turn.opened - age
 
-    def next_turn(self, now: float, expected: Iterable[str]) -> Turn | None:
-        """A closed turn, if one is ready: closed earlier, by its window, or complete."""
-        if not self._closed and self._open is not None:
-            turn = self._open
-            wanted = expected if isinstance(expected, (set, frozenset)) else set(expected)
-            if now >= turn.opened_at + turn.window or turn.readings.keys() >= wanted or wanted <= self._reported(turn):
-                self._close()
-        return self._closed.popleft() if self._closed else None
+    def next_event(self, now: float, expected: Iterable[str]) -> Event | None:
+        """The next turn to decide or to commit, in order, if one is due at ``now``.
 
-    def evidence(self, turn: Turn) -> dict[str, EvidenceValue]:
-        """The turn's readings plus the fresh latest values of state modalities."""
+        ``expected``: the modalities the acting stratum listens to; a turn in
+        which all of them have reported is decided at once.
+        """
+        if not self._events:
+            self._advance(now, expected)
+        return self._events.popleft() if self._events else None
+
+    def next_turn(self, now: float, expected: Iterable[str]) -> Turn | None:
+        """The next turn to decide, if one is due (for callers that do not weigh late readings)."""
+        while (event := self.next_event(now, expected)) is not None:
+            if event[0] == "decide":
+                return event[1]
+        return None
+
+    def _evidence_now(self, turn: Turn) -> dict[str, EvidenceValue]:
         evidence = {m: r.value for m, r in self._latest.items() if self._fresh(r, turn)}
         evidence.update({m: r.value for m, r in turn.readings.items()})
         return evidence
 
+    def evidence(self, turn: Turn) -> dict[str, EvidenceValue]:
+        """The evidence of the turn's decision: its readings then, plus fresh held-over state values."""
+        return turn.decision_evidence if turn.decided is not None else self._evidence_now(turn)
+
+    def late_evidence(self, turn: Turn) -> dict[str, EvidenceValue]:
+        """The evidence that joined the turn after its decision."""
+        return {m: r.value for m, r in turn.late.items()}
+
     @property
     def held(self) -> int:
         return len(self._held)
+
+
+def _lookup(table: Mapping[str, Mapping[str, float]], opener: str, joiner: str) -> float:
+    """``table[opener][joiner]``, falling back on each side to "default", then 0 (no join)."""
+    for row_name in (opener, "default"):
+        row = table.get(row_name)
+        if row is not None:
+            for column in (joiner, "default"):
+                window = row.get(column)
+                if window is not None:
+                    return float(window)
+    return 0.0
+
+
+def _by_modality(value: float | Mapping[str, float]) -> tuple[dict[str, float], float]:
+    """A number, or a table by modality with an optional "default": (table, default)."""
+    if isinstance(value, Mapping):
+        table = {str(m): float(w) for m, w in value.items() if m != "default"}
+        return table, float(value.get("default", max(table.values(), default=0.5)))
+    return {}, float(value)

@@ -291,7 +291,7 @@ class _Session:
         for modality, payload in state_first:
             self._at(t, (modality, payload))
             t += float(self.rng.uniform(*self.timing.between))
-        self._advance(t + self.dialogue.config.turns.longest_window + 0.05)
+        self._advance(t + self.dialogue.config.turns.longest_wait + 0.05)
         snapshots = self._snapshots[before:]
         self.out.turns += 1
         if not snapshots:

@@ -31,6 +31,7 @@ from pepper_pomdp.pomdp.belief import (
     BeliefUpdate,
     EvidenceValue,
     Resolved,
+    likelihood,
     observe_resolved,
     resolve_evidence,
     update_resolved,
@@ -140,6 +141,9 @@ class StrataController:
             for s in model.strata
         }
         self.turn = 0
+        #: The strata that weighed evidence on the last turn, with the action whose Z they
+        #: used: what ``amend`` weighs late evidence with.
+        self._weighed: dict[str, tuple[_Node, int]] = {}
 
     def reset(self) -> None:
         """Forget everything: every stratum back to b0, only the top active."""
@@ -147,6 +151,7 @@ class StrataController:
             node.reset()
         self.turn = 0
         self._listening_now = None
+        self._weighed = {}
 
     def active_strata(self) -> list[Stratum]:
         """The chain of active strata, top first."""
@@ -208,6 +213,7 @@ class StrataController:
             resolved[node.stratum.name] = self._resolve(node.stratum, evidence)
             node = node.active_child
         self.turn += 1
+        self._weighed = {}
         reports: list[StratumReport] = []
         action = stratum_name = None
         value: float | None = None
@@ -269,6 +275,7 @@ class StrataController:
         """``_update`` in plain floats (``pomdp.small``)."""
         belief = node.plain if node.plain is not None else node.belief.tolist()
         action = self._action_before(node, lambda: first_max(kernel.values(belief)))
+        self._weighed[node.stratum.name] = (node, 0 if action is None else action)
         if action is None:
             return kernel.weigh(belief, kernel.likelihood(0, evidence))
         return kernel.weigh(kernel.predict(belief, action), kernel.likelihood(action, evidence))
@@ -291,9 +298,61 @@ class StrataController:
     def _update(self, node: _Node, evidence: Resolved) -> BeliefUpdate:
         stratum = node.stratum
         action = self._action_before(node, lambda: self._policies[stratum.name].choose(node.belief)[0])
+        self._weighed[stratum.name] = (node, 0 if action is None else action)
         if action is None:
             return observe_resolved(stratum, node.belief, evidence)
         return update_resolved(stratum, node.belief, action, evidence)
+
+    def weighed_modalities(self) -> frozenset[str]:
+        """The modalities of the strata that weighed evidence on the last turn: what ``amend`` can take."""
+        return frozenset(m for node, _a in self._weighed.values() for m in node.modalities)
+
+    def amend(self, outcome: TurnOutcome, evidence: Mapping[str, EvidenceValue]) -> TurnOutcome:
+        """Weigh evidence that came after the last turn was decided into that turn's beliefs.
+
+        Modalities are independent given the state, so weighing the rest of a
+        turn's evidence afterwards gives the belief that weighing it all at
+        once would have: Pepper's answer stands, and the next turn starts from
+        the belief of the whole act. Only strata that weighed evidence on that
+        turn (and have not been left or entered since) take it; the evidence of
+        any other stratum is ignored, as ``ignored`` says. Checked before
+        anything changes, as ``step``.
+        """
+        if outcome.turn != self.turn:
+            raise EvidenceError(f"turn {outcome.turn} is not the last turn ({self.turn}): it cannot be amended")
+        targets: list[tuple[_Node, int, Resolved]] = []
+        ignored = [m for m in evidence if not any(m in node.modalities for node, _a in self._weighed.values())]
+        for node, action in self._weighed.values():
+            resolved = self._resolve(node.stratum, evidence)
+            if resolved:
+                targets.append((node, action, resolved))
+        amended: dict[str, tuple[FloatArray, bool]] = {}
+        for node, action, resolved in targets:
+            stratum = node.stratum
+            kernel = self._kernels[stratum.name]
+            if kernel is not None:
+                plain = node.plain if node.plain is not None else node.belief.tolist()
+                belief, impossible = kernel.weigh(plain, kernel.likelihood(action, resolved))
+                node.set_belief(belief)
+            else:
+                lik = likelihood(stratum, action, resolved)
+                posterior = node.belief if lik is None else node.belief * lik
+                total = float(posterior.sum())
+                impossible = not total > 0.0
+                if not impossible:
+                    node.set_array(posterior / total)
+            amended[stratum.name] = (node.belief, impossible)
+        if not amended:
+            return msgspec.structs.replace(outcome, ignored=(*outcome.ignored, *ignored))
+        reports = tuple(
+            msgspec.structs.replace(r, belief=amended[r.stratum][0], impossible=r.impossible or amended[r.stratum][1])
+            if r.stratum in amended else r
+            for r in outcome.reports
+        )
+        return msgspec.structs.replace(
+            outcome, reports=reports, ignored=(*outcome.ignored, *ignored),
+            impossible=outcome.impossible or any(i for _b, i in amended.values()),
+        )
 
     @staticmethod
     def _leave(node: _Node) -> None:

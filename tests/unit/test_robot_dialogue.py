@@ -77,15 +77,13 @@ def test_a_held_observation_waits_for_the_result_or_the_timeout(dialogue: RobotD
     assert dialogue.poll(clock.tick(1.0)) == []  # held: the robot is still speaking
     assert dialogue.on_result(json.dumps({"id": speak["id"], "status": "started"}).encode(), clock.now) == []
     out = dialogue.on_result(json.dumps({"id": speak["id"], "status": "done"}).encode(), clock.tick(0.1))
-    out += dialogue.poll(clock.tick(0.6))
-    (greet,) = commands(out)
+    (greet,) = commands(out)  # the user has waited already: answered as soon as the robot is free
     assert greet["action"] == "Greet"
     # No result at all this time: lost after command_timeout, then the dialogue goes on.
     put(dialogue, clock, "emotion", {"label": "sad"})
     assert dialogue.poll(clock.tick(1.9)) == []
-    assert commands(dialogue.poll(clock.tick(0.2))) == []  # lost: the face opens a turn now...
+    (cheer,) = commands(dialogue.poll(clock.tick(0.2)))  # lost: the face is answered now
     assert dialogue.counts["lost"] == 1
-    (cheer,) = commands(dialogue.poll(clock.tick(0.5)))  # ...which closes by its window
     assert cheer["action"] == "Cheer"
 
 

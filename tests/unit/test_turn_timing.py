@@ -1,9 +1,10 @@
 """Turns with human timing: a face that does not change, a pat that follows the words, word spotting.
 
-The aligner's ``change`` kind and per-modality windows (``dialogue/turns.py``), then one
-robot's dialogue with the default settings playing the paper's turns 3 to 5 as a person
-would: "Hello." at word spotting's 0.5, a sad face that stays sad, "Thank you." at 0.55
-and a pat on the head 1.1 s later.
+The aligner's ``change`` kind, its decision and its pair windows (``dialogue/turns.py``),
+then one robot's dialogue with the default settings playing the paper's turns 3 to 5 as
+people do: "Hello." at word spotting's 0.45-0.7, a sad face that stays sad, "Thank you."
+and a pat on the head 0.1-1.5 s later, acts 0.8 s apart whether or not the person waits
+for Pepper's reply.
 """
 
 from __future__ import annotations
@@ -112,6 +113,8 @@ class Robot:
         self.dialogue.on_bridge(True, 0.0)
         self.now = 100.0
         self.actions: list[str] = []
+        self.sent: list[float] = []  # when each command went out
+        self.snapshots: list[dict[str, object]] = []
         self.pending: str | None = None
 
     def _out(self, out: list[Publish]) -> None:
@@ -119,7 +122,10 @@ class Robot:
             if p.key == keys.command("r1"):
                 command = json.loads(p.payload)
                 self.actions.append(command["action"])
+                self.sent.append(self.now)
                 self.pending = command["id"]
+            elif p.key == keys.belief("r1"):
+                self.snapshots.append(json.loads(p.payload))
 
     def at(self, now: float) -> None:
         while self.now < now:
@@ -186,3 +192,146 @@ def test_thank_you_with_a_face_still_sad_and_a_pat_a_second_later_is_shy(brain: 
     robot.put("touch", {"part": "head", "sensor": "FrontTactilTouched"})
     robot.at(start + 3.0)
     assert robot.actions == ["Speak to", "Greet", "Cheer", "Shy"]
+
+
+# -- human pace: the decision, and acts that follow it ---------------------------------------
+
+
+def paced(respond: float = 0.5, join: dict[str, dict[str, float]] | None = None) -> TurnAligner:
+    return TurnAligner(KINDS, respond=respond, max_age={"emotion": 5.0}, holdable=set(DIALOGUE),
+                       join={"default": {"default": 0.5}, "speech": {"touch": 1.5}} if join is None else join)
+
+
+def events(a: TurnAligner, now: float) -> list[tuple[str, Turn]]:
+    out = []
+    while (event := a.next_event(now, DIALOGUE)) is not None:
+        out.append(event)
+    return out
+
+
+def test_a_turn_is_decided_after_respond_and_listens_on_for_the_pat() -> None:
+    a = paced()
+    a.offer(reading("emotion", "sad", 5.0), now=5.0)
+    events(a, now=6.0)
+    a.offer(reading("speech", "happy", 10.0), now=10.0)
+    assert a.deadline() == pytest.approx(10.5)
+    assert events(a, now=10.4) == []
+    ((kind, turn),) = events(a, now=10.5)
+    assert kind == "decide" and a.evidence(turn) == {"speech": "happy"}
+    assert a.deadline() == pytest.approx(11.5)  # still open to a pat
+    assert a.offer(reading("touch", "head", 10.9), now=10.9, hold=True) == "joined"  # not held: the same act
+    ((kind, committed),) = events(a, now=10.9)  # nothing else can join: committed at once
+    assert kind == "commit" and committed is turn
+    assert a.late_evidence(turn) == {"touch": "head"}
+    assert a.evidence(turn) == {"speech": "happy"}  # what the decision weighed stays as it was
+
+
+def test_a_face_after_the_words_window_is_the_next_act_even_while_the_robot_answers() -> None:
+    a = paced()
+    a.offer(reading("speech", "greet", 10.0), now=10.0)
+    assert [k for k, _ in events(a, now=10.5)] == ["decide"]
+    # The robot is greeting (hold=True): a face 0.8 s after the words waits for it, apart.
+    assert a.offer(reading("emotion", "sad", 10.8), now=10.8, hold=True) == "held"
+    assert [k for k, _ in events(a, now=11.5)] == ["commit"]
+    a.release_held(now=12.5)
+    ((kind, turn),) = events(a, now=12.5)  # decided at once: the person has waited already
+    assert kind == "decide" and a.evidence(turn) == {"emotion": "sad"}
+
+
+def test_a_turn_in_which_everything_has_reported_is_decided_at_once() -> None:
+    a = paced()
+    a.offer(reading("emotion", "neutral", 5.0), now=5.0)
+    events(a, now=6.0)
+    a.offer(reading("speech", "happy", 10.0), now=10.0)
+    a.offer(reading("touch", "head", 10.2), now=10.2)
+    assert [k for k, _ in events(a, now=10.2)] == ["decide"]
+    assert [k for k, _ in events(a, now=10.5)] == ["commit"]  # the face may still change until then
+
+
+def test_after_the_decision_only_the_strata_that_weighed_it_may_join() -> None:
+    a = paced()
+    a.offer(reading("distance", "near", 1.0), now=1.0)
+    kind, turn = a.next_event(1.0, {"distance"}) or ("", None)
+    assert kind == "decide" and turn is not None
+    a.listen_on(turn, {"distance"})  # the top stratum decided: the dialogue had not begun
+    assert a.offer(reading("speech", "greet", 1.2), now=1.2) == "opened"
+
+
+def test_pair_windows_fall_back_on_the_row_then_the_default_row() -> None:
+    a = paced(join={"default": {"default": 0.4, "touch": 0.2}, "speech": {"touch": 1.5, "default": 0.6}})
+    assert a.join_of("speech", "touch") == 1.5
+    assert a.join_of("speech", "emotion") == 0.6
+    assert a.join_of("emotion", "touch") == 0.2
+    assert a.join_of("emotion", "speech") == 0.4
+    assert paced(join={}).join_of("speech", "touch") == 0.0
+
+
+HUMAN = [  # (confidence of "Hello.", gap to the face, confidence of "Thank you.", pat after it)
+    (0.45, 0.8, 0.45, 0.1), (0.7, 0.8, 0.7, 1.0), (0.5, 1.2, 0.55, 0.5), (0.6, 3.0, 0.65, 0.9), (0.45, 2.0, 0.5, 1.4),
+]
+
+
+def watching(robot: Robot, until: float) -> None:
+    """Time passes while the bridge reads the user's (sad) face every 0.2 s, as it does."""
+    while robot.now < until - 1e-9:
+        robot.at(min(until, robot.now + 0.2))
+        robot.put("emotion", SAD)
+
+
+def play(robot: Robot, hello: float, gap: float, thanks: float, pat: float, *, patient: bool) -> None:
+    """Turns 3 to 5; a patient person waits for Pepper's reply (done) before the next act."""
+    robot.put("speech", {"text": "<...> hello <...>", "confidence": hello})
+    if patient:
+        robot.at(robot.now + 0.6)
+        robot.done()
+    robot.at(robot.now + gap)
+    robot.put("emotion", SAD)
+    if not patient:
+        watching(robot, robot.now + 1.5)  # the greeting ends
+        robot.done()
+    watching(robot, robot.now + 0.6)
+    robot.done()
+    watching(robot, robot.now + gap)
+    robot.put("speech", {"text": "thank you", "confidence": thanks})
+    watching(robot, robot.now + pat)
+    robot.put("touch", {"part": "head", "sensor": "FrontTactilTouched"})
+    watching(robot, robot.now + 2.0)
+
+
+@pytest.mark.parametrize("patient", [True, False], ids=["patient", "does-not-wait"])
+@pytest.mark.parametrize(("hello", "gap", "thanks", "pat"), HUMAN)
+def test_people_acting_a_second_apart_get_greet_cheer_shy(brain: tuple[object, ...], hello: float, gap: float,
+                                                          thanks: float, pat: float, patient: bool) -> None:
+    robot = Robot(brain)
+    near(robot)
+    start = robot.now
+    play(robot, hello, gap, thanks, pat, patient=patient)
+    assert robot.actions == ["Speak to", "Greet", "Cheer", "Shy"]
+    assert robot.sent[1] - start == pytest.approx(0.5, abs=0.06)  # "Hello." answered after respond
+    shy = robot.snapshots[-1]
+    assert shy["action"] == "Shy" and set(shy["evidence"]) == {"distance", "speech", "touch"}  # one turn
+
+
+def test_a_pat_after_the_decision_is_weighed_into_the_belief(brain: tuple[object, ...]) -> None:
+    beliefs = {}
+    for pat in (None, 1.0):
+        robot = Robot(brain)
+        near(robot)
+        robot.put("speech", {"text": "thank you", "confidence": 0.5})
+        if pat is not None:
+            robot.at(robot.now + pat)
+            robot.put("touch", {"part": "head", "sensor": "FrontTactilTouched"})
+        robot.at(robot.now + 2.0)
+        assert robot.actions == ["Speak to", "Shy"]
+        (snapshot,) = [s for s in robot.snapshots if s["action"] == "Shy"]
+        beliefs[pat] = next(x["belief"] for x in snapshot["strata"] if x["name"] == "dialogue")
+    assert beliefs[1.0]["Happy"] > beliefs[None]["Happy"] + 0.05
+
+
+def test_the_demo_scales_the_services_own_default_timing() -> None:
+    from pepper_pomdp.bridge_naoqi.demo import service_config
+
+    defaults = parse_config(b"", "default.toml").turns
+    assert parse_config(service_config(1.0).encode(), "demo.toml").turns == defaults
+    halved = parse_config(service_config(0.5).encode(), "demo.toml").turns
+    assert halved.longest_wait == pytest.approx(defaults.longest_wait / 2)
