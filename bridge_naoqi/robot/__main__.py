@@ -3,6 +3,10 @@
     python -m bridge_naoqi.robot --url tcp://127.0.0.1:9559 [--listen HOST:PORT | --stdio]
         [--vocabulary hello,goodbye] [--sonar] [--config settings.json] [--set NAME=JSON]
 
+(from the folder holding a copied ``bridge_naoqi/``, as on the robot; where
+the package is installed, ``python -m pepper_pomdp.bridge_naoqi.robot``:
+the help names whichever was run.)
+
 With ``--listen`` (default ``127.0.0.1:9600``, loopback only; port 0 picks a
 free one) it prints one ready line on stdout,
 ``{"type": "listening", "host": ..., "port": ...}``, then serves clients
@@ -27,13 +31,15 @@ if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type 
     from typing import Any, Callable, Deque, Dict, List, Optional, Tuple  # noqa: F401  # novm
 
 log = logging.getLogger("bridge_naoqi.robot")
+# The module as it was run: bridge_naoqi.robot on the robot, pepper_pomdp.bridge_naoqi.robot installed.
+PROG = "python -m %s" % (__package__ or "bridge_naoqi.robot")
 
 
 def parse_args(argv=None):
     # type: (Optional[List[str]]) -> Any
     """Parse the command line (``optparse``: the same module on Python 2.7 and 3)."""
     parser = optparse.OptionParser(
-        prog="python -m bridge_naoqi.robot",
+        prog=PROG,
         usage="%prog [--url URL] [--listen HOST:PORT | --stdio] [options]",
         description="Pepper robot side of the bridge: NAOqi events and actions over JSON "
                     "lines. Settings for --set: " + ", ".join(name for name, _d, _h in DEFAULTS))
@@ -43,7 +49,8 @@ def parse_args(argv=None):
     parser.add_option("--stdio", action="store_true", default=False,
                       help="serve one client on stdin/stdout")
     parser.add_option("--vocabulary", action="append", default=None,
-                      help="words for speech recognition, comma-separated (repeatable)")
+                      help="words for speech recognition, comma-separated (repeatable); the PC side "
+                           "sends its own, which replace these")
     parser.add_option("--sonar", action="store_true", default=False,
                       help="also report the front sonar")
     parser.add_option("--config", help="JSON file of settings")

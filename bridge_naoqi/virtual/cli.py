@@ -1,4 +1,4 @@
-"""``python -m pepper_pomdp.bridge_naoqi.virtual`` (to be ``pepper-pomdp virtual-pepper``): run a virtual Pepper.
+"""``python -m pepper_pomdp.bridge_naoqi.virtual`` (or ``pepper-pomdp virtual-pepper``): run a virtual Pepper.
 
 Prints ``ready <url>`` on stdout (flushed) once clients can connect, then
 one line per thing the robot is asked to do and per thing the scripted

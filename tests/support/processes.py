@@ -21,11 +21,13 @@ SCALE = 0.5  # the paper's scenario twice as fast
 class Process:
     """A child process whose output lines are collected as they come."""
 
-    def __init__(self, args: list[str], *, ready: str, stream: str = "stderr", timeout: float = 60) -> None:
+    def __init__(self, args: list[str], *, ready: str, stream: str = "stderr", timeout: float = 60,
+                 cwd: str | Path | None = None) -> None:
         self.args = args
         self.lines: list[str] = []
         self._cond = threading.Condition()
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                                     cwd=cwd)
         for pipe in (self.proc.stdout, self.proc.stderr):
             threading.Thread(target=self._read, args=(pipe,), daemon=True).start()
         self.wait_line(lambda line: ready in line, timeout, what=f"{ready!r} from {args[2]}")
