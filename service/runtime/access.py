@@ -21,6 +21,7 @@ import base64
 import binascii
 import hmac
 import ipaddress
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -94,11 +95,16 @@ class Gate:
         self.max_clients = max_clients
         self.clock = clock
         self._clients: OrderedDict[str, _Client] = OrderedDict()
+        self._lock = threading.Lock()  # the metrics answer each request on a thread of its own
         #: Requests answered 401 (wrong or missing credentials) and 429 (too many wrong ones).
         self.refused = {"unauthorised": 0, "too_many": 0}
 
     def check(self, authorization: str | None, client: str | None) -> tuple[Verdict, float]:
         """The verdict on one request's ``Authorization`` header, and for 429 the seconds to wait."""
+        with self._lock:
+            return self._check(authorization, client)
+
+    def _check(self, authorization: str | None, client: str | None) -> tuple[Verdict, float]:
         now = self.clock()
         address = _client_key(client)
         state = self._clients.get(address)

@@ -183,3 +183,70 @@ def test_the_bridges_report_of_what_the_robot_hears_is_in_the_robots_detail() ->
     assert fleet.on_sample(keys.bridge_state("r1"), b'{"robot": "r1", "asr": "asleep"}', now=2.0) is None
     assert fleet.counters["undecodable"] == 1
     assert fleet.robots["r1"].detail()["hearing"]["asr"] == "deaf"
+
+
+def big_snapshot(robot: str, turn: int, size: int) -> bytes:
+    """A valid snapshot of about ``size`` bytes: one stratum with that many states' worth of belief."""
+    states = max(1, size // 24)
+    return encode(BeliefSnapshot(
+        robot=robot, turn=turn, action="Call", strata=[StratumBelief(
+            name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})],
+    ))
+
+
+def test_a_message_over_the_payload_cap_is_refused_unread_and_counted() -> None:
+    fleet = Fleet(max_payload=4096)
+    assert fleet.on_sample(keys.belief("r1"), big_snapshot("r1", 1, 8000), now=1.0) is None
+    assert fleet.on_sample(keys.belief("r2"), b"", now=1.0, size=1 << 20) is None  # left behind by the bus
+    assert fleet.counters["oversized"] == 2 and fleet.counters["undecodable"] == 0
+    assert fleet.robots == {}  # not even the robots it names
+    assert fleet.last_oversized == (keys.belief("r2"), 1 << 20)
+    assert fleet.on_sample(keys.belief("r1"), big_snapshot("r1", 2, 3000), now=2.0) == "r1"
+
+
+def test_a_robots_log_is_bounded_in_bytes_and_keeps_its_newest_event() -> None:
+    fleet = Fleet(max_payload=70_000, robot_bytes=300_000, max_events=400)
+    for turn in range(1, 41):
+        fleet.on_sample(keys.belief("r1"), big_snapshot("r1", turn, 60_000), now=float(turn))
+    view = fleet.robots["r1"]
+    assert view.log_bytes == sum(len(e) for _, e in view.log) <= 300_000
+    assert [json.loads(e)["turn"] for _, e in view.log][-1] == 40 and len(view.log) < 10
+    reset, events = view.since(0)  # what a page that selects it is sent: bounded too
+    assert reset and sum(len(e) for _, e in events) <= 300_000
+
+
+def test_every_robots_log_together_is_bounded_by_its_share_of_the_total() -> None:
+    fleet = Fleet(max_payload=70_000, robot_bytes=1_000_000, max_bytes=2_000_000)
+    for robot in range(20):
+        for turn in range(1, 11):
+            fleet.on_sample(keys.belief(f"r{robot}"), big_snapshot(f"r{robot}", turn, 20_000), now=float(turn))
+    assert fleet.share() == 100_000
+    assert fleet.held() <= 2_000_000
+    assert all(v.log_bytes <= 100_000 for v in fleet.robots.values())
+
+
+def test_commands_never_answered_are_bounded_too() -> None:
+    fleet = Fleet()
+    for n in range(2000):
+        fleet.on_sample(keys.command("r1"), command("r1", f"c{n}", timeout=1e9), now=1.0)
+        fleet.on_sample(keys.result("r1"), result(f"x{n}", "started"), now=1.0)
+    assert len(fleet.robots["r1"].commands) <= 256
+
+
+def test_a_health_report_nested_deep_is_refused_without_recursing() -> None:
+    fleet = Fleet()
+    deep = b'{"a":' * 10_000 + b"1" + b"}" * 10_000  # under the payload cap
+    assert fleet.on_sample("pepper/r1/state/health", deep, now=1.0) is None
+    assert fleet.counters["undecodable"] == 1 and "nested deeper" in (fleet.last_error or "")
+    many = json.dumps({f"c{i}": i for i in range(1000)}).encode()
+    assert fleet.on_sample("pepper/r1/state/health", many, now=2.0) == "r1"
+    assert len(fleet.robots["r1"].health) == 128
+
+
+def test_the_fleet_lists_summaries_are_encoded_once_per_change() -> None:
+    fleet = Fleet()
+    fleet.on_sample(keys.belief("r1"), snapshot("r1", 1), now=1.0)
+    first = fleet.robots["r1"].summary_json(1.0)
+    assert fleet.robots["r1"].summary_json(1.5) is first
+    fleet.on_sample(keys.belief("r1"), snapshot("r1", 2), now=2.0)
+    assert json.loads(fleet.summaries_json(["r1", "nobody"], 2.0)) == [fleet.robots["r1"].summary(2.0)]
