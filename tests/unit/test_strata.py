@@ -196,3 +196,38 @@ accuracy = 0.8
     assert outcome.reports[0].belief[0] == pytest.approx(0.8)
     with pytest.raises(ModelError, match="first_step: 'jump' is not"):
         parse_model(text.replace('first_step = "observe"', 'first_step = "jump"'), "s.toml")
+
+
+@pytest.mark.parametrize("path", ["plain floats", "numpy"])
+def test_evidence_weighed_after_the_decision_gives_the_belief_of_the_whole_act(paper, path: str) -> None:
+    def controller() -> StrataController:
+        c = StrataController(*paper)
+        if path == "numpy":
+            c._kernels = dict.fromkeys(c._kernels)  # the path of strata without a small Q-table kernel
+        for evidence, _ in SCENARIO[:4]:
+            c.step(evidence)
+        return c
+
+    whole, split = controller(), controller()
+    together = whole.step({"speech": {"happy": 0.8, "greet": 0.2}, "touch": "head"})
+    decided = split.step({"speech": {"happy": 0.8, "greet": 0.2}})
+    assert split.weighed_modalities() == {"speech", "emotion", "touch"}
+    amended = split.amend(decided, {"touch": "head"})
+    assert amended.action == decided.action and amended.turn == decided.turn  # what the robot did stands
+    np.testing.assert_allclose(amended.reports[1].belief, together.reports[1].belief)
+    np.testing.assert_allclose(split.belief("dialogue"), whole.belief("dialogue"))
+    # The next turn starts from the same belief either way.
+    assert split.step({"distance": "none"}).action == whole.step({"distance": "none"}).action == "End"
+
+
+def test_late_evidence_for_a_stratum_that_did_not_weigh_the_turn_is_ignored(paper) -> None:
+    controller = StrataController(*paper)
+    controller.step({"distance": "far"})
+    outcome = controller.step({"distance": "near"})  # Speak to: the dialogue is entered, not stepped
+    before = controller.belief("dialogue")
+    amended = controller.amend(outcome, {"speech": "greet"})
+    assert amended.ignored == ("speech",)
+    np.testing.assert_array_equal(controller.belief("dialogue"), before)
+    controller.step({"distance": "near"})
+    with pytest.raises(EvidenceError, match="not the last turn"):  # a turn later is too late
+        controller.amend(outcome, {"distance": "far"})
