@@ -24,14 +24,19 @@ from pepper_pomdp.errors import ConfigError, ModelError
 from pepper_pomdp.runtime.logs import configure_logging
 from pepper_pomdp.runtime.recorder import BackgroundRecorder, Recorder, service_recorder_config
 from pepper_pomdp.runtime.recording import (
+    BYTES_PER_RECORD,
+    MAX_ROBOTS,
+    MIN_RECORDS,
     SERVICE_METADATA,
     Entry,
+    ReadLimits,
     Recording,
+    RecordingError,
     RecordingWriter,
     read_recording,
     recording_files,
 )
-from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
+from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, open_session, zenoh_config
 from pepper_pomdp.schemas import keys
 
 if TYPE_CHECKING:
@@ -66,6 +71,15 @@ def add_rotation_arguments(p: argparse.ArgumentParser) -> None:
 def _writer(directory: str, args: argparse.Namespace, prefix: str = "pepper") -> RecordingWriter:
     return RecordingWriter(directory, prefix=prefix, max_bytes=int(args.max_size * MEGABYTE),
                            max_seconds=args.max_duration, flush_every=args.flush)
+
+
+def add_reading_arguments(p: argparse.ArgumentParser) -> None:
+    """The bounds on what one recording file may hold (a made-up file must not keep a command busy)."""
+    p.add_argument("--max-robots", type=positive_int, default=MAX_ROBOTS, metavar="N",
+                   help=f"refuse a recording file of more robots than this (default {MAX_ROBOTS})")
+    p.add_argument("--max-messages", type=positive_int, default=None, metavar="N",
+                   help=f"refuse a recording file of more records than this (default {MIN_RECORDS}, or one "
+                   f"per {BYTES_PER_RECORD} bytes of a larger file)")
 
 
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -110,6 +124,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--config", metavar="FILE", help="--check: the service configuration (default: the one recorded with it by serve --record, else the defaults)")
     p.add_argument("--model", metavar="FILE", help="--check: the model (default: the configuration's)")
     p.add_argument("--policy", metavar="FILE", help="--check: the policy (default: the configuration's)")
+    add_reading_arguments(p)
     add_zenoh_arguments(p)
     p.set_defaults(handler=replay_command)
 
@@ -136,6 +151,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--max-iterations", type=int, default=200, help="EM iterations per start at most (default 200)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--show", type=int, default=3, metavar="N", help="changes shown per table (default 3)")
+    add_reading_arguments(p)
     p.set_defaults(handler=learn_command)
 
     p = sub.add_parser(
@@ -248,23 +264,25 @@ def _recorded_settings(recordings: list[Recording]) -> ServiceConfig | None:
 # --- replay -------------------------------------------------------------------
 
 
-def _read_all(paths: list[str]) -> list[Recording]:
+def _read_all(paths: list[str], args: argparse.Namespace | None = None, *, notes: bool = True) -> list[Recording]:
+    """Every recording named; ``notes``: say at once which ones were cut short."""
+    limits = ReadLimits(robots=getattr(args, "max_robots", MAX_ROBOTS), records=getattr(args, "max_messages", None))
     recordings = []
     for path in recording_files(paths):
-        recording = read_recording(path)
-        if recording.problem:
+        recording = read_recording(path, limits)
+        if recording.problem and notes:
             print(f"note: {path}: {recording.problem} ({len(recording.entries)} messages)", file=sys.stderr)
         recordings.append(recording)
     return recordings
 
 
 def replay_command(args: argparse.Namespace) -> int:
-    recordings = _read_all(args.files)
+    recordings = _read_all(args.files, args, notes=not args.check)
     entries = [e for r in recordings for e in r.entries]
     if args.plot:
         _plot_recorded_beliefs(entries, args.plot)
     if args.check:
-        return _check(args, entries, _recorded_settings(recordings))
+        return _check(args, recordings, _recorded_settings(recordings))
     if args.fast and args.to_bus:
         raise ConfigError("--fast paces observations by the service's answers; with --to-bus use --speed")
     if args.robot:
@@ -276,19 +294,33 @@ def replay_command(args: argparse.Namespace) -> int:
                               f"({shown}): record one robot (record ROBOT), or replay without --robot")
     session = _session(args)
     try:
-        from pepper_pomdp.runtime.replayer import play_into_service, play_to_bus
+        from pepper_pomdp.runtime.replayer import (
+            NOTICE_AFTER,
+            SERVICE_KEY,
+            NoAnswer,
+            play_into_service,
+            play_to_bus,
+            service_on_bus,
+        )
 
         if args.to_bus:
             report = play_to_bus(session, entries, speed=args.speed, robot=args.robot)
             print(f"published {report.published} messages of {', '.join(sorted(report.robots)) or 'no robot'}")
         else:
-            report = play_into_service(session, entries, speed=None if args.fast else args.speed, robot=args.robot)
+            if any("/obs/" in e.key for e in entries) and not service_on_bus(session, NOTICE_AFTER):
+                raise NoAnswer(f"no service on the bus: no {SERVICE_KEY} liveliness token within {NOTICE_AFTER:g} s "
+                               "(is `pepper-pomdp serve` running, and reachable with these zenoh settings?)")
+            report = play_into_service(session, entries, speed=None if args.fast else args.speed, robot=args.robot,
+                                       notice=lambda text: print(f"note: {text}", file=sys.stderr, flush=True))
             late = f"; {report.timeouts} sent without waiting for an answer" if report.timeouts else ""
             unmatched = (f"; {report.unmatched} results not passed on (the service sent no command in their place)"
                          if report.unmatched else "")
             print(f"published {report.published} observations and {report.results} results of "
                   f"{', '.join(sorted(report.robots)) or 'no robot'}; "
                   f"the service answered with {report.answered} belief snapshots{late}{unmatched}")
+            if report.published and not report.answered:
+                raise NoAnswer(f"the service never answered: no belief snapshot of "
+                               f"{', '.join(sorted(report.robots))} for {report.published} observations")
     except KeyboardInterrupt:
         return 130
     finally:
@@ -297,13 +329,10 @@ def replay_command(args: argparse.Namespace) -> int:
 
 
 def _session(args: argparse.Namespace) -> zenoh.Session:
-    try:
-        return zenoh.open(zenoh_config("connect", None, args))
-    except Exception as exc:
-        raise ConfigError(f"cannot open the zenoh session: {exc}") from None
+    return open_session(zenoh_config("connect", None, args))
 
 
-def _check(args: argparse.Namespace, entries: list[Entry], recorded: ServiceConfig | None) -> int:
+def _check(args: argparse.Namespace, recordings: list[Recording], recorded: ServiceConfig | None) -> int:
     from pepper_pomdp.app import load_brain
     from pepper_pomdp.config import load_config
     from pepper_pomdp.dialogue.replay import check
@@ -319,10 +348,19 @@ def _check(args: argparse.Namespace, entries: list[Entry], recorded: ServiceConf
     if args.policy:
         config.policy = args.policy
     model, policy = load_brain(config)
+    entries = [e for r in recordings for e in r.entries]
     report = check([(e.log_time, e.key, e.payload) for e in entries], config, model, policy)
+    turns = sum(report.turns.values())
+    cut = [f"{r.path}: {r.problem} ({len(r.entries)} messages)" for r in recordings if r.problem]
+    if not turns:
+        # A check that compared nothing is no regression test: said, and a failure.
+        what = ("no message" if not entries else
+                f"{len(entries)} messages but no turn of a robot (no belief snapshot nor command recorded)")
+        raise RecordingError(f"checked no turn: {_files(recordings)} held {what}" + (f"; {'; '.join(cut)}" if cut else ""))
+    for note in cut:
+        print(f"note: {note}", file=sys.stderr)
     for difference in report.differences:
         print(difference.describe())
-    turns = sum(report.turns.values())
     robots = len(report.turns)
     verdict = "no difference" if not report.differences else f"{len(report.differences)} differing turns"
     print(f"checked {turns} turns of {robots} robot{'s' if robots != 1 else ''} against the recorded "
@@ -330,6 +368,10 @@ def _check(args: argparse.Namespace, entries: list[Entry], recorded: ServiceConf
     if report.skipped:
         print(f"note: {report.skipped} recorded messages were not valid and were skipped", file=sys.stderr)
     return 1 if report.differences else 0
+
+
+def _files(recordings: list[Recording]) -> str:
+    return str(recordings[0].path) if len(recordings) == 1 else f"the {len(recordings)} recordings"
 
 
 def _quiet(args: argparse.Namespace) -> None:
@@ -351,7 +393,7 @@ def learn_command(args: argparse.Namespace) -> int:
         raise ModelError(f"--restarts must be 1 or more, got {args.restarts}")
     model = load_model(args.model)
     labels = read_labels(args.labels) if args.labels else None
-    recordings = _read_all(args.recordings)
+    recordings = _read_all(args.recordings, args)
     # One stream in time order: a session that runs over a file rotation stays one session.
     messages = sorted((m for r in recordings for m in r.messages()), key=lambda m: m[0])
     source = str(recordings[0].path) if len(recordings) == 1 else f"{len(recordings)} recordings"

@@ -16,6 +16,7 @@ play, and the posture) differ, or when one side has a turn the other lacks.
 
 from __future__ import annotations
 
+import heapq
 import json
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
@@ -146,20 +147,38 @@ def check(
         robot = robots.get(robot_id)
         if robot is None:
             robot = robots[robot_id] = _Robot(RobotDialogue(robot_id, config, model, policy, clock=lambda: now, new_id=ids))
+            order[robot_id] = len(order)
         return robot
 
     now = ordered[0][0] if ordered else 0.0
+    # The robots' deadlines in a heap (earliest first, then the first robot seen), each robot's
+    # rescheduled whenever it was given something: a recording of many robots costs each input
+    # its own robot's work, not a look at every robot.
+    due: list[tuple[float, int, str]] = []
+    scheduled: dict[str, float] = {}
+    order: dict[str, int] = {}
+
+    def schedule(robot_id: str) -> None:
+        deadline = robots[robot_id].dialogue.deadline()
+        if deadline is None:
+            scheduled.pop(robot_id, None)
+        elif scheduled.get(robot_id) != deadline:
+            scheduled[robot_id] = deadline
+            heapq.heappush(due, (deadline, order[robot_id], robot_id))
 
     def advance(until: float) -> None:
         nonlocal now
-        while True:
-            due = [(d, r) for r in robots.values() if (d := r.dialogue.deadline()) is not None and d <= until]
-            if not due:
-                break
-            when, robot = min(due, key=lambda x: x[0])
-            now = max(now, when)
-            robot.take(robot.dialogue.poll(now))
-            deliver(robot)
+        while due and due[0][0] <= until:
+            when, _, robot_id = heapq.heappop(due)
+            if scheduled.get(robot_id) != when:
+                continue  # rescheduled since
+            del scheduled[robot_id]
+            robot = robots[robot_id]
+            if robot.dialogue.deadline() == when:
+                now = max(now, when)
+                robot.take(robot.dialogue.poll(now))
+                deliver(robot)
+            schedule(robot_id)
         now = max(now, until)
 
     def deliver(robot: _Robot) -> None:
@@ -207,6 +226,7 @@ def check(
         except (msgspec.DecodeError, ValueError, AttributeError):
             report.skipped += 1
         deliver(robot)
+        schedule(parsed.robot)
     advance(now + 3600.0)  # every window and timeout that is still open
 
     use_snapshots = any(recorded_snapshots.values())

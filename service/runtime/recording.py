@@ -22,9 +22,11 @@ which MCAP allows readers to do without).
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
+import struct
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -40,6 +42,7 @@ __all__ = [
     "Entry",
     "Recording",
     "RecordingError",
+    "ReadLimits",
     "RecordingWriter",
     "read_recording",
     "recording_files",
@@ -259,27 +262,161 @@ class Recording:
             yield e.log_time, e.key, e.payload
 
 
-def read_recording(path: str | os.PathLike[str]) -> Recording:
-    """Every message of an MCAP file, in file order; a file cut short is read up to where it breaks."""
+#: Robots one recording file may hold: the service serves 1,000 robots at once by default
+#: (``[limits] robots``), and a recorder beside it sees no more in one file; a file that
+#: claims far more (50,000 robots in a few megabytes) is made up, and every robot costs
+#: a dialogue to replay. ``--max-robots`` lifts it.
+MAX_ROBOTS = 1000
+#: Channels per robot allowed (a robot uses about a dozen: its observations, command,
+#: result, belief, health and liveliness keys).
+CHANNELS_PER_ROBOT = 64
+#: Records (messages, channels, ...) a file may hold whatever its size: about a minute of
+#: replaying or learning. Beyond it, one record per 4 bytes of the file: our recorder's
+#: messages take 30 bytes or more each once compressed, so a real file is far within it,
+#: while a compressed bomb's millions of records in kilobytes are not. ``--max-messages``
+#: sets a fixed number instead.
+MIN_RECORDS = 200_000
+BYTES_PER_RECORD = 4
+#: A file may unpack to this many times its size, or to the cap on files read whole
+#: (``PEPPER_POMDP_MAX_FILE_BYTES``, 64 MiB) if more. JSON compresses 3 to 10 times;
+#: a compressed bomb unpacks thousands of times its size.
+MAX_EXPANSION = 64
+
+
+@dataclass(frozen=True, slots=True)
+class ReadLimits:
+    """What one recording file may hold; None: derived from the file's size (see the constants)."""
+
+    robots: int = MAX_ROBOTS
+    records: int | None = None
+    unpacked_bytes: int | None = None
+
+    def for_file(self, size: int) -> tuple[int, int]:
+        """(records, unpacked bytes) allowed for a file of ``size`` bytes."""
+        from pepper_pomdp.tomlfile import max_file_bytes
+
+        records = self.records if self.records is not None else max(MIN_RECORDS, size // BYTES_PER_RECORD)
+        unpacked = self.unpacked_bytes if self.unpacked_bytes is not None else max(max_file_bytes(), MAX_EXPANSION * size)
+        return records, unpacked
+
+
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+
+
+class _Reading:
+    """One file's records, counted against its limits as they come."""
+
+    def __init__(self, out: Recording, limits: ReadLimits, size: int) -> None:
+        self.out = out
+        self.limits = limits
+        self.max_records, self.max_unpacked = limits.for_file(size)
+        self.records = 0
+        self.unpacked = 0
+        self.topics: dict[int, str] = {}
+        self.robots: set[str] = set()
+
+    def over(self, what: str, flag: str) -> RecordingError:
+        return RecordingError(f"{self.out.path}: {what} ({flag}); not read further")
+
+    def count(self) -> None:
+        self.records += 1
+        if self.records > self.max_records:
+            raise self.over(f"more than {self.max_records} records for a file of its size",
+                            "--max-messages lifts it")
+
+    def channel(self, channel_id: int, topic: str) -> None:
+        if channel_id not in self.topics and len(self.topics) >= self.limits.robots * CHANNELS_PER_ROBOT:
+            raise self.over(f"more than {self.limits.robots * CHANNELS_PER_ROBOT} channels "
+                            f"({CHANNELS_PER_ROBOT} per robot allowed)", "--max-robots lifts it")
+        parts = topic.split("/")
+        if len(parts) > 2 and parts[1] not in self.robots:
+            if len(self.robots) >= self.limits.robots:
+                raise self.over(f"more than {self.limits.robots} robots", "--max-robots lifts it")
+            self.robots.add(parts[1])
+        self.topics[channel_id] = topic
+
+    def message(self, channel_id: int, log_time: int, publish_time: int, payload: bytes) -> None:
+        topic = self.topics.get(channel_id)
+        if topic is not None:
+            self.out.entries.append(Entry(log_time / 1e9, publish_time / 1e9, topic, payload))
+
+    def chunk(self, compression: str, data: bytes, size: int) -> None:
+        """A chunk's records: its declared size checked against what is left before it is unpacked."""
+        if size > self.max_unpacked - self.unpacked:
+            raise self.over(f"unpacks to more than {self.max_unpacked} bytes ({MAX_EXPANSION} times its size, "
+                            "or the cap on files)", "set PEPPER_POMDP_MAX_FILE_BYTES to allow more")
+        self.unpacked += size
+        if compression == "zstd":
+            import zstandard
+
+            unpacked = zstandard.ZstdDecompressor().stream_reader(data).read(size + 1)
+        elif compression == "lz4":
+            import lz4.frame
+
+            unpacked = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
+        elif compression == "":
+            unpacked = data
+        else:
+            raise ValueError(f"unknown compression {compression!r}")
+        if len(unpacked) != size:
+            raise ValueError(f"a chunk unpacks to {len(unpacked)} bytes, not the {size} it declares")
+        self.inner(unpacked)
+
+    def inner(self, data: bytes) -> None:
+        from mcap.data_stream import ReadDataStream
+        from mcap.opcode import Opcode
+        from mcap.records import Channel
+
+        pos, end = 0, len(data)
+        while pos < end:
+            if pos + _RECORD_HEAD.size > end:
+                raise ValueError("a record in a chunk is cut short")
+            opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+            pos += _RECORD_HEAD.size
+            if length > end - pos:
+                raise ValueError("a record in a chunk runs past its end")
+            self.count()
+            if opcode == Opcode.CHANNEL:
+                record = Channel.read(ReadDataStream(io.BytesIO(data[pos : pos + length])))
+                self.channel(record.id, record.topic)
+            elif opcode == Opcode.MESSAGE and length >= _MESSAGE_HEAD.size:
+                channel_id, _, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos)
+                self.message(channel_id, log_time, publish_time, data[pos + _MESSAGE_HEAD.size : pos + length])
+            pos += length
+
+
+def read_recording(path: str | os.PathLike[str], limits: ReadLimits | None = None) -> Recording:
+    """Every message of an MCAP file, in file order; a file cut short is read up to where it breaks.
+
+    What a file may hold is bounded (``limits``): over a bound, a ``RecordingError`` says which
+    and how to lift it, before what is over it is unpacked or kept.
+    """
     try:
         from mcap.exceptions import EndOfFile, InvalidMagic, McapError
-        from mcap.records import Channel, DataEnd, Footer, Message, Metadata
+        from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata
         from mcap.stream_reader import StreamReader
     except ImportError:
         raise RecordingError(_INSTALL) from None
     path = Path(path)
     out = Recording(path, complete=False)
-    topics: dict[int, str] = {}
     try:
         with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size == 0:
+                out.problem = "the file is empty"
+                return out
+            reading = _Reading(out, limits or ReadLimits(), size)
             try:
-                for record in StreamReader(f, record_size_limit=None).records:
-                    if isinstance(record, Channel):
-                        topics[record.id] = record.topic
+                # No record is longer than the file: a length that says otherwise is not read.
+                for record in StreamReader(f, emit_chunks=True, record_size_limit=size).records:
+                    reading.count()
+                    if isinstance(record, Chunk):
+                        reading.chunk(record.compression, record.data, record.uncompressed_size)
+                    elif isinstance(record, Channel):
+                        reading.channel(record.id, record.topic)
                     elif isinstance(record, Message):
-                        topic = topics.get(record.channel_id)
-                        if topic is not None:
-                            out.entries.append(Entry(record.log_time / 1e9, record.publish_time / 1e9, topic, bytes(record.data)))
+                        reading.message(record.channel_id, record.log_time, record.publish_time, bytes(record.data))
                     elif isinstance(record, Metadata):
                         out.metadata[record.name] = dict(record.metadata)
                     elif isinstance(record, DataEnd | Footer):
@@ -288,6 +425,8 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                 raise RecordingError(f"{path}: not an MCAP file ({exc})") from None
             except EndOfFile:
                 out.problem = "the file ends without its summary (its recorder did not close it); read to the last flush"
+            except RecordingError:
+                raise
             except (McapError, Exception) as exc:  # a record cut in the middle fails in struct or the decompressor
                 out.problem = f"the file ends in the middle of a record ({type(exc).__name__}: {exc}); read up to it"
     except OSError as exc:

@@ -33,10 +33,38 @@ from typing import Literal
 
 import zenoh
 
-from pepper_pomdp.runtime.recording import Entry
+from pepper_pomdp.runtime.recording import Entry, RecordingError
 from pepper_pomdp.schemas import keys
 
-__all__ = ["PlayReport", "play_into_service", "play_to_bus"]
+__all__ = ["NOTICE_AFTER", "SERVICE_KEY", "SILENT_OBSERVATIONS", "PlayReport", "play_into_service", "play_to_bus",
+           "service_on_bus"]
+
+#: The liveliness token every running service holds (``pepper/@service/{zenoh id}``).
+SERVICE_KEY = "pepper/@service/*"
+#: Seconds after which a replay that has heard nothing says so.
+NOTICE_AFTER = 5.0
+#: Observations in a row that the service left unanswered, with nothing answered before,
+#: after which a replay as fast as the service answers gives up: 3 x 5 s, so a service that
+#: never answers (it serves other robots) fails in 15 s, not after the whole recording.
+SILENT_OBSERVATIONS = 3
+
+
+class NoAnswer(RecordingError):
+    """Raised when no service answers a replay: none on the bus, or one that ignores its robots."""
+
+
+def service_on_bus(session: zenoh.Session, timeout: float = NOTICE_AFTER) -> bool:
+    """Whether a service's liveliness token is seen within ``timeout`` seconds (asked again each second,
+    for a session that is still connecting)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        for reply in session.liveliness().get(SERVICE_KEY, timeout=max(0.1, min(1.0, left))):
+            if reply.ok is not None:
+                return True
+        if deadline - time.monotonic() <= 0:
+            return False
+        time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
 
 
 @dataclass(slots=True)
@@ -144,9 +172,14 @@ def play_into_service(
     answer_timeout: float = 5.0,
     settle: float = 1.0,
     handover: float = 0.1,
+    notice: Callable[[str], None] | None = None,
 ) -> PlayReport:
     """Publish the recording's observations, and its bridge's liveliness and results; ``speed`` None:
-    as fast as the service answers, with ``handover`` seconds on each side of a result or liveliness change."""
+    as fast as the service answers, with ``handover`` seconds on each side of a result or liveliness change.
+
+    ``notice`` is told, once, when nothing has answered ``NOTICE_AFTER`` seconds after the first
+    observation; as fast as the service answers, ``NoAnswer`` is raised when the first
+    ``SILENT_OBSERVATIONS`` observations in a row go unanswered."""
     report = PlayReport()
     ordered = sorted(entries, key=lambda e: e.log_time)
     observations = [e for e in ordered if "/obs/" in e.key]
@@ -193,6 +226,9 @@ def play_into_service(
         publisher.put(payload, timestamp=timestamp)
 
     observed = False  # observations published since the last result or liveliness change
+    first_published: float | None = None
+    noticed = False
+    silent = 0  # observations in a row without their answer
     try:
         for step in steps:
             entry = step.entry
@@ -203,15 +239,31 @@ def play_into_service(
                     time.sleep(delay)
             if step.kind == "obs":
                 report.robots.add(target)
+                if first_published is not None and not noticed and report.answered == 0 \
+                        and time.monotonic() - first_published >= NOTICE_AFTER:
+                    noticed = True
+                    if notice is not None:
+                        notice(f"nothing has answered the {report.published} observations published in the last "
+                               f"{NOTICE_AFTER:g} s (no belief snapshot of {', '.join(sorted(targets))})")
                 if speed is None:
                     with cond:
                         if not cond.wait_for(_enough(answered, target, step.index), timeout=answer_timeout):
                             report.timeouts += 1
+                            silent += 1
+                            if report.answered == 0 and silent >= SILENT_OBSERVATIONS:
+                                raise NoAnswer(
+                                    f"no answer from the service: {silent} observations of "
+                                    f"{', '.join(sorted(targets))} in a row got no belief snapshot within "
+                                    f"{answer_timeout:g} s each (does the service serve these robots?)")
+                        else:
+                            silent = 0
                     payload, timestamp = _shift_stamp(entry.payload, shift), _timestamp(entry.log_time + shift, stamp_id)
                 else:
                     payload, timestamp = _restamp(entry.payload, start + (entry.log_time - t0) / speed), session.new_timestamp()
                 publish(_rename(entry.key, robot), payload, timestamp)
                 report.published += 1
+                if first_published is None:
+                    first_published = time.monotonic()
                 observed = True
                 continue
             if speed is None and observed:
