@@ -193,3 +193,127 @@ async def test_over_tls_the_page_and_its_socket_are_https_and_wss(certificates: 
             assert json.loads((await ws.receive(timeout=5)).data)["type"] == "hello"
         with pytest.raises(aiohttp.ClientConnectorError):  # a client that does not trust the certificate
             await http.get(view.url)
+
+
+# -- hostile input: payloads, paths, frames, passwords ---------------------------------------
+
+MB = 1 << 20
+
+
+def big_snapshot(robot: str, turn: int, size: int) -> bytes:
+    """A valid snapshot of about ``size`` bytes (one stratum with that many states' worth of belief)."""
+    states = max(1, size // 24)
+    return encode(BeliefSnapshot(robot=robot, turn=turn, action="Call", strata=[StratumBelief(
+        name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})]))
+
+
+def no_traceback(caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    assert [r.getMessage() for r in caplog.records if r.exc_info] == []
+
+
+async def test_forged_megabyte_snapshots_are_refused_unread_and_a_page_is_sent_bounded_messages(
+        caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    import zenoh
+
+    async with viewing() as (view, probe), aiohttp.ClientSession() as http:
+        publisher = probe.session.declare_publisher(keys.belief("big"), congestion_control=zenoh.CongestionControl.BLOCK)
+        forged = big_snapshot("big", 1, MB)
+        for _ in range(100):
+            publisher.put(forged)
+        under = [big_snapshot("near", turn, 60_000) for turn in range(1, 121)]  # just under the 64 KiB cap
+        for payload in under:
+            probe.session.put(keys.belief("near"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + 20
+        while view.fleet.counters["oversized"] < 100 or getattr(view.fleet.robots.get("near"), "turn", 0) != 120:
+            assert time.monotonic() < deadline, view.fleet.counters
+            await asyncio.sleep(0.05)
+        assert "big" not in view.fleet.robots and view.fleet.counters["undecodable"] == 0
+        near = view.fleet.robots["near"]
+        assert near.log_bytes <= 4 * MB and near.log[-1][0] == near.next_seq - 1
+        async with http.ws_connect(view.url + "ws", max_msg_size=0) as ws:
+            await ws.send_str(json.dumps({"select": "near"}))
+            sizes: list[int] = []
+            got: list[dict[str, Any]] = []
+            while not any(m["type"] == "detail" and m["state"] for m in got):
+                message = await ws.receive(timeout=10)
+                sizes.append(len(message.data))
+                got.append(json.loads(message.data))
+            details = [m for m in got if m["type"] == "detail"]
+            assert details[0]["reset"] is True and not any(m["reset"] for m in details[1:])
+            assert max(sizes) < 600_000 and sum(sizes) < 4.2 * MB  # chunks of at most 512 KiB, the log at most 4 MiB
+            turns = [e["turn"] for m in details for e in m["events"]]
+            assert turns == sorted(turns) and turns[-1] == 120
+            async with http.get(view.url + "api/fleet") as response:
+                counters = (await response.json())["counters"]
+            assert counters["oversized"] >= 100
+    no_traceback(caplog, capsys)
+    refused = [r for r in caplog.records if "payload cap" in r.getMessage()]
+    assert len(refused) <= 2  # a line at most every 10 s, however many
+
+
+async def test_long_and_odd_static_paths_answer_404_or_400_without_a_traceback(
+        caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    async with viewing() as (view, _), aiohttp.ClientSession() as http:
+        base = view.url.rstrip("/")
+        paths = [f"/static/{'a' * n}" for n in (300, 1000, 6000)] + [
+            "/static/../server.py", "/static/%2e%2e/server.py", "/static/%00", "/static/a/b/c", "/static/",
+            "/static/" + "é" * 500, "/static/" + "a/" * 2000, "/static/view.js/..", "/nothing-here",
+        ]
+        for path in paths:
+            async with http.get(base + path) as response:
+                assert response.status == 404, path
+        async with http.get(base + "/static/" + "a" * 9000) as response:  # beyond the request line aiohttp reads
+            assert response.status == 400
+        async with http.get(base + "/static/view.js") as response:
+            assert response.status == 200
+    no_traceback(caplog, capsys)
+
+
+async def test_deep_or_wrong_page_messages_get_an_error_reply_and_no_traceback(
+        caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    async with viewing() as (view, _), aiohttp.ClientSession() as http:
+        async with http.ws_connect(view.url + "ws") as ws:
+            assert json.loads((await ws.receive(timeout=5)).data)["type"] == "hello"
+            for frame in ["[" * 4000, '{"select":' + "[" * 4000, '{"other":' + "[" * 4000, "not json",
+                          '{"select": "bad id!"}', '{"select": 5}']:
+                await ws.send_str(frame)
+                reply = await messages(ws, lambda g: any(m["type"] == "error" for m in g))
+                assert [m for m in reply if m["type"] == "error"][0]["error"], frame
+            await ws.send_bytes(b"\x00\x01")
+            assert (await messages(ws, lambda g: any(m["type"] == "error" for m in g)))[-1]["type"] == "error"
+            await ws.send_str(json.dumps({"select": "r1"}))  # still served
+            assert any(m["type"] == "detail" for m in await messages(ws, lambda g: any(m["type"] == "detail" for m in g)))
+        async with http.ws_connect(view.url + "ws") as ws:  # a frame over the page message cap: closed
+            await ws.send_str("[" * 60_000)
+            while (message := await ws.receive(timeout=5)).type == aiohttp.WSMsgType.TEXT:
+                pass
+            assert message.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+        async with http.ws_connect(view.url + "ws") as ws:  # a page that keeps at it: closed
+            for _ in range(20):
+                await ws.send_str("[" * 3000)
+            while (message := await ws.receive(timeout=5)).type == aiohttp.WSMsgType.TEXT:
+                pass
+            assert ws.close_code == 1008
+        assert view.refused["page_errors"] >= 28
+    no_traceback(caplog, capsys)
+
+
+async def test_wrong_passwords_in_a_burst_are_answered_429_after_a_few() -> None:
+    async with viewing(credentials={"operator": "s3cret"}) as (view, _), aiohttp.ClientSession() as http:
+        wrong = {"Authorization": "Basic " + base64.b64encode(b"operator:guess").decode()}
+        statuses = []
+        started = time.monotonic()
+        for _ in range(300):
+            async with http.get(view.url, headers=wrong) as response:
+                statuses.append(response.status)
+                retry = response.headers.get("Retry-After")
+        assert statuses[:5] == [401] * 5 and set(statuses[5:]) == {429} and retry is not None and int(retry) >= 1
+        assert time.monotonic() - started < 30  # answered at once, not slept on
+        good = {"Authorization": "Basic " + base64.b64encode(b"operator:s3cret").decode()}
+        async with http.get(view.url, headers=good) as response:
+            assert response.status == 429  # the address waits, whatever it sends
+        async with http.get(view.url + "api/fleet", headers=good) as response:
+            assert response.status == 429
+        assert view.gate is not None and view.gate.refused["too_many"] >= 295
