@@ -265,6 +265,10 @@ def test_the_line_protocol_carries_the_vocabulary_and_the_asr_status(pepper_clas
             time.sleep(0.3)
             assert pepper.robot.state()["asr"]["vocabulary"] == ["goodbye"]
             assert rec.asr[-1]["state"] == "listening"
+
+            server.close()  # the robot side goes: what the robot hears is unknown
+            status = rec.last("unknown")
+            assert status and "robot side link lost" in status["reason"] and status["words"] == 1
         finally:
             client.close()
             server.close()
