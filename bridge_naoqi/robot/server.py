@@ -270,10 +270,13 @@ class LineServer(object):
         # type: () -> None
         self._closed.set()
         if self._listener is not None:
-            try:
-                self._listener.close()
-            except Exception:
-                pass
+            # shutdown first: on Linux a close alone leaves an accept() blocked in
+            # another thread, and the port bound, until a client comes
+            for closer in (lambda: self._listener.shutdown(socket.SHUT_RDWR), self._listener.close):
+                try:
+                    closer()
+                except Exception:
+                    pass
         self.link.close()
         with self._lock:
             clients, self._clients = list(self._clients), []

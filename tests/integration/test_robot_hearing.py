@@ -73,8 +73,12 @@ def test_an_empty_vocabulary_is_deaf_until_one_comes(pepper_class, caplog):
 
             link.set_vocabulary(["goodbye"])  # a change is applied: pause, setVocabulary, pause
             assert wait_for(lambda: pepper.robot.state()["asr"]["vocabulary"] == ["goodbye"])
-            methods = [c.method for c in pepper.calls("ALSpeechRecognition") if c.method != "getSubscribersInfo"]
-            assert methods[-3:] == ["pause", "setVocabulary", "pause"]
+
+            def asr_methods():
+                return [c.method for c in pepper.calls("ALSpeechRecognition") if c.method != "getSubscribersInfo"]
+
+            assert wait_for(lambda: asr_methods()[-3:] == ["pause", "setVocabulary", "pause"]), asr_methods()
+            methods = asr_methods()
             assert methods.count("subscribe") == 1
             assert rec.last("listening")["words"] == 1
             with pytest.raises(ValueError, match="a vocabulary phrase must be a string"):
@@ -154,6 +158,30 @@ def test_autonomous_lifes_dialogue_holding_the_recogniser_is_deaf_until_it_stops
             finally:
                 session.close()
         finally:
+            link.close()
+
+
+def test_the_virtual_peppers_control_turns_the_dialogue_and_the_faults_on(pepper_class, qi_module):
+    with pepper_class(time_scale=0.1, autoplay="off") as pepper:
+        link, rec = start(pepper.url, vocabulary=["hello"], asr_check_s=0.2)
+        session = qi_module.Session()
+        session.connect(pepper.url)
+        try:
+            control = session.service("VirtualPepperControl")
+            assert rec.last("listening")
+            control.setAutonomousDialog(True)  # Autonomous Life is solitary: its dialogue starts
+            assert rec.last("deaf", 3.0)
+            assert control.state()["dialog"] == {"subscribers": ["ALAutonomousLife"], "holdsAsr": True}
+            control.setAutonomousDialog(False)
+            assert rec.last("listening", 3.0)
+            with pytest.raises(RuntimeError, match="unknown ASR fault 'bogus'"):
+                control.setAsrFault("bogus")
+            control.setAsrFault("subscribe")
+            assert control.state()["asrFault"] == "subscribe"
+            control.setAsrFault("")
+            assert control.state()["asrFault"] is None
+        finally:
+            session.close()
             link.close()
 
 
@@ -269,6 +297,14 @@ def test_the_line_protocol_carries_the_vocabulary_and_the_asr_status(pepper_clas
             server.close()  # the robot side goes: what the robot hears is unknown
             status = rec.last("unknown")
             assert status and "robot side link lost" in status["reason"] and status["words"] == 1
+
+            # a new robot side, knowing no words, on the same port: the vocabulary is sent again
+            server = LineServer(NaoqiLink(**dict(FAST, url=pepper.url)))
+            server.listen(host, port)
+            server.start()
+            threading.Thread(target=server.serve_tcp, daemon=True).start()
+            assert rec.last("listening")["words"] == 1
+            assert server.link.sensing.recognition.words == ["goodbye"]
         finally:
             client.close()
             server.close()
