@@ -34,7 +34,14 @@ from typing import Any, Literal
 
 import msgspec
 
-from pepper_pomdp.schemas import ActionCommand, ActionResult, BeliefSnapshot, BridgeHealth, decoder_for, keys
+from pepper_pomdp.schemas import (
+    ActionCommand,
+    ActionResult,
+    BeliefSnapshot,
+    BridgeHealth,
+    decoder_for,
+    keys,
+)
 
 __all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters", "nesting_within"]
 

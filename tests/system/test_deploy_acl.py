@@ -269,6 +269,58 @@ def test_d_liveliness_tokens_only_for_ones_own_role(acl_sessions) -> None:
         token.undeclare()
 
 
+def _catalogue_keys(session, key: str) -> list[str]:
+    return sorted(str(r.ok.key_expr) for r in session.get(key, timeout=2.0) if r.ok is not None)
+
+
+def test_d_each_bridge_gets_its_own_robots_catalogue_and_reports_its_own_health(acl_sessions, acl_configs) -> None:
+    s, c = acl_sessions, acl_configs
+
+    def answer(query) -> None:  # as the service answers for any robot id (a reply from zenoh's thread is fine here)
+        query.reply(query.key_expr, b'{"version": "v"}')
+
+    queryable = s["service"].declare_queryable("pepper/*/cfg/catalogue", answer)
+    try:
+        deadline = time.monotonic() + 10
+        while not _catalogue_keys(s["bridge"], "pepper/r1/cfg/catalogue") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _catalogue_keys(s["bridge"], "pepper/r1/cfg/catalogue") == ["pepper/r1/cfg/catalogue"]
+        assert _catalogue_keys(s["bridge2"], "pepper/r2/cfg/catalogue") == ["pepper/r2/cfg/catalogue"]
+        assert _catalogue_keys(s["bridge"], "pepper/r2/cfg/catalogue") == []  # not r1's to ask
+        assert _catalogue_keys(s["watch"], "pepper/r1/cfg/catalogue") == []
+    finally:
+        queryable.undeclare()
+    # The service's catalogue put at start, on its own robots' keys and on the wildcard one.
+    announced = Inbox()
+    s["bridge"].declare_subscriber("pepper/r1/cfg/catalogue", announced)
+    deliver_through_bus(c["service"], "pepper/r1/cfg/catalogue", announced, "cfg")
+    deliver_through_bus(c["service"], "pepper/*/cfg/catalogue", announced, "cfg-any")
+    # The bridge's health: its own robot's key only; the watchers read it.
+    health = Inbox()
+    s["watch"].declare_subscriber("pepper/*/state/**", health)
+    _denied_then_allowed(
+        health,
+        denied=[(c["bridge2"], "pepper/r1/state/bridge"), (c["bridge"], "pepper/r1/state/belief")],
+        allowed=(c["bridge"], "pepper/r1/state/bridge"),
+        tag="hearing",
+    )
+
+
+def test_d_bridges_see_the_services_own_token(acl_sessions) -> None:
+    s = acl_sessions
+    seen = Inbox()
+    s["bridge"].liveliness().declare_subscriber("pepper/@service/*", seen, history=True)
+    token = s["service"].liveliness().declare_token("pepper/@service/0123abcd")
+    forged = s["bridge2"].liveliness().declare_token("pepper/@service/forged")  # a bridge is no service
+    try:
+        assert seen.wait_for(lambda items: any(i.key == "pepper/@service/0123abcd" for i in items), 10), seen.items
+        time.sleep(MARGIN)
+        assert {i.key for i in seen.items} == {"pepper/@service/0123abcd"}
+    finally:
+        token.undeclare()
+        forged.undeclare()
+
+
 @pytest.mark.parametrize(
     ("user", "password"),
     [(None, None), ("pepper-service", "wrong-password"), ("mallory", "CHANGE-ME-service"), ("pepper-service", "")],

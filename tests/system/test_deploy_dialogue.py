@@ -167,6 +167,8 @@ def test_the_dialogue_goes_through_and_other_credentials_get_nothing(topology: T
             tails = {name: "\n".join(p.lines[-15:]) for name, p in (("bridge", bridge), ("service", service))}
             raise AssertionError(f"{exc}\n--- bridge:\n{tails['bridge']}\n--- service:\n{tails['service']}") from None
         assert said(pepper) == PAPER_SAYS
+        # The service's catalogue reached the bridge (its query, and the reply, went through).
+        assert [line for line in bridge.lines if "catalogue from the service in use" in line], bridge.lines[-20:]
         # Every command had its result: nothing was lost on the way back.
         assert not [line for line in service.lines if "command lost" in line]
         # The watcher saw a belief snapshot for every turn of the dialogue.

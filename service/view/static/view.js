@@ -158,6 +158,7 @@ function renderState(state) {
     badge.className = "badge" + (state[who] === true ? " up" : state[who] === false ? " gone" : "");
     badge.dataset.alive = String(state[who]);
   }
+  renderHearing(state.hearing);
   const health = $("#health");
   const names = Object.keys(state.health || {});
   if (!names.length) {
@@ -171,6 +172,26 @@ function renderState(state) {
     item.append(`${name} `, el("b", "", String(state.health[name])), "   ");
     health.append(item);
   }
+}
+
+// What the bridge says the robot can hear (pepper/{robot}/state/bridge): one line, warning colours.
+function renderHearing(h) {
+  const line = $("#hearing");
+  if (!h) {
+    line.textContent = "bridge: no report on the bus (an older bridge, or none yet)";
+    line.className = "";
+    line.dataset.asr = "";
+    return;
+  }
+  const parts = [`recogniser ${h.asr || "unknown"}` + (h.reason ? ` (${h.reason})` : ""), `${h.words || 0} phrases`];
+  const missing = h.missing_intents || [];
+  if (missing.length) parts.push(`no phrase for ${missing.join(", ")}`);
+  parts.push(h.catalogue ? `catalogue ${h.catalogue}` : "shipped defaults (no catalogue from the service)");
+  const refused = Object.entries(h.refused || {});
+  if (refused.length) parts.push(`refused: ${refused.map(([name, why]) => `${name} (${why})`).join("; ")}`);
+  line.textContent = "bridge: " + parts.join(" · ");
+  line.className = h.asr === "deaf" ? "deaf" : missing.length || refused.length ? "missing" : "";
+  line.dataset.asr = h.asr || "unknown";
 }
 
 function applyTurn(event) {
