@@ -41,6 +41,7 @@ from pepper_pomdp.schemas import keys
 
 if TYPE_CHECKING:
     from pepper_pomdp.config import ServiceConfig
+    from pepper_pomdp.pomdp.model import Model
 
 __all__ = ["add_commands", "start_service_recorder"]
 
@@ -151,6 +152,11 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--max-iterations", type=int, default=200, help="EM iterations per start at most (default 200)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--show", type=int, default=3, metavar="N", help="changes shown per table (default 3)")
+    p.add_argument("--turn-timing", metavar="FILE",
+                   help="also fit the turn timing (how long after an act its other modalities still join it, "
+                   "[turns.join]) to the users recorded, and write it to FILE for the service's configuration")
+    p.add_argument("--config", metavar="FILE",
+                   help="--turn-timing: the service configuration the recordings were made with (vocabulary, timing)")
     add_reading_arguments(p)
     p.set_defaults(handler=learn_command)
 
@@ -430,7 +436,25 @@ def learn_command(args: argparse.Namespace) -> int:
                 action = f" after {c.action}" if c.action else ""
                 unit = "transitions" if table == "T" else "observations"
                 print(f"  {table}[{where}]{action}: {c.before:.3f} -> {c.after:.3f} (row seen in {c.count:.0f} {unit})")
+    if args.turn_timing:
+        _fit_turn_timing(args, messages, model)
     return 0
+
+
+def _fit_turn_timing(args: argparse.Namespace, messages: list[tuple[float, str, bytes]], model: Model) -> None:
+    from pepper_pomdp.config import load_config
+    from pepper_pomdp.dialogue.timing import acts_of, fit_turn_timing
+    from pepper_pomdp.dialogue.turns import TurnAligner
+
+    config = load_config(args.config)
+    spec = config.observations
+    kinds = {s.modality: s.kind for s in (spec.distance, spec.speech, spec.emotion, spec.touch)}
+    fit = fit_turn_timing(acts_of(messages, config, model), TurnAligner(
+        kinds, window=config.turns.window, respond=config.turns.respond, join=config.turns.join))
+    Path(args.turn_timing).write_text(fit.toml(config.turns.join), encoding="utf-8")
+    print(f"\nturn timing from {fit.acts} acts, written to {args.turn_timing} ([turns.join]):")
+    for p in fit.pairs:
+        print(f"  {p.opener} -> {p.joiner}: {p.before:g} s -> {p.after:.2f} s ({p.how}, {p.samples} gaps)")
 
 
 # --- simulate-users -------------------------------------------------------------

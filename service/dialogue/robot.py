@@ -136,7 +136,7 @@ class RobotDialogue:
         top = set(model.top.modalities)
         self.aligner = TurnAligner(
             {s.modality: s.kind for s in specs},
-            **config.turns.aligner_timing(),
+            window=config.turns.window, respond=config.turns.respond, join=config.turns.join,
             max_age={s.modality: s.max_age for s in specs},
             holdable={m for s in model.strata[1:] for m in s.modalities} - top,
             duplicate_memory=config.turns.duplicate_memory,

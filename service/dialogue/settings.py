@@ -87,12 +87,6 @@ class TurnSpec(_Spec):
         joins = [w for row in self.join.values() for w in row.values()]
         return max([respond, *joins])
 
-    def aligner_timing(self) -> dict[str, object]:
-        """The keywords of ``TurnAligner`` that set its timing."""
-        if self.window is not None:
-            return {"window": self.window}
-        return {"respond": self.respond, "join": self.join}
-
 
 def _default_payload_caps() -> dict[str, int]:
     return {"distance": 1024, "emotion": 2048, "touch": 1024, "speech": 4096, "result": 4096}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from pepper_pomdp.config import parse_config
 from pepper_pomdp.pomdp.io.model_file import load_model
 from pepper_pomdp.runtime.recording import Entry, RecordingWriter, read_recording
 from tests.integration.test_service_bus import PAPER_TURNS
@@ -113,6 +114,15 @@ def test_synthetic_users_and_learning_from_the_command_line(tmp_path: Path) -> N
         assert "held-out log-likelihood" in learned.stdout and "T[" in learned.stdout and "Z.speech[" in learned.stdout
         model = load_model(out)  # the same format: serve --config can name it
         assert [s.name for s in model.strata] == ["distance", "dialogue"]
+
+    timing = tmp_path / "timing.toml"
+    learned = run("learn", str(tmp_path / "users"), "-o", str(tmp_path / "t.toml"), "--turn-timing", str(timing))
+    assert learned.returncode == 0, learned.stderr
+    assert f"written to {timing} ([turns.join])" in learned.stdout
+    # The synthetic users show one act's modalities 0.03-0.12 s apart: those pairs fit short windows.
+    fitted = parse_config(timing.read_bytes(), str(timing)).turns.join
+    assert 0.1 < fitted["emotion"]["speech"] < 0.5, learned.stdout
+    assert "emotion -> speech: 0.5 s -> " in learned.stdout and "(together, " in learned.stdout
 
     bad = run("learn", str(tmp_path / "nowhere"), "-o", str(tmp_path / "x.toml"))
     assert bad.returncode == 1 and bad.stderr.strip().endswith("nowhere: no such recording")

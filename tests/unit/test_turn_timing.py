@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import Any
 
 import pytest
 
@@ -114,7 +115,7 @@ class Robot:
         self.now = 100.0
         self.actions: list[str] = []
         self.sent: list[float] = []  # when each command went out
-        self.snapshots: list[dict[str, object]] = []
+        self.snapshots: list[dict[str, Any]] = []
         self.pending: str | None = None
 
     def _out(self, out: list[Publish]) -> None:
@@ -203,7 +204,7 @@ def paced(respond: float = 0.5, join: dict[str, dict[str, float]] | None = None)
 
 
 def events(a: TurnAligner, now: float) -> list[tuple[str, Turn]]:
-    out = []
+    out: list[tuple[str, Turn]] = []
     while (event := a.next_event(now, DIALOGUE)) is not None:
         out.append(event)
     return out
