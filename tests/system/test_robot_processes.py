@@ -140,8 +140,9 @@ def test_line_server_runs_under_python_2_7(qi_module):
     try:
         ready = json.loads(proc.stdout.readline())
         rec = Recorder()
+        asr: list[dict[str, object]] = []
         client = LineProtoLink("127.0.0.1", ready["port"]).start(
-            rec.on_observation, rec.on_result, rec.on_state
+            rec.on_observation, rec.on_result, rec.on_state, asr.append
         )
         try:
             assert wait_for(lambda: client.hello and rec.states, 5.0)
@@ -149,6 +150,10 @@ def test_line_server_runs_under_python_2_7(qi_module):
             assert rec.states[0][0] == "disconnected" and "qi" in rec.states[0][1]
             client.execute(command("p1", say="h\u00e9llo"))
             assert rec.result("p1", "rejected")[2] == "robot not connected"
+            assert wait_for(lambda: asr and asr[-1]["words"] == 1)  # --vocabulary hello; NAOqi unknown
+            client.set_vocabulary(["hello", "th\u00e9 end"])  # the PC side's words replace the robot's
+            assert wait_for(lambda: asr[-1]["words"] == 2), asr
+            assert asr[-1]["state"] == "unknown"
         finally:
             client.close()
     finally:
