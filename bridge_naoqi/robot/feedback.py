@@ -22,7 +22,8 @@ Every call is made with ``_async=True`` from this module's own thread:
 returns only once the fade is over on a robot). While a command is being
 carried out no feedback is given (``hear_feedback_while_acting`` false, the
 default): Pepper's dialogue does not listen while it speaks, so it shows
-no hearing feedback then, and an animation may be using the LEDs.
+no hearing feedback then; an animation may be using the LEDs; and the
+robot answering means the turn such a perception could join has closed.
 ``hear_feedback = "off"`` switches it all off. A robot without ALLeds (or
 whose calls fail) is reported once in the log, never per event.
 """
