@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/view_latency.py
 	$(BIN)/python benchmarks/recording_overhead.py
 	$(BIN)/python benchmarks/learning_accuracy.py
+	$(BIN)/python benchmarks/human_pace.py
 
 clean:
 	rm -rf $(VENV) build .pytest_cache .ruff_cache .mypy_cache .hypothesis
