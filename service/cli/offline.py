@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from collections.abc import Sequence
@@ -13,6 +14,7 @@ import structlog
 from tqdm import tqdm
 
 from pepper_pomdp.cli.options import add_model_loading, model_limits, positive_int
+from pepper_pomdp.cli.stopping import stop_on_signals
 from pepper_pomdp.errors import EvidenceError, ModelError, PepperPomdpError
 from pepper_pomdp.pomdp.belief import EvidenceValue, resolve_evidence, update
 from pepper_pomdp.pomdp.io.model_file import load_model
@@ -272,13 +274,27 @@ def train_command(args: argparse.Namespace) -> int:
     learner = QLearning(args.episodes, args.steps, args.alpha, args.epsilon, args.seed) if args.method == "qlearning" else None
     check_output_path(args.output)
     model = load_model_args(args)
-    if learner is None:
-        policy = solve_model(model, QMDP())
-    else:
-        total = args.episodes * len(model.strata)
-        with tqdm(total=total, unit="episode", disable=None if total >= 1000 else True, file=sys.stderr) as bar:
-            policy = q_learning_policy(model, learner, lambda _episode: bar.update(1))
-    policy.save(args.output)
+    with stop_on_signals() as stop:
+        if learner is None:
+            policy = solve_model(model, QMDP())  # seconds at most: finished, then stopped
+        else:
+            total = args.episodes * len(model.strata)
+            done = [0]  # episodes run, for the message if stopped
+
+            def count(_episode: int) -> None:
+                done[0] += 1
+                bar.update(1)
+
+            with tqdm(total=total, unit="episode", disable=None if total >= 1000 else True, file=sys.stderr) as bar:
+                policy = q_learning_policy(model, learner, count, stop=stop)
+        if stop():
+            policy = dataclasses.replace(policy, settings=policy.settings | {"stopped_by": stop.name})
+        policy.save(args.output)
+    if stop():
+        after = f" after {done[0]} of {total} episodes" if learner is not None else ""
+        print(f"stopped by {stop.name}{after}: wrote the best policy found so far to {args.output} ({args.method})",
+              file=sys.stderr)
+        return stop.exit_status
     print(f"wrote {args.output}: {args.method} policy for {model.source} "
           f"({', '.join(s.name for s in model.strata)}; model {policy.model_hash[:19]}…)")
     return 0

@@ -17,6 +17,7 @@ from pepper_pomdp.cli.options import (
     positive_float,
     positive_int,
 )
+from pepper_pomdp.cli.stopping import StopRequest, stop_on_signals
 from pepper_pomdp.errors import PolicyError
 from pepper_pomdp.pomdp.io.policy_file import load_policy
 from pepper_pomdp.pomdp.model import Stratum
@@ -44,14 +45,21 @@ def solve_command(args: argparse.Namespace) -> int:
     solved: dict[str, StratumPolicy] = {}
     bounds: dict[str, list[tuple[float, float, float]]] = {}
     solver = PointBased(time_limit=args.time_limit, precision=args.precision, max_trials=args.max_trials)
-    for i, stratum in enumerate(strata):
-        # Each stratum gets an even share of what is left, so fast ones leave time to the others.
-        left = max(0.0, args.time_limit - (time.monotonic() - start))
-        share = PointBased(time_limit=left / (len(strata) - i), precision=args.precision, max_trials=args.max_trials)
-        solved[stratum.name] = _solve_one(share, stratum, args.quiet, bounds.setdefault(stratum.name, []))
-    policy = Policy(model_hash=model.content_hash(), method=solver.name, strata=solved, settings=solver.settings(),
-                    model_source=model.source)
-    policy.save(args.output)
+    with stop_on_signals() as stop:
+        for i, stratum in enumerate(strata):
+            # Each stratum gets an even share of what is left, so fast ones leave time to the others.
+            # Once stopped, the strata left keep the bound their search starts from: still a policy.
+            left = max(0.0, args.time_limit - (time.monotonic() - start))
+            share = PointBased(time_limit=left / (len(strata) - i), precision=args.precision, max_trials=args.max_trials)
+            solved[stratum.name] = _solve_one(share, stratum, args.quiet, bounds.setdefault(stratum.name, []), stop)
+        settings = solver.settings() | ({"stopped_by": stop.name} if stop() else {})
+        policy = Policy(model_hash=model.content_hash(), method=solver.name, strata=solved, settings=settings,
+                        model_source=model.source)
+        policy.save(args.output)
+    if stop():
+        print(f"stopped by {stop.name}: wrote the best policy found so far to {args.output} "
+              f"({solver.name}, {', '.join(solved)})", file=sys.stderr)
+        return stop.exit_status
     print(f"wrote {args.output}: {solver.name} policy for {model.source} "
           f"({', '.join(solved)}; model {policy.model_hash[:19]}…)")
     if args.plot:
@@ -62,7 +70,7 @@ def solve_command(args: argparse.Namespace) -> int:
 
 
 def _solve_one(solver: PointBased, stratum: Stratum, quiet: bool,
-               bounds: list[tuple[float, float, float]]) -> StratumPolicy:
+               bounds: list[tuple[float, float, float]], stop: StopRequest) -> StratumPolicy:
     with tqdm(total=round(solver.time_limit, 1), unit="s", desc=stratum.name, file=sys.stderr,
               disable=True if quiet else None, bar_format="{desc}: {n:.1f}/{total:.1f} s |{bar:20}| {postfix}") as bar:
         def show(p: Progress) -> None:
@@ -70,7 +78,7 @@ def _solve_one(solver: PointBased, stratum: Stratum, quiet: bool,
             bar.n = min(round(p.elapsed, 1), bar.total)
             bar.set_postfix_str(f"lower {p.lower:.5g}  upper {p.upper:.5g}  gap {p.gap:.3g}  vectors {p.vectors}")
 
-        policy = solver.solve(stratum, show)
+        policy = solver.solve(stratum, show, stop=stop)
     print(f"{stratum.name}: value at b0 in [{policy.lower:.6g}, {policy.upper:.6g}] "
           f"(gap {policy.upper - policy.lower:.3g}), {len(policy.vectors)} vectors")
     return policy

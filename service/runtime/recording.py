@@ -270,13 +270,13 @@ MAX_ROBOTS = 1000
 #: Channels per robot allowed (a robot uses about a dozen: its observations, command,
 #: result, belief, health and liveliness keys).
 CHANNELS_PER_ROBOT = 64
-#: Records (messages, channels, ...) a file may hold whatever its size: about a minute of
-#: replaying or learning. Beyond it, one record per 4 bytes of the file: our recorder's
-#: messages take 30 bytes or more each once compressed, so a real file is far within it,
-#: while a compressed bomb's millions of records in kilobytes are not. ``--max-messages``
-#: sets a fixed number instead.
-MIN_RECORDS = 200_000
-BYTES_PER_RECORD = 4
+#: Records (messages, channels, ...) a file may hold whatever its size: a few seconds of
+#: replaying or learning. Beyond it, one record per 8 bytes of the file: our recorder's
+#: messages take about 50 bytes each once compressed (a dialogue recorded 20 times over,
+#: in 256 KiB chunks), so a real file is far within it, while a compressed bomb's
+#: millions of records in kilobytes are not. ``--max-messages`` sets a fixed number instead.
+MIN_RECORDS = 100_000
+BYTES_PER_RECORD = 8
 #: A file may unpack to this many times its size, or to the cap on files read whole
 #: (``PEPPER_POMDP_MAX_FILE_BYTES``, 64 MiB) if more. JSON compresses 3 to 10 times;
 #: a compressed bomb unpacks thousands of times its size.

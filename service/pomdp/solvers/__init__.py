@@ -50,9 +50,10 @@ def solve_model(model: Model, solver: Solver, *, each: Callable[[Stratum, int], 
                   model_source=model.source)
 
 
-def q_learning_policy(model: Model, solver: QLearning, progress: Callable[[int], None] | None = None) -> Policy:
-    """Q-learning on every stratum, stratum i with seed ``seed + i``."""
-    return solve_model(model, solver, each=lambda stratum, i: solver.solve(stratum, progress, offset=i))
+def q_learning_policy(model: Model, solver: QLearning, progress: Callable[[int], None] | None = None, *,
+                      stop: Callable[[], bool] | None = None) -> Policy:
+    """Q-learning on every stratum, stratum i with seed ``seed + i``; ``stop()`` true ends it early."""
+    return solve_model(model, solver, each=lambda stratum, i: solver.solve(stratum, progress, offset=i, stop=stop))
 
 
 def default_policy(model: Model) -> Policy:

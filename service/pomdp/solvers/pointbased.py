@@ -279,8 +279,10 @@ class PointBased:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, progress: Callable[[Progress], None] | None = None) -> AlphaVectorPolicy:
-        state, bounds = self.search(stratum, progress)
+    def solve(self, stratum: Stratum, progress: Callable[[Progress], None] | None = None, *,
+              stop: Callable[[], bool] | None = None) -> AlphaVectorPolicy:
+        """The lower bound's alpha vectors; ``stop()`` true ends the search early (with what it has)."""
+        state, bounds = self.search(stratum, progress, stop=stop)
         return AlphaVectorPolicy(
             stratum=stratum.name, states=stratum.states, actions=stratum.actions,
             vectors=state.lower.G.copy(), vector_actions=state.lower.actions.copy(),
@@ -290,7 +292,8 @@ class PointBased:
     # -- the search ----------------------------------------------------------
 
     def search(
-        self, stratum: Stratum, progress: Callable[[Progress], None] | None = None
+        self, stratum: Stratum, progress: Callable[[Progress], None] | None = None, *,
+        stop: Callable[[], bool] | None = None,
     ) -> tuple[SearchState, Bounds]:
         if not 0.0 <= stratum.discount < 1.0:
             # Both bounds start from sums over an infinite horizon: R / (1 - γ) has no value at γ = 1.
@@ -299,7 +302,7 @@ class PointBased:
         start = time.monotonic()
         deadline = start + self.time_limit
         pomdp = flatten(stratum)
-        state = SearchState(pomdp, _blind_lower_bound(pomdp), _UpperBound(_fib_corners(pomdp, self.fib_share * self.time_limit)))
+        state = SearchState(pomdp, _blind_lower_bound(pomdp), _UpperBound(_fib_corners(pomdp, self.fib_share * self.time_limit, stop)))
         b0 = pomdp.b0
         last_report = -1.0
         last_upper_prune = 64
@@ -318,6 +321,9 @@ class PointBased:
                 break
             if self.max_trials and state.trials >= self.max_trials:
                 reason = "trial limit"
+                break
+            if stop is not None and stop():
+                reason = "stopped"
                 break
             before = (lower, upper, state.lower.size, state.upper.size)
             self._trial(state, max(self.precision, fraction * (upper - lower)), deadline)
@@ -458,8 +464,9 @@ def _blind_lower_bound(pomdp: FlatPomdp, iterations: int = 2000, tolerance: floa
     return _LowerBound(alpha, np.arange(pomdp.n_actions))
 
 
-def _fib_corners(pomdp: FlatPomdp, seconds: float) -> FloatArray:
-    """Corner values of the fast informed bound, iterated down from QMDP for at most ``seconds``.
+def _fib_corners(pomdp: FlatPomdp, seconds: float, stop: Callable[[], bool] | None = None) -> FloatArray:
+    """Corner values of the fast informed bound, iterated down from QMDP for at most ``seconds``
+    (or until ``stop()``).
 
     FIB: Q(s, a) = R(s, a) + γ Σ_o max_a' Σ_s' T(s'|s, a) Z(o|s', a) Q(s', a'). Each
     iterate from an upper bound is an upper bound, so stopping early is safe.
@@ -469,7 +476,7 @@ def _fib_corners(pomdp: FlatPomdp, seconds: float) -> FloatArray:
     deadline = time.monotonic() + seconds
     A, O = pomdp.n_actions, pomdp.n_obs
     for _ in range(1000):
-        if time.monotonic() >= deadline:
+        if time.monotonic() >= deadline or (stop is not None and stop()):
             break
         new = np.empty_like(Q)
         for a in range(A):

@@ -30,10 +30,12 @@ def q_learning(
     epsilon: float = 0.1,
     seed: int = 0,
     progress: Callable[[int], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> FloatArray:
     """Q[s, a] learnt from ``episodes`` episodes of ``steps`` steps, each starting in a state drawn from b0.
 
-    ``gamma`` defaults to the stratum's discount. The result depends only on the arguments.
+    ``gamma`` defaults to the stratum's discount. The result depends only on the arguments;
+    ``stop()`` true ends the learning early, with the Q learnt so far.
     """
     gamma = stratum.discount if gamma is None else gamma
     rng = np.random.default_rng(seed)
@@ -48,6 +50,8 @@ def q_learning(
     cdf_b0[-1] = 1.0
     R = stratum.R
     for episode in range(episodes):
+        if stop is not None and stop():
+            break
         # Draw the episode's randomness in bulk: the per-step loop is pure Python.
         explore = rng.random(steps) < epsilon
         random_actions = rng.integers(0, A, steps)
@@ -89,8 +93,9 @@ class QLearning:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, progress: Callable[[int], None] | None = None, *, offset: int = 0) -> QTablePolicy:
+    def solve(self, stratum: Stratum, progress: Callable[[int], None] | None = None, *, offset: int = 0,
+              stop: Callable[[], bool] | None = None) -> QTablePolicy:
         """Q-learning on ``stratum`` with seed ``seed + offset`` (a model's strata get offsets 0, 1, ...)."""
         Q = q_learning(stratum, episodes=self.episodes, steps=self.steps, alpha=self.alpha, epsilon=self.epsilon,
-                       seed=self.seed + offset, progress=progress)
+                       seed=self.seed + offset, progress=progress, stop=stop)
         return QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)
