@@ -41,6 +41,7 @@ from pepper_pomdp.schemas import keys
 
 if TYPE_CHECKING:
     from pepper_pomdp.config import ServiceConfig
+    from pepper_pomdp.pomdp.learn import Learned
     from pepper_pomdp.pomdp.model import Model
 
 __all__ = ["add_commands", "start_service_recorder"]
@@ -157,6 +158,9 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
                    "[turns.join]) to the users recorded, and write it to FILE for the service's configuration")
     p.add_argument("--config", metavar="FILE",
                    help="--turn-timing: the service configuration the recordings were made with (vocabulary, timing)")
+    p.add_argument("--keep-worse", action="store_true",
+                   help="write the learned tables of a stratum even when they fit the held-out episodes worse than "
+                   "the starting model's (default: keep the starting tables, with a warning)")
     add_reading_arguments(p)
     p.set_defaults(handler=learn_command)
 
@@ -394,6 +398,7 @@ def learn_command(args: argparse.Namespace) -> int:
     from pepper_pomdp.pomdp.io.model_file import load_model
     from pepper_pomdp.pomdp.io.model_writer import write_model
     from pepper_pomdp.pomdp.learn import learn
+    from pepper_pomdp.pomdp.model import Model
 
     if args.restarts < 1:
         raise ModelError(f"--restarts must be 1 or more, got {args.restarts}")
@@ -415,7 +420,13 @@ def learn_command(args: argparse.Namespace) -> int:
            f"EM (Baum-Welch), {args.restarts} starts, prior strength {args.strength:g}")
     notes = {r.stratum: f"T and Z learned from {r.steps} steps in {r.episodes} episodes; R and b0 as in {model.source}."
              for r in learned.strata}
-    write_model(args.output, learned.model, notes=notes,
+    worse = _worse_on_held_out(learned, args.keep_worse)
+    written = learned.model
+    if worse and not args.keep_worse:
+        written = Model(strata=tuple(model.stratum(s.name) if s.name in worse else s for s in learned.model.strata),
+                        source=learned.model.source)
+        notes |= dict.fromkeys(worse, f"T and Z as in {model.source}: the learned ones fit the held-out episodes worse.")
+    write_model(args.output, written, notes=notes,
                 description=f"{model.source} with T and Z learned from {len(recordings)} recordings",
                 comment=f"Learned by pepper-pomdp learn ({how}) from {len(recordings)} recordings,\n"
                         f"starting from {model.source}.")
@@ -429,6 +440,9 @@ def learn_command(args: argparse.Namespace) -> int:
         if r.held_out_episodes:
             print(f"  held-out log-likelihood ({r.held_out_episodes} episodes): hand-set {r.held_out_before:.2f}, "
                   f"learned {r.held_out_after:.2f} ({r.held_out_after - r.held_out_before:+.2f})")
+        if r.stratum in worse:
+            print("  the learned tables fit the held-out episodes worse: "
+                  + ("written anyway (--keep-worse)" if args.keep_worse else "the hand-set tables were written"))
         for table in sorted({c.table for c in r.changes}, key=lambda t: (t != "T", t)):
             shown = [c for c in r.changes if c.table == table][: args.show]
             for c in shown:
@@ -455,6 +469,20 @@ def _fit_turn_timing(args: argparse.Namespace, messages: list[tuple[float, str, 
     print(f"\nturn timing from {fit.acts} acts, written to {args.turn_timing} ([turns.join]):")
     for p in fit.pairs:
         print(f"  {p.opener} -> {p.joiner}: {p.before:g} s -> {p.after:.2f} s ({p.how}, {p.samples} gaps)")
+
+
+def _worse_on_held_out(learned: Learned, keep: bool) -> set[str]:
+    """The strata whose learned tables fit the held-out episodes worse than the starting ones, each warned about."""
+    worse = set()
+    for r in learned.strata:
+        if r.steps and r.held_out_episodes and r.held_out_after < r.held_out_before:
+            worse.add(r.stratum)
+            kept = ("writing them anyway (--keep-worse)" if keep else
+                    "keeping the starting tables (--keep-worse writes the learned ones)")
+            print(f"warning: stratum {r.stratum}: the learned T and Z fit the {r.held_out_episodes} held-out episodes "
+                  f"worse than the starting model's (log-likelihood {r.held_out_after:.2f} < {r.held_out_before:.2f}); "
+                  f"{kept}", file=sys.stderr)
+    return worse
 
 
 # --- simulate-users -------------------------------------------------------------
