@@ -84,8 +84,8 @@ class RecordingLink(RobotLink):
 @contextlib.asynccontextmanager
 async def serving(robots: str, endpoint: str, where: str = "listen") -> AsyncIterator[DialogueService]:
     config = parse_config(CONFIG.format(robots=robots, where=where, endpoint=endpoint), "service.toml")
-    role = "listen" if where == "listen" else "connect"
-    service = DialogueService(config, zenoh_config(role, config.zenoh), *load_brain(config))
+    zenoh = zenoh_config("listen", config.zenoh) if where == "listen" else zenoh_config("connect", config.zenoh)
+    service = DialogueService(config, zenoh, *load_brain(config))
     task = asyncio.create_task(service.run())
     try:
         yield service
