@@ -209,6 +209,9 @@ def record_command(args: argparse.Namespace) -> int:
         recorder.stop()
     files = ", ".join(str(f) for f in writer.files) or "no file (nothing heard)"
     print(f"recorded {writer.messages} messages: {files}")
+    if recorder.error is not None:
+        print(f"pepper-pomdp record: error: writing failed ({recorder.error}); {recorder.lost} messages received "
+              "after it were not written", file=sys.stderr)
     return 1 if recorder.error else 0
 
 

@@ -11,6 +11,13 @@ few and come through a callback.
 Times: a message's ``log_time`` is its bus time, zenoh's timestamp (the
 writer's clock when a sample has none); its ``publish_time`` is the
 sender's ``stamp`` from the payload, or the bus time when it has none.
+
+Health: the recorder puts a ``RecorderHealth`` on ``pepper/@recorder/{zenoh id}``
+(a verbatim chunk, so no ``pepper/*/**`` subscriber, itself included,
+records it) whenever its counts changed, at most once a second, and a last
+one when it stops. After a write fails (a full disk) nothing more is
+written: every message that comes after is counted as lost, there and in
+its last log line.
 """
 
 from __future__ import annotations
@@ -28,9 +35,25 @@ from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.recording import Entry, RecordingWriter
 from pepper_pomdp.schemas import keys
 
-__all__ = ["BackgroundRecorder", "Recorder", "service_recorder_config"]
+__all__ = ["HEALTH_PREFIX", "BackgroundRecorder", "Recorder", "RecorderHealth", "service_recorder_config"]
 
 log = structlog.get_logger("pepper_pomdp.recorder")
+
+#: Where recorders report: ``pepper/@recorder/{zenoh id}``.
+HEALTH_PREFIX = f"{keys.PREFIX}/@recorder"
+#: Seconds between two health reports (when something changed).
+HEALTH_INTERVAL = 1.0
+
+
+class RecorderHealth(msgspec.Struct, kw_only=True):
+    """What a recorder wrote and lost since it started."""
+
+    recording: bool  # False once a write failed, or once it stopped
+    written: int
+    lost: int  # messages that came after a failed write, never written
+    error: str | None
+    files: list[str]
+    stamp: float
 
 
 class _Stamped(msgspec.Struct):
@@ -69,7 +92,11 @@ class Recorder:
         self.writer = writer
         self.robot = robot
         self.error: BaseException | None = None
+        #: Messages received after a write failed, and so never written.
+        self.lost = 0
         self.capacity = capacity
+        self._reported: tuple[int, int, bool] | None = None
+        self._reported_at = 0.0
         self.batch_every = batch_every
         self._alive: deque[Entry] = deque()
         self._samples: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
@@ -112,11 +139,13 @@ class Recorder:
         batch.sort(key=lambda e: e.log_time)
         for entry in batch:
             if self.error is not None:
-                return  # dropped: memory stays bounded, the bus never waits for the disk
+                self.lost += 1  # dropped and counted: memory stays bounded, the bus never waits for the disk
+                continue
             try:
                 self.writer.write(entry)
             except Exception as exc:  # a full disk: said once
                 self.error = exc
+                self.lost += 1
                 log.error("recording failed; messages are no longer written", error=str(exc))
 
     def _tick(self) -> None:
@@ -126,6 +155,26 @@ class Recorder:
             if self.error is None:
                 self.error = exc
                 log.error("recording failed; messages are no longer written", error=str(exc))
+        self._report()
+
+    def health(self, *, recording: bool | None = None) -> RecorderHealth:
+        return RecorderHealth(
+            recording=self.error is None if recording is None else recording, written=self.writer.messages,
+            lost=self.lost, error=None if self.error is None else str(self.error),
+            files=[str(p) for p in self.writer.files], stamp=time.time())
+
+    def _report(self, *, final: bool = False) -> None:
+        """Put the health on the recorder's key when it changed (at most once a second), or ``final``ly."""
+        state = (self.writer.messages, self.lost, self.error is None and not final)
+        now = time.monotonic()
+        if not final and (state == self._reported or now - self._reported_at < HEALTH_INTERVAL):
+            return
+        self._reported, self._reported_at = state, now
+        try:
+            self.session.put(f"{HEALTH_PREFIX}/{self.session.zid()}",
+                             msgspec.json.encode(self.health(recording=state[2])))
+        except Exception:  # the session is closing: the log line says it all
+            pass
 
     def stop(self) -> None:
         """Write what has come, stop listening, close the file (with its summary)."""
@@ -146,9 +195,15 @@ class Recorder:
                 self.error = exc
             log.error("recording not closed cleanly", error=str(exc))
         finally:
+            self._report(final=True)
             if self.owns_session and not self.session.is_closed():
                 self.session.close()
-        log.info("recording stopped", messages=self.writer.messages, files=[str(p) for p in self.writer.files])
+        files = [str(p) for p in self.writer.files]
+        if self.error is not None:
+            log.error("recording stopped after a failed write", messages=self.writer.messages, lost=self.lost,
+                      error=str(self.error), files=files)
+        else:
+            log.info("recording stopped", messages=self.writer.messages, lost=self.lost, files=files)
 
     @classmethod
     def open(cls, config: zenoh.Config, writer: RecordingWriter, *, robot: str = "*") -> Recorder:
