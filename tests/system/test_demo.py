@@ -32,7 +32,7 @@ def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
         "user      turn 2", "pepper    says \"Let's talk with me.\"",
         "user      turn 3", "observed  speech: 'hello'", "pepper    says 'Hello.'",
         "user      turn 4", "observed  face: sad", "pepper    plays animations/Stand/Waiting/FunnyDancer_1",
-        "user      turn 5", "observed  touch: head", "pepper    says 'I am shy'",
+        "user      turn 5", "observed  speech: 'thank you'", "pepper    says 'I am shy'",
         "user      turn 6: the user walks away", "pepper    says 'Goodbye.'",
     ]
     positions = [out.find(text) for text in chain]
@@ -48,5 +48,9 @@ def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
     ]
     for decision, after, before in decisions:
         assert out.find(after) < out.find(decision) < out.find(before), decision
+    # Pepper answers "Thank you." at once; the pat that comes a second later is still part of
+    # that turn (its belief), not a turn of its own.
+    assert out.find("user      turn 5") < out.find("observed  touch: head") < out.find("user      turn 6")
+    assert out.count("says 'I am shy'") == 1
     assert "Traceback" not in proc.stderr
     assert "qimessaging" not in proc.stdout + proc.stderr  # libqi's chatter stays out of the story
