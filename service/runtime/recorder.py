@@ -33,6 +33,7 @@ import zenoh
 
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.recording import Entry, RecordingWriter
+from pepper_pomdp.runtime.zenoh_config import check_credential_files
 from pepper_pomdp.schemas import keys
 
 __all__ = ["HEALTH_PREFIX", "BackgroundRecorder", "Recorder", "RecorderHealth", "service_recorder_config"]
@@ -209,7 +210,11 @@ class Recorder:
     def open(cls, config: zenoh.Config, writer: RecordingWriter, *, robot: str = "*") -> Recorder:
         """A recorder on a zenoh session of its own (closed when it stops), started."""
         try:
+            check_credential_files(config)
             session = zenoh.open(config)
+        except ConfigError:
+            writer.close()
+            raise
         except Exception as exc:
             writer.close()
             raise ConfigError(f"cannot open the recorder's zenoh session: {exc} "
@@ -295,6 +300,7 @@ class BackgroundRecorder:
 
     def _open(self, config: zenoh.Config) -> None:
         try:
+            check_credential_files(config)
             session = zenoh.open(config)
         except Exception as exc:
             self.error = exc

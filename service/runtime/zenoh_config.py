@@ -34,8 +34,8 @@ from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.tomlfile import Table
 
 __all__ = [
-    "DEFAULT_ENDPOINT", "TX_QUEUE_BATCHES", "Role", "ZenohSpec", "add_zenoh_arguments", "open_session", "zenoh_config",
-    "zenoh_reason",
+    "CREDENTIAL_FILES", "DEFAULT_ENDPOINT", "TX_QUEUE_BATCHES", "Role", "ZenohSpec", "add_zenoh_arguments",
+    "check_credential_files", "open_session", "zenoh_config", "zenoh_reason",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -175,8 +175,54 @@ _PROBE_TIMEOUT = 1.0
 _OS_ERROR = re.compile(r"([A-Z][^:\[\]]*) \(os error \d+\)")
 
 
+#: The files a zenoh configuration may name for TLS and for user names and passwords, and what each is.
+CREDENTIAL_FILES = {
+    "transport/link/tls/root_ca_certificate": "TLS root CA certificate",
+    "transport/link/tls/listen_certificate": "TLS certificate",
+    "transport/link/tls/listen_private_key": "TLS private key",
+    "transport/link/tls/connect_certificate": "TLS client certificate",
+    "transport/link/tls/connect_private_key": "TLS client private key",
+    "transport/auth/usrpwd/dictionary_file": "user name and password dictionary",
+}
+
+
+def _endpoint_settings(config: zenoh.Config) -> list[tuple[str, str]]:
+    """(key, value) of the settings written into endpoints: ``tls/host:port#root_ca_certificate=FILE;...``."""
+    mode = _json(config, "mode") or "peer"
+    found = []
+    for kind in ("connect", "listen"):
+        for endpoint in _endpoints(config, f"{kind}/endpoints", mode):
+            _, _, settings = endpoint.partition("#")
+            for item in settings.split(";"):
+                key, sep, value = item.partition("=")
+                if sep and f"transport/link/tls/{key}" in CREDENTIAL_FILES:
+                    found.append((f"transport/link/tls/{key}", value))
+    return found
+
+
+def check_credential_files(config: zenoh.Config) -> None:
+    """ConfigError naming the first certificate, key or password file the configuration names that
+    cannot be read (zenoh itself would only fail to connect, which reads as wrong credentials)."""
+    named = [(key, _json(config, key)) for key in CREDENTIAL_FILES] + _endpoint_settings(config)
+    for key, path in named:
+        if not isinstance(path, str) or not path:
+            continue
+        what = CREDENTIAL_FILES[key]
+        try:
+            with open(path, "rb") as f:
+                f.read(1)
+        except FileNotFoundError:
+            raise ConfigError(f"{key}: the {what} {path} does not exist") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{key}: the {what} {path} is a directory, not a file") from None
+        except OSError as exc:
+            raise ConfigError(f"{key}: the {what} {path} cannot be read: {exc.strerror}") from None
+
+
 def open_session(config: zenoh.Config) -> zenoh.Session:
-    """``zenoh.open(config)``; ConfigError naming the endpoints and the cause if it fails."""
+    """``zenoh.open(config)``; ConfigError naming the endpoints and the cause if it fails (or the
+    certificate, key or password file that cannot be read, before trying)."""
+    check_credential_files(config)
     try:
         return zenoh.open(config)
     except Exception as exc:  # zenoh raises ZError for every kind of failure
