@@ -347,18 +347,20 @@ class DialogueService:
     def _catalogue_replies(self, key: str) -> list[tuple[str, bytes]]:
         """The replies to a catalogue query on ``key`` (the bus's answering thread: reads only what never changes).
 
-        A robot's key: its catalogue if that robot is served. A key with wildcards: one
-        reply per listed robot it covers (robots taken on the fly are not listed).
+        A key naming a robot: its catalogue if that robot is served. A key with a
+        wildcard for the robot: one reply per listed robot it covers (robots taken
+        on the fly are not listed).
         """
-        parts = key.split("/")
-        if len(parts) == 4 and parts[0] == keys.PREFIX and keys.is_robot_id(parts[1]):
-            served = parts[1] in self.listed or self.any_robot
-            return [(key, self._catalogue_payload)] if served and key == keys.catalogue(parts[1]) else []
         try:
             asked = zenoh.KeyExpr(key)
         except Exception:  # not a key expression zenoh takes: nothing to say
             return []
-        return [(keys.catalogue(r), self._catalogue_payload) for r in sorted(self.listed)
+        parts = key.split("/")
+        if len(parts) > 1 and keys.is_robot_id(parts[1]):
+            robots = [parts[1]] if parts[1] in self.listed or self.any_robot else []
+        else:
+            robots = sorted(self.listed)
+        return [(keys.catalogue(r), self._catalogue_payload) for r in robots
                 if asked.intersects(zenoh.KeyExpr(keys.catalogue(r)))]
 
     def _on_overflow(self, item: Inbound) -> None:

@@ -81,8 +81,10 @@ def schema_name(key: str) -> str | None:
     channel, name = (parts[2], parts[3]) if len(parts) == 4 else ("", "")
     if channel == "obs":
         return f"{name}-observation"
-    if channel == "state":  # the belief snapshots; a robot's health has no schema file
-        return "belief-snapshot" if name == "belief" else f"robot-{name}"
+    if channel == "state":  # the belief snapshots and the bridge's health; the service's health has no schema file
+        return {"belief": "belief-snapshot", "bridge": "bridge-health"}.get(name, f"robot-{name}")
+    if channel == "cfg":
+        return name  # the catalogue
     return {"cmd": "action-command", "evt": "action-result"}.get(channel)
 
 

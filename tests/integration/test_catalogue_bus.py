@@ -137,6 +137,8 @@ async def test_the_service_answers_the_catalogue_of_the_robots_it_serves(robots:
             assert greet.say == "Hi there." and greet.animation == "animations/Stand/Gestures/Hey_1"
             assert catalogue.vocabulary["howdy"] == "greet" and catalogue.vocabulary["hello"] == "greet"
             assert catalogue.intents == ["greet", "sad", "fun", "happy", "unhappy"]
+            assert [k for k, _ in await asyncio.to_thread(ask, probe, "pepper/r1/cfg/*")] == [keys.catalogue("r1")]
+            assert await asyncio.to_thread(ask, probe, "pepper/r1/state/catalogue") == []
             others = await asyncio.to_thread(ask, probe, keys.catalogue("r9"))
             assert len(others) == (1 if robots == '["*"]' else 0)
             every = await asyncio.to_thread(ask, probe, keys.catalogue("*"))
