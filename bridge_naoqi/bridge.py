@@ -463,15 +463,17 @@ class Bridge:
             source = self.in_use.source
             if health.asr == "deaf":
                 self.log.warning("the speech recogniser is deaf: Pepper hears nothing said", reason=health.reason,
-                                 phrases=health.words, vocabulary_from=source)
+                                 phrases=health.words, vocabulary_from=source,
+                                 missing=health.missing_intents or None)
             elif health.missing_intents:
                 self.log.warning("the vocabulary has no phrase for some intents the model needs: Pepper cannot "
                                  "hear them", missing=health.missing_intents, phrases=health.words,
                                  vocabulary_from=source, asr=health.asr)
-            else:
-                self.log.info("speech recogniser " + ("listening" if health.asr == "listening" else "given the vocabulary"),
-                              phrases=health.words, vocabulary_from=source, asr=health.asr,
-                              reason=health.reason or None)
+            elif health.asr == "listening":
+                self.log.info("speech recogniser listening", phrases=health.words, vocabulary_from=source)
+            else:  # not connected yet, or a link that does not say
+                self.log.debug("speech recogniser state not known", phrases=health.words, vocabulary_from=source,
+                               reason=health.reason or None)
         self._send_health(bus, health)
 
     def _send_health(self, bus: Bus, health: BridgeHealth, *, force: bool = False) -> None:
