@@ -44,7 +44,9 @@ the event): its ``ALTextToSpeech.say``, ``ALAnimatedSpeech.say`` or
 comes before them (End goes to Stand first, which the virtual Pepper
 takes 2 s for; the JSON also holds each act's time to the first say or
 run, ``spoken``). "Thank you." is answered once its pat came, so
-its row is shown apart and is not held to the goal; the pat is.
+its row is shown apart and is not held to the goal; the pat is. An act
+whose first answer is not the paper's for it (a pat answered by End: its
+turn gave no command) is counted, with that answer's latency, and said.
 
 The same is printed for the shipped scenario at its own pace
 (``paper.toml``, ``--paper-sessions``), for comparison. The goals:
@@ -101,6 +103,9 @@ ROWS = [
     ("leave", "leaving", True),
     ("thanks", "speech, then a pat", False),
 ]
+# The paper's answer to each act (Table 1): an act first answered by another action was lost or merged.
+PAPER_ANSWERS = {"far": "Call", "near": "Speak to", "hello": "Greet", "face": "Cheer", "thanks": "Shy",
+                 "pat": "Shy", "leave": "End"}
 GOAL_SHARE, GOAL_MEDIAN_S, GOAL_P90_S = 0.99, 1.0, 1.5
 
 
@@ -530,11 +535,12 @@ def summarise(results: list[SessionResult]) -> dict[str, Any]:
         values = [r.latency[act] for r in results if r.latency.get(act) is not None]
         unanswered = sum(1 for r in results if r.events.get(act) is not None and r.latency.get(act) is None)
         unperceived = sum(1 for r in results if r.events.get(act) is None)
+        otherwise = sum(1 for r in results if r.answered_by.get(act) not in (None, PAPER_ANSWERS[act]))
         stats = _stats([v for v in values if v is not None])
         meets = (stats["n"] > 0 and stats["median"] <= GOAL_MEDIAN_S and stats["p90"] <= GOAL_P90_S
                  and unanswered == 0)
         rows.append({"act": act, "modality": modality, "goal": goal, "meets": meets, **stats,
-                     "unanswered": unanswered, "unperceived": unperceived})
+                     "unanswered": unanswered, "unperceived": unperceived, "answered_otherwise": otherwise})
     right = sum(r.right for r in results)
     share = right / len(results) if results else 0.0
     return {
@@ -565,6 +571,8 @@ def _print_summary(title: str, summary: dict[str, Any]) -> None:
             extra.append(f"{row['unanswered']} unanswered")
         if row["unperceived"]:
             extra.append(f"{row['unperceived']} not perceived")
+        if row["answered_otherwise"]:
+            extra.append(f"{row['answered_otherwise']} first answered by another act's action")
         verdict = ("meets the goal" if row["meets"] else "misses the goal") if row["goal"] else "not held to the goal"
         name = f"{row['modality']} ({row['act']})"
         print(f"    {name:<28} {figures}{'; ' + ', '.join(extra) if extra else ''}  [{verdict}]")
@@ -632,6 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "its defaults)")
     parser.add_argument("--logs", metavar="DIR", help="keep the service's and the bridges' logs in DIR")
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of the text")
+    parser.add_argument("--save", metavar="FILE", help="also write the JSON document to FILE")
     return parser
 
 
@@ -644,6 +653,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not 0 <= low <= high:
             raise SystemExit(f"--{name}: expected 0 <= LOW <= HIGH, got {low:g} {high:g}")
     record = run_benchmark(args)
+    if args.save:
+        Path(args.save).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps(record, indent=1))
     else:
