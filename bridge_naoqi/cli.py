@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="pepper-bridge",
         description="Turn Pepper's NAOqi events into observations on pepper/{robot}/obs/*, carry out "
-        "the commands of pepper/{robot}/cmd/action and report on pepper/{robot}/evt/action. By default "
+        "the commands of pepper/{robot}/cmd/action and report on pepper/{robot}/evt/action, with the "
+        "vocabulary and actions of the service's catalogue (pepper/{robot}/cfg/catalogue). By default "
         "connects to a service on tcp/127.0.0.1:7447 (zenoh peer, loopback only).",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")

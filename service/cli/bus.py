@@ -40,7 +40,8 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "serve",
         help="run the dialogue service on the zenoh bus",
         description="Subscribe to pepper/{robot}/obs/*, align observations into turns, update the "
-        "beliefs and publish pepper/{robot}/cmd/action and pepper/{robot}/state/belief. "
+        "beliefs and publish pepper/{robot}/cmd/action and pepper/{robot}/state/belief; answer "
+        "pepper/{robot}/cfg/catalogue with the vocabulary and actions the bridges use. "
         "With no configuration: the paper's model, any robot id, zenoh peer mode listening on "
         "tcp/127.0.0.1:7447 only. Stops cleanly on SIGINT/SIGTERM.",
     )
