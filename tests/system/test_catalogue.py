@@ -43,7 +43,9 @@ def bridge(endpoint: str, config: Path) -> Process:
                    ready="bridge ready")
 
 
-def test_a_phrase_and_a_line_set_only_in_the_services_configuration_reach_the_robot(tmp_path: Path) -> None:
+@pytest.mark.parametrize("route", ["qi", "robot-side"])
+def test_a_phrase_and_a_line_set_only_in_the_services_configuration_reach_the_robot(tmp_path: Path, route: str) -> None:
+    """In-process qi, and the robot side over the line protocol (to which the bridge sends the vocabulary)."""
     endpoint, qi_port = f"tcp/127.0.0.1:{free_port()}", free_port()
     config = write_service_config(tmp_path / "service.toml")
     with config.open("a", encoding="utf-8") as out:
@@ -61,7 +63,17 @@ def test_a_phrase_and_a_line_set_only_in_the_services_configuration_reach_the_ro
                           f"tcp://127.0.0.1:{qi_port}", "--scenario", str(scenario), "--time-scale", str(SCALE)],
                          ready="ready tcp://", timeout=30)
         started.append(pepper)
-        the_bridge = bridge(endpoint, write_bridge_config(tmp_path / "bridge.toml", qi_port))
+        if route == "qi":
+            bridge_toml = write_bridge_config(tmp_path / "bridge.toml", qi_port)
+        else:
+            line_port = free_port()
+            started.append(Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.robot", "--url",
+                                    f"tcp://127.0.0.1:{qi_port}", "--listen", f"127.0.0.1:{line_port}"],
+                                   ready='"type":"listening"', timeout=30))
+            bridge_toml = tmp_path / "bridge.toml"
+            bridge_toml.write_text(f'robot = "r1"\nrobot_side = "127.0.0.1:{line_port}"\n[log]\nformat = "json"\n',
+                                   encoding="utf-8")
+        the_bridge = bridge(endpoint, bridge_toml)
         started.append(the_bridge)
         the_bridge.wait_line(lambda line: "catalogue from the service in use" in line, 15, what="the catalogue taken")
         pepper.wait_line(lambda line: "ALSpeechRecognition.setVocabulary(" in line and '"howdy"' in line, 15,
