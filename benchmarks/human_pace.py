@@ -26,7 +26,7 @@ so the play is in real time (no time scale: a faster play would need the
 windows scaled too, and would measure them, not the service); sessions run
 ``--concurrency`` at a time to keep the run short. Whether that is
 faithful is itself measured: ``--concurrency 1`` plays them one after the
-other (see the figures at the end of this docstring).
+other (see below).
 
 Printed: the share of sessions whose actions are exactly the paper's six
 (Call, Speak to, Greet, Cheer, Shy, End), each wrong session with its
@@ -54,7 +54,15 @@ at least 99% of sessions right, and for every modality a median response
 within 1 s of the act and a p90 within 1.5 s.
 
 ``--json``: one JSON document with every session (its draw, its acts and
-their events, the commands and when they started) and the summaries.
+their events, the commands and when they started) and the summaries;
+``--save FILE`` writes it beside the text.
+
+Playing sessions at once is faithful here: with ``--seed 7``, 8 sessions
+at human pace and 4 at paper pace gave the same actions in every session
+at ``--concurrency 4`` as at ``--concurrency 1``, and every latency median
+and p90 within 10 ms (2 CPUs, load average 1.5-2.4 from other work), in
+79 s instead of 269 s. Each session costs a bridge process and a virtual
+Pepper's threads, mostly idle; past a few sessions per core, check again.
 """
 
 from __future__ import annotations
@@ -543,8 +551,12 @@ def summarise(results: list[SessionResult]) -> dict[str, Any]:
                      "unanswered": unanswered, "unperceived": unperceived, "answered_otherwise": otherwise})
     right = sum(r.right for r in results)
     share = right / len(results) if results else 0.0
+    people = {name: [r for r in results if r.draw is not None and r.draw.patient == patient]
+              for name, patient in (("patient", True), ("does not wait", False))}
     return {
         "sessions": len(results), "right": right, "share_right": share,
+        "by_people": {name: {"sessions": len(group), "right": sum(r.right for r in group)}
+                      for name, group in people.items() if group},
         "wrong": [{"robot": r.robot, "actions": r.actions, "timing": r.draw.describe() if r.draw else "paper.toml",
                    "timeline": r.timeline()} for r in results if not r.right],
         "latency": rows,
@@ -555,6 +567,9 @@ def summarise(results: list[SessionResult]) -> dict[str, Any]:
 def _print_summary(title: str, summary: dict[str, Any]) -> None:
     print(f"\n{title}: {summary['right']} of {summary['sessions']} sessions gave "
           f"{', '.join(PAPER_ACTIONS)} ({summary['share_right']:.0%}; goal >= {GOAL_SHARE:.0%})")
+    if len(summary["by_people"]) > 1:
+        print("  " + "; ".join(f"{name}: {group['right']} of {group['sessions']}"
+                               for name, group in summary["by_people"].items()))
     for wrong in summary["wrong"]:
         print(f"  wrong: {wrong['robot']}: {', '.join(wrong['actions']) or 'nothing'}")
         print(f"         {wrong['timing']}")
