@@ -36,7 +36,7 @@ robots = {robots}
 [actions.Greet]
 say = "Hi there."
 [observations.speech]
-vocabulary = {{ "howdy" = "greet" }}
+vocabulary = {{ {vocabulary} }}
 """
 
 
@@ -82,8 +82,10 @@ class RecordingLink(RobotLink):
 
 
 @contextlib.asynccontextmanager
-async def serving(robots: str, endpoint: str, where: str = "listen") -> AsyncIterator[DialogueService]:
-    config = parse_config(CONFIG.format(robots=robots, where=where, endpoint=endpoint), "service.toml")
+async def serving(robots: str, endpoint: str, where: str = "listen", extra: str = "",
+                  vocabulary: str = '"howdy" = "greet"') -> AsyncIterator[DialogueService]:
+    text = CONFIG.format(robots=robots, where=where, endpoint=endpoint, vocabulary=vocabulary) + extra
+    config = parse_config(text, "service.toml")
     zenoh = zenoh_config("listen", config.zenoh) if where == "listen" else zenoh_config("connect", config.zenoh)
     service = DialogueService(config, zenoh, *load_brain(config))
     task = asyncio.create_task(service.run())
@@ -160,6 +162,21 @@ async def test_a_bridge_up_before_the_service_takes_its_catalogue_when_it_comes(
             await until(lambda: "howdy" in link.vocabularies[-1], 5, "the new phrase given to the robot")
             assert bridge.in_use.actions["Greet"].say == "Hi there."
             assert bridge.health().asr == "listening" and bridge.health().catalogue == service.catalogue.version
+
+
+async def test_a_service_restarted_with_another_catalogue_gives_it_to_the_bridge_already_up() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    async with bridging("r1", endpoint) as (bridge, link):
+        async with serving('["r1"]', endpoint, where="connect") as first:
+            await until(lambda: bridge.in_use.version == first.catalogue.version, 15, "the first catalogue in use")
+        changed = '[actions.Cheer]\nsay = "Cheer up!"\n'
+        async with serving('["r1"]', endpoint, where="connect", extra=changed, vocabulary='"yo" = "greet"') as second:
+            assert second.catalogue.version != first.catalogue.version
+            await until(lambda: bridge.in_use.version == second.catalogue.version, 15, "the second catalogue in use")
+            assert bridge.in_use.actions["Cheer"].say == "Cheer up!"
+            assert bridge.in_use.actions["Cheer"].animation == "animations/Stand/Waiting/FunnyDancer_1"
+            await until(lambda: "yo" in link.vocabularies[-1] and "howdy" not in link.vocabularies[-1], 5,
+                        "the second vocabulary given to the robot")
 
 
 async def test_the_bridge_reports_its_hearing_and_the_refused_actions_on_its_health_key() -> None:
