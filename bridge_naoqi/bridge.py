@@ -124,7 +124,7 @@ class Bridge:
         self.link = link
         self.limit = RateLimit(config.rate_limit, config.burst)
         self.postures = frozenset(config.postures)
-        self.catalogues = Catalogues(config.postures, config.animations, self.robot)
+        self.catalogues = Catalogues(config.postures, config.animations, self.robot, config.max_say)
         self.in_use: InUse = self.catalogues.adopt(None)
         self.known = frozenset(self.in_use.actions)
         #: The recogniser's state as the robot link last reported it (None: not reported).

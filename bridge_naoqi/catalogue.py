@@ -4,7 +4,8 @@ The dialogue service is the single source of the vocabulary and of the
 actions (``pepper_pomdp.schemas.catalogue``); the bridge fetches the service's
 ``Catalogue`` and uses it, within its own allow-lists of animations and
 postures: the robot's defence against whoever can reach the bus. An action
-whose animation or posture they do not allow is refused: reported once by
+whose animation or posture they do not allow (or whose line is longer than
+``max_say``) is refused: reported once by
 name (a log line, and ``refused`` on ``pepper/{robot}/state/bridge``), and
 commands for it are rejected. Until a catalogue comes, the shipped defaults
 are used, so that a bridge works as before with a service that serves none.
@@ -51,8 +52,11 @@ def animation_allowed(animation: str, patterns: Iterable[str]) -> bool:
     return any(fnmatch.fnmatchcase(animation, pattern) for pattern in patterns)
 
 
-def refusal(name: str, spec: ActionSpec, postures: frozenset[str], animations: Iterable[str]) -> str:
+def refusal(name: str, spec: ActionSpec, postures: frozenset[str], animations: Iterable[str],
+            max_say: int | None = None) -> str:
     """Why the allow-lists refuse action ``name`` as ``spec`` has it, or "" if they do not."""
+    if max_say is not None and len(spec.say) > max_say:
+        return f"its line is {len(spec.say)} characters, more than max_say ({max_say})"
     if spec.posture is not None and spec.posture not in postures:
         return f"posture {spec.posture[:64]!r} is not in this robot's postures"
     if spec.animation is not None and not animation_allowed(spec.animation, animations):
@@ -79,9 +83,11 @@ class InUse:
 class Catalogues:
     """What a bridge uses of each catalogue it gets; each refusal is logged once."""
 
-    def __init__(self, postures: Iterable[str], animations: Iterable[str], robot: str) -> None:
+    def __init__(self, postures: Iterable[str], animations: Iterable[str], robot: str,
+                 max_say: int | None = None) -> None:
         self.postures = frozenset(postures)
         self.animations = tuple(animations)
+        self.max_say = max_say
         self.log = log.bind(robot=robot)
         self._reported: set[tuple[str, str]] = set()
 
@@ -93,7 +99,7 @@ class Catalogues:
         for name, spec in source.actions.items():
             if not spec.send:
                 continue
-            why = refusal(name, spec, self.postures, self.animations)
+            why = refusal(name, spec, self.postures, self.animations, self.max_say)
             if why:
                 refused[name] = why
             else:

@@ -153,6 +153,12 @@ def test_an_entry_outside_the_allow_lists_is_refused_and_reported_once_by_name()
     assert sorted(entry["action"] for entry in refusals) == ["Dance", "Sit"]  # once each, not per catalogue
 
 
+def test_a_line_longer_than_max_say_is_refused_too() -> None:
+    catalogues = Catalogues(["Stand"], ["animations/Stand/*"], "r1", max_say=10)
+    in_use = catalogues.adopt(make_catalogue({}, [], {"Talk": ActionSpec(say="x" * 11), "Hi": ActionSpec(say="Hi.")}))
+    assert set(in_use.actions) == {"Hi"} and "11 characters, more than max_say (10)" in in_use.refused["Talk"]
+
+
 def test_missing_intents_are_those_no_phrase_means() -> None:
     catalogues = Catalogues(["Stand"], ["animations/Stand/*"], "r1")
     in_use = catalogues.adopt(make_catalogue({"hello": "greet"}, ["greet", "sad", "fun"], {}))
