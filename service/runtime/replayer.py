@@ -226,9 +226,13 @@ def play_into_service(
         publisher.put(payload, timestamp=timestamp)
 
     observed = False  # observations published since the last result or liveliness change
-    first_published: float | None = None
-    noticed = False
     silent = 0  # observations in a row without their answer
+    silence: threading.Timer | None = None  # says so if nothing answered NOTICE_AFTER s after the first
+
+    def tell_silence() -> None:
+        if report.answered == 0 and notice is not None:
+            notice(f"nothing has answered the {report.published} observations published in the last "
+                   f"{NOTICE_AFTER:g} s (no belief snapshot of {', '.join(sorted(targets))})")
     try:
         for step in steps:
             entry = step.entry
@@ -239,12 +243,6 @@ def play_into_service(
                     time.sleep(delay)
             if step.kind == "obs":
                 report.robots.add(target)
-                if first_published is not None and not noticed and report.answered == 0 \
-                        and time.monotonic() - first_published >= NOTICE_AFTER:
-                    noticed = True
-                    if notice is not None:
-                        notice(f"nothing has answered the {report.published} observations published in the last "
-                               f"{NOTICE_AFTER:g} s (no belief snapshot of {', '.join(sorted(targets))})")
                 if speed is None:
                     with cond:
                         if not cond.wait_for(_enough(answered, target, step.index), timeout=answer_timeout):
@@ -262,8 +260,10 @@ def play_into_service(
                     payload, timestamp = _restamp(entry.payload, start + (entry.log_time - t0) / speed), session.new_timestamp()
                 publish(_rename(entry.key, robot), payload, timestamp)
                 report.published += 1
-                if first_published is None:
-                    first_published = time.monotonic()
+                if silence is None and notice is not None:
+                    silence = threading.Timer(NOTICE_AFTER, tell_silence)
+                    silence.daemon = True
+                    silence.start()
                 observed = True
                 continue
             if speed is None and observed:
@@ -296,6 +296,8 @@ def play_into_service(
                 time.sleep(handover)
         time.sleep(settle)
     finally:
+        if silence is not None:
+            silence.cancel()
         for token in tokens.values():
             token.undeclare()
         for p in publishers.values():

@@ -88,3 +88,21 @@ def test_learn_keeps_the_starting_tables_when_the_learned_ones_are_worse(tmp_pat
     assert learned.returncode == 0 and "writing them anyway (--keep-worse)" in learned.stderr, learned.stderr
     forced = load_model(anyway)
     assert any(not np.allclose(dense(forced.stratum(n).T), dense(paper.stratum(n).T), atol=1e-3) for n in worse)
+
+
+@pytest.mark.timeout(90)
+def test_replay_at_the_recorded_pace_that_nothing_answers_says_so_and_fails(tmp_path: Path) -> None:
+    path = _recording(tmp_path, observations=8)  # 7 s at the recorded pace
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    silent = zenoh.open(peer_config(listen=endpoint))
+    token = silent.liveliness().declare_token("pepper/@service/silent")
+    try:
+        done = run("replay", str(path), "-e", endpoint)
+    finally:
+        token.undeclare()
+        silent.close()
+    assert done.returncode == 1, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("note: nothing has answered the "), lines
+    assert lines[1] == ("pepper-pomdp replay: error: the service never answered: no belief snapshot of r1 "
+                        "for 8 observations"), lines
