@@ -179,3 +179,12 @@ def test_replay_check_of_a_file_without_turns_fails(tmp_path: Path, make: Callab
     stderr, status, seconds, rss = refused("replay", "--check", str(path))
     assert_refused(stderr, status, seconds, rss, str(path))
     assert "not an MCAP file" in stderr or "checked no turn" in stderr
+
+
+def test_a_policy_declaring_10_to_the_8_alpha_vectors_is_refused(tmp_path: Path) -> None:
+    policy = tmp_path / "huge.policy"
+    policy.write_text(f'<?xml version="1.0"?>\n<Policy stratum="distance"><AlphaVector vectorLength="3" '
+                      f'numObsValue="1" numVectors="{HUGE}">'
+                      + '<Vector action="0" obsValue="0">0 0 0</Vector>' * 10 + "</AlphaVector></Policy>")
+    assert_refused(*refused("evaluate", "paper", str(policy)), str(policy), "300000000 numbers, over the cap",
+                   "--max-table-size lifts it")
