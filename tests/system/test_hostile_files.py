@@ -186,5 +186,7 @@ def test_a_policy_declaring_10_to_the_8_alpha_vectors_is_refused(tmp_path: Path)
     policy.write_text(f'<?xml version="1.0"?>\n<Policy stratum="distance"><AlphaVector vectorLength="3" '
                       f'numObsValue="1" numVectors="{HUGE}">'
                       + '<Vector action="0" obsValue="0">0 0 0</Vector>' * 10 + "</AlphaVector></Policy>")
-    assert_refused(*refused("evaluate", "paper", str(policy)), str(policy), "300000000 numbers, over the cap",
+    # (the paper model logs the rows it rescales: --log-level warning keeps stderr to the refusal)
+    assert_refused(*refused("evaluate", "paper", str(policy), "--log-level", "warning"), str(policy),
+                   "300000000 numbers, over the cap",
                    "--max-table-size lifts it")
