@@ -34,7 +34,7 @@ import re
 import threading
 import time
 
-from .compat import TaskQueue, native, string_types, text
+from .compat import TaskQueue, native, shorten, string_types, text
 from .session import call_async, error_text, future_error
 
 MYPY = False
@@ -67,7 +67,7 @@ def _field(command, name):
     if value is None:
         return None
     if not isinstance(value, string_types + (bytes,)):
-        raise ValueError("`%s` must be a string, got %r" % (name, value))
+        raise ValueError("`%s` must be a string, got %s" % (name, shorten(repr(value), 60)))
     value = text(value)
     return value if value.strip() else None
 
@@ -148,7 +148,7 @@ class ActionExecutor(object):
             timeout = command.get("timeout")
             timeout = None if timeout is None else float(timeout)
         except (TypeError, ValueError) as exc:
-            self._report(on_result, command_id, "rejected", "invalid command: %s" % exc)
+            self._report(on_result, command_id, "rejected", "invalid command: %s" % shorten(exc))
             return
         if not self.connection.connected:
             self._report(on_result, command_id, "rejected", "robot not connected")

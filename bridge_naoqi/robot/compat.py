@@ -32,6 +32,15 @@ def text(value):
     return text_type(value)
 
 
+def shorten(value, limit=200):
+    # type: (Any, int) -> Any
+    """``value`` as text of at most about ``limit`` characters (the rest elided), for logs and errors."""
+    value = text(value)
+    if len(value) <= limit:
+        return value
+    return "%s... (%d characters)" % (value[:limit], len(value))
+
+
 def native(value):
     # type: (Any) -> Any
     """``value`` as the interpreter's native ``str`` (UTF-8 bytes on py2), for passing to qi."""

@@ -4,11 +4,11 @@
 JSON file); unknown names are refused so a typo is an error, not a no-op.
 """
 
-from .compat import is_number, string_types
+from .compat import integer_types, is_number, shorten, string_types
 
 MYPY = False
 if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type comments
-    from typing import Any, Callable, Deque, Dict, List, Optional, Tuple  # noqa: F401  # novm
+    from typing import Any, Callable, Deque, Dict, List, Optional, Set, Tuple  # noqa: F401  # novm
 
 # name -> (default, help). Times are in seconds.
 DEFAULTS = [  # type: List[Tuple[str, Any, str]]
@@ -62,10 +62,19 @@ DEFAULTS = [  # type: List[Tuple[str, Any, str]]
      "action names that call ALMotion.wakeUp / ALMotion.rest"),
     ("stop_grace_s", 0.5, "after a stop, wait this long for the stopped calls to end"),
     ("queue_size", 1000, "observations kept while nobody reads them (oldest dropped)"),
+    ("line_max_bytes", 1 << 20,
+     "a line longer than this (bytes, its newline aside) is refused with an error line and its client dropped"),
+    ("line_watchers", 3,
+     "clients served besides the PC side (the one client that sends cmd, stop, idle or vocabulary); "
+     "a connection beyond that is refused with an error line"),
+    ("line_idle_s", 60.0,
+     "a TCP client that sends nothing for this long is dropped (the PC side pings well before); 0: never"),
 ]
 
 _NAMES = [entry[0] for entry in DEFAULTS]
 FEEDBACK_MODES = ("eyes", "off")
+MAX_PHRASES = 1000  # ALSpeechRecognition's vocabularies are tens of phrases
+MAX_PHRASE = 200
 
 
 def check_vocabulary(words, allow_text=True):
@@ -73,19 +82,29 @@ def check_vocabulary(words, allow_text=True):
     """``words`` as a list of phrases: a list of strings, or (``allow_text``) one comma-separated string.
 
     Blank phrases are dropped and duplicates kept once (in order); anything
-    else than strings is refused with a ValueError naming it.
+    else than strings, more than ``MAX_PHRASES`` phrases or a phrase longer
+    than ``MAX_PHRASE`` characters is refused with a ValueError naming it.
     """
     if allow_text and isinstance(words, string_types):
         words = words.split(",")
     if not isinstance(words, (list, tuple)):
-        raise ValueError("a vocabulary is a list of phrases, got %s %r" % (type(words).__name__, words))
+        raise ValueError("a vocabulary is a list of phrases, got %s %s"
+                         % (type(words).__name__, shorten(repr(words), 80)))
     phrases = []  # type: List[Any]
+    seen = set()  # type: Set[Any]
     for word in words:
         if not isinstance(word, string_types):
-            raise ValueError("a vocabulary phrase must be a string, got %s %r" % (type(word).__name__, word))
+            raise ValueError("a vocabulary phrase must be a string, got %s %s"
+                             % (type(word).__name__, shorten(repr(word), 80)))
         word = word.strip()
-        if word and word not in phrases:
+        if len(word) > MAX_PHRASE:
+            raise ValueError("a vocabulary phrase of more than %d characters: %s"
+                             % (MAX_PHRASE, shorten(word, 80)))
+        if word and word not in seen:
+            seen.add(word)
             phrases.append(word)
+            if len(phrases) > MAX_PHRASES:
+                raise ValueError("a vocabulary of more than %d phrases" % MAX_PHRASES)
     return phrases
 
 
@@ -155,6 +174,12 @@ class RobotConfig(object):
                      "hear_feedback_fade_s"):
             if float(getattr(self, name)) < 0:
                 raise ValueError("%s must be >= 0" % name)
+        for name, least in (("line_max_bytes", 256), ("line_watchers", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, integer_types) or isinstance(value, bool) or value < least:
+                raise ValueError("%s must be a whole number >= %d, got %r" % (name, least, value))
+        if not is_number(self.line_idle_s) or self.line_idle_s < 0:
+            raise ValueError("line_idle_s must be a number >= 0, got %r" % (self.line_idle_s,))
         vocabulary = self.__dict__["vocabulary"]  # type: Any
         if isinstance(vocabulary, string_types):
             vocabulary = [w.strip() for w in vocabulary.split(",") if w.strip()]

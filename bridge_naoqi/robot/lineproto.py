@@ -9,16 +9,26 @@ by itself with back-off (0.2 s doubling up to 5 s); while the line is
 down it reports ``on_state("disconnected", ...)`` and ``on_asr`` unknown,
 and rejects commands. The vocabulary given to ``set_vocabulary`` is sent
 on every (re)connection, so a restarted robot side hears it again.
+
+Both ends read through ``LineReader``, which never holds more than one
+line's cap (``MAX_LINE``, 1 MiB, plus a read chunk), and decode with
+``decode_line``, which refuses deep nesting and oversized numbers before
+``json`` sees them. ``LineProtoLink`` drops a connection whose robot side
+sends a line over its ``max_line``, does not send a message longer than
+the robot side reads, and pings before the robot side's idle timeout
+(both announced in its ``hello``).
 """
 
 import json
 import logging
+import os
+import re
 import socket
 import subprocess
 import threading
 import time
 
-from .compat import text
+from .compat import shorten, text
 from .config import check_vocabulary
 from .link import RobotLink
 
@@ -30,10 +40,75 @@ log = logging.getLogger("bridge_naoqi.robot.lineproto")
 
 PROTOCOL_VERSION = 1
 DEFAULT_PORT = 9600
-MAX_LINE = 1 << 20
+MAX_LINE = 1 << 20  # bytes of one line, without its newline; the robot side's line_max_bytes
+MAX_DEPTH = 32  # arrays and objects nested in one line (the protocol's own need 3)
+MAX_CONTAINERS = 10000  # arrays and objects in one line: each costs far more memory than its bytes
+MAX_NUMBER = 100  # characters of one number
+READ_CHUNK = 1 << 16
 
 ROBOT_TO_BUS = ("listening", "hello", "obs", "result", "state", "asr", "pong", "error")
 BUS_TO_ROBOT = ("cmd", "stop", "idle", "vocabulary", "ping")
+
+# A string (its closing quote optional, so that an unterminated one ends the scan in one
+# step), an opening or a closing bracket. Unambiguous, so the scan is linear.
+_TOKENS = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?|[\[{]|[\]}]', re.DOTALL)
+
+
+class LineTooLong(ValueError):
+    """Raised when a line is longer than the cap; the connection it came on cannot be read on."""
+
+    def __init__(self, limit, setting="line_max_bytes"):
+        # type: (int, str) -> None
+        ValueError.__init__(self, "line longer than %d bytes (the %s setting)" % (limit, setting))
+        self.limit = limit
+
+
+class LineReader(object):
+    """Lines from a byte stream, never holding more than ``max_line`` plus one read chunk.
+
+    ``recv(n)`` returns up to ``n`` bytes, ``b""`` at the end of the stream
+    (``socket.recv``, or ``os.read`` on a pipe). ``readline()`` returns the
+    next line with its newline, the last bytes without one at the end of the
+    stream, then ``b""``; a line longer than ``max_line`` raises
+    ``LineTooLong`` as soon as that many bytes came without a newline (the
+    stream is then out of step: drop it). An exception from ``recv`` (a
+    timeout) leaves the reader as it was, to be called again.
+    """
+
+    def __init__(self, recv, max_line=MAX_LINE, chunk=READ_CHUNK, setting="line_max_bytes"):
+        # type: (Callable[[int], bytes], int, int, str) -> None
+        self._recv = recv
+        self.max_line = int(max_line)
+        self._chunk = int(chunk)
+        self._setting = setting
+        self._buf = bytearray()
+        self._start = 0  # where the next line begins in _buf
+        self._scanned = 0  # _buf[_start:_scanned] holds no newline
+
+    def readline(self):
+        # type: () -> bytes
+        while True:
+            end = self._buf.find(b"\n", self._scanned)
+            if end >= 0:
+                if end - self._start > self.max_line:
+                    raise LineTooLong(self.max_line, self._setting)
+                line = bytes(self._buf[self._start:end + 1])
+                self._start = self._scanned = end + 1
+                return line
+            self._scanned = len(self._buf)
+            if self._scanned - self._start > self.max_line:
+                raise LineTooLong(self.max_line, self._setting)
+            if self._start:
+                del self._buf[:self._start]
+                self._scanned -= self._start
+                self._start = 0
+            data = self._recv(self._chunk)
+            if not data:
+                rest = bytes(self._buf)
+                del self._buf[:]
+                self._scanned = 0
+                return rest
+            self._buf.extend(data)
 
 
 def encode_line(message):
@@ -43,20 +118,87 @@ def encode_line(message):
                        sort_keys=True) + "\n").encode("ascii")
 
 
-def decode_line(line):
-    # type: (Any) -> Dict[str, Any]
-    """The message dict of one line (bytes or text); ValueError says what is wrong."""
-    if len(line) > MAX_LINE:
-        raise ValueError("line longer than %d bytes" % MAX_LINE)
+def _parse_int(digits):
+    # type: (str) -> int
+    if len(digits) > MAX_NUMBER:  # Python 2.7 takes seconds to convert a million digits
+        raise ValueError("a number of more than %d characters" % MAX_NUMBER)
+    return int(digits)
+
+
+def _parse_float(digits):
+    # type: (str) -> float
+    if len(digits) > MAX_NUMBER:
+        raise ValueError("a number of more than %d characters" % MAX_NUMBER)
+    value = float(digits)
+    if value - value != 0:  # inf: beyond a double's range
+        raise ValueError("a number out of range: %s" % digits)
+    return value
+
+
+def _parse_constant(name):
+    # type: (str) -> Any
+    raise ValueError("%s is not a JSON number" % name)
+
+
+def check_nesting(line, max_depth=MAX_DEPTH, max_containers=MAX_CONTAINERS):
+    # type: (Any, int, int) -> None
+    """Raise ValueError when the JSON text ``line`` nests deeper than ``max_depth`` or holds
+    more than ``max_containers`` arrays and objects (brackets inside strings do not count).
+
+    Both Python 2.7's and 3's ``json`` recurse once per level, so this runs first;
+    it is one regular-expression scan, and none at all for a line with few brackets.
+    """
+    opening = line.count("[") + line.count("{")
+    if opening <= max_depth:
+        return
+    depth = containers = 0
+    for match in _TOKENS.finditer(line):
+        char = line[match.start()]
+        if char == '"':
+            continue
+        if char in "[{":
+            depth += 1
+            containers += 1
+            if depth > max_depth:
+                raise ValueError("nested deeper than %d" % max_depth)
+            if containers > max_containers:
+                raise ValueError("more than %d arrays and objects" % max_containers)
+        else:
+            depth -= 1
+
+
+def decode_line(line, max_line=MAX_LINE):
+    # type: (Any, int) -> Dict[str, Any]
+    """The message dict of one line (bytes or text); ValueError says what is wrong.
+
+    Refused, each with a short reason: a line longer than ``max_line``, bytes
+    that are not UTF-8, JSON nested deeper than ``MAX_DEPTH`` or with more than
+    ``MAX_CONTAINERS`` arrays and objects, numbers of more than ``MAX_NUMBER``
+    characters or beyond a double's range, NaN and Infinity, anything but an
+    object, an unknown ``type``.
+    """
+    if len(line) > max_line + 1:  # its newline aside
+        raise LineTooLong(max_line)
+    if isinstance(line, (bytes, bytearray)):
+        try:
+            line = bytes(line).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError("not UTF-8: %s" % exc)
+    else:
+        line = text(line)
+    check_nesting(line)
     try:
-        message = json.loads(text(line))
+        message = json.loads(line, parse_int=_parse_int, parse_float=_parse_float,
+                             parse_constant=_parse_constant)
+    except RuntimeError as exc:  # RecursionError on 3; a safety net, check_nesting refuses these first
+        raise ValueError("nested too deep: %s" % exc)
     except ValueError as exc:
         raise ValueError("not JSON: %s" % exc)
     if not isinstance(message, dict):
         raise ValueError("a line must hold a JSON object, got %s" % type(message).__name__)
     kind = message.get("type")
     if kind not in ROBOT_TO_BUS + BUS_TO_ROBOT:
-        raise ValueError("unknown message type %r" % (kind,))
+        raise ValueError("unknown message type %s" % shorten(repr(kind), 60))
     return message
 
 
@@ -80,21 +222,29 @@ def parse_address(address, default_host="127.0.0.1", default_port=DEFAULT_PORT):
     return host, port
 
 
+_BUS_SIDE_CAP = "bus side's LineProtoLink max_line"
+
+
 class _SocketTransport(object):
-    def __init__(self, host, port, timeout):
-        # type: (str, int, float) -> None
+    def __init__(self, host, port, timeout, max_line):
+        # type: (str, int, float, int) -> None
         self.sock = socket.create_connection((host, port), timeout)
         self.sock.settimeout(None)
-        self.reader = self.sock.makefile("rb")
+        self.reader = LineReader(self.sock.recv, max_line, setting=_BUS_SIDE_CAP)
         self.name = "%s:%d" % (host, port)
+
+    def keepalive(self, period):
+        # type: (Optional[float]) -> bool
+        """Make reads time out after ``period`` s (then the caller pings); False where it cannot."""
+        self.sock.settimeout(period)
+        return True
 
     def write(self, data):
         # type: (bytes) -> None
         self.sock.sendall(data)
 
     def close(self):
-        for closer in (lambda: self.sock.shutdown(socket.SHUT_RDWR), self.reader.close,
-                       self.sock.close):
+        for closer in (lambda: self.sock.shutdown(socket.SHUT_RDWR), self.sock.close):
             try:
                 closer()
             except Exception:
@@ -102,11 +252,17 @@ class _SocketTransport(object):
 
 
 class _ProcessTransport(object):
-    def __init__(self, command):
-        # type: (List[str]) -> None
-        self.process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE)  # type: Any
-        self.reader = self.process.stdout
+    def __init__(self, command, max_line):
+        # type: (List[str], int) -> None
+        process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE)  # type: Any
+        self.process = process
+        fd = process.stdout.fileno()
+        self.reader = LineReader(lambda size: os.read(fd, size), max_line, setting=_BUS_SIDE_CAP)
         self.name = " ".join(command)
+
+    def keepalive(self, period):
+        # type: (Optional[float]) -> bool
+        return False  # the robot side drops no --stdio client for being quiet
 
     def write(self, data):
         # type: (bytes) -> None
@@ -147,8 +303,9 @@ class LineProtoLink(RobotLink):
     """
 
     def __init__(self, host="127.0.0.1", port=DEFAULT_PORT, command=None, connect_timeout=5.0,
-                 reconnect_initial_s=0.2, reconnect_max_s=5.0):
+                 reconnect_initial_s=0.2, reconnect_max_s=5.0, max_line=MAX_LINE):
         self.host, self.port, self.command = host, int(port), command
+        self.max_line = int(max_line)  # robot lines longer than this drop the connection
         self.connect_timeout = connect_timeout
         self.reconnect_initial_s = reconnect_initial_s
         self.reconnect_max_s = reconnect_max_s
@@ -162,6 +319,10 @@ class LineProtoLink(RobotLink):
         self._closed = threading.Event()
         self._thread = None
         self._unfinished = set()  # ids sent to the robot side with no final result yet
+        self._peer_max_line = MAX_LINE  # what the robot side reads, as its hello says
+        self._last_error = ""  # the robot side's last error line on this connection
+        self._ping_every = None  # type: Optional[float]  # keep-alive period the robot side asks for
+        self._last_sent = 0.0
         self.hello = None
 
     # --- RobotLink ----------------------------------------------------------------
@@ -242,9 +403,15 @@ class LineProtoLink(RobotLink):
             transport = self._transport
         if transport is None:
             return False
+        data = encode_line(message)
+        if len(data) - 1 > self._peer_max_line:
+            log.warning("%s message not sent: %d bytes, more than the robot side reads (%d)",
+                        message.get("type"), len(data) - 1, self._peer_max_line)
+            return False
         try:
             with self._write_lock:
-                transport.write(encode_line(message))
+                transport.write(data)
+            self._last_sent = time.time()
             return True
         except Exception as exc:
             log.warning("writing to the robot side failed: %s", exc)
@@ -253,8 +420,8 @@ class LineProtoLink(RobotLink):
 
     def _open(self):
         if self.command:
-            return _ProcessTransport(self.command)
-        return _SocketTransport(self.host, self.port, self.connect_timeout)
+            return _ProcessTransport(self.command, self.max_line)
+        return _SocketTransport(self.host, self.port, self.connect_timeout, self.max_line)
 
     def _run(self):
         # type: () -> None
@@ -273,6 +440,8 @@ class LineProtoLink(RobotLink):
                     transport.close()
                     break
                 self._transport = transport
+                self._peer_max_line, self._last_error = MAX_LINE, ""
+                self._ping_every, self._last_sent = None, time.time()
             log.info("line protocol up: %s", transport.name)
             with self._lock:
                 vocabulary = self._vocabulary
@@ -302,21 +471,42 @@ class LineProtoLink(RobotLink):
 
     def _read(self, transport):
         while not self._closed.is_set():
+            if self._ping_every and time.time() - self._last_sent >= self._ping_every:
+                self._send({"type": "ping"})  # sent nothing for a while: show the robot side we are here
             try:
                 line = transport.reader.readline()
+            except socket.timeout:  # read nothing for a keep-alive period
+                continue
+            except LineTooLong as exc:
+                log.warning("robot side %s: %s; connection dropped", transport.name, exc)
+                return "%s from the robot side" % exc
             except Exception as exc:
                 return "read failed: %s" % exc
             if not line:
-                return "end of stream"
+                return "end of stream" + (" after: %s" % self._last_error if self._last_error else "")
             if not line.strip():
                 continue
             try:
-                message = decode_line(line)
+                message = decode_line(line, self.max_line)
             except ValueError as exc:
                 log.warning("bad line from the robot side (%s): %r", exc, line[:200])
                 continue
             self._handle(message)
+            if message["type"] == "hello":
+                self._keep_alive(transport, message)
         return "closed"
+
+    def _keep_alive(self, transport, hello):
+        # type: (Any, Dict[str, Any]) -> None
+        """Follow the limits the robot side's hello announces: its line cap, and its idle
+        timeout, before which a ping goes out whenever nothing else did."""
+        max_line, idle_s = hello.get("max_line"), hello.get("idle_s")
+        if isinstance(max_line, int) and max_line > 0:
+            self._peer_max_line = max_line
+        if isinstance(idle_s, (int, float)) and idle_s > 0:
+            period = max(0.05, idle_s / 4.0)
+            if transport.keepalive(period):
+                self._ping_every = period
 
     def _handle(self, message):
         # type: (Dict[str, Any]) -> None
@@ -344,4 +534,5 @@ class LineProtoLink(RobotLink):
                 log.warning("robot side speaks protocol %r, this client %d",
                             message.get("protocol"), PROTOCOL_VERSION)
         elif kind == "error":
-            log.warning("robot side: %s", message.get("reason"))
+            self._last_error = shorten(message.get("reason"), 300)
+            log.warning("robot side: %s", self._last_error)

@@ -1,23 +1,49 @@
 """The robot side's end of the line protocol: serve one ``NaoqiLink`` to line clients.
 
-``LineServer(link)`` starts the link, then ``serve_tcp(host, port)`` accepts
-any number of clients (each gets a ``hello``, the current ``state`` and
-the current ``asr`` status; observations, results, state and ASR changes go
-to every client; commands from any client are carried out, and the last
-``vocabulary`` any client sent is the one listened for), or
-``serve_stdio()`` talks to one client on stdin/stdout. Observations that come while no client is
-connected are dropped (stale observations would mislead the dialogue).
-A client that lets 1000 lines pile up unread is dropped.
+``LineServer(link)`` starts the link, then ``serve_tcp(host, port)`` serves
+TCP clients (each gets a ``hello``, the current ``state`` and the current
+``asr`` status; observations, results, state and ASR changes go to every
+client), or ``serve_stdio()`` talks to one client on stdin/stdout.
+Observations that come while no client is connected are dropped (stale
+observations would mislead the dialogue).
+
+Limits, so that no client can spend the robot's memory, threads or log:
+
+- one PC side at a time: the first client to send ``cmd``, ``stop``, ``idle``
+  or ``vocabulary`` is the PC side until it goes; another client that sends
+  one of those is refused with an ``error`` line and closed. Other clients
+  are watchers (they read, and may ``ping``): ``line_watchers`` (3) of them
+  besides the PC side; a connection beyond ``1 + line_watchers`` is refused
+  with an ``error`` line and closed in the accepting thread (two threads per
+  served client, none per refused one);
+- a line longer than ``line_max_bytes`` (1 MiB) is refused with an ``error``
+  line and its client dropped, having never held more than that plus one
+  read chunk; any other bad line (not UTF-8, not JSON, nested deeper than
+  ``lineproto.MAX_DEPTH``, outsized numbers, not an object, unknown type,
+  wrong fields) gets an ``error`` line, one log line (the first ten of a
+  client; then they are counted) and the client stays served;
+- a TCP client that sends nothing for ``line_idle_s`` (60 s) is dropped
+  with an ``error`` line (``hello`` says so, and ``LineProtoLink`` pings);
+- a client that lets 1000 lines pile up unread is dropped.
 """
 
 import logging
+import os
 import socket
 import sys
 import threading
 import time
 
-from .compat import Full, TaskQueue, text
-from .lineproto import PROTOCOL_VERSION, decode_line, encode_line
+from .compat import Full, TaskQueue, shorten, string_types, text
+from .lineproto import (
+    MAX_LINE,
+    PROTOCOL_VERSION,
+    READ_CHUNK,
+    LineReader,
+    LineTooLong,
+    decode_line,
+    encode_line,
+)
 
 MYPY = False
 if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type comments
@@ -25,20 +51,32 @@ if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type 
 
 log = logging.getLogger("bridge_naoqi.robot.server")
 
+CONTROL = ("cmd", "stop", "idle", "vocabulary")  # what only the PC side sends
+MAX_ID = 200  # characters of a command id (it is sent back to every client)
+LOGGED_BAD_LINES = 10  # per client; the rest are counted
+REFUSALS_LOG_S = 10.0  # at most one log line this often about refused connections
+DRAIN_S = 1.0  # a dropped client's input is read and discarded this long, so it gets its error line
+
 
 class _Client(object):
-    """One line client: a reader, and a writer thread fed by a bounded queue.
+    """One line client: a bounded reader, and a writer thread fed by a bounded queue.
 
     A client whose queue overflows (it does not read) is dropped, so a slow
     client never blocks the robot side.
     """
 
-    def __init__(self, name, reader, write, close, backlog=1000):
+    def __init__(self, name, recv, write, close, max_line=MAX_LINE, backlog=1000, sock=None):
+        # type: (str, Callable[[int], bytes], Callable[[bytes], None], Callable[[], None], int, int, Any) -> None
         self.name = name
-        self.reader = reader
+        self.reader = LineReader(recv, max_line)
+        self.sock = sock
+        self.role = "watcher"
+        self.bad = 0  # bad lines it sent
         self._write = write
         self._close = close
         self._out = TaskQueue(backlog)
+        self._unwritten = 0
+        self._count = threading.Lock()
         self.alive = True
         self._writer = threading.Thread(target=self._drain, name="line-writer")
         self._writer.daemon = True
@@ -46,12 +84,20 @@ class _Client(object):
 
     def send(self, message):
         # type: (Dict[str, Any]) -> bool
+        return self.send_data(encode_line(message))
+
+    def send_data(self, data):
+        # type: (bytes) -> bool
         if not self.alive:
             return False
         try:
-            self._out.put_nowait(encode_line(message))
+            with self._count:
+                self._unwritten += 1
+            self._out.put_nowait(data)
             return True
         except Full:
+            with self._count:
+                self._unwritten -= 1
             log.warning("client %s dropped: it does not read its lines", self.name)
             self.close()
             return False
@@ -65,16 +111,40 @@ class _Client(object):
                 self._write(data)
             except Exception as exc:
                 if self.alive:
-                    log.warning("client %s dropped: %s", self.name, exc)
+                    log.warning("client %s dropped: %s", self.name, shorten(exc))
                 self.close()
                 return
+            finally:
+                with self._count:
+                    self._unwritten -= 1
 
     def flush(self, timeout=2.0):
         # type: (float) -> None
         """Wait (up to ``timeout``) until the queued lines are written."""
         deadline = time.time() + timeout
-        while self.alive and not self._out.empty() and time.time() < deadline:
+        while self.alive and self._unwritten > 0 and time.time() < deadline:
             time.sleep(0.01)
+
+    def finish(self, timeout=DRAIN_S):
+        # type: (float) -> None
+        """Write what is queued, end the output, and read and discard the input for up to
+        ``timeout`` (so that a peer still sending gets its last lines rather than a reset)."""
+        self.flush(timeout)
+        sock = self.sock
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_WR)
+                deadline = time.time() + timeout
+                while True:
+                    remaining = deadline - time.time()
+                    if remaining <= 0:
+                        break
+                    sock.settimeout(remaining)
+                    if not sock.recv(READ_CHUNK):
+                        break
+            except Exception:
+                pass
+        self.close()
 
     def close(self):
         # type: () -> None
@@ -90,17 +160,31 @@ class _Client(object):
 
 
 class LineServer(object):
-    def __init__(self, link):
-        # type: (Any) -> None
+    """Serve ``link`` to line clients; the limits come from ``link.config`` unless given."""
+
+    def __init__(self, link, max_line=None, watchers=None, idle_s=None):
+        # type: (Any, Optional[int], Optional[int], Optional[float]) -> None
         self.link = link
+        config = getattr(link, "config", None)
+        self.max_line = int(max_line if max_line is not None else getattr(config, "line_max_bytes", MAX_LINE))
+        self.watchers = int(watchers if watchers is not None else getattr(config, "line_watchers", 3))
+        self.idle_s = float(idle_s if idle_s is not None else getattr(config, "line_idle_s", 60.0))
         self._clients = []  # type: List[_Client]
+        self._pc = None  # type: Optional[_Client]
         self._lock = threading.Lock()
         self._state = ("disconnected", "starting")
         self._asr = None  # type: Optional[Dict[str, Any]]
         self._closed = threading.Event()
         self._listener = None  # type: Any
         self.dropped = 0
+        self.refused = 0  # connections refused for the cap
+        self._refusals_logged = (0.0, 0)  # when the last line about them was logged, and the count then
         self.address = None
+
+    @property
+    def max_clients(self):
+        # type: () -> int
+        return 1 + self.watchers
 
     def start(self):
         self.link.start(self._on_observation, self._on_result, self._on_state, self._on_asr)
@@ -110,11 +194,16 @@ class LineServer(object):
 
     def _broadcast(self, message):
         # type: (Dict[str, Any]) -> bool
+        data = encode_line(message)
+        if len(data) - 1 > self.max_line:
+            log.warning("%s line not sent: %d bytes, over the line cap (%d)",
+                        message.get("type"), len(data) - 1, self.max_line)
+            return False
         with self._lock:
             clients = list(self._clients)
         sent = False
         for client in clients:
-            sent = client.send(message) or sent
+            sent = client.send_data(data) or sent
         return sent
 
     def _on_observation(self, obs):
@@ -144,10 +233,14 @@ class LineServer(object):
 
     # --- clients ------------------------------------------------------------------
 
-    def _add(self, client):
+    def _add(self, client, idle_s=0.0):
+        # type: (_Client, float) -> None
+        hello = {"type": "hello", "protocol": PROTOCOL_VERSION, "url": self.link.config.url,
+                 "max_line": self.max_line}  # type: Dict[str, Any]
+        if idle_s:
+            hello["idle_s"] = idle_s
         with self._lock:
-            client.send({"type": "hello", "protocol": PROTOCOL_VERSION,
-                         "url": self.link.config.url})
+            client.send(hello)
             client.send({"type": "state", "state": self._state[0], "reason": self._state[1]})
             if self._asr is not None:
                 client.send(self._asr)
@@ -155,58 +248,116 @@ class LineServer(object):
         log.info("line client %s connected", client.name)
 
     def _remove(self, client):
+        # type: (_Client) -> None
         with self._lock:
             if client in self._clients:
                 self._clients.remove(client)
+            if self._pc is client:
+                self._pc = None
         client.close()
-        log.info("line client %s gone", client.name)
+        unlogged = client.bad - LOGGED_BAD_LINES
+        log.info("line client %s gone%s", client.name,
+                 " (%d more bad lines)" % unlogged if unlogged > 0 else "")
+
+    def _claim(self, client):
+        # type: (_Client) -> Optional[_Client]
+        """Make ``client`` the PC side if none is; returns the PC side it must give way to, or None."""
+        with self._lock:
+            if self._pc is not None and self._pc is not client:
+                return self._pc
+            if self._pc is None:
+                self._pc = client
+                client.role = "pc"
+                log.info("line client %s is the PC side", client.name)
+            return None
+
+    def _drop(self, client, reason):
+        # type: (_Client, str) -> None
+        """Send ``client`` one ``error`` line saying why, and close it."""
+        log.warning("line client %s dropped: %s", client.name, reason)
+        client.send({"type": "error", "reason": reason})
+        client.finish()
+
+    def _bad_line(self, client, reason):
+        # type: (_Client, str) -> None
+        client.bad += 1
+        client.send({"type": "error", "reason": reason})
+        if client.bad <= LOGGED_BAD_LINES:
+            log.warning("line client %s: %s", client.name, reason)
+        elif client.bad == LOGGED_BAD_LINES + 1:
+            log.warning("line client %s: more bad lines, counted when it goes", client.name)
 
     def handle(self, client, message):
-        """Carry out one bus -> robot message."""
+        """Carry out one bus -> robot message (a malformed one gets an ``error`` line)."""
         kind = message.get("type")
         if kind == "cmd":
             command = message.get("command")
             if not isinstance(command, dict):
-                client.send({"type": "error", "reason": "`cmd` needs a `command` object"})
+                self._bad_line(client, "`cmd` needs a `command` object")
+                return
+            command_id = command.get("id")
+            if isinstance(command_id, string_types) and len(command_id) > MAX_ID:
+                self._bad_line(client, "`cmd`: an `id` of more than %d characters: %s"
+                               % (MAX_ID, shorten(command_id, 60)))
                 return
             self.link.execute(command)
         elif kind == "stop":
             self.link.stop_current()
         elif kind == "idle":
-            self.link.go_idle(message.get("posture") or "Stand")
+            posture = message.get("posture")
+            if posture is not None and not isinstance(posture, string_types):
+                self._bad_line(client, "`idle` takes a `posture` name, got %s" % shorten(repr(posture), 60))
+                return
+            self.link.go_idle(posture or "Stand")
         elif kind == "vocabulary":
             try:
                 self.link.set_vocabulary(message.get("words"))
             except (TypeError, ValueError) as exc:
-                client.send({"type": "error",
-                             "reason": "`vocabulary` needs `words`, a list of phrases: %s" % exc})
+                self._bad_line(client, "`vocabulary` needs `words`, a list of phrases: %s" % shorten(exc))
         elif kind == "ping":
             client.send({"type": "pong"})
         else:
-            client.send({"type": "error", "reason": "not a bus -> robot message: %r" % (kind,)})
+            self._bad_line(client, "not a bus -> robot message: %r" % (kind,))
 
     def _read(self, client):
+        # type: (_Client) -> None
         try:
             while not self._closed.is_set():
                 try:
                     line = client.reader.readline()
+                except LineTooLong as exc:
+                    self._drop(client, "%s: connection closed" % exc)
+                    break
+                except socket.timeout:
+                    self._drop(client, "nothing received for %g s (the line_idle_s setting; send "
+                                       "ping to stay): connection closed" % self.idle_s)
+                    break
                 except Exception as exc:
-                    log.info("reading from %s failed: %s", client.name, exc)
+                    log.info("reading from %s failed: %s", client.name, shorten(exc))
                     break
                 if not line:
                     break
                 if not line.strip():
                     continue
                 try:
-                    message = decode_line(line)
+                    message = decode_line(line, self.max_line)
                 except ValueError as exc:
-                    client.send({"type": "error", "reason": "bad line: %s" % exc})
+                    self._bad_line(client, "bad line: %s" % shorten(exc))
                     continue
+                kind = message.get("type")
+                if kind in CONTROL:
+                    holder = self._claim(client)
+                    if holder is not None:
+                        self._drop(client, "another PC side is connected (%s), one at a time: "
+                                           "connection closed" % holder.name)
+                        break
                 try:
                     self.handle(client, message)
-                except Exception as exc:
-                    log.exception("handling %r", message)
-                    client.send({"type": "error", "reason": "%s" % exc})
+                except Exception as exc:  # a fault of the robot side's, not of the line
+                    log.error("line client %s: %s failed: %s: %s", client.name, kind,
+                              type(exc).__name__, shorten(exc))
+                    log.debug("%s failed", kind, exc_info=True)
+                    client.send({"type": "error", "reason": "%s failed: %s" % (kind, shorten(exc))})
         finally:
             self._remove(client)
 
@@ -219,7 +370,7 @@ class LineServer(object):
         listener = socket.socket(family, socket.SOCK_STREAM)
         listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         listener.bind((host, port))
-        listener.listen(4)
+        listener.listen(16)
         self._listener = listener
         self.address = listener.getsockname()[:2]
         return self.address
@@ -231,18 +382,50 @@ class LineServer(object):
         while not self._closed.is_set():
             try:
                 sock, peer = listener.accept()
-            except Exception:
+            except Exception as exc:
                 if self._closed.is_set():
                     break
+                log.debug("accept failed: %s", exc)
+                self._closed.wait(0.05)  # e.g. out of file descriptors: do not spin
                 continue
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            sock.settimeout(None)
-            client = _Client("%s:%s" % peer[:2], sock.makefile("rb"), sock.sendall,
-                             self._socket_closer(sock))
-            self._add(client)
+            name = "%s:%s" % peer[:2]
+            with self._lock:
+                full = len(self._clients) >= self.max_clients
+            if full:
+                self._refuse(sock, name)
+                continue
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                sock.settimeout(self.idle_s or None)
+                client = _Client(name, sock.recv, sock.sendall, self._socket_closer(sock),
+                                 self.max_line, sock=sock)
+            except Exception as exc:  # gone already
+                log.info("line client %s: %s", name, shorten(exc))
+                self._socket_closer(sock)()
+                continue
+            self._add(client, self.idle_s)
             thread = threading.Thread(target=self._read, args=(client,), name="line-client")
             thread.daemon = True
             thread.start()
+
+    def _refuse(self, sock, name):
+        # type: (Any, str) -> None
+        """One ``error`` line to a connection over the cap, then close it; no thread, no wait."""
+        reason = ("the robot side serves %d clients at a time (the PC side and %d watchers, the "
+                  "line_watchers setting): connection refused" % (self.max_clients, self.watchers))
+        try:
+            sock.setblocking(False)
+            sock.send(encode_line({"type": "error", "reason": reason}))
+        except Exception:
+            pass
+        self._socket_closer(sock)()
+        self.refused += 1
+        now = time.time()
+        logged_at, logged_count = self._refusals_logged
+        if now - logged_at >= REFUSALS_LOG_S:
+            log.warning("line client %s refused: %d clients served; %d refused since the last such line",
+                        name, self.max_clients, self.refused - logged_count)
+            self._refusals_logged = (now, self.refused)
 
     @staticmethod
     def _socket_closer(sock):
@@ -255,14 +438,15 @@ class LineServer(object):
         return close
 
     def serve_stdio(self, stdin=None, stdout=None):
-        """Serve one client on stdin/stdout until stdin ends."""
+        """Serve one client, the PC side, on stdin/stdout until stdin ends."""
         stdin = stdin or getattr(sys.stdin, "buffer", sys.stdin)
         stdout = stdout or getattr(sys.stdout, "buffer", sys.stdout)
 
         def write(data):
             stdout.write(data)
             stdout.flush()
-        client = _Client("stdio", stdin, write, lambda: None)
+        client = _Client("stdio", _stream_reader(stdin), write, lambda: None, self.max_line)
+        self._claim(client)
         self._add(client)
         self._read(client)
 
@@ -283,3 +467,16 @@ class LineServer(object):
         for client in clients:
             client.flush()
             client.close()
+
+
+def _stream_reader(stream):
+    # type: (Any) -> Callable[[int], bytes]
+    """``recv(n)`` for a byte stream: what is there now, up to ``n`` bytes (``os.read`` on its
+    file descriptor; a file's ``read`` would wait for all ``n`` on Python 2.7)."""
+    try:
+        fd = stream.fileno()
+    except Exception:
+        fd = None
+    if fd is not None:
+        return lambda size: os.read(fd, size)
+    return getattr(stream, "read1", stream.read)
