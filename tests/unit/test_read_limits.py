@@ -89,8 +89,8 @@ def test_a_pomdpx_table_over_the_cap_is_refused_before_it_is_made() -> None:
     start = time.perf_counter()
     with pytest.raises(ModelError, match=r"transition table of 's1' would hold 106090000 numbers .* over the cap"):
         parse_pomdpx(_transition(10_300, "s0"), "cond.pomdpx")
-    # A table naming a variable twice is larger than any flat table: checked as it is read.
-    with pytest.raises(ModelError, match=r"transition of s1 \(1000 x 1000 x 1000\) would hold 1000000000 numbers"):
+    # A table naming a variable twice would be larger than any flat table.
+    with pytest.raises(ModelError, match=r"transition of s1: variable 's0' is named twice"):
         parse_pomdpx(_transition(1000, "s0 s0"), "cond.pomdpx")
     assert time.perf_counter() - start < 2.0
 
@@ -137,3 +137,24 @@ def test_a_q_table_over_the_cap_is_refused(tmp_path: Path) -> None:
                       f'[{{"stratum": "top", "states": [{names}], "actions": [{names}], "Q": []}}]}}')
     with pytest.raises(PolicyError, match="Q table would hold 9000000 numbers, over the cap of 1000000"):
         load_policy(policy, model, max_numbers=10**6)
+
+
+def test_many_tables_each_within_the_cap_are_refused_together() -> None:
+    funcs = ('<Func><Var>r</Var><Parent>a s0</Parent><Parameter type="TBL"><Entry><Instance>* *</Instance>'
+             '<ValueTable>1</ValueTable></Entry></Parameter></Func>') * 100
+    text = f"""<pomdpx><Discount>0.9</Discount><Variable>
+<StateVar vnamePrev="s0" vnameCurr="s1"><NumValues>10</NumValues></StateVar>
+<ObsVar vname="o"><NumValues>2</NumValues></ObsVar><ActionVar vname="a"><NumValues>10</NumValues></ActionVar>
+<RewardVar vname="r"/></Variable>
+<InitialStateBelief><CondProb><Var>s0</Var><Parent>null</Parent><Parameter type="TBL">
+<Entry><Instance>-</Instance><ProbTable>uniform</ProbTable></Entry></Parameter></CondProb></InitialStateBelief>
+<StateTransitionFunction><CondProb><Var>s1</Var><Parent>s0</Parent><Parameter type="TBL">
+<Entry><Instance>- -</Instance><ProbTable>identity</ProbTable></Entry></Parameter></CondProb></StateTransitionFunction>
+<ObsFunction><CondProb><Var>o</Var><Parent>s1</Parent><Parameter type="TBL">
+<Entry><Instance>* -</Instance><ProbTable>uniform</ProbTable></Entry></Parameter></CondProb></ObsFunction>
+<RewardFunction>{funcs}</RewardFunction></pomdpx>"""
+    assert parse_pomdpx(text, "r.pomdpx").top.n_states == 10
+    # Every table within a cap of 1,000: 10 + 100 + 20 numbers, then 100 per reward table, over 8 x 1,000
+    # together at the 79th.
+    with pytest.raises(ModelError, match=r"the tables up to reward of r, together, would hold 8030 numbers"):
+        parse_pomdpx(text, "r.pomdpx", limits=Limits(table=1000))

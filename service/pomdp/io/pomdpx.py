@@ -57,6 +57,9 @@ MAX_FACTORED_STATES = 50_000
 DENSE_LIMIT = 8_000_000
 #: A sparse transition table with more non-zeros than this is refused (about 1 GB).
 MAX_NONZEROS = 64_000_000
+#: The numbers of all the tables of a file together, in table caps: a model has a handful of
+#: tables near its largest size (T's factors, Z, R), far fewer than this.
+TABLES_READ = 8
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,7 @@ class _Reader:
         self.source = source
         self.max_states = max_states
         self.limits = limits or Limits()
+        self.numbers_read = 0
         if root.tag != "pomdpx":
             raise self.fail(f"root element <{root.tag}>, expected <pomdpx>")
         self.root = root
@@ -202,10 +206,18 @@ class _Reader:
             var = self.by_name.get(name)
             if var is None:
                 raise self.fail(f"{where}: unknown variable {name!r}")
+            if var in dims:  # meaningless, and it would square the table's size
+                raise self.fail(f"{where}: variable {name!r} is named twice")
             dims.append(var)
         shape = tuple(d.size for d in dims)
-        message = over_table_cap(math.prod(shape), f"{where} ({' x '.join(map(str, shape))})",
-                                 self.limits)
+        size = math.prod(shape)
+        message = over_table_cap(size, f"{where} ({' x '.join(map(str, shape))})", self.limits)
+        # Every table is filled and combined once: all of them together are bounded too (a file of
+        # a thousand tables each within the cap would take minutes).
+        self.numbers_read += size
+        if message is None and self.numbers_read > TABLES_READ * self.limits.table:
+            message = over_table_cap(self.numbers_read, f"the tables up to {where}, together,",
+                                     Limits(table=TABLES_READ * self.limits.table))
         if message:
             raise self.fail(message)
         numbers = np.zeros(shape)
