@@ -1,0 +1,20 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>pepper_pomdp_msgs</name>
+  <version>0.1.0</version>
+  <description>Messages of the Pepper POMDP dialogue manager: its commands, their results and its belief snapshots</description>
+  <maintainer email="pepper-pomdp@example.org">pepper-pomdp</maintainer>
+  <license>the licence of the pepper-pomdp repository</license>
+
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <depend>std_msgs</depend>
+  <depend>diagnostic_msgs</depend>
+  <exec_depend>rosidl_default_runtime</exec_depend>
+  <member_of_group>rosidl_interface_packages</member_of_group>
+
+  <export>
+    <build_type>ament_cmake</build_type>
+  </export>
+</package>
