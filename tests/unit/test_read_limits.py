@@ -158,3 +158,18 @@ def test_many_tables_each_within_the_cap_are_refused_together() -> None:
     # together at the 79th.
     with pytest.raises(ModelError, match=r"the tables up to reward of r, together, would hold 8030 numbers"):
         parse_pomdpx(text, "r.pomdpx", limits=Limits(table=1000))
+
+
+def test_many_wildcard_entries_each_within_the_cap_are_refused_together() -> None:
+    head = "discount: 0.9\nstates: 500\nactions: 2\nobservations: 2\nO: * uniform\n"
+    # Each 'T: * identity' writes 2 x 500 x 500 numbers: 500,000, within a cap of 10^6; 8 x 10^6 together
+    # are reached at the 16th.
+    text = head + "T: * identity\n" * 1000 + "R: * : * : * : * 1\n"
+    start = time.perf_counter()
+    with pytest.raises(ModelError, match=r"big.pomdp:21: the entries up to this T entry, together, would hold"):
+        parse_cassandra(text, "big.pomdp", limits=Limits(table=10**6))
+    assert time.perf_counter() - start < 2.0
+    rewards = head + "T: * identity\n" + "R: * : * : * : 0 1\n" * 1000
+    with pytest.raises(ModelError, match=r"the entries up to the rewards, together, would hold"):
+        parse_cassandra(rewards, "big.pomdp", limits=Limits(table=10**6))
+    assert parse_cassandra(head + "T: * identity\nR: * : * : * : 0 1\n", "ok.pomdp").top.n_states == 500

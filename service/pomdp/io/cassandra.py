@@ -58,7 +58,7 @@ from pathlib import PurePath
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
-from pepper_pomdp.pomdp.io.limits import Limits, over_table_cap, over_values_cap
+from pepper_pomdp.pomdp.io.limits import TABLES_READ, Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import (
     FIRST_BY_POLICY,
     MAX_STATES,
@@ -148,6 +148,8 @@ def parse_cassandra(text: str, source: str, *, normalise: bool = False, max_stat
         remedy=FLAG_REMEDY,
     )
     assert isinstance(stratum.T, np.ndarray)  # this reader builds dense tables
+    A, S, O = stratum.modalities["obs"].Z.shape
+    parser.work(_reward_work(parser.rewards, A, S, O), parser.last_line, "the rewards")
     R = _expected_reward(parser.rewards, stratum.T, stratum.modalities["obs"].Z)
     if parser.cost:
         R = -R
@@ -204,6 +206,7 @@ class _Parser:
         self.Z: FloatArray | None = None
         self.rewards: list[_Reward] = []
         self.first_entry: int | None = None
+        self.numbers_written = 0  # by the entries, wildcards counted in full
 
     # -- errors ---------------------------------------------------------------
 
@@ -312,6 +315,23 @@ class _Parser:
                                      self.limits)
             if message:
                 raise self.fail(line, message)
+
+    def work(self, numbers: int, line: int, what: str) -> None:
+        """Count ``numbers`` written or combined; over ``TABLES_READ`` table caps for the file, refused."""
+        self.numbers_written += numbers
+        budget = TABLES_READ * self.limits.table
+        if self.numbers_written > budget:
+            message = over_table_cap(self.numbers_written, f"the entries up to {what}, together,",
+                                     Limits(table=budget))
+            raise self.fail(line, str(message))
+
+    def cells(self, index: Sequence[Index], shape: tuple[int, ...]) -> int:
+        """How many numbers an assignment to ``table[index]`` writes (missing indices are whole dimensions)."""
+        n = 1
+        for k, size in enumerate(shape):
+            if k >= len(index) or isinstance(index[k], slice):
+                n *= size
+        return n
 
     # -- preamble -------------------------------------------------------------
 
@@ -533,6 +553,7 @@ class _Parser:
             value = {"uniform": np.full(S, 1.0 / S), "reset": self.b0, "identity": np.eye(S)}[value]
         else:
             self.check_probabilities(value.ravel(), i, "a T entry")
+        self.work(self.cells((action, *rest), self.T.shape), st.line, "this T entry")
         self.T[(action, *rest)] = value
 
     def read_observation(self, st: _Statement) -> None:
@@ -549,6 +570,7 @@ class _Parser:
             value = np.full(O, 1.0 / O)
         else:
             self.check_probabilities(value.ravel(), i, "an O entry")
+        self.work(self.cells((action, *rest), self.Z.shape), st.line, "this O entry")
         self.Z[(action, *rest)] = value
 
     def read_reward(self, st: _Statement) -> None:
@@ -595,6 +617,32 @@ class _Parser:
             discount=self.discount,
             first_step=FIRST_BY_POLICY,  # as SARSOP's pomdpsim: act on b0, then observe
         )
+
+
+def _reward_work(rewards: Sequence[_Reward], A: int, S: int, O: int) -> int:
+    """How many numbers ``_expected_reward`` writes and combines for these entries (before doing it)."""
+    level = np.zeros(A, dtype=np.int64) - 1  # per action: the highest level of its entries, -1 for none
+    for e in rewards:
+        level[e.action] = np.maximum(level[e.action], e.level)
+    counts = [np.count_nonzero(level == k) for k in range(3)]
+    # Per action above level 0, the reductions over s' (and o) for every state.
+    numbers = counts[1] * S * S + counts[2] * S * S * O
+    by_range: dict[tuple[int | None, int | None, int | None], tuple[int, int, int]] = {}
+    for e in rewards:
+        if isinstance(e.action, slice):  # in practice '*': counted once
+            key = (e.action.start, e.action.stop, e.action.step)
+            if key not in by_range:
+                mine = level[e.action]
+                by_range[key] = (int(np.count_nonzero(mine == 0)), int(np.count_nonzero(mine == 1)),
+                                 int(np.count_nonzero(mine == 2)))
+            n0, n1, n2 = by_range[key]
+        else:
+            n0, n1, n2 = (int(level[e.action] == k) for k in range(3))
+        s = S if isinstance(e.state, slice) else 1
+        s2 = S if isinstance(e.next_state, slice) else 1
+        o = O if isinstance(e.obs, slice) else 1
+        numbers += n0 * s + n1 * s * s2 + n2 * s * s2 * o
+    return int(numbers)
 
 
 def _expected_reward(rewards: Sequence[_Reward], T: FloatArray, Z: FloatArray) -> FloatArray:

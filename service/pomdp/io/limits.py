@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["MAX_TABLE_NUMBERS", "MAX_VALUES", "Limits", "over_table_cap", "over_values_cap"]
+__all__ = ["MAX_TABLE_NUMBERS", "MAX_VALUES", "TABLES_READ", "Limits", "over_table_cap", "over_values_cap"]
 
 #: Values one variable may have (actions, observations, the values of a POMDPX variable).
 #: Each name costs about 60 bytes, so a million is 60 MB and a fraction of a second to
@@ -26,6 +26,10 @@ MAX_VALUES = 1_000_000
 #: factor for the robot's position, 13 actions × 12,800 states × 50 values) is an eighth
 #: of it; a dense .pomdp model at the 5,000-state cap still fits with 2 actions.
 MAX_TABLE_NUMBERS = 1 << 26
+#: The numbers a reader may write or combine for one file, in table caps: a model has a
+#: handful of tables near its largest size (T, Z, R), far fewer than this, while a file of
+#: a thousand wildcard entries, each filling a whole table, would take minutes.
+TABLES_READ = 8
 
 
 @dataclass(frozen=True, slots=True)

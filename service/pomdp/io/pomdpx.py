@@ -40,7 +40,7 @@ from pathlib import PurePath
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
-from pepper_pomdp.pomdp.io.limits import Limits, over_table_cap, over_values_cap
+from pepper_pomdp.pomdp.io.limits import TABLES_READ, Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FloatArray, Modality, Model, Stratum
 from pepper_pomdp.pomdp.transitions import SparseTransitions, TransitionTable, scipy_sparse
 from pepper_pomdp.pomdp.validate import FLAG_REMEDY, validate_stratum
@@ -57,9 +57,7 @@ MAX_FACTORED_STATES = 50_000
 DENSE_LIMIT = 8_000_000
 #: A sparse transition table with more non-zeros than this is refused (about 1 GB).
 MAX_NONZEROS = 64_000_000
-#: The numbers of all the tables of a file together, in table caps: a model has a handful of
-#: tables near its largest size (T's factors, Z, R), far fewer than this.
-TABLES_READ = 8
+
 
 
 @dataclass(frozen=True)
