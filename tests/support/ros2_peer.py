@@ -48,7 +48,11 @@ class RosPeer:
     """One ROS 2 context with one node (``talker``): publishers and subscriptions on demand."""
 
     def __init__(self, endpoint: str, *, domain: int = 0, node: str = "ros_peer") -> None:
-        self.session = zenoh.open(peer_config(connect=endpoint))
+        # As rmw_zenoh's default session configuration: a peer that connects to the router and
+        # listens on loopback, so that other sessions connect to it directly (gossip scouting).
+        config = peer_config(connect=endpoint)
+        config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+        self.session = zenoh.open(config)
         self.zid = str(self.session.zid())
         self.domain = domain
         self.node = node
