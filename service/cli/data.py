@@ -290,7 +290,7 @@ def _read_all(paths: list[str], args: argparse.Namespace | None = None, *, notes
 
 
 def replay_command(args: argparse.Namespace) -> int:
-    recordings = _read_all(args.files, args, notes=not args.check)
+    recordings = _read_all(args.files, args, notes=False)  # said with the outcome: a replay of nothing fails
     entries = [e for r in recordings for e in r.entries]
     if args.plot:
         _plot_recorded_beliefs(entries, args.plot)
@@ -298,6 +298,13 @@ def replay_command(args: argparse.Namespace) -> int:
         return _check(args, recordings, _recorded_settings(recordings))
     if args.fast and args.to_bus:
         raise ConfigError("--fast paces observations by the service's answers; with --to-bus use --speed")
+    if not entries or (not args.to_bus and not any("/obs/" in e.key for e in entries)):
+        what = "no message" if not entries else "no observation"
+        cut = "".join(f"; {r.path}: {r.problem}" for r in recordings if r.problem)
+        raise RecordingError(f"nothing to replay: {_files(recordings)} held {what}{cut}")
+    for r in recordings:
+        if r.problem:
+            print(f"note: {r.path}: {r.problem} ({len(r.entries)} messages)", file=sys.stderr)
     if args.robot:
         recorded = sorted({keys.robot_of(e.key) for e in entries if "/obs/" in e.key})
         if len(recorded) > 1:
@@ -320,7 +327,7 @@ def replay_command(args: argparse.Namespace) -> int:
             report = play_to_bus(session, entries, speed=args.speed, robot=args.robot)
             print(f"published {report.published} messages of {', '.join(sorted(report.robots)) or 'no robot'}")
         else:
-            if any("/obs/" in e.key for e in entries) and not service_on_bus(session, NOTICE_AFTER):
+            if not service_on_bus(session, NOTICE_AFTER):
                 raise NoAnswer(f"no service on the bus: no {SERVICE_KEY} liveliness token within {NOTICE_AFTER:g} s "
                                "(is `pepper-pomdp serve` running, and reachable with these zenoh settings?)")
             report = play_into_service(session, entries, speed=None if args.fast else args.speed, robot=args.robot,

@@ -106,3 +106,12 @@ def test_replay_at_the_recorded_pace_that_nothing_answers_says_so_and_fails(tmp_
     assert len(lines) == 2 and lines[0].startswith("note: nothing has answered the "), lines
     assert lines[1] == ("pepper-pomdp replay: error: the service never answered: no belief snapshot of r1 "
                         "for 8 observations"), lines
+
+
+def test_replay_of_a_recording_without_observations_fails(tmp_path: Path) -> None:
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    done = run("replay", "--fast", str(empty), "-e", f"tcp/127.0.0.1:{free_port()}")
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [
+        f"pepper-pomdp replay: error: nothing to replay: {empty} held no message; {empty}: the file is empty"]
