@@ -49,6 +49,7 @@ function connect() {
     if (data.type === "hello") historyLength = data.history;
     else if (data.type === "fleet") onFleet(data);
     else if (data.type === "detail") onDetail(data);
+    else if (data.type === "error") console.warn(`the view: ${data.error}`);
   };
 }
 
@@ -81,7 +82,9 @@ function onFleet(data) {
   }));
   const c = data.counters;
   $("#view-counters").textContent = `view: ${c.messages} messages, ${c.undecodable} undecodable, ${c.unexpected_keys} on unexpected keys`
-    + (c.dropped ? `, ${c.dropped} dropped (the view fell behind)` : "");
+    + (c.dropped ? `, ${c.dropped} dropped (the view fell behind)` : "")
+    + (c.oversized ? `, ${c.oversized} refused as too large` : "")
+    + (c.robots_refused ? `, ${c.robots_refused} for robots beyond its cap` : "");
   applyFilter();
 }
 
