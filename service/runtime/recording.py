@@ -352,7 +352,14 @@ class _Reading:
         if compression == "zstd":
             import zstandard
 
-            unpacked = zstandard.ZstdDecompressor().stream_reader(data).read(size + 1)
+            # Read up to one byte past the declared size, whatever the frame says of itself.
+            reader = zstandard.ZstdDecompressor().stream_reader(data)
+            parts: list[bytes] = []
+            got = 0
+            while got <= size and (piece := reader.read(size + 1 - got)):
+                parts.append(piece)
+                got += len(piece)
+            unpacked = b"".join(parts)
         elif compression == "lz4":
             import lz4.frame
 
