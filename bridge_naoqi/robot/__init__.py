@@ -54,7 +54,10 @@ the first line on stdout is ``{"type": "listening", "host": H, "port": P}``.
 
 Robot -> bus (the server sends ``hello``, ``state`` and ``asr`` to each new client):
 
-- ``{"type": "hello", "protocol": 1, "url": "tcp://..."}``
+- ``{"type": "hello", "protocol": 1, "url": "tcp://...", "max_line": 1048576,
+  "idle_s": 60.0}`` -- ``max_line``: the longest line it reads (bytes, its
+  newline aside); ``idle_s`` (TCP clients only): it drops a client that
+  sends nothing for that long;
 - ``{"type": "state", "state": "connected"|"disconnected", "reason": "..."}``
   -- the robot side's connection to NAOqi (sent on every change);
 - ``{"type": "obs", "modality": "distance"|"emotion"|"touch"|"speech",
@@ -72,7 +75,8 @@ Robot -> bus (the server sends ``hello``, ``state`` and ``asr`` to each new clie
   robot side is not connected to NAOqi; ``words``: the phrases of the
   vocabulary;
 - ``{"type": "pong"}`` -- answer to ``ping``;
-- ``{"type": "error", "reason": "..."}`` -- a line the server could not use.
+- ``{"type": "error", "reason": "..."}`` -- a line the server could not use
+  (the client stays served), or why it closes the connection (the last line).
 
 Bus -> robot:
 
@@ -93,4 +97,26 @@ Bus -> robot:
 
 Observations that arrive while no client is connected are dropped. Unknown
 fields are ignored; unknown ``type`` values get an ``error`` line.
+
+Limits (settings, ``--set NAME=VALUE``):
+
+- one PC side at a time: the first client to send ``cmd``, ``stop``,
+  ``idle`` or ``vocabulary`` is the PC side until it disconnects; another
+  client that sends one of them gets an ``error`` line and is closed. The
+  other clients are watchers: they read, and may ``ping``. Besides the PC
+  side, ``line_watchers`` (3) clients are served; a connection beyond
+  ``1 + line_watchers`` gets an ``error`` line and is closed at once;
+- a line longer than ``line_max_bytes`` (1 MiB) gets an ``error`` line and
+  its connection is closed; the robot side never holds more of it than
+  that plus 64 KiB;
+- a line that is not UTF-8 or not a JSON object, JSON nested deeper than 32
+  or with more than 10,000 arrays and objects, a number of more than 100
+  characters or beyond a double's range, NaN, Infinity, a command ``id`` of
+  more than 200 characters or fields of the wrong kind get an ``error`` line
+  and the client stays served (the robot side logs the first ten of each
+  client, then counts them);
+- a TCP client that sends nothing for ``line_idle_s`` (60 s; 0: never) gets
+  an ``error`` line and is closed: send ``ping`` more often (the bus side
+  does, every quarter of ``idle_s``);
+- a client that leaves 1000 lines unread is dropped.
 """

@@ -477,8 +477,7 @@ class LineProtoLink(RobotLink):
                 line = transport.reader.readline()
             except socket.timeout:  # read nothing for a keep-alive period
                 continue
-            except LineTooLong as exc:
-                log.warning("robot side %s: %s; connection dropped", transport.name, exc)
+            except LineTooLong as exc:  # logged once, as the reason the line is down
                 return "%s from the robot side" % exc
             except Exception as exc:
                 return "read failed: %s" % exc

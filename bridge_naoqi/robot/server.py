@@ -370,7 +370,7 @@ class LineServer(object):
         listener = socket.socket(family, socket.SOCK_STREAM)
         listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         listener.bind((host, port))
-        listener.listen(16)
+        listener.listen(128)  # a burst of connections waits here, to be accepted or refused
         self._listener = listener
         self.address = listener.getsockname()[:2]
         return self.address

@@ -1,0 +1,325 @@
+"""The robot side under hostile input: bounded memory, no traceback, capped connections.
+
+The robot side runs as on the robot (``python -m bridge_naoqi.robot`` from the
+checkout): on this machine's Python 3 against the virtual Pepper, and on a
+real Python 2.7 without ``qi`` (it then serves the line, saying that the
+robot is not connected). Memory and threads are read from
+``/proc/<pid>/status``. Before these limits, 300 MiB without a newline grew
+the robot side from 36 MB to 345 MB, a line nested 100,000 deep left a
+RecursionError in its log and the client unserved, and 300 idle connections
+made 617 threads.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from tests.support.line_peer import CHUNK, LinePeer, RobotSide, interpreter_or_skip
+from tests.support.naoqi_robot import REPO, Recorder, command, free_port, require_qi, wait_for
+from tests.support.processes import Process
+
+pytestmark = pytest.mark.timeout(120)
+
+INTERPRETERS = ["python3", "python2.7"]
+CAP = 1 << 20  # line_max_bytes by default
+RSS_GROWTH_KIB = 16 * 1024  # the robot side's peak memory may grow by this much under a 300 MiB line
+UNTERMINATED = 300 << 20
+
+
+@pytest.fixture(scope="module")
+def pepper_url() -> Iterator[str]:
+    """A virtual Pepper with no user, shared by this module's Python 3 robot sides."""
+    require_qi()
+    url = f"tcp://127.0.0.1:{free_port()}"
+    pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", url, "--quiet"],
+                     ready="ready tcp://", timeout=30)
+    try:
+        yield url
+    finally:
+        pepper.stop()
+
+
+@pytest.fixture(params=INTERPRETERS)
+def start_robot_side(request: pytest.FixtureRequest) -> Iterator[tuple[str, Callable[..., RobotSide]]]:
+    """``(interpreter, start)``: ``start(*settings)`` runs the robot side on each interpreter
+    (Python 3 connected to the virtual Pepper) with ``--set`` ``settings``."""
+    python = interpreter_or_skip(request.param)
+    url = request.getfixturevalue("pepper_url") if request.param == "python3" else "tcp://127.0.0.1:9"
+    started: list[RobotSide] = []
+
+    def start(*settings: str) -> RobotSide:
+        side = RobotSide(python, url, *settings)
+        started.append(side)
+        if request.param == "python3":
+            side.process.wait_line(lambda line: "robot connected" in line, 20, what="the robot side connected")
+        return side
+
+    try:
+        yield request.param, start
+    finally:
+        for side in started:
+            side.stop()
+    for side in started:
+        assert not [line for line in side.log() if "Traceback" in line], "\n".join(side.log()[-40:])
+
+
+def settled_status(side: RobotSide) -> dict[str, int]:
+    """The robot side's status once its memory has stopped growing by itself."""
+    time.sleep(0.5)
+    return side.status()
+
+
+def served(side: RobotSide) -> None:
+    """A new client gets its hello and a pong."""
+    peer = LinePeer(side.port)
+    try:
+        assert (hello := peer.until("hello")) and hello["max_line"] == CAP, hello
+        peer.send({"type": "ping"})
+        assert peer.until("pong") == {"type": "pong"}
+    finally:
+        peer.close()
+
+
+def test_an_unterminated_300_mib_line_is_refused_in_bounded_memory(start_robot_side, record_property):
+    interpreter, start = start_robot_side
+    side = start()
+    peer = LinePeer(side.port)
+    assert peer.until("hello")
+    before = settled_status(side)
+    sent = [0]
+
+    def stream() -> None:  # 300 MiB in 64 KiB chunks, never held whole
+        try:
+            while sent[0] < UNTERMINATED:
+                peer.sock.sendall(CHUNK)
+                sent[0] += len(CHUNK)
+        except OSError:
+            pass
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    t0 = time.monotonic()
+    streamer.start()
+    error = peer.until("error", 30)
+    assert error and error["reason"] == (
+        "line longer than 1048576 bytes (the line_max_bytes setting): connection closed"), error
+    assert peer.line(10) is None  # and the connection is dropped
+    streamer.join(30)
+    peer.close()
+    after = side.status()
+    growth = after["VmHWM"] - before["VmRSS"]
+    record_property("sent_mib", round(sent[0] / (1 << 20), 1))
+    record_property("peak_growth_kib", growth)
+    record_property("refused_in_s", round(time.monotonic() - t0, 3))
+    assert growth < RSS_GROWTH_KIB, (before, after)
+    served(side)
+    dropped = [line for line in side.log() if "dropped: line longer than" in line]
+    assert len(dropped) == 1, side.log()[-20:]
+
+
+# Each bad line, and the start of the reason its error line gives.
+BAD_LINES = [
+    pytest.param(b"[" * 100_000, "bad line: nested deeper than 32", id="nested-100000-arrays"),
+    pytest.param(b'{"type": "ping", "x": ' + b'{"a": ' * 100_000, "bad line: nested deeper than 32",
+                 id="nested-100000-objects"),
+    pytest.param(b'{"type": "ping", "x": [' + b"[]," * 20_000 + b"[]]}",
+                 "bad line: more than 10000 arrays and objects", id="many-arrays"),
+    pytest.param(b'{"type": "ping", "say": "\xff\xfe"}', "bad line: not UTF-8", id="not-utf-8"),
+    pytest.param(b"[1, 2]", "bad line: a line must hold a JSON object, got list", id="array"),
+    pytest.param(b'"ping"', "bad line: a line must hold a JSON object", id="string"),
+    pytest.param(b"nope", "bad line: not JSON", id="not-json"),
+    pytest.param(b'{"type": "ping", "n": ' + b"7" * 1_000_000 + b"}",
+                 "bad line: not JSON: a number of more than 100 characters", id="million-digits"),
+    pytest.param(b'{"type": "ping", "n": 1e999}', "bad line: not JSON: a number out of range", id="1e999"),
+    pytest.param(b'{"type": "ping", "n": NaN}', "bad line: not JSON: NaN is not a JSON number", id="nan"),
+    pytest.param(b'{"type": "' + b"t" * 100_000 + b'"}', "bad line: unknown message type", id="long-type"),
+    pytest.param(b'{"type": "cmd", "command": {"id": "' + b"i" * 100_000 + b'", "say": "hi"}}',
+                 "`cmd`: an `id` of more than 200 characters", id="long-id"),
+    pytest.param(b'{"type": "cmd", "command": [1]}', "`cmd` needs a `command` object", id="cmd-list"),
+    pytest.param(b'{"type": "idle", "posture": {"a": 1}}', "`idle` takes a `posture` name", id="idle-dict"),
+    pytest.param(b'{"type": "vocabulary", "words": [' + b"1," * 2000 + b"1]}",
+                 "`vocabulary` needs `words`, a list of phrases: a vocabulary phrase must be a string",
+                 id="words-not-strings"),
+    pytest.param(json.dumps({"type": "vocabulary", "words": [f"w{i}" for i in range(5000)]}).encode(),
+                 "`vocabulary` needs `words`, a list of phrases: a vocabulary of more than 1000 phrases",
+                 id="too-many-phrases"),
+]
+
+
+def test_bad_lines_get_an_error_line_and_the_client_stays_served(start_robot_side, record_property):
+    interpreter, start = start_robot_side
+    side = start()
+    peer = LinePeer(side.port)
+    try:
+        assert peer.until("hello")
+        slowest = 0.0
+        for param in BAD_LINES:
+            line, reason = param.values
+            t0 = time.monotonic()
+            peer.send(line)
+            error = peer.until("error", 10)
+            slowest = max(slowest, time.monotonic() - t0)
+            assert error is not None, f"{param.id}: the connection was closed"
+            assert str(error["reason"]).startswith(reason), (param.id, error)
+            assert len(error["reason"]) < 400, param.id
+            peer.send({"type": "ping"})  # still served
+            assert peer.until("pong", 5) == {"type": "pong"}, param.id
+        record_property("slowest_reply_s", round(slowest, 3))
+        assert slowest < 3.0
+    finally:
+        peer.close()
+    served(side)
+    logged = [line for line in side.log() if "WARNING bridge_naoqi.robot.server" in line]
+    # one line each for the first ten, one saying the rest are counted, then the count when it goes
+    assert len(logged) == 11, "\n".join(logged)
+    assert all(len(line) < 500 for line in side.log())
+    more = f"({len(BAD_LINES) - 10} more bad lines)"
+    assert wait_for(lambda: any(more in line for line in side.log()), 5.0), side.log()[-5:]
+
+
+@pytest.mark.parametrize("interpreter", INTERPRETERS)
+def test_300_connections_are_capped_and_the_pc_side_is_still_served(interpreter, request, record_property):
+    from pepper_pomdp.bridge_naoqi.robot.lineproto import LineProtoLink
+
+    python = interpreter_or_skip(interpreter)
+    url = request.getfixturevalue("pepper_url") if interpreter == "python3" else "tcp://127.0.0.1:9"
+    side = RobotSide(python, url)
+    rec = Recorder()
+    pc = LineProtoLink("127.0.0.1", side.port, reconnect_initial_s=0.05, reconnect_max_s=0.2)
+    peers: list[LinePeer] = []
+    try:
+        pc.start(rec.on_observation, rec.on_result, rec.on_state)
+        want = "connected" if interpreter == "python3" else "disconnected"
+        assert wait_for(lambda: rec.states and rec.states[-1][0] == want, 20), rec.states
+        pc.set_vocabulary(["hello"])  # the PC side claims its role
+        assert side.process.wait_line(lambda line: "is the PC side" in line, 5)
+        before = side.status()
+
+        peers = [LinePeer(side.port, timeout=10) for _ in range(300)]
+        first = [peer.line(10) for peer in peers]
+        watchers = [p for p, m in zip(peers, first, strict=True) if m and m["type"] == "hello"]
+        refused = [p for p, m in zip(peers, first, strict=True) if m and m["type"] == "error"]
+        assert len(watchers) == 3 and len(refused) == 297, [m for m in first if m][:5]
+        reason = next(m for m in first if m and m["type"] == "error")["reason"]
+        assert reason.startswith("the robot side serves 4 clients at a time"), reason
+        assert all(p.line(5) is None for p in refused)  # each closed after its error line
+        during = side.status()
+        record_property("threads_before", before["Threads"])
+        record_property("threads_with_300_connections", during["Threads"])
+        assert during["Threads"] <= before["Threads"] + 2 * 3 + 2, (before, during)
+
+        # the PC side is still served, and still the only one
+        pc.execute(command("after-flood", say="Hello."))
+        final = "done" if interpreter == "python3" else "rejected"
+        assert rec.result("after-flood", final), rec.results
+        watchers[0].send({"type": "ping"})
+        assert watchers[0].until("pong") == {"type": "pong"}
+        watchers[1].send({"type": "stop"})  # a second PC side
+        error = watchers[1].until("error")
+        assert error and error["reason"].startswith("another PC side is connected"), error
+        assert watchers[1].line(5) is None
+        refusals = [line for line in side.log() if "refused" in line and "WARNING" in line]
+        assert len(refusals) == 1, refusals  # one log line for the burst
+    finally:
+        for peer in peers:
+            peer.close()
+        pc.close()
+        side.stop()
+    assert not [line for line in side.log() if "Traceback" in line]
+
+
+def test_an_idle_client_is_dropped_and_the_pc_side_keeps_alive(start_robot_side):
+    from pepper_pomdp.bridge_naoqi.robot.lineproto import LineProtoLink
+
+    interpreter, start = start_robot_side
+    side = start("line_idle_s=1")
+    rec = Recorder()
+    pc = LineProtoLink("127.0.0.1", side.port).start(rec.on_observation, rec.on_result, rec.on_state)
+    idle = LinePeer(side.port)
+    try:
+        hello = idle.until("hello")
+        assert hello and hello["idle_s"] == 1.0
+        t0 = time.monotonic()
+        error = idle.until("error", 5)
+        assert error and error["reason"].startswith("nothing received for 1 s"), error
+        assert 0.9 < time.monotonic() - t0 < 3.0
+        assert idle.line(5) is None
+        time.sleep(2.0)  # twice the idle time: the PC side's pings keep it
+        connected = [line for line in side.log() if "line client" in line and line.endswith("connected")]
+        assert len(connected) == 2, connected  # the PC side once, the idle one once
+        assert pc.ping()
+    finally:
+        idle.close()
+        pc.close()
+
+
+# --- the bus side's reader of robot lines -------------------------------------------
+
+CLIENT = """
+import json, sys, threading, time
+from pepper_pomdp.bridge_naoqi.robot.lineproto import LineProtoLink
+
+def status():
+    fields = dict(line.split(":", 1) for line in open("/proc/self/status") if ":" in line)
+    return {k: int(fields[k].split()[0]) for k in ("VmRSS", "VmHWM")}
+
+lost = threading.Event()
+states = []
+def on_state(state, reason):
+    states.append(reason)
+    if "robot side link lost" in reason:
+        lost.set()
+link = LineProtoLink("127.0.0.1", int(sys.argv[1]), reconnect_initial_s=5, reconnect_max_s=5)
+link.start(lambda obs: None, None, on_state)
+while link.hello is None:
+    time.sleep(0.01)
+before = status()
+print(json.dumps({"before": before}), flush=True)
+lost.wait(60)
+print(json.dumps({"after": status(), "reason": states[-1]}), flush=True)
+link.close()
+"""
+
+
+def test_the_bus_side_drops_a_robot_side_that_sends_an_endless_line(record_property):
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    client = subprocess.Popen([sys.executable, "-c", CLIENT, str(port)], cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        server.settimeout(20)
+        conn, _ = server.accept()
+        conn.sendall(b'{"type": "hello", "protocol": 1, "url": "tcp://x"}\n')
+        before = json.loads(client.stdout.readline())["before"]
+        sent = 0
+        try:
+            while sent < UNTERMINATED:
+                conn.sendall(CHUNK)
+                sent += len(CHUNK)
+        except OSError:
+            pass
+        report = json.loads(client.stdout.readline())
+        conn.close()
+        client.wait(20)
+    finally:
+        client.kill()
+        client.wait()
+        server.close()
+    stderr = client.stderr.read()
+    client.stdout.close()
+    client.stderr.close()
+    growth = report["after"]["VmHWM"] - before["VmRSS"]
+    record_property("sent_mib", round(sent / (1 << 20), 1))
+    record_property("peak_growth_kib", growth)
+    assert "line longer than 1048576 bytes" in report["reason"], report
+    assert sent < UNTERMINATED  # it stopped reading
+    assert growth < RSS_GROWTH_KIB, (before, report)
+    assert "Traceback" not in stderr
+    assert stderr.count("line longer than") == 1, stderr  # one log line
