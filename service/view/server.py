@@ -151,7 +151,7 @@ class _Throttled:
         log.warning(message, **fields, **({"not_logged_since": unlogged} if unlogged else {}))
 
 
-class _ServerLog(logging.LoggerAdapter):  # type: ignore[type-arg]
+class _ServerLog(logging.LoggerAdapter):
     """aiohttp's server logger: a request its parser refuses (too long a line, bad headers) is the
     client's fault, answered 400 by aiohttp; it gets a throttled line, not a traceback. Anything
     else is a bug in the view and keeps its traceback."""
@@ -252,14 +252,17 @@ class View:
         For a view in another program's process: its pages and its folding never wait
         in line with that program's callbacks, nor those with it.
         """
-        with anyio.from_thread.start_blocking_portal(name="view") as portal:
-            try:
-                future, url = await anyio.to_thread.run_sync(portal.start_task, self.run)
-                task_status.started(url)
-                await asyncio.wrap_future(future)
-            finally:
-                with anyio.CancelScope(shield=True):
-                    await anyio.to_thread.run_sync(portal.call, portal.stop, True)
+        portal_cm = anyio.from_thread.start_blocking_portal(name="view")
+        portal = await anyio.to_thread.run_sync(portal_cm.__enter__)
+        try:
+            future, url = await anyio.to_thread.run_sync(portal.start_task, self.run)
+            task_status.started(url)
+            await asyncio.wrap_future(future)
+        finally:
+            # Stopped and waited for on a worker thread: this loop goes on meanwhile.
+            with anyio.CancelScope(shield=True):
+                await anyio.to_thread.run_sync(portal.call, portal.stop, True)
+                await anyio.to_thread.run_sync(portal_cm.__exit__, None, None, None)
 
     async def _consume(self, bus: Bus) -> None:
         fleet = self.fleet
