@@ -1,6 +1,8 @@
-"""The live view's latency and its keeping up with a fleet, in a real browser, printed, not asserted.
+"""The live view's latency and its keeping up with a fleet, in a real browser, and what it costs the
+service it runs beside, printed, not asserted.
 
 Run: .venv/bin/python benchmarks/view_latency.py [--samples N] [--robots R] [--rate T] [--seconds S]
+     [--pages P] [--beside-only]
 
 The view runs as its own process (`pepper-pomdp view`); this script stands
 where the service stands on the bus (a zenoh peer listening on loopback) and
@@ -16,6 +18,13 @@ which each turn reached its DOM; a snapshot carries the time it was published.
    shown robot's latency under that load; how far behind the fleet list
    is while it runs (sampled); how long after the last turn every robot's
    last turn is on the page; whether the view received every message.
+3. Beside the service (`serve --view-listen`, the view on a thread and an
+   event loop of its own): observation -> command round trips, quiet, then
+   while P pages (WebSocket clients) are open and one more loads a robot
+   whose log is full of snapshots just under the payload cap (4 MiB), again
+   and again, while that robot's snapshots keep coming; the largest message
+   a page got; then 400 forged 1 MB snapshots from a peer on the bus: how
+   many the view refused, and the service's RSS before and after.
 """
 
 from __future__ import annotations
@@ -108,6 +117,65 @@ def applied(page: Any, robot: str) -> list[dict[str, Any]]:
     return [a for a in page.evaluate("window.pepperView.applied") if a["robot"] == robot]
 
 
+def beside_the_service(pages: int, samples: int) -> None:
+    """Part 3: what the view costs the service it runs beside."""
+    import asyncio
+    import threading
+
+    from tests.support.view_load import MB, open_pages, publish_snapshots, round_trips, rss
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/"
+    service = subprocess.Popen([sys.executable, "-m", "pepper_pomdp", "--log-level", "warning", "serve", "--listen",
+                                endpoint, "--view-listen", f"127.0.0.1:{port}"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                urllib.request.urlopen(url + "api/fleet", timeout=1).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline or service.poll() is not None:
+                    raise RuntimeError("the service did not start") from None
+                time.sleep(0.2)
+        # A peer that listens too, so that the view (a peer listening nowhere) connects to it.
+        with zenoh.open(peer_config(listen=f"tcp/127.0.0.1:{free_port()}", connect=endpoint)) as session:
+            time.sleep(2.0)
+            publish_snapshots(session, "big", 80, 60_000, pause=0.002)
+            quiet = round_trips(session, "lat", samples, 0.02)
+            print(f"3. beside the service: observation -> command, quiet: {percentiles([t * 1000 for t in quiet])}")
+
+            async def loaded() -> tuple[list[float], Any]:
+                async with open_pages(url, pages, loader="big") as opened:
+                    await asyncio.sleep(2.0)
+                    feeder = threading.Thread(target=publish_snapshots, args=(session, "big", 100, 60_000),
+                                              kwargs={"pause": 0.05}, daemon=True)
+                    feeder.start()
+                    started = opened.loads
+                    times = await asyncio.to_thread(round_trips, session, "lat", samples, 0.02)
+                    feeder.join(30)
+                    return times, (opened, opened.loads - started)
+
+            times, (opened, loads) = asyncio.run(loaded())
+            print(f"   with {pages} pages open and one loading a robot at the cap ({loads} whole logs of 4 MiB "
+                  f"while timed): {percentiles([t * 1000 for t in times])}")
+            print(f"   the largest message a page got: {opened.largest / 1024:.0f} KiB; "
+                  f"{opened.received} messages to the pages in all")
+            before = rss(service.pid)
+            publish_snapshots(session, "forged", 400, MB, pause=0.005)
+            time.sleep(2.0)
+            after = rss(service.pid)
+            with urllib.request.urlopen(url + "api/fleet") as response:
+                counters = json.loads(response.read())["counters"]
+            print(f"   400 forged 1 MB snapshots: {counters['oversized']} refused unread; the service's RSS "
+                  f"{before / MB:.0f} MB -> {after / MB:.0f} MB")
+    finally:
+        service.terminate()
+        service.wait(10)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--samples", type=int, default=200, help="turns in the latency run (default 200)")
@@ -115,7 +183,12 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=10.0, help="turns per second per robot (default 10)")
     parser.add_argument("--seconds", type=float, default=10.0, help="length of the fleet run (default 10)")
     parser.add_argument("--chromium", default="/usr/bin/chromium")
+    parser.add_argument("--pages", type=int, default=200, help="pages open beside the service in part 3 (default 200)")
+    parser.add_argument("--beside-only", action="store_true", help="part 3 only (no browser)")
     args = parser.parse_args()
+    if args.beside_only:
+        beside_the_service(args.pages, args.samples)
+        return 0
     from playwright.sync_api import sync_playwright
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -195,6 +268,7 @@ def main() -> int:
         view.terminate()
         view.wait(10)
         bus.session.close()
+    beside_the_service(args.pages, args.samples)
     return 0
 
 
