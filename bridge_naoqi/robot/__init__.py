@@ -90,7 +90,7 @@ Bus -> robot:
   (the safe idle; only logged, no result);
 - ``{"type": "vocabulary", "words": ["hello", "thank you"]}`` -- the phrases
   to listen for from now on, replacing ``--vocabulary`` (the bus side sends
-  its vocabulary on every connection; the last one any client sent wins);
+  its vocabulary on every connection, replacing the one before);
   applied to ALSpeechRecognition at once and on every reconnection to
   NAOqi; anything but a list of strings gets an ``error`` line;
 - ``{"type": "ping"}``.
@@ -101,7 +101,8 @@ fields are ignored; unknown ``type`` values get an ``error`` line.
 Limits (settings, ``--set NAME=VALUE``):
 
 - one PC side at a time: the first client to send ``cmd``, ``stop``,
-  ``idle`` or ``vocabulary`` is the PC side until it disconnects; another
+  ``idle`` or ``vocabulary`` is the PC side until it disconnects (one that
+  vanished without closing, after ``line_idle_s``); another
   client that sends one of them gets an ``error`` line and is closed. The
   other clients are watchers: they read, and may ``ping``. Besides the PC
   side, ``line_watchers`` (3) clients are served; a connection beyond

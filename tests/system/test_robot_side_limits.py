@@ -23,7 +23,15 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from tests.support.line_peer import CHUNK, LinePeer, RobotSide, interpreter_or_skip
-from tests.support.naoqi_robot import REPO, Recorder, command, free_port, require_qi, wait_for
+from tests.support.naoqi_robot import (
+    QI_ENV,
+    REPO,
+    Recorder,
+    command,
+    free_port,
+    require_qi,
+    wait_for,
+)
 from tests.support.processes import Process
 
 pytestmark = pytest.mark.timeout(120)
@@ -258,6 +266,49 @@ def test_an_idle_client_is_dropped_and_the_pc_side_keeps_alive(start_robot_side)
     finally:
         idle.close()
         pc.close()
+
+
+@pytest.mark.parametrize("interpreter", INTERPRETERS)
+def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpreter, request, tmp_path):
+    python = interpreter_or_skip(interpreter)
+    url = request.getfixturevalue("pepper_url") if interpreter == "python3" else "tcp://127.0.0.1:9"
+    log = tmp_path / "stderr.log"
+    with log.open("wb") as stderr:
+        proc = subprocess.Popen([python, "-B", "-m", "bridge_naoqi.robot", "--url", url, "--stdio"], cwd=REPO,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr, env=QI_ENV)
+    try:
+        assert json.loads(proc.stdout.readline())["type"] == "hello"
+
+        def reply(line: bytes) -> dict[str, object]:
+            proc.stdin.write(line + b"\n")
+            proc.stdin.flush()
+            while True:
+                message = json.loads(proc.stdout.readline())
+                if message["type"] in ("error", "pong"):
+                    return dict(message)
+
+        assert reply(b"[" * 100_000) == {"type": "error", "reason": "bad line: nested deeper than 32"}
+        assert str(reply(b'{"type": "ping", "n": ' + b"9" * 1_000_000 + b"}")["reason"]).startswith(
+            "bad line: not JSON: a number of more than 100 characters")
+        assert reply(b'{"type": "ping"}') == {"type": "pong"}
+        try:
+            for _ in range(UNTERMINATED // len(CHUNK)):
+                proc.stdin.write(CHUNK)
+        except BrokenPipeError:
+            pass
+        rest = [json.loads(line) for line in proc.stdout]
+        assert rest[-1] == {"type": "error", "reason": "line longer than 1048576 bytes (the line_max_bytes "
+                                                       "setting): connection closed"}, rest
+        assert proc.wait(20) == 0
+    finally:
+        proc.kill()
+        proc.wait()
+        for pipe in (proc.stdin, proc.stdout):
+            try:
+                pipe.close()
+            except BrokenPipeError:
+                pass
+    assert "Traceback" not in log.read_text()
 
 
 # --- the bus side's reader of robot lines -------------------------------------------
