@@ -38,15 +38,17 @@ events are taken where the virtual Pepper raises or stores them
 ``PeopleDetected`` with the user's new distance; ``JustLeft`` or a
 ``PeopleList`` without the user for leaving). The answer starts at the
 first call in the virtual Pepper's journal of the command that answers
-the act (the first command the service decided, by its ``stamp``, after
-the event): its ``ALTextToSpeech.say``, ``ALAnimatedSpeech.say`` or
-``ALAnimationPlayer.run``, or the ``ALRobotPosture.goToPosture`` that
-comes before them (End goes to Stand first, which the virtual Pepper
-takes 2 s for; the JSON also holds each act's time to the first say or
-run, ``spoken``). "Thank you." is answered once its pat came, so
-its row is shown apart and is not held to the goal; the pat is. An act
-whose first answer is not the paper's for it (a pat answered by End: its
-turn gave no command) is counted, with that answer's latency, and said.
+the act: the first command the service decided (by its ``stamp``) after
+the act's first event. That call is an ``ALTextToSpeech.say``,
+``ALAnimatedSpeech.say`` or ``ALAnimationPlayer.run``, or the
+``ALRobotPosture.goToPosture`` that comes before them (End goes to Stand
+first, which the virtual Pepper takes 2 s for; the JSON also holds each
+act's time to the first say or run, ``spoken``). "Thank you." and its pat
+are one act, opened by the words: the pat's latency is counted from the
+pat to the start of that act's answer, and as 0 (said) when Pepper had
+begun answering before the pat came. An act whose first answer is not the
+paper's for it (a pat answered by End: its turn gave no command) is
+counted, with that answer's latency, and said.
 
 The same is printed for the shipped scenario at its own pace
 (``paper.toml``, ``--paper-sessions``), for comparison. The goals:
@@ -101,16 +103,18 @@ PRESS_S = 0.3  # how long the hand stays on the head
 FIRST_ACT_S = 1.0  # the user appears this long after the bridge subscribed, as in paper.toml
 SPEAKING = {("ALTextToSpeech", "say"), ("ALAnimatedSpeech", "say"), ("ALAnimationPlayer", "run")}
 MOVING = {("ALRobotPosture", "goToPosture"), ("ALMotion", "wakeUp"), ("ALMotion", "rest")}
-# Latency rows, in print order: (act, modality shown, held to the goals).
+# Latency rows, in print order: (the recogniser's event, its modality as shown).
 ROWS = [
-    ("hello", "speech", True),
-    ("pat", "touch", True),
-    ("face", "face", True),
-    ("far", "distance", True),
-    ("near", "distance", True),
-    ("leave", "leaving", True),
-    ("thanks", "speech, then a pat", False),
+    ("hello", "speech"),
+    ("thanks", "speech, a pat to follow"),
+    ("pat", "touch"),
+    ("face", "face"),
+    ("far", "distance"),
+    ("near", "distance"),
+    ("leave", "leaving"),
 ]
+# An event that is part of an act another event opens: the pat goes with "Thank you.".
+PART_OF = {"pat": "thanks"}
 # The paper's answer to each act (Table 1): an act first answered by another action was lost or merged.
 PAPER_ANSWERS = {"far": "Call", "near": "Speak to", "hello": "Greet", "face": "Cheer", "thanks": "Shy",
                  "pat": "Shy", "leave": "End"}
@@ -244,7 +248,7 @@ def act_events(tap: MemoryTap, user_log: Sequence[Any]) -> dict[str, float | Non
         return times[number - 1] if len(times) >= number else None
 
     appeared, moved, left = when("User/Appears"), when("User/Moves"), when("User/Leaves")
-    events: dict[str, float | None] = {name: None for name, _m, _g in ROWS}
+    events: dict[str, float | None] = {name: None for name, _m in ROWS}
     start = appeared if appeared is not None else 0.0
     if appeared is not None:
         events["far"] = tap.first("detected", appeared - 0.01, lambda d: d is not None and abs(d - FAR_M) < 0.05)
@@ -287,9 +291,10 @@ class SessionResult:
     finished: bool
     origin: float  # monotonic: when the scenario started
     events: dict[str, float | None]  # act -> monotonic time of its recogniser event
-    latency: dict[str, float | None]  # act -> seconds to the first call of its answer
-    spoken: dict[str, float | None]  # act -> seconds to the first say or run of its answer
-    answered_by: dict[str, str | None]  # act -> the action that answered it
+    # event -> seconds to the first call of its act's answer (< 0: the answer began before this event)
+    latency: dict[str, float | None]
+    spoken: dict[str, float | None]  # event -> seconds to the first say or run of its act's answer
+    answered_by: dict[str, str | None]  # event -> the action that answered its act
     commands: list[Command] = field(default_factory=list)
     undelivered: list[str] = field(default_factory=list)
     log_tail: str = ""
@@ -391,9 +396,15 @@ def _match_starts(commands: list[Command], calls: Sequence[Any]) -> None:
 
 
 def _answers(events: dict[str, float | None], commands: list[Command]) -> dict[str, Command | None]:
-    """The command that answers each act: the first one the service decided after the act's event."""
+    """The command that answers each event's act: the first one the service decided after the act's first
+    event (for the pat: after "Thank you.", which it goes with; or after the pat, had the words been lost)."""
     ordered = sorted(commands, key=lambda c: c.decided)
-    return {act: next((c for c in ordered if t is not None and c.decided >= t), None) for act, t in events.items()}
+    answers: dict[str, Command | None] = {}
+    for name, t in events.items():
+        opener = events.get(PART_OF.get(name, name))
+        first = opener if opener is not None else t
+        answers[name] = next((c for c in ordered if first is not None and c.decided >= first), None)
+    return answers
 
 
 def _since(t: float | None, later: float | None) -> float | None:
@@ -539,16 +550,17 @@ def _stats(values: list[float]) -> dict[str, Any]:
 def summarise(results: list[SessionResult]) -> dict[str, Any]:
     """The share right, the wrong sessions and the latency per act (median, p90, n, unanswered)."""
     rows = []
-    for act, modality, goal in ROWS:
-        values = [r.latency[act] for r in results if r.latency.get(act) is not None]
+    for act, modality in ROWS:
+        values = [v for v in (r.latency.get(act) for r in results) if v is not None]
         unanswered = sum(1 for r in results if r.events.get(act) is not None and r.latency.get(act) is None)
         unperceived = sum(1 for r in results if r.events.get(act) is None)
         otherwise = sum(1 for r in results if r.answered_by.get(act) not in (None, PAPER_ANSWERS[act]))
-        stats = _stats([v for v in values if v is not None])
+        stats = _stats([max(0.0, v) for v in values])  # an answer begun before the event: no wait at all
         meets = (stats["n"] > 0 and stats["median"] <= GOAL_MEDIAN_S and stats["p90"] <= GOAL_P90_S
                  and unanswered == 0)
-        rows.append({"act": act, "modality": modality, "goal": goal, "meets": meets, **stats,
-                     "unanswered": unanswered, "unperceived": unperceived, "answered_otherwise": otherwise})
+        rows.append({"act": act, "modality": modality, "meets": meets, **stats, "unanswered": unanswered,
+                     "unperceived": unperceived, "answered_otherwise": otherwise,
+                     "answered_before": sum(1 for v in values if v < 0)})
     right = sum(r.right for r in results)
     share = right / len(results) if results else 0.0
     people = {name: [r for r in results if r.draw is not None and r.draw.patient == patient]
@@ -560,7 +572,7 @@ def summarise(results: list[SessionResult]) -> dict[str, Any]:
         "wrong": [{"robot": r.robot, "actions": r.actions, "timing": r.draw.describe() if r.draw else "paper.toml",
                    "timeline": r.timeline()} for r in results if not r.right],
         "latency": rows,
-        "meets_goals": share >= GOAL_SHARE and all(row["meets"] for row in rows if row["goal"]),
+        "meets_goals": share >= GOAL_SHARE and all(row["meets"] for row in rows),
     }
 
 
@@ -586,11 +598,13 @@ def _print_summary(title: str, summary: dict[str, Any]) -> None:
             extra.append(f"{row['unanswered']} unanswered")
         if row["unperceived"]:
             extra.append(f"{row['unperceived']} not perceived")
+        if row["answered_before"]:
+            extra.append(f"{row['answered_before']} answered before it came (counted as 0)")
         if row["answered_otherwise"]:
             extra.append(f"{row['answered_otherwise']} first answered by another act's action")
-        verdict = ("meets the goal" if row["meets"] else "misses the goal") if row["goal"] else "not held to the goal"
+        verdict = "meets the goal" if row["meets"] else "misses the goal"
         name = f"{row['modality']} ({row['act']})"
-        print(f"    {name:<28} {figures}{'; ' + ', '.join(extra) if extra else ''}  [{verdict}]")
+        print(f"    {name:<34} {figures}{'; ' + ', '.join(extra) if extra else ''}  [{verdict}]")
     print(f"  goals met: {'yes' if summary['meets_goals'] else 'no'}")
 
 
