@@ -153,6 +153,25 @@ MESSAGES: tuple[MessageSpec, ...] = (
         ),
     ),
     MessageSpec(
+        "robot-health",
+        m.RobotHealth,
+        (keys.health("{robot}"),),
+        (
+            {"robot": "pepper", "dropped": {"late": 2, "invalid": 0}, "observations": 41, "commands": 9,
+             "lost": 0, "bridge_alive": True, "stamp": 1700000000.0},
+        ),
+    ),
+    MessageSpec(
+        "service-health",
+        m.ServiceHealth,
+        (keys.service_health("{zid}"),),
+        (
+            {"service": "4f1c9e0a", "served": 1000, "listed": 0, "bridged": 3, "cap": 1000, "waiting": 412,
+             "refused": {"invalid_key": 0, "robot_cap": 9310, "not_served": 0, "overflow": 0},
+             "evicted": 3, "expired": 0, "stamp": 1700000000.0},
+        ),
+    ),
+    MessageSpec(
         "catalogue",
         c.Catalogue,
         (keys.catalogue("{robot}"),),
@@ -172,7 +191,8 @@ MESSAGES: tuple[MessageSpec, ...] = (
 def _describe(spec: MessageSpec, docstring: str) -> str:
     label = "Bus key expression" if len(spec.keys) == 1 else "Bus key expressions"
     keys = ", ".join(f"`{key}`" for key in spec.keys)
-    return f"{docstring}\n\n{label}: {keys} (`{{robot}}` is the robot's name)."
+    names = " (`{robot}` is the robot's name)" if "{robot}" in keys else " (`{zid}` is the service's zenoh id)"
+    return f"{docstring}\n\n{label}: {keys}{names}."
 
 
 def schema_for(spec: MessageSpec) -> Schema:

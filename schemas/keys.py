@@ -7,8 +7,14 @@
 | ``pepper/{robot}/evt/action`` | bridge → service | ``ActionResult`` |
 | ``pepper/{robot}/state/belief`` | service → anyone | ``BeliefSnapshot`` |
 | ``pepper/{robot}/state/bridge`` | bridge → anyone | ``BridgeHealth`` |
+| ``pepper/{robot}/state/health`` | service → anyone | ``RobotHealth`` |
 | ``pepper/{robot}/cfg/catalogue`` | service → bridge | ``Catalogue`` (a queryable, and a put at start) |
 | ``pepper/{robot}/alive/service``, ``…/alive/bridge`` | both | liveliness tokens |
+| ``pepper/@service/{zenoh id}`` | service | its own liveliness token |
+| ``pepper/@service/{zenoh id}/health`` | service → anyone | ``ServiceHealth`` |
+
+``@service`` is a verbatim chunk: no wildcard matches it (``pepper/**`` does
+not), and no robot id can be it.
 """
 
 from __future__ import annotations
@@ -26,11 +32,14 @@ __all__ = [
     "catalogue",
     "check_robot_id",
     "command",
+    "health",
     "is_robot_id",
     "observation",
     "parse",
     "result",
     "robot_of",
+    "service",
+    "service_health",
 ]
 
 PREFIX = "pepper"
@@ -91,6 +100,21 @@ def belief(robot: str) -> str:
 def bridge_state(robot: str) -> str:
     """The bridge's own health (``BridgeHealth``) for ``robot``."""
     return f"{PREFIX}/{robot}/state/bridge"
+
+
+def health(robot: str) -> str:
+    """The service's counters for ``robot`` (``RobotHealth``)."""
+    return f"{PREFIX}/{robot}/state/health"
+
+
+def service(zid: str) -> str:
+    """The liveliness token of the service whose zenoh session id is ``zid``."""
+    return f"{PREFIX}/@service/{zid}"
+
+
+def service_health(zid: str) -> str:
+    """The fleet's state as that service sees it (``ServiceHealth``)."""
+    return f"{service(zid)}/health"
 
 
 def catalogue(robot: str) -> str:

@@ -29,6 +29,8 @@ __all__ = [
     "ExpressionScores",
     "Message",
     "Observation",
+    "RobotHealth",
+    "ServiceHealth",
     "SpeechObservation",
     "StratumBelief",
     "TouchObservation",
@@ -211,6 +213,51 @@ class BridgeHealth(Message):
     missing_intents: Annotated[list[Name], msgspec.Meta(max_length=64)] = msgspec.field(default_factory=list)
     catalogue: Annotated[str, msgspec.Meta(max_length=64)] = ""
     refused: Annotated[dict[Name, Short], msgspec.Meta(max_length=64)] = msgspec.field(default_factory=dict)
+
+
+Count = Annotated[int, msgspec.Meta(ge=0)]
+
+
+class RobotHealth(Message):
+    """The service's counters for one robot since it began serving it.
+
+    Sent when they change, at most once per ``limits.health_interval``.
+    ``dropped``: inputs the robot's dialogue did not use, by cause (overflow,
+    late, duplicate, invalid, over_cap); ``lost``: commands with no result in
+    time; ``bridge_alive``: whether the robot's bridge holds its token.
+    """
+
+    robot: NonEmpty
+    dropped: dict[str, Count]
+    observations: Count
+    commands: Count
+    lost: Count
+    bridge_alive: bool
+
+
+class ServiceHealth(Message):
+    """Who a service serves and who waits: the state of its robot cap.
+
+    Sent when it changes, at most once per ``limits.health_interval``.
+    ``served``: robots served now (``listed`` of them named in the
+    configuration, ``bridged`` with their bridge's token up); ``cap``: the
+    most robots served at once beyond those listed (``limits.robots``);
+    ``waiting``: robots heard in the last minute and not served for want of
+    room; ``refused``: inputs no robot took, by reason (invalid_key,
+    robot_cap, not_served, overflow); ``evicted``: robots with no bridge let
+    go to make room for one with a bridge; ``expired``: robots forgotten after
+    idling.
+    """
+
+    service: NonEmpty
+    served: Count
+    listed: Count
+    bridged: Count
+    cap: Count
+    waiting: Count
+    refused: dict[str, Count]
+    evicted: Count
+    expired: Count
 
 
 # --- encoding and decoding ----------------------------------------------------

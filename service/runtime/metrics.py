@@ -8,7 +8,12 @@ Metrics (all counters since start, except the gauge):
   robot_cap, not_served, overflow of a robot not served);
 - ``pepper_pomdp_observations_total{robot}``, ``pepper_pomdp_commands_total{robot}``,
   ``pepper_pomdp_commands_lost_total{robot}``;
-- ``pepper_pomdp_robots`` (gauge) and ``pepper_pomdp_robots_expired_total``.
+- ``pepper_pomdp_robots`` (gauge) and ``pepper_pomdp_robots_expired_total``;
+- the robot cap: ``pepper_pomdp_robots_cap``, ``pepper_pomdp_robots_waiting``
+  (heard, not served for want of room), ``pepper_pomdp_robots_bridged``
+  (served with their bridge up), all gauges, and
+  ``pepper_pomdp_robots_evicted_total`` (robots with no bridge let go for one
+  with a bridge); refusals for want of room are ``refused_total{reason="robot_cap"}``.
 
 Only robot ids the service serves become label values, so a flood of made-up
 ids cannot grow the endpoint. A scrape reads the latest ``Snapshot`` the event
@@ -109,6 +114,14 @@ class MetricsEndpoint:
         yield from (dropped, observations, commands, lost, refused)
         yield GaugeMetricFamily("pepper_pomdp_robots", "Robots being served", value=len(snap.robots))
         yield CounterMetricFamily("pepper_pomdp_robots_expired", "Robots forgotten after idling", value=snap.expired)
+        cap = snap.fleet
+        yield GaugeMetricFamily("pepper_pomdp_robots_cap", "Robots served at once beyond those listed, at most",
+                                value=cap.cap)
+        yield GaugeMetricFamily("pepper_pomdp_robots_waiting", "Robots heard and not served for want of room",
+                                value=cap.waiting)
+        yield GaugeMetricFamily("pepper_pomdp_robots_bridged", "Robots served whose bridge is up", value=cap.bridged)
+        yield CounterMetricFamily("pepper_pomdp_robots_evicted", "Robots with no bridge let go for one with a bridge",
+                                  value=cap.evicted)
 
 
 WSGIApp = Callable[[dict[str, Any], Callable[..., Any]], Iterable[bytes]]

@@ -103,12 +103,9 @@ def test_an_overflow_across_many_robots_is_counted_per_robot_and_said_once_per_i
     service.handle([Inbound("obs", keys.observation(r, "distance"), b'{"band": "far"}', None, STAMP0, size=15)
                     for r in robots], 10.0)
     with capture_logs() as logs:
-        service._overflow = dict.fromkeys(robots, 2)  # what the hand-off dropped, by robot
-        service._count_overflow(10.0)
-        service._overflow = {"r7": 5}
-        service._count_overflow(20.0)  # within the interval: counted, not said
-        service._overflow = {"r8": 1}
-        service._count_overflow(71.0)
+        service.fleet.housekeep(10.0, dict.fromkeys(robots, 2))  # what the hand-off dropped, by robot
+        service.fleet.housekeep(20.0, {"r7": 5})  # within the interval: counted, not said
+        service.fleet.housekeep(71.0, {"r8": 1})
     lines = [e for e in logs if e["event"] == "input dropped: overflow"]
     assert [(e["dropped"], e["robots"]) for e in lines] == [(600, 300), (6, 2)]
     assert service.robots["r7"].drops.counts["overflow"] == 7

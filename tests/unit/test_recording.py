@@ -86,7 +86,7 @@ def test_a_robots_health_is_recorded_without_the_snapshots_schema(tmp_path: Path
     assert summary is not None
     schema_of = {c.topic: c.schema_id for c in summary.channels.values()}
     assert summary.schemas[schema_of["pepper/r2/state/belief"]].name == "belief-snapshot"
-    assert schema_of["pepper/r1/state/health"] == 0  # no schema: not a belief snapshot
+    assert summary.schemas[schema_of["pepper/r1/state/health"]].name == "robot-health"  # not a belief snapshot
 
 
 def test_files_rotate_by_size(tmp_path: Path) -> None:

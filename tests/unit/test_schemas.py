@@ -18,6 +18,8 @@ from pepper_pomdp.schemas import (
     DistanceObservation,
     EmotionObservation,
     ExpressionScores,
+    RobotHealth,
+    ServiceHealth,
     SpeechObservation,
     StratumBelief,
     TouchObservation,
@@ -83,6 +85,8 @@ def test_render_covers_every_message_type() -> None:
         "belief-snapshot.schema.json",
         "bridge-health.schema.json",
         "catalogue.schema.json",
+        "robot-health.schema.json",
+        "service-health.schema.json",
     }
 
 
@@ -223,6 +227,10 @@ ROUND_TRIP = [
     ("belief-snapshot-empty", BeliefSnapshot(robot="pepper", turn=0, strata=[])),
     ("bridge-health", BridgeHealth(robot="pepper", asr="deaf", reason="empty vocabulary", missing_intents=["greet"],
                                    refused={"Dance": "animation 'x' is not allowed"})),
+    ("robot-health", RobotHealth(robot="pepper", dropped={"late": 2}, observations=40, commands=9, lost=1,
+                                 bridge_alive=True, stamp=1.7e9)),
+    ("service-health", ServiceHealth(service="4f1c", served=1000, listed=1, bridged=3, cap=1000, waiting=412,
+                                     refused={"robot_cap": 9310}, evicted=3, expired=0)),
     ("catalogue", make_catalogue({"hello": "greet"}, ["greet", "happy"],
                                  {"Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
                                   "None": ActionSpec(send=False)})),
