@@ -183,8 +183,8 @@ class Adapter:
                                                   congestion_control=zenoh.CongestionControl.BLOCK)
             self._declared.append(publisher)
             self._token(token)
-            channel = SOURCES[name][0]
-            self._outputs.setdefault(channel, []).append(_Output(name, topic, type_name, publisher, rmw.gid(token)))
+            self._outputs.setdefault(SOURCES[name][0], []).append(
+                _Output(name, topic, type_name, publisher, rmw.gid(token)))
         for channel in self._outputs:
             key = {"cmd": keys.command, "evt": keys.result, "state": keys.belief}[channel](self.robot)
             self._declared.append(session.declare_subscriber(key, self._pusher("out", channel)))

@@ -67,7 +67,7 @@ def msg_text(name: str) -> str:
 def typestore() -> Any:
     """rosbags' Jazzy typestore, with the shipped types registered (built once)."""
     try:
-        from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     except ImportError:
         raise PepperPomdpError(_INSTALL) from None
     store = get_typestore(Stores.ROS2_JAZZY)

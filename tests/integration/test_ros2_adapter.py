@@ -135,7 +135,9 @@ async def test_the_papers_scenario_through_ros_topics_gives_the_six_actions_as_r
         assert [seq for seq, _, _, _ in attachments] == [1, 2, 3, 4, 5, 6]
         assert all(abs(stamp / 1e9 - time.time()) < 30 and length == 16 for _, stamp, length, _ in attachments)
         assert len({gid for *_, gid in attachments}) == 1
-        other = struct.unpack("<qqB16s", peer.received["/pepper/belief"][0][1])[3]
+        belief_attachment = peer.received["/pepper/belief"][0][1]
+        assert belief_attachment is not None
+        other = struct.unpack("<qqB16s", belief_attachment)[3]
         assert other != attachments[0][3]
         shy = next(m for m, _, _ in peer.received["/pepper/belief"] if m.action == "Shy")
         assert {e.key for e in shy.evidence} >= {"speech", "touch"}
@@ -155,12 +157,16 @@ async def test_the_papers_scenario_through_ros_topics_gives_the_six_actions_as_r
                              "RIHS01_411b88e0604397d44775d8ec6a4bc69398fb0dfbfe864c33a40fa99ee85f1b00", "::,10:,:,:,,"]
     # The peer gone, the adapter closed: its recording is a rosbag2 folder ROS 2 reads.
     bag.close()
+    check_recording(tmp_path / "bag")
+
+
+def check_recording(folder: Path) -> None:
+    from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
 
-    with AnyReader([tmp_path / "bag"], default_typestore=STORE) as reader:
+    with AnyReader([folder], default_typestore=STORE) as reader:
         by_topic: dict[str, list[Any]] = {}
         for connection, _, raw in reader.messages():
-            assert connection.msgtype and reader.deserialize(raw, connection.msgtype) is not None
             by_topic.setdefault(connection.topic, []).append(reader.deserialize(raw, connection.msgtype))
         types = {c.topic: c.msgtype for c in reader.connections}
     assert [m.action for m in by_topic["/pepper/action"]] == PAPER_ACTIONS
@@ -168,9 +174,7 @@ async def test_the_papers_scenario_through_ros_topics_gives_the_six_actions_as_r
     assert types["/humans/faces/f1/expression"] == "hri_msgs/msg/Expression"
     assert types["/pepper/belief"] == "pepper_pomdp_msgs/msg/BeliefSnapshot"
     # ... and its MCAP file says so: the ros2 profile, ros2msg schemas, CDR messages.
-    from mcap.reader import make_reader
-
-    (mcap_file,) = (tmp_path / "bag").glob("*.mcap")
+    (mcap_file,) = folder.glob("*.mcap")
     with open(mcap_file, "rb") as f:
         mcap = make_reader(f)
         summary = mcap.get_summary()

@@ -14,7 +14,7 @@ from collections import defaultdict
 from typing import Any
 
 import zenoh
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from tests.support.paths import REPO
 from tests.support.zenoh_probe import peer_config

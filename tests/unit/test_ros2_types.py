@@ -11,7 +11,15 @@ import pytest
 
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.ros2 import rmw, types
-from pepper_pomdp.ros2.mapping import DEFAULT_CONFIG, Converter, Input, Skip, convert, load_ros2_config, to_ros
+from pepper_pomdp.ros2.mapping import (
+    DEFAULT_CONFIG,
+    Converter,
+    Input,
+    Skip,
+    convert,
+    load_ros2_config,
+    to_ros,
+)
 from pepper_pomdp.schemas import ActionCommand, BeliefSnapshot, StratumBelief
 
 #: The RIHS01 hash of every shipped type, pinned: a changed .msg file (or a nested type
