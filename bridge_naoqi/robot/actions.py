@@ -233,7 +233,7 @@ class ActionExecutor(object):
     # --- internals --------------------------------------------------------------
 
     def _report(self, on_result, command_id, status, reason=""):
-        log.info("command %s %s%s", command_id, status, (": " + reason) if reason else "")
+        log.info("command %s %s%s", shorten(command_id), status, (": " + shorten(reason, 300)) if reason else "")
         if on_result is None:
             return
         try:

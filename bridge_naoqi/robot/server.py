@@ -52,7 +52,7 @@ if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type 
 log = logging.getLogger("bridge_naoqi.robot.server")
 
 CONTROL = ("cmd", "stop", "idle", "vocabulary")  # what only the PC side sends
-MAX_ID = 200  # characters of a command id (it is sent back to every client)
+MAX_ID = 200  # characters of a command id (it is sent back to every client) or a posture
 LOGGED_BAD_LINES = 10  # per client; the rest are counted
 REFUSALS_LOG_S = 10.0  # at most one log line this often about refused connections
 DRAIN_S = 1.0  # a dropped client's input is read and discarded this long, so it gets its error line
@@ -305,7 +305,7 @@ class LineServer(object):
             self.link.stop_current()
         elif kind == "idle":
             posture = message.get("posture")
-            if posture is not None and not isinstance(posture, string_types):
+            if posture is not None and (not isinstance(posture, string_types) or len(posture) > MAX_ID):
                 self._bad_line(client, "`idle` takes a `posture` name, got %s" % shorten(repr(posture), 60))
                 return
             self.link.go_idle(posture or "Stand")

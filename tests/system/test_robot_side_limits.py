@@ -152,6 +152,8 @@ BAD_LINES = [
                  "`cmd`: an `id` of more than 200 characters", id="long-id"),
     pytest.param(b'{"type": "cmd", "command": [1]}', "`cmd` needs a `command` object", id="cmd-list"),
     pytest.param(b'{"type": "idle", "posture": {"a": 1}}', "`idle` takes a `posture` name", id="idle-dict"),
+    pytest.param(b'{"type": "idle", "posture": "' + b"p" * 100_000 + b'"}', "`idle` takes a `posture` name",
+                 id="idle-long-posture"),
     pytest.param(b'{"type": "vocabulary", "words": [' + b"1," * 2000 + b"1]}",
                  "`vocabulary` needs `words`, a list of phrases: a vocabulary phrase must be a string",
                  id="words-not-strings"),
