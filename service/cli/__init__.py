@@ -30,6 +30,7 @@ COMMAND_MODULES = {
     "bench": "bench",
     "record": "data", "replay": "data", "learn": "data", "simulate-users": "data",
     "view": "view",
+    "ros2": "ros2",
 }
 _GLOBAL_OPTIONS_WITH_VALUES = ("--log-format", "--log-level")
 
