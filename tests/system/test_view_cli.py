@@ -56,6 +56,9 @@ def test_view_shows_what_the_service_does_and_stops_on_sigterm(tmp_path: Path) -
 @pytest.mark.parametrize("flags, message", [
     (["--view-listen", "somewhere"], "--view-listen 'somewhere': expected HOST:PORT"),
     (["--view-history", "0"], "--view-history 0: must be at least 1"),
+    (["--view-max-robots", "0"], "--view-max-robots 0: must be at least 1"),
+    (["--view-max-memory", "0"], "--view-max-memory 0: must be at least 1"),
+    (["--view-max-payload", "10"], "--view-max-payload 10: must be at least 1024"),
     (["--view-credentials", "/nonexistent/users"], "/nonexistent/users: cannot read the credentials"),
     (["--view-certificate", "cert.pem"], "--view-certificate and --view-private-key go together"),
     (["--view-certificate", "/nonexistent/c.pem", "--view-private-key", "/nonexistent/k.pem"], "/nonexistent/c.pem: no such file"),
