@@ -111,7 +111,7 @@ def fleet_counters(url: str) -> dict[str, int]:
 
 @pytest.mark.timeout(240)
 def test_400_forged_megabyte_snapshots_leave_the_service_and_its_view_within_40_mb() -> None:
-    endpoint, url, service = serve_with_view()
+    endpoint, url, service = serve_with_view("--view-max-memory", "16")
     try:
         with hostile_peer(endpoint) as session:
             time.sleep(2.0)
@@ -137,6 +137,20 @@ def test_400_forged_megabyte_snapshots_leave_the_service_and_its_view_within_40_
         assert 1 <= len(refusals) <= 3, refusals  # one line per 10 s at most, with the count
         assert '"cap": 65536' in refusals[0] and "--view-max-payload" in refusals[0]
         assert not any("Traceback" in line for line in service.lines)
+        # Snapshots under the cap, for 60 robots (90 MB in all): the view keeps at most its
+        # --view-max-memory (16 MiB) of them, the newest of each robot.
+        with hostile_peer(endpoint) as session:
+            time.sleep(2.0)
+            for robot in range(60):
+                publish_snapshots(session, f"r{robot:02d}", 25, 60_000, pause=0.002)
+            deadline = time.monotonic() + 60
+            while sum(r["turn"] == 25 for r in json.loads(get(url + "api/fleet")[1])["robots"]) < 60:
+                assert time.monotonic() < deadline
+                time.sleep(0.2)
+            time.sleep(1.0)
+            kept = rss(service.proc.pid)
+        grown = (kept - before) / MB
+        assert grown < 16 + 40, f"grew by {grown:.1f} MB ({before / MB:.0f} → {kept / MB:.0f} MB)"
     finally:
         service.stop()
 
