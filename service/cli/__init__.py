@@ -31,6 +31,7 @@ COMMAND_MODULES = {
     "record": "data", "replay": "data", "learn": "data", "simulate-users": "data",
     "view": "view",
     "ros2": "ros2",
+    "router": "router", "init": "init",
 }
 _GLOBAL_OPTIONS_WITH_VALUES = ("--log-format", "--log-level")
 

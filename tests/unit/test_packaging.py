@@ -27,7 +27,7 @@ def test_every_folder_with_an_init_is_a_listed_package_and_nothing_else_is_insta
     listed = set(SETUPTOOLS["packages"])
     assert all(name == "pepper_pomdp" or name.startswith("pepper_pomdp.") for name in listed)
     on_disk = set()
-    for root in ("service", "schemas", "bridge_naoqi"):
+    for root in ("service", "schemas", "bridge_naoqi", "deploy"):
         for init in (REPO / root).rglob("__init__.py"):
             on_disk.add(str(init.parent.relative_to(REPO)))
     assert {folder_of(name) for name in listed} == on_disk
