@@ -6,10 +6,14 @@ import argparse
 import signal
 import threading
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from pepper_pomdp.cli.options import non_negative_int, positive_float
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
+
+if TYPE_CHECKING:
+    from pepper_pomdp.ros2 import Ros2Config
 
 __all__ = ["add_commands"]
 
@@ -32,6 +36,9 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--namespace", help="the node's ROS namespace, e.g. /pepper1 (overrides the configuration)")
     p.add_argument("--record", metavar="DIR", help="also record every ROS 2 message sent and received into a new "
                    "rosbag2 folder DIR (MCAP storage: ros2msg schemas, CDR messages)")
+    p.add_argument("--export", nargs="+", metavar="RECORDING", help="no bus: write the commands, results and beliefs "
+                   "of the service's recordings (MCAP files, or folders of them) into the --record folder, as the "
+                   "adapter would have published them, and exit")
     p.add_argument("--duration", type=positive_float, metavar="SECONDS", help="stop after this long (default: run "
                    "until SIGINT/SIGTERM)")
     p.add_argument("--print-config", action="store_true", help="print the default mapping (TOML) and exit")
@@ -55,6 +62,8 @@ def ros2_command(args: argparse.Namespace) -> int:
             print(f"{name}  {dds_type_name(name)}  {type_hash(name)}")
         return 0
     config = load_ros2_config(args.config)
+    if args.export:
+        return _export(args, config)
     overrides = {k: v for k, v in (("robot", args.robot), ("namespace", args.namespace)) if v is not None}
     if overrides:
         import msgspec
@@ -92,4 +101,19 @@ def ros2_command(args: argparse.Namespace) -> int:
             signal.signal(s, old)
         if bag is not None:
             bag.close()
+    return 0
+
+
+def _export(args: argparse.Namespace, config: Ros2Config) -> int:
+    if not args.record:
+        raise ConfigError("--export writes into a new rosbag2 folder: give it with --record DIR")
+    from pepper_pomdp.ros2 import BagWriter
+    from pepper_pomdp.ros2.export import export_recordings
+    from pepper_pomdp.runtime.recording import recording_files
+
+    files = recording_files(args.export)
+    with BagWriter(args.record) as bag:
+        counts = export_recordings(files, bag, config)
+    print(f"{args.record}: {counts.messages} ROS 2 messages for {len(counts.robots)} robot(s) from {len(files)} "
+          f"file(s); {counts.skipped} other messages left out" + (f", {counts.invalid} invalid" if counts.invalid else ""))
     return 0

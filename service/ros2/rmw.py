@@ -41,6 +41,7 @@ __all__ = [
     "endpoint_token",
     "gid",
     "mangle",
+    "namespace_for",
     "node_token",
     "parse_endpoint_token",
     "qualify",
@@ -112,6 +113,12 @@ def check_node_name(name: str) -> str:
     if _NODE.fullmatch(name) is None:
         raise ValueError(f"{name!r} is not a ROS 2 node name (letters, digits and '_')")
     return name
+
+
+def namespace_for(robot: str) -> str:
+    """A ROS namespace for a robot id: ``/`` and the id, with what ROS names refuse ('-') made '_'."""
+    chunk = re.sub(r"[^A-Za-z0-9_]", "_", robot)
+    return f"/{chunk if not chunk[:1].isdigit() else 'r' + chunk}"
 
 
 def mangle(name: str) -> str:

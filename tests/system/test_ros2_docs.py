@@ -83,7 +83,7 @@ class Started:
 def documented_commands() -> list[str]:
     text = DOC.read_text(encoding="utf-8")
     blocks = re.findall(r"```console\n(.*?)```", text, re.S)
-    return [line[2:] for block in blocks for line in block.splitlines() if line.startswith("$ ")]
+    return [line.strip()[2:] for block in blocks for line in block.splitlines() if line.strip().startswith("$ ")]
 
 
 def _shell(command: str) -> list[str]:
@@ -112,6 +112,7 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
         pytest.skip("tcp/127.0.0.1:7447 is taken: the page's commands use rmw_zenoh's default port")
     commands = documented_commands()
     short = [c for c in commands if "--print-config" in c or "--types" in c]
+    after = [c for c in commands if "--export" in c]  # the recordings the others leave
     for command in short:
         done = subprocess.run(_shell(command), cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert done.returncode == 0, (command, done.stderr)
@@ -122,7 +123,7 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
     router = Started([sys.executable, "-c", ROUTER], "READY")
     running: list[Started] = []
     try:
-        for command in (c for c in commands if c not in short):
+        for command in (c for c in commands if c not in short and c not in after):
             kind = "serve" if " serve " in f" {command} " else "ros2"
             running.append(Started(_shell(command), READY[kind], cwd=tmp_path))
         from tests.support.ros2_peer import STORE, RosPeer, header
@@ -159,3 +160,12 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
                                if c.topic == "/pepper/decision"]
     said = [m.data for m in messages]
     assert said == ["Call"]
+    # The service's own recording, exported for ROS 2.
+    for command in after:
+        done = subprocess.run(_shell(command), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, (command, done.stderr)
+        assert "dialogue-bag: " in done.stdout
+    with AnyReader([tmp_path / "dialogue-bag"], default_typestore=store) as reader:
+        exported: list[Any] = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
+                               if c.topic == "/pepper/action"]
+    assert [m.action for m in exported] == ["Call"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import struct
+from pathlib import Path
 from types import SimpleNamespace
 
 import msgspec
@@ -221,10 +222,35 @@ def test_service_messages_become_ros_messages() -> None:
     ('[engagement]\nVERY = "near"', "not a level"),
     ('colour = "blue"', "unknown field"),
 ])
-def test_a_bad_mapping_is_refused_in_one_line(tmp_path: object, text: str, error: str) -> None:
-    from pathlib import Path
-
-    path = Path(str(tmp_path)) / "ros2.toml"
+def test_a_bad_mapping_is_refused_in_one_line(tmp_path: Path, text: str, error: str) -> None:
+    path = tmp_path / "ros2.toml"
     path.write_text(text)
     with pytest.raises(ConfigError, match=error):
         load_ros2_config(str(path))
+
+
+def test_the_services_recordings_export_to_a_rosbag2_folder(tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from pepper_pomdp.ros2 import BagWriter
+    from pepper_pomdp.ros2.export import export_recordings
+    from pepper_pomdp.runtime.recording import Entry, RecordingWriter
+    from pepper_pomdp.schemas import encode, keys
+
+    with RecordingWriter(tmp_path / "rec", clock=lambda: 0.0) as writer:
+        for i, robot in enumerate(("r1", "paper-0001-00")):
+            cmd = ActionCommand(id=f"c{i}", robot=robot, turn=0, stratum="distance", action="Call")
+            writer.write(Entry(10.0 + i, 10.0 + i, keys.command(robot), encode(cmd)))
+            writer.write(Entry(10.5 + i, 10.5 + i, keys.result(robot), b'{"id": "c0", "status": "done"}'))
+            writer.write(Entry(11.0 + i, 11.0 + i, keys.observation(robot, "distance"), b'{"band": "far"}'))
+            writer.write(Entry(11.5 + i, 11.5 + i, keys.belief(robot), b"not json"))
+    with BagWriter(tmp_path / "bag") as bag:
+        counts = export_recordings(writer.files, bag, CONFIG)
+    assert (counts.messages, counts.skipped, counts.invalid, counts.robots) == (6, 2, 2, ["paper-0001-00", "r1"])
+    with AnyReader([tmp_path / "bag"], default_typestore=types.typestore()) as reader:
+        got = sorted((c.topic, t) for c, t, _ in reader.messages())
+    # Several robots: each under its id as a namespace, with what ROS names refuse made '_'.
+    assert got == [("/paper_0001_00/pepper/action", 11_000_000_000), ("/paper_0001_00/pepper/action_result", 11_500_000_000),
+                   ("/paper_0001_00/pepper/decision", 11_000_000_000), ("/r1/pepper/action", 10_000_000_000),
+                   ("/r1/pepper/action_result", 10_500_000_000), ("/r1/pepper/decision", 10_000_000_000)]
+    assert rmw.namespace_for("007") == "/r007"
