@@ -290,9 +290,14 @@ class RobotDialogue:
         return self.controller.acting_modalities()
 
     def _free(self, now: float) -> list[Publish]:
+        """The robot is free: the acts held meanwhile are answered, the next once this one's command is over."""
         self.pending = None
         self.aligner.release_held(now)
-        return self.poll(now)
+        out = self.poll(now)
+        while self.pending is None and self.aligner.held_acts:  # decided with nothing to do: the next act
+            self.aligner.release_held(now)
+            out += self.poll(now)
+        return out
 
     # -- decisions -------------------------------------------------------------
 

@@ -42,8 +42,8 @@ monotonic clock):
   cannot push real ones out of the duplicate memory.
 - **Held** readings: while the robot is still carrying out a command, the
   readings of ``holdable`` modalities (the dialogue's) wait, unless they
-  join the act the robot is answering; when the command is over they make
-  one turn, decided at once, with the latest reading of each modality.
+  join the act the robot is answering; when the command is over they are
+  answered act by act, oldest first, each decided at once (``release_held``).
   Other modalities (the top stratum's: the user leaving) are never held back.
 - When the sender restarts (``new_source``), duplicate memory and the late
   horizon start afresh: its sequence numbers begin again.
@@ -68,6 +68,9 @@ __all__ = ["Event", "Kind", "Reading", "Turn", "TurnAligner"]
 Kind = Literal["state", "event", "change"]
 _STATES = ("state", "change")
 Outcome = Literal["opened", "joined", "stored", "held", "duplicate", "late"]
+#: Acts made while the robot was busy that wait to be answered, one at a time; beyond it the
+#: oldest are dropped: a person who made more while one answer played has moved on.
+MAX_HELD_ACTS = 3
 #: What ``next_event`` asks of its caller: decide a turn, or commit one (weigh its late readings).
 Event = tuple[Literal["decide", "commit"], "Turn"]
 
@@ -137,8 +140,9 @@ class TurnAligner:
         self._open: Turn | None = None
         self._events: deque[Event] = deque()
         self._held: list[Reading] = []
+        self._acts: deque[dict[str, Reading]] = deque()
         self._horizon = float("-inf")
-        self.counts = {"duplicate": 0, "late": 0, "held": 0, "turns": 0, "joined_late": 0}
+        self.counts = {"duplicate": 0, "late": 0, "held": 0, "held_dropped": 0, "turns": 0, "joined_late": 0}
 
     # -- timing rules ---------------------------------------------------------------
 
@@ -305,28 +309,28 @@ class TurnAligner:
             self._finish()
 
     def release_held(self, now: float) -> int:
-        """The robot is free again: what the user did meanwhile becomes one turn, decided at once.
+        """The robot is free again: the first act the user made meanwhile becomes a turn, decided at once.
 
-        The turn holds the latest held reading of each modality: a robot that
-        acted for a while answers once, not once per flicker of a face. The
-        person has waited already, so it is not kept waiting for more; what
-        joins it later (by the rules of its first reading) is weighed in.
+        Held readings are grouped into acts by the same rules as live ones (a
+        pat joins the words before it within its pair's window, a second
+        reading of a modality is the next act), and the acts are answered one
+        at a time, oldest first: call again when the robot is free again
+        (``held_acts`` says how many wait). Acts that only change a state (a
+        face that flickers while the robot acts) are one act, with the newest
+        value; a face unchanged since the last turn is not news. At most
+        ``MAX_HELD_ACTS`` wait, the oldest dropped beyond (counted). The
+        person has waited already, so a released turn is not kept waiting for
+        more; what joins it later is weighed in. Returns how many held
+        readings were taken up.
         """
         held, self._held = sorted(self._held, key=lambda r: r.stamp), []
-        latest = {r.modality: r for r in held}
-        readings: dict[str, Reading] = {}
-        for modality, reading in latest.items():
-            kind = self.kinds.get(modality, "event")
-            if kind in _STATES:
-                previous = self._latest.get(modality)
-                if previous is not None and reading.stamp < previous.stamp:
-                    self.counts["late"] += 1
-                    continue
-                self._latest[modality] = reading
-                if kind == "change" and previous is not None and previous.label == reading.label:
-                    continue  # unchanged while the robot acted: not new evidence
-            readings[modality] = reading
-        if readings:
+        for act in self._group(held):
+            self._acts.append(act)
+        while len(self._acts) > MAX_HELD_ACTS:
+            self._acts.popleft()
+            self.counts["held_dropped"] += 1
+        if self._acts:
+            readings = self._acts.popleft()
             if self._open is not None:
                 self._finish()
             first = min(readings.values(), key=lambda r: r.stamp)
@@ -335,6 +339,37 @@ class TurnAligner:
             self._horizon = max(self._horizon, first.stamp)
         return len(held)
 
+    def _group(self, held: list[Reading]) -> list[dict[str, Reading]]:
+        """Held readings (in stamp order) as acts, each the readings of one turn."""
+        acts: list[dict[str, Reading]] = []
+        for reading in held:
+            kind = self.kinds.get(reading.modality, "event")
+            if kind in _STATES:
+                previous = self._latest.get(reading.modality)
+                if previous is not None and reading.stamp < previous.stamp:
+                    self.counts["late"] += 1
+                    continue
+                self._latest[reading.modality] = reading
+                if previous is not None and previous.label == reading.label:
+                    continue  # unchanged while the robot acted: not new evidence
+            act = acts[-1] if acts else None
+            if act is not None:
+                first = min(act.values(), key=lambda r: r.stamp)
+                if (reading.modality not in act
+                        and reading.stamp - first.stamp <= self.join_of(first.modality, reading.modality)):
+                    act[reading.modality] = reading
+                    continue
+                if kind in _STATES and all(self.kinds.get(m, "event") in _STATES for m in act):
+                    act[reading.modality] = reading  # a state that changed again: the newest value stands
+                    continue
+            acts.append({reading.modality: reading})
+        return acts
+
+    @property
+    def held_acts(self) -> int:
+        """Acts released from the hold and still waiting for the robot to be free."""
+        return len(self._acts)
+
     def new_source(self) -> None:
         """The sender restarted (the bridge came back): its sequence numbers and stamps start afresh."""
         for memory in (*self._recent.values(), *self._late.values()):
@@ -342,8 +377,10 @@ class TurnAligner:
         self._horizon = float("-inf")
 
     def drop_held(self) -> int:
-        """Forget held readings (their dialogue is over)."""
-        n, self._held = len(self._held), []
+        """Forget held readings and acts (their dialogue is over)."""
+        n = len(self._held) + sum(len(a) for a in self._acts)
+        self._held = []
+        self._acts.clear()
         return n
 
     # -- output ----------------------------------------------------------------
@@ -402,7 +439,8 @@ class TurnAligner:
 
     @property
     def held(self) -> int:
-        return len(self._held)
+        """Readings waiting for the robot: held, or in acts released and not yet answered."""
+        return len(self._held) + sum(len(a) for a in self._acts)
 
 
 def _lookup(table: Mapping[str, Mapping[str, float]], opener: str, joiner: str) -> float:

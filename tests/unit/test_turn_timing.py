@@ -58,7 +58,7 @@ def test_an_unchanged_face_is_not_evidence_again_and_is_never_held_over() -> Non
 
 
 def test_an_unchanged_face_seen_while_the_robot_acted_is_left_out_of_the_held_turn() -> None:
-    a = aligner()
+    a = aligner({"default": 0.5, "speech": 1.5})
     a.offer(reading("emotion", "sad", 10.0), now=10.0)
     turns(a, now=11.0)
     assert a.offer(reading("emotion", "sad", 11.5), now=11.5, hold=True) == "held"
@@ -336,3 +336,23 @@ def test_the_demo_scales_the_services_own_default_timing() -> None:
     assert parse_config(service_config(1.0).encode(), "demo.toml").turns == defaults
     halved = parse_config(service_config(0.5).encode(), "demo.toml").turns
     assert halved.longest_wait == pytest.approx(defaults.longest_wait / 2)
+
+
+def test_acts_made_while_pepper_answers_are_answered_in_turn(brain: tuple[object, ...]) -> None:
+    robot = Robot(brain)
+    near(robot)
+    start = robot.now
+    robot.put("speech", {"text": "hello", "confidence": 0.5})
+    robot.at(start + 0.9)  # the face turns sad while Pepper still greets...
+    robot.put("emotion", SAD)
+    watching(robot, start + 2.0)
+    robot.put("speech", {"text": "thank you", "confidence": 0.55})  # ...and the person thanks it already
+    watching(robot, start + 2.5)
+    robot.put("touch", {"part": "head", "sensor": "FrontTactilTouched"})
+    watching(robot, start + 3.5)
+    assert robot.actions == ["Speak to", "Greet"]
+    robot.done()  # the greeting is over: the first act made meanwhile is answered at once
+    assert robot.actions[-1] == "Cheer"
+    watching(robot, robot.now + 2.0)
+    robot.done()
+    assert robot.actions == ["Speak to", "Greet", "Cheer", "Shy"]

@@ -318,17 +318,33 @@ def test_a_modality_that_is_not_holdable_is_never_held() -> None:
     assert labels(turn) == {"distance": "none"}
 
 
-def test_released_readings_make_one_turn_with_the_latest_of_each_modality() -> None:
+def test_released_readings_are_answered_act_by_act_oldest_first() -> None:
     aligner = make_aligner()
     aligner.offer(reading("speech", "sad", 10.2), now=0.0, hold=True)
     aligner.offer(reading("touch", "hand", 10.1), now=0.0, hold=True)
     aligner.offer(reading("speech", "greet", 10.0), now=0.0, hold=True)
     assert aligner.release_held(now=3.0) == 3
-    assert aligner.held == 0
-    (turn,) = drain(aligner, now=3.0 + WINDOW)
-    # What the user did while the robot acted is answered once, with what is newest.
-    assert labels(turn) == {"speech": "sad", "touch": "hand"}
-    assert turn.opened == 10.1 and turn.opened_at == 3.0
+    assert aligner.held_acts == 1 and aligner.held == 1
+    (turn,) = drain(aligner, now=3.0)  # decided at once: the person has waited already
+    # "Hello" and the handshake with it are one act; the words after them are the next.
+    assert labels(turn) == {"speech": "greet", "touch": "hand"}
+    assert turn.opened == 10.0 and turn.opened_at == 3.0
+    assert aligner.release_held(now=5.0) == 0  # the robot is free again: the next act
+    (turn,) = drain(aligner, now=5.0)
+    assert labels(turn) == {"speech": "sad"} and aligner.held == 0
+
+
+def test_at_most_a_few_acts_wait_for_the_robot() -> None:
+    aligner = make_aligner()
+    for i in range(6):
+        aligner.offer(reading("speech", "greet", 10.0 + i), now=0.0, hold=True)
+    aligner.release_held(now=3.0)
+    assert [labels(t) for t in drain(aligner, now=3.0)] == [{"speech": "greet"}]
+    assert aligner.held_acts == 2 and aligner.counts["held_dropped"] == 3
+    assert drain(aligner, now=3.0) == []  # the robot is answering that one
+    aligner.release_held(now=4.0)
+    (turn,) = drain(aligner, now=4.0)
+    assert turn.opened == 14.0  # the newest acts were kept
 
 
 def test_a_flickering_face_while_the_robot_acts_is_one_turn_not_many() -> None:
