@@ -8,6 +8,7 @@ an installation.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import re
@@ -21,7 +22,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 SYSTEMD = REPO / "deploy" / "systemd"
-UNITS = ("pepper-pomdp.service", "pepper-bridge.service")
+UNITS = ("pepper-pomdp.service", "pepper-bridge.service", "pepper-router.service")
 INSTALL_BIN = "/opt/pepper-pomdp/venv/bin/"
 
 
@@ -92,7 +93,8 @@ def test_systemd_analyze_verify(systemd_analyze: str, tmp_path: Path, name: str,
         # systemd-analyze reads drop-ins from <unit>.d/ beside the unit file.
         conf_dir = tmp_path / f"{name}.d"
         conf_dir.mkdir()
-        shutil.copyfile(SYSTEMD / "dropins" / dropin, conf_dir / dropin)
+        # A drop-in that replaces ExecStart names the venv too (the router's).
+        (conf_dir / dropin).write_text((SYSTEMD / "dropins" / dropin).read_text().replace(INSTALL_BIN, f"{bindir}/"))
     result = subprocess.run(
         [systemd_analyze, "verify", "--man=no", str(unit)],
         capture_output=True,
@@ -154,10 +156,11 @@ def test_hardening(name: str) -> None:
 
 
 def test_dropins_cover_both_units_and_both_secured_topologies() -> None:
-    assert DROPINS == sorted(f"{u}-{t}.conf" for u in ("pepper-pomdp", "pepper-bridge") for t in ("acl", "mtls"))
+    assert DROPINS == sorted(f"{u}-{t}.conf" for u in ("pepper-pomdp", "pepper-bridge", "pepper-router")
+                             for t in ("acl", "mtls"))
 
 
-@pytest.mark.parametrize("dropin", DROPINS)
+@pytest.mark.parametrize("dropin", [d for d in DROPINS if not d.startswith("pepper-router-")])
 def test_dropin_credentials_are_where_the_zenoh_configs_look(dropin: str) -> None:
     """LoadCredential=NAME:SOURCE lands in /run/credentials/UNIT/NAME: the path the configs name."""
     import json
@@ -279,3 +282,31 @@ def test_dependencies_run_without_writable_executable_memory() -> None:
         pytest.skip(f"the kernel has no PR_SET_MDWE (Linux ≥ 6.3): {result.stdout.strip()}")
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.strip().endswith("ok")
+
+
+@pytest.mark.parametrize("dropin", [d for d in DROPINS if d.startswith("pepper-router-")])
+def test_router_dropins_point_the_router_at_its_credential(dropin: str) -> None:
+    """The secret LoadCredential= hands over (into %d, the unit's credentials directory) is the file
+    the ExecStart's --cfg names, and that ExecStart is one the router command accepts."""
+    import shlex
+
+    from pepper_pomdp.cli import build_parser
+    from pepper_pomdp.cli.router import build_router_config
+
+    unit = _parse_unit(SYSTEMD / "dropins" / dropin)
+    (credential,) = _values(unit, "Service", "LoadCredential")
+    name, _, source = credential.partition(":")
+    assert source.startswith("/etc/pepper-pomdp/"), source
+    empty, exec_start = _values(unit, "Service", "ExecStart")
+    assert empty == ""  # the unit's ExecStart is replaced, not added to
+    argv = shlex.split(exec_start.replace("$PEPPER_ROUTER_ARGS", ""))
+    assert argv[0] == INSTALL_BIN + "pepper-pomdp"
+    assert f'"%d/{name}"' in exec_start
+    args = build_parser(argv[1:]).parse_args(argv[1:])
+    topology = dropin.removeprefix("pepper-router-").removesuffix(".conf")
+    assert args.config == f"/etc/pepper-pomdp/zenoh/router-{topology}.json5"
+    args.config = str(REPO / "deploy" / "zenoh" / f"router-{topology}.json5")
+    args.cfg = [item.replace("%d", "/run/credentials/pepper-router.service") for item in args.cfg]
+    config, _ = build_router_config(args)
+    key = "transport/auth/usrpwd/dictionary_file" if topology == "acl" else "transport/link/tls/listen_private_key"
+    assert json.loads(config.get_json(key)) == f"/run/credentials/pepper-router.service/{name}"
