@@ -6,6 +6,10 @@ loop, without signal handlers of its own. Beside the dialogue service
 own (``run_in_thread``), so nothing it does (pages to feed, folding a burst of
 snapshots) ever waits in line with the service's callbacks; it shares only
 the interpreter, and no step of the view holds it long (see the bounds below).
+Its bus is a zenoh session of its own, with a hand-off of its own: nothing
+the view does touches the service's hand-off, and the service publishes with
+DROP congestion control, so a view that falls behind loses snapshots
+(counted as ``dropped``) and never holds up the service's puts.
 
 Flow: zenoh's threads hand samples to the loop through the runtime's
 ``Handoff`` (one wake-up per batch); they are folded into the ``Fleet`` a
@@ -21,7 +25,8 @@ Bounds: messages over the payload cap are refused unread (``Fleet``); the
 inbound queue holds at most ``QUEUE_BYTES`` of payloads; a robot's events go
 to a page in messages of at most ``DETAIL_CHUNK`` bytes, at most
 ``SENDING_CHUNKS`` of them being sent at once over all pages; a page that
-takes more than ``SEND_TIMEOUT`` seconds over one message is cut off; at most
+takes more than ``SEND_TIMEOUT`` seconds over one message (and the time its
+size takes at ``SLOWEST_PAGE``) is cut off; at most
 ``MAX_PAGES`` pages at once; a page's own messages are at most
 ``PAGE_MESSAGE`` bytes of JSON of a known shape (``{"select": ROBOT}``),
 anything else answered with an error; static files are the ones the view
@@ -78,8 +83,10 @@ FOLD_SLICE = 0.005
 #: Bytes of events in one message to a page, and such messages being sent at once over all pages.
 DETAIL_CHUNK = 512 * 1024
 SENDING_CHUNKS = 32
-#: A page that takes longer than this over one message is cut off (it reconnects and starts afresh).
+#: A page that takes longer than this over one message, plus its size at ``SLOWEST_PAGE`` bytes a
+#: second, is cut off (it reconnects and starts afresh).
 SEND_TIMEOUT = 10.0
+SLOWEST_PAGE = 32 * 1024
 MAX_PAGES = 256
 PAGE_MESSAGE = 4096
 #: Wrong messages from one page before it is closed.
@@ -461,7 +468,7 @@ class View:
 
     @staticmethod
     async def _send(page: _Page, message: bytes) -> None:
-        async with asyncio.timeout(SEND_TIMEOUT):
+        async with asyncio.timeout(SEND_TIMEOUT + len(message) / SLOWEST_PAGE):
             await page.ws.send_frame(message, WSMsgType.TEXT)
 
 

@@ -317,3 +317,43 @@ async def test_wrong_passwords_in_a_burst_are_answered_429_after_a_few() -> None
         async with http.get(view.url + "api/fleet", headers=good) as response:
             assert response.status == 429
         assert view.gate is not None and view.gate.refused["too_many"] >= 295
+
+
+async def test_a_page_that_stops_reading_is_cut_off_and_the_others_are_still_served(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    import os
+    import socket
+
+    from pepper_pomdp.view import server
+
+    monkeypatch.setattr(server, "SEND_TIMEOUT", 0.5)
+    monkeypatch.setattr(server, "SLOWEST_PAGE", 1 << 40)
+    async with viewing() as (view, probe), aiohttp.ClientSession() as http:
+        for turn in range(1, 61):
+            put(probe, keys.belief("big"), big_snapshot("big", turn, 60_000))
+        # A page that asks for the robot's whole log and never reads: a raw socket with a tiny buffer.
+        host, port = view.url.split("//")[1].rstrip("/").split(":")
+        stuck = socket.socket()
+        stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        stuck.connect((host, int(port)))
+        key = base64.b64encode(os.urandom(16)).decode()
+        stuck.sendall(f"GET /ws HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                      f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n".encode())
+        select = b'{"select":"big"}'
+        mask = os.urandom(4)
+        stuck.sendall(bytes([0x81, 0x80 | len(select)]) + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(select)))
+        try:
+            deadline = time.monotonic() + 20
+            turn = 61
+            while view.refused["pages_cut_off"] == 0:
+                assert time.monotonic() < deadline, view.refused
+                put(probe, keys.belief("big"), big_snapshot("big", turn, 60_000))
+                turn += 1
+                await asyncio.sleep(0.05)
+            async with http.ws_connect(view.url + "ws", max_msg_size=0) as ws:  # another page: served
+                await ws.send_str(json.dumps({"select": "big"}))
+                got = await messages(ws, lambda g: any(m["type"] == "detail" and m["state"] for m in g), timeout=10)
+                assert any(m["type"] == "detail" for m in got)
+        finally:
+            stuck.close()
+    no_traceback(caplog, capsys)
