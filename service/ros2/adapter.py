@@ -36,6 +36,7 @@ import msgspec
 import structlog
 import zenoh
 
+from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.ros2 import rmw, types
 from pepper_pomdp.ros2.bag import BagWriter
 from pepper_pomdp.ros2.mapping import OUTPUT_TYPES, SOURCES, Converter, Ros2Config, Skip, to_ros
@@ -64,7 +65,11 @@ def domain_id(config: Ros2Config, flag: int | None = None) -> int:
     if config.domain is not None:
         return config.domain
     text = os.environ.get("ROS_DOMAIN_ID", "").strip()
-    return int(text) if text.isdigit() and int(text) <= 232 else 0
+    if not text:
+        return 0
+    if not text.isdigit() or int(text) > 232:
+        raise ConfigError(f"ROS_DOMAIN_ID={text[:40]!r}: expected a domain id from 0 to 232, as ROS 2 takes")
+    return int(text)
 
 
 @dataclass
@@ -352,6 +357,10 @@ class Adapter:
         key = str(sample.key_expr)
         outputs = self._outputs[channel]
         kind = SOURCES[outputs[0].name][1]
+        size = len(sample.payload)
+        if size > self.config.max_payload:
+            self.refuse("over_cap", key, f"{size} bytes, more than max_payload = {self.config.max_payload}")
+            return
         try:
             message = decoder_for(kind).decode(sample.payload.to_bytes())
         except (msgspec.DecodeError, ValueError) as exc:

@@ -205,17 +205,19 @@ async def test_malformed_cdr_unknown_types_and_bad_attachments_are_counted_and_r
             bad = bytes(STORE.serialize_cdr(msg("expression", expression="sad", valence=0.0, arousal=0.0,
                                                 confidence=7.0), T["expression"]))
             peer.raw(topic, dds, rihs, bad, att)
+            probe.session.put("pepper/r1/cmd/action", b"not json")  # the service's side is checked too
             await asyncio.sleep(0.5)
             # Still taking good input: the next good message is an observation, and a turn.
             peer.publish("/humans/persons/p1/engagement_status", T["engagement"], msg("engagement", level=3))
             await probe.wait_for("r1", "cmd", 1)
         assert probe.actions("r1") == ["Speak to"]
         assert a.counts == {"over_cap": 1, "attachment": 2, "unknown_type": 2, "malformed": 12, "invalid": 1,
-                            "too_many_topics": 0, "overflow": 0, "service_invalid": 0}
+                            "too_many_topics": 0, "overflow": 0, "service_invalid": 1}
         assert a.sent == {"distance": 1}
         # One line per cause (a minute has not passed), each naming the key and the fault.
         lines = [e for e in logs if e["event"] == "ros2 input refused"]
-        assert sorted(e["cause"] for e in lines) == ["attachment", "invalid", "malformed", "over_cap", "unknown_type"]
+        assert sorted(e["cause"] for e in lines) == ["attachment", "invalid", "malformed", "over_cap",
+                                                       "service_invalid", "unknown_type"]
         malformed = next(e for e in lines if e["cause"] == "malformed")
         assert malformed["key"].startswith("0/humans/faces/f1/expression/") and "Expression" in malformed["error"]
         unknown = next(e for e in lines if e["cause"] == "unknown_type")

@@ -254,3 +254,17 @@ def test_the_services_recordings_export_to_a_rosbag2_folder(tmp_path: Path) -> N
                    ("/paper_0001_00/pepper/decision", 11_000_000_000), ("/r1/pepper/action", 10_000_000_000),
                    ("/r1/pepper/action_result", 10_500_000_000), ("/r1/pepper/decision", 10_000_000_000)]
     assert rmw.namespace_for("007") == "/r007"
+
+
+def test_the_domain_comes_from_the_flag_the_configuration_or_ros_domain_id(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pepper_pomdp.ros2 import domain_id
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    assert domain_id(CONFIG) == 7 and domain_id(CONFIG, 2) == 2
+    assert domain_id(msgspec.structs.replace(CONFIG, domain=4)) == 4
+    monkeypatch.setenv("ROS_DOMAIN_ID", "")
+    assert domain_id(CONFIG) == 0
+    for bad in ("x", "300", "-1"):
+        monkeypatch.setenv("ROS_DOMAIN_ID", bad)
+        with pytest.raises(ConfigError, match="ROS_DOMAIN_ID"):
+            domain_id(CONFIG)
