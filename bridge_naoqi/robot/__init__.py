@@ -93,7 +93,8 @@ Bus -> robot:
   its vocabulary on every connection, replacing the one before);
   applied to ALSpeechRecognition at once and on every reconnection to
   NAOqi; anything but a list of strings gets an ``error`` line;
-- ``{"type": "ping"}``.
+- ``{"type": "ping"}``; ``{"type": "ping", "role": "pc"}`` also claims the
+  PC side (the bus side sends it first on every connection).
 
 Observations that arrive while no client is connected are dropped. Unknown
 fields are ignored; unknown ``type`` values get an ``error`` line.
@@ -101,12 +102,15 @@ fields are ignored; unknown ``type`` values get an ``error`` line.
 Limits (settings, ``--set NAME=VALUE``):
 
 - one PC side at a time: the first client to send ``cmd``, ``stop``,
-  ``idle`` or ``vocabulary`` is the PC side until it disconnects (one that
-  vanished without closing, after ``line_idle_s``); another
-  client that sends one of them gets an ``error`` line and is closed. The
-  other clients are watchers: they read, and may ``ping``. Besides the PC
-  side, ``line_watchers`` (3) clients are served; a connection beyond
-  ``1 + line_watchers`` gets an ``error`` line and is closed at once;
+  ``idle``, ``vocabulary`` or a ``ping`` with ``"role": "pc"`` is the PC side
+  until it disconnects (one that vanished without closing, after
+  ``line_idle_s``); another client that sends one of them gets an ``error``
+  line and is closed. The other clients are watchers: they read, and may
+  ``ping``. Besides the PC side, ``line_watchers`` (3) clients are served;
+  while no PC side is connected, one more place is kept for it, and the
+  connection that takes it must claim it with its first line within 5 s
+  or is closed; a connection beyond those gets an ``error`` line and is
+  closed at once;
 - a line longer than ``line_max_bytes`` (1 MiB) gets an ``error`` line and
   its connection is closed; the robot side never holds more of it than
   that plus 64 KiB;

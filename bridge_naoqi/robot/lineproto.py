@@ -443,6 +443,7 @@ class LineProtoLink(RobotLink):
                 self._peer_max_line, self._last_error = MAX_LINE, ""
                 self._ping_every, self._last_sent = None, time.time()
             log.info("line protocol up: %s", transport.name)
+            self._send({"type": "ping", "role": "pc"})  # the PC side's place, kept for it
             with self._lock:
                 vocabulary = self._vocabulary
             if vocabulary is not None:

@@ -9,13 +9,17 @@ observations would mislead the dialogue).
 
 Limits, so that no client can spend the robot's memory, threads or log:
 
-- one PC side at a time: the first client to send ``cmd``, ``stop``, ``idle``
-  or ``vocabulary`` is the PC side until it goes; another client that sends
+- one PC side at a time: the first client to send ``cmd``, ``stop``, ``idle``,
+  ``vocabulary`` or ``{"type": "ping", "role": "pc"}`` (``LineProtoLink``
+  sends that first) is the PC side until it goes; another client that sends
   one of those is refused with an ``error`` line and closed. Other clients
-  are watchers (they read, and may ``ping``): ``line_watchers`` (3) of them
-  besides the PC side; a connection beyond ``1 + line_watchers`` is refused
-  with an ``error`` line and closed in the accepting thread (two threads per
-  served client, none per refused one);
+  are watchers (they read, and may ``ping``): ``line_watchers`` (3) of them.
+  While no PC side is connected, one more place is kept for it: a
+  connection that takes it must claim it with its first line, within
+  ``CLAIM_S`` (5 s), or is closed, so that watchers cannot shut the PC side
+  out. A connection beyond those is refused with an ``error`` line and
+  closed in the accepting thread (two threads per served client, none per
+  refused one);
 - a line longer than ``line_max_bytes`` (1 MiB) is refused with an ``error``
   line and its client dropped, having never held more than that plus one
   read chunk; any other bad line (not UTF-8, not JSON, nested deeper than
@@ -56,6 +60,7 @@ MAX_ID = 200  # characters of a command id (it is sent back to every client) or 
 LOGGED_BAD_LINES = 10  # per client; the rest are counted
 REFUSALS_LOG_S = 10.0  # at most one log line this often about refused connections
 DRAIN_S = 1.0  # a dropped client's input is read and discarded this long, so it gets its error line
+CLAIM_S = 5.0  # a connection in the place kept for the PC side must claim it this soon
 
 
 class _Client(object):
@@ -70,7 +75,7 @@ class _Client(object):
         self.name = name
         self.reader = LineReader(recv, max_line)
         self.sock = sock
-        self.role = "watcher"
+        self.candidate = False  # in the place kept for the PC side, not claimed yet
         self.bad = 0  # bad lines it sent
         self._write = write
         self._close = close
@@ -247,13 +252,18 @@ class LineServer(object):
             self._clients.append(client)
         log.info("line client %s connected", client.name)
 
-    def _remove(self, client):
+    def _release(self, client):
         # type: (_Client) -> None
+        """Give up ``client``'s place (it gets no more broadcasts)."""
         with self._lock:
             if client in self._clients:
                 self._clients.remove(client)
             if self._pc is client:
                 self._pc = None
+
+    def _remove(self, client):
+        # type: (_Client) -> None
+        self._release(client)
         client.close()
         unlogged = client.bad - LOGGED_BAD_LINES
         log.info("line client %s gone%s", client.name,
@@ -267,7 +277,6 @@ class LineServer(object):
                 return self._pc
             if self._pc is None:
                 self._pc = client
-                client.role = "pc"
                 log.info("line client %s is the PC side", client.name)
             return None
 
@@ -275,8 +284,15 @@ class LineServer(object):
         # type: (_Client, str) -> None
         """Send ``client`` one ``error`` line saying why, and close it."""
         log.warning("line client %s dropped: %s", client.name, reason)
+        self._release(client)  # its place is free at once, while its last lines go out
         client.send({"type": "error", "reason": reason})
         client.finish()
+
+    def _kept(self):
+        # type: () -> str
+        return ("%d watchers are connected (the line_watchers setting) and the last place is kept "
+                "for the PC side, claimed by a first line that controls (cmd, stop, idle, vocabulary) "
+                "or is {\"type\": \"ping\", \"role\": \"pc\"}" % self.watchers)
 
     def _bad_line(self, client, reason):
         # type: (_Client, str) -> None
@@ -329,8 +345,12 @@ class LineServer(object):
                     self._drop(client, "%s: connection closed" % exc)
                     break
                 except socket.timeout:
-                    self._drop(client, "nothing received for %g s (the line_idle_s setting; send "
-                                       "ping to stay): connection closed" % self.idle_s)
+                    if client.candidate:
+                        self._drop(client, "%s, which this connection did not claim within %g s: "
+                                           "connection closed" % (self._kept(), CLAIM_S))
+                    else:
+                        self._drop(client, "nothing received for %g s (the line_idle_s setting; send "
+                                           "ping to stay): connection closed" % self.idle_s)
                     break
                 except Exception as exc:
                     log.info("reading from %s failed: %s", client.name, shorten(exc))
@@ -342,15 +362,26 @@ class LineServer(object):
                 try:
                     message = decode_line(line, self.max_line)
                 except ValueError as exc:
+                    if client.candidate:
+                        self._drop(client, "bad line: %s; %s: connection closed" % (shorten(exc), self._kept()))
+                        break
                     self._bad_line(client, "bad line: %s" % shorten(exc))
                     continue
                 kind = message.get("type")
-                if kind in CONTROL:
+                claim = kind in CONTROL or (kind == "ping" and message.get("role") == "pc")
+                if client.candidate and not claim:
+                    self._drop(client, "%s: connection closed" % self._kept())
+                    break
+                if claim:
                     holder = self._claim(client)
                     if holder is not None:
                         self._drop(client, "another PC side is connected (%s), one at a time: "
                                            "connection closed" % holder.name)
                         break
+                    if client.candidate:
+                        client.candidate = False
+                        if client.sock is not None:
+                            client.sock.settimeout(self.idle_s or None)
                 try:
                     self.handle(client, message)
                 except Exception as exc:  # a fault of the robot side's, not of the line
@@ -389,30 +420,42 @@ class LineServer(object):
                 self._closed.wait(0.05)  # e.g. out of file descriptors: do not spin
                 continue
             name = "%s:%s" % peer[:2]
-            with self._lock:
-                full = len(self._clients) >= self.max_clients
-            if full:
+            place = self._place()
+            if place is None:
                 self._refuse(sock, name)
                 continue
             try:
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                sock.settimeout(self.idle_s or None)
+                sock.settimeout(CLAIM_S if place == "candidate" else (self.idle_s or None))
                 client = _Client(name, sock.recv, sock.sendall, self._socket_closer(sock),
                                  self.max_line, sock=sock)
             except Exception as exc:  # gone already
                 log.info("line client %s: %s", name, shorten(exc))
                 self._socket_closer(sock)()
                 continue
+            client.candidate = place == "candidate"
             self._add(client, self.idle_s)
             thread = threading.Thread(target=self._read, args=(client,), name="line-client")
             thread.daemon = True
             thread.start()
 
+    def _place(self):
+        # type: () -> Optional[str]
+        """Where a new connection goes: ``"watcher"``, ``"candidate"`` (the place kept for the PC
+        side, while none is connected: it must claim it with its first line), or None: refused."""
+        with self._lock:
+            others = [c for c in self._clients if c is not self._pc]
+            if len(others) < self.watchers:
+                return "watcher"
+            if self._pc is None and not any(c.candidate for c in others):
+                return "candidate"
+            return None
+
     def _refuse(self, sock, name):
         # type: (Any, str) -> None
         """One ``error`` line to a connection over the cap, then close it; no thread, no wait."""
         reason = ("the robot side serves %d clients at a time (the PC side and %d watchers, the "
-                  "line_watchers setting): connection refused" % (self.max_clients, self.watchers))
+                  "line_watchers setting), all connected: connection refused" % (self.max_clients, self.watchers))
         try:
             sock.setblocking(False)
             sock.send(encode_line({"type": "error", "reason": reason}))

@@ -208,8 +208,7 @@ def test_300_connections_are_capped_and_the_pc_side_is_still_served(interpreter,
         pc.start(rec.on_observation, rec.on_result, rec.on_state)
         want = "connected" if interpreter == "python3" else "disconnected"
         assert wait_for(lambda: rec.states and rec.states[-1][0] == want, 20), rec.states
-        pc.set_vocabulary(["hello"])  # the PC side claims its role
-        assert side.process.wait_line(lambda line: "is the PC side" in line, 5)
+        assert side.process.wait_line(lambda line: "is the PC side" in line, 5)  # its first line claims it
         before = side.status()
 
         peers = [LinePeer(side.port, timeout=10) for _ in range(300)]
@@ -243,6 +242,53 @@ def test_300_connections_are_capped_and_the_pc_side_is_still_served(interpreter,
         pc.close()
         side.stop()
     assert not [line for line in side.log() if "Traceback" in line]
+
+
+def test_a_place_is_kept_for_the_pc_side(start_robot_side):
+    """Watchers cannot shut the PC side out: while none is connected, the last place is kept
+    for a connection whose first line claims it."""
+    interpreter, start = start_robot_side
+    side = start("line_watchers=1")
+    peers: list[LinePeer] = []
+    try:
+        watcher = LinePeer(side.port)
+        peers.append(watcher)
+        assert watcher.until("hello")
+        kept = "1 watchers are connected (the line_watchers setting) and the last place is kept for the PC side"
+        pinger = LinePeer(side.port)  # takes the kept place, then does not claim it
+        peers.append(pinger)
+        assert pinger.until("hello")
+        pinger.send({"type": "ping"})
+        error = pinger.until("error")
+        assert error and error["reason"].startswith(kept), error
+        assert pinger.line(5) is None
+
+        silent = LinePeer(side.port)
+        peers.append(silent)
+        assert silent.until("hello")
+        t0 = time.monotonic()
+        error = silent.until("error", 10)
+        assert error and error["reason"].startswith(kept) and "did not claim within 5 s" in error["reason"], error
+        assert 4.5 < time.monotonic() - t0 < 8.0
+
+        pc = LinePeer(side.port)
+        peers.append(pc)
+        assert pc.until("hello")
+        pc.send({"type": "ping", "role": "pc"})
+        assert pc.until("pong") == {"type": "pong"}
+        refused = LinePeer(side.port)  # the PC side and one watcher: full
+        peers.append(refused)
+        error = refused.line()
+        assert error and error["reason"].startswith("the robot side serves 2 clients at a time"), error
+        watcher.send({"type": "ping", "role": "pc"})  # a watcher that would be a second PC side
+        error = watcher.until("error")
+        assert error and error["reason"].startswith("another PC side is connected"), error
+        pc.send({"type": "stop"})  # the PC side is still served
+        pc.send({"type": "ping"})
+        assert pc.until("pong") == {"type": "pong"}
+    finally:
+        for peer in peers:
+            peer.close()
 
 
 def test_an_idle_client_is_dropped_and_the_pc_side_keeps_alive(start_robot_side):
