@@ -268,3 +268,14 @@ def test_the_domain_comes_from_the_flag_the_configuration_or_ros_domain_id(monke
         monkeypatch.setenv("ROS_DOMAIN_ID", bad)
         with pytest.raises(ConfigError, match="ROS_DOMAIN_ID"):
             domain_id(CONFIG)
+
+
+def test_the_pages_table_of_hashes_is_the_computed_one() -> None:
+    import re
+
+    from tests.support.paths import REPO
+
+    page = (REPO / "docs" / "ros2.md").read_text(encoding="utf-8")
+    rows = re.findall(r"^\| `([a-z_]+/msg/\w+)`[^|]*\| `([0-9a-f]{64})` \|$", page, re.M)
+    assert len(rows) == len(PINNED)
+    assert {name: f"RIHS01_{digest}" for name, digest in rows} == {name: types.type_hash(name) for name, _ in rows}
