@@ -1,6 +1,6 @@
 # syntax=docker/dockerfile:1
 #
-# pepper-pomdp: the dialogue service (default) and the NAOqi bridge in one image.
+# pepper-pomdp: the dialogue service (default), the NAOqi bridge and a zenoh router in one image.
 #
 # Build from the repository root (compose.yaml does this):
 #   docker build -f deploy/docker/Dockerfile -t pepper-pomdp .
@@ -11,6 +11,9 @@
 #   docker run --rm -v "$PWD/deploy/zenoh/bridge-client.json5:/etc/pepper-pomdp/zenoh.json5:ro" \
 #     --entrypoint pepper-bridge pepper-pomdp --robot-url tcp://ROBOT:9559 --robot r1 \
 #     --zenoh-config /etc/pepper-pomdp/zenoh.json5
+# Run a zenoh router (a shipped configuration by name; router.json5 listens on every
+# interface of the container):
+#   docker run --rm -p 127.0.0.1:7447:7447 pepper-pomdp router --config plain
 #
 # Health: the process's watchdog loop (service/runtime/sdnotify.py: watchdog_loop) touches
 # $PEPPER_HEARTBEAT_FILE every few seconds, next to its systemd pings; the
@@ -42,8 +45,10 @@ COPY pyproject.toml README.md ./
 COPY service ./service
 COPY schemas ./schemas
 COPY bridge_naoqi ./bridge_naoqi
-# The [robot] extra brings qi (libqi) for the bridge.
-RUN /opt/pepper-pomdp/venv/bin/pip install --no-cache-dir '.[robot]' \
+# The zenoh and example configurations, installed with the package (pepper-pomdp router --config acl).
+COPY deploy ./deploy
+# The [robot] extra brings qi (libqi) for the bridge, [view] aiohttp for the live view.
+RUN /opt/pepper-pomdp/venv/bin/pip install --no-cache-dir '.[robot,view]' \
     && /opt/pepper-pomdp/venv/bin/pepper-pomdp --help >/dev/null
 
 # --- final: the venv on a clean base, no compiler, not root ---

@@ -17,6 +17,13 @@
 # listens on EVERY INTERFACE OF THE HOST, without authentication unless you
 # switch to router-acl.json5 or router-mtls.json5 (deploy/README.md).
 #
+# The router is zenohd from the official eclipse/zenoh image (native, with its
+# plugins). The project's own image runs one too, as compose.demo.yaml does:
+#   image: pepper-pomdp:latest
+#   command: ["router", "--config", "plain"]
+#
+# For a demo without a robot: compose.demo.yaml (no PEPPER_ROBOT_URL needed).
+#
 # The service and the bridge are given their zenoh config with --zenoh-config;
 # both client configs connect to tcp/zenoh-router:7447, the router's name on
 # this network.

@@ -22,6 +22,7 @@ REPO = Path(__file__).resolve().parents[2]
 DOCKER = REPO / "deploy" / "docker"
 DOCKERFILE = DOCKER / "Dockerfile"
 COMPOSE = DOCKER / "compose.yaml"
+DEMO = DOCKER / "compose.demo.yaml"
 ROBOT_URL = "tcp://192.0.2.20:9559"  # TEST-NET-1: a documentation address, never contacted
 
 
@@ -54,13 +55,13 @@ def compose() -> list[str]:
     pytest.skip("docker-compose is not installed (apt-get install docker-compose)")
 
 
-def _compose_config(compose: list[str], tmp_path: Path, **env: str) -> subprocess.CompletedProcess[str]:
-    """``compose config`` on compose.yaml with exactly the PEPPER_* variables given."""
+def _compose_config(compose: list[str], tmp_path: Path, file: Path = COMPOSE, **env: str) -> subprocess.CompletedProcess[str]:
+    """``compose config`` on ``file`` with exactly the PEPPER_* variables given."""
     env_file = tmp_path / "empty.env"  # so that no .env beside the file leaks in
     env_file.write_text("")
     clean = {k: v for k, v in os.environ.items() if not k.startswith(("PEPPER_", "COMPOSE_"))}
     return subprocess.run(
-        [*compose, "--env-file", str(env_file), "-f", str(COMPOSE), "config"],
+        [*compose, "--env-file", str(env_file), "-f", str(file), "config"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -121,7 +122,7 @@ def test_dockerfile_is_multi_stage_and_final_stage_is_lean() -> None:
     assert builder.split()[0] == "${PYTHON_IMAGE}" and "AS builder" in builder
     assert re.search(r"^ARG PYTHON_IMAGE=python:3\.11-slim", text, re.MULTILINE)
     assert "build-essential" in builder
-    assert "'.[robot]'" in builder
+    assert "'.[robot,view]'" in builder
     assert "apt-get" not in final and "build-essential" not in final and "pip install" not in final
     assert "COPY --from=builder /opt/pepper-pomdp/venv /opt/pepper-pomdp/venv" in final
 
@@ -168,3 +169,68 @@ def test_healthcheck_follows_the_heartbeat_file(tmp_path: Path, state: str, heal
 def test_image_sets_the_heartbeat_file_the_healthcheck_reads() -> None:
     final = _stages(DOCKERFILE.read_text())[-1]
     assert re.search(r"PEPPER_HEARTBEAT_FILE=/tmp/\S+", final)
+
+
+# --- the demo: compose.demo.yaml, no robot ------------------------------------------------------
+
+DEMO_SERVICES = ("zenoh-router", "pepper-pomdp", "virtual-pepper", "pepper-bridge")
+
+
+@pytest.mark.timeout(60)
+def test_demo_compose_config_needs_no_robot(compose: list[str], tmp_path: Path) -> None:
+    result = _compose_config(compose, tmp_path, DEMO)
+    assert result.returncode == 0, result.stderr
+    for service in DEMO_SERVICES:
+        assert re.search(rf"^  {re.escape(service)}:$", result.stdout, re.MULTILINE), service
+    # It says where the live view is, and publishes it on the host's loopback only.
+    assert "live view: http://127.0.0.1:8470/" in result.stdout
+    assert "127.0.0.1:8470:8470" in result.stdout
+    assert "PEPPER_ROBOT_URL" not in DEMO.read_text().split("\nservices:", 1)[1]
+
+
+@pytest.mark.timeout(60)
+def test_demo_compose_config_takes_another_view_port(compose: list[str], tmp_path: Path) -> None:
+    result = _compose_config(compose, tmp_path, DEMO, PEPPER_VIEW_PORT="18470")
+    assert result.returncode == 0, result.stderr
+    assert "live view: http://127.0.0.1:18470/" in result.stdout
+    assert "127.0.0.1:18470:8470" in result.stdout
+
+
+def test_demo_file_has_no_required_variable() -> None:
+    """compose checks a file's ${VAR:?...} whichever service or profile is asked for."""
+    assert ":?" not in DEMO.read_text()
+
+
+def _demo_commands() -> dict[str, list[str]]:
+    """Each demo service's command line, as the image runs it (its entrypoint, then its command)."""
+    text = DEMO.read_text()
+    blocks = dict(re.findall(r"^  ([\w-]+):\n((?:    .*\n|\n)+)", text, re.MULTILINE))
+    commands = {}
+    for name in DEMO_SERVICES:
+        block = blocks[name]
+        entry = re.search(r"entrypoint: (\[.*?\])", block)
+        command = re.search(r"command: (\[.*?\])", block, re.DOTALL)
+        argv = (json.loads(entry[1]) if entry else ["pepper-pomdp"]) + (json.loads(command[1]) if command else [])
+        if name == "pepper-pomdp":  # a shell that says where the view is, then execs the service
+            (line,) = re.findall(r"exec (pepper-pomdp .*?)\n    \S", block, re.DOTALL)
+            argv = line.split()
+        commands[name] = argv
+    return commands
+
+
+def test_demo_commands_are_ones_the_programs_accept() -> None:
+    from pepper_pomdp.bridge_naoqi.cli import build_parser as bridge_parser
+    from pepper_pomdp.cli import build_parser
+
+    commands = _demo_commands()
+    assert commands["zenoh-router"][:2] == ["pepper-pomdp", "router"]
+    for name, argv in commands.items():
+        if argv[0] == "pepper-pomdp":
+            build_parser(argv[1:]).parse_args(argv[1:])
+        else:
+            assert argv[0] == "pepper-bridge"
+            bridge_parser().parse_args(argv[1:])
+    # The router of the demo's clients is the router service; the bridge's robot the virtual Pepper.
+    assert "tcp://virtual-pepper:9559" in commands["pepper-bridge"]
+    for config in ("service-client.json5", "bridge-client.json5"):
+        assert "tcp/zenoh-router:7447" in (REPO / "deploy" / "zenoh" / config).read_text()
