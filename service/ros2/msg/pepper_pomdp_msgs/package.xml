@@ -5,7 +5,7 @@
   <version>0.1.0</version>
   <description>Messages of the Pepper POMDP dialogue manager: its commands, their results and its belief snapshots</description>
   <maintainer email="pepper-pomdp@example.org">pepper-pomdp</maintainer>
-  <license>the licence of the pepper-pomdp repository</license>
+  <license>MIT</license>
 
   <buildtool_depend>ament_cmake</buildtool_depend>
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
