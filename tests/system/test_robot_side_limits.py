@@ -19,6 +19,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -32,7 +33,8 @@ from tests.support.naoqi_robot import (
     require_qi,
     wait_for,
 )
-from tests.support.processes import Process
+from tests.support.processes import SCALE, Process, service_config
+from tests.support.zenoh_probe import Probe
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -357,6 +359,73 @@ def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpret
             except BrokenPipeError:
                 pass
     assert "Traceback" not in log.read_text()
+
+
+PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
+
+
+def test_the_pc_side_gets_in_through_a_flood_and_plays_the_paper(tmp_path, record_property):
+    """300 connections made before the PC side: the place kept for it lets ``pepper-bridge
+    --robot-side`` in (once the connection in it has not claimed it), and the paper's six
+    actions come; the robot side's threads stay bounded."""
+    import qi
+
+    require_qi()
+    endpoint, qi_port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    started: list[Process] = []
+    probe: Probe | None = None
+    side: RobotSide | None = None
+    peers: list[LinePeer] = []
+    try:
+        config = service_config(tmp_path / "service.toml")
+        started.append(Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve",
+                                "--config", str(config), "--listen", endpoint], ready="service ready"))
+        probe = Probe(endpoint)
+        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen",
+                          f"tcp://127.0.0.1:{qi_port}", "--time-scale", str(SCALE)], ready="ready tcp://", timeout=30)
+        started.append(pepper)
+        side = RobotSide(sys.executable, f"tcp://127.0.0.1:{qi_port}")
+        side.process.wait_line(lambda line: "robot connected" in line, 20, what="the robot side connected")
+        before = side.status()
+
+        peers = [LinePeer(side.port, timeout=10) for _ in range(300)]
+        first = [peer.line(10) for peer in peers]
+        kinds = [m["type"] if m else None for m in first]
+        assert kinds.count("hello") == 4 and kinds.count("error") == 296, kinds  # 3 watchers, the kept place
+        t0 = time.monotonic()
+        bridge = str(Path(sys.executable).with_name("pepper-bridge"))
+        started.append(Process([bridge, "--robot", "pepper", "--robot-side", f"127.0.0.1:{side.port}",
+                                "--connect", endpoint], ready="bridge ready", timeout=30))
+        side.process.wait_line(lambda line: "is the PC side" in line, 20, what="the bridge taking the PC side")
+        record_property("pc_side_in_after_s", round(time.monotonic() - t0, 2))
+        during = side.status()
+        record_property("threads", f"{before['Threads']} -> {during['Threads']}")
+        assert during["Threads"] <= before["Threads"] + 2 * 4 + 2, (before, during)
+
+        session = qi.Session()
+        session.connect(f"tcp://127.0.0.1:{qi_port}")
+        try:
+            session.service("VirtualPepperControl").play("paper", SCALE)
+        finally:
+            session.close()
+        pepper.wait_line(lambda line: '.say("Goodbye.")' in line, 60, what="the goodbye")
+        deadline = time.monotonic() + 10
+        while len(probe.actions("pepper")) < len(PAPER_ACTIONS) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert probe.actions("pepper") == PAPER_ACTIONS
+        kept = [peer for peer, kind in zip(peers, kinds, strict=True) if kind == "hello"][3]
+        error = kept.until("error", 1)  # the connection that took the kept place and did not claim it
+        assert error and "did not claim within 5 s" in error["reason"], error
+    finally:
+        for peer in peers:
+            peer.close()
+        if side is not None:
+            side.stop()
+        for process in reversed(started):
+            process.stop()
+        if probe is not None:
+            probe.close()
+    assert side is not None and not [line for line in side.log() if "Traceback" in line]
 
 
 # --- the bus side's reader of robot lines -------------------------------------------
