@@ -46,9 +46,10 @@ first, which the virtual Pepper takes 2 s for; the JSON also holds each
 act's time to the first say or run, ``spoken``). "Thank you." and its pat
 are one act, opened by the words: the pat's latency is counted from the
 pat to the start of that act's answer, and as 0 (said) when Pepper had
-begun answering before the pat came. An act whose first answer is not the
-paper's for it (a pat answered by End: its turn gave no command) is
-counted, with that answer's latency, and said.
+begun answering before the pat came. The act's answer is the first of
+those commands with the paper's action for the act (Greet for "Hello."),
+else the first of them: an act the paper's action never answered (its turn
+gave another, or none) is counted with that command's latency, and said.
 
 The same is printed for the shipped scenario at its own pace
 (``paper.toml``, ``--paper-sessions``), for comparison. The goals:
@@ -396,15 +397,42 @@ def _match_starts(commands: list[Command], calls: Sequence[Any]) -> None:
 
 
 def _answers(events: dict[str, float | None], commands: list[Command]) -> dict[str, Command | None]:
-    """The command that answers each event's act: the first one the service decided after the act's first
-    event (for the pat: after "Thank you.", which it goes with; or after the pat, had the words been lost)."""
+    """The command that answers each event's act, among those the service decided after the act's first
+    event (for the pat: after "Thank you.", which it goes with, or after the pat had the words been lost):
+    the first with the paper's action for the act, else the first of them.
+
+    The paper's action first, because an act perceived just before the previous act's decision (a
+    sad face 0.3 s after "Hello.") is answered by the command after that one.
+    """
     ordered = sorted(commands, key=lambda c: c.decided)
     answers: dict[str, Command | None] = {}
     for name, t in events.items():
         opener = events.get(PART_OF.get(name, name))
         first = opener if opener is not None else t
-        answers[name] = next((c for c in ordered if first is not None and c.decided >= first), None)
+        after = [c for c in ordered if first is not None and c.decided >= first]
+        answers[name] = next((c for c in after if c.action == PAPER_ANSWERS[name]), after[0] if after else None)
     return answers
+
+
+def score(result: SessionResult) -> SessionResult:
+    """``result`` with each act's answer found and timed from its events and commands."""
+    events = result.events
+    answers = _answers(events, result.commands)
+    result.latency = {act: _since(events[act], None if a is None else a.started) for act, a in answers.items()}
+    result.spoken = {act: _since(events[act], None if a is None else a.spoke) for act, a in answers.items()}
+    result.answered_by = {act: None if a is None else a.action for act, a in answers.items()}
+    return result
+
+
+def result_from_record(record: dict[str, Any]) -> SessionResult:
+    """A session of a saved ``--json`` record (times from its start), scored afresh."""
+    draw = record.get("draw")
+    commands = [Command(**c) for c in record["commands"]]
+    return score(SessionResult(
+        robot=record["robot"], draw=None if draw is None else Draw(**{**draw, "gaps": tuple(draw["gaps"])}),
+        actions=list(record["actions"]), right=bool(record["right"]), finished=bool(record["finished"]),
+        origin=0.0, events=dict(record["events"]), latency={}, spoken={}, answered_by={}, commands=commands,
+        undelivered=list(record.get("undelivered", [])), log_tail=record.get("log_tail", "")))
 
 
 def _since(t: float | None, later: float | None) -> float | None:
@@ -465,16 +493,12 @@ def play_session(robot: str, scenario: Scenario, draw: Draw | None, endpoint: st
         events = act_events(tap, user_log)
     commands = watch.of(robot)
     _match_starts(commands, calls)
-    answers = _answers(events, commands)
     actions = [c.action for c in commands]
-    result = SessionResult(
+    result = score(SessionResult(
         robot=robot, draw=draw, actions=actions, right=actions == PAPER_ACTIONS, finished=ended.is_set(),
-        origin=origin, events=events, commands=commands,
-        latency={act: _since(events[act], None if a is None else a.started) for act, a in answers.items()},
-        spoken={act: _since(events[act], None if a is None else a.spoke) for act, a in answers.items()},
-        answered_by={act: None if a is None else a.action for act, a in answers.items()},
+        origin=origin, events=events, latency={}, spoken={}, answered_by={}, commands=commands,
         undelivered=[f"{a.key}: {a.reason}" for a in user_log if not a.delivered],
-    )
+    ))
     if not result.right:
         result.log_tail = log.read_text(errors="replace")[-3000:]
     return result
@@ -670,32 +694,51 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--logs", metavar="DIR", help="keep the service's and the bridges' logs in DIR")
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of the text")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON document to FILE")
+    parser.add_argument("--from", dest="from_file", metavar="FILE",
+                        help="play nothing: print a saved JSON document (--save, --json), scored afresh")
     return parser
+
+
+def rescored(record: dict[str, Any]) -> dict[str, Any]:
+    """A saved record's runs summarised afresh, by this version's scoring (``--from``)."""
+    for name in ("paper_pace", "human_pace"):
+        if name in record:
+            results = [result_from_record(d) for d in record[name]["sessions_detail"]]
+            record[name] = {"summary": summarise(results), "sessions_detail": [r.as_dict() for r in results]}
+    return record
+
+
+def _print_record(record: dict[str, Any]) -> None:
+    print(f"human pace: the paper's scenario against the virtual Pepper, seed {record['seed']}, "
+          f"{record['concurrency']} sessions at a time, {record['cpus']} CPUs, load average "
+          f"{record['load_before'][0]:.2f} before, {record['load_after'][0]:.2f} after, "
+          f"{record['seconds']:.0f} s in all")
+    if "paper_pace" in record:
+        _print_summary("paper pace (paper.toml)", record["paper_pace"]["summary"])
+    if "human_pace" in record:
+        gap, pat = record["gap"], record["pat"]
+        _print_summary(f"human pace ({record['people']} people, gaps {gap[0]:g}-{gap[1]:g} s, "
+                       f"pat {pat[0]:g}-{pat[1]:g} s)", record["human_pace"]["summary"])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.sessions < 0 or args.paper_sessions < 0 or args.concurrency < 1:
-        raise SystemExit("--sessions and --paper-sessions must be >= 0, --concurrency >= 1")
-    for name in ("gap", "pat", "confidence"):
-        low, high = getattr(args, name)
-        if not 0 <= low <= high:
-            raise SystemExit(f"--{name}: expected 0 <= LOW <= HIGH, got {low:g} {high:g}")
-    record = run_benchmark(args)
+    if args.from_file:
+        record = rescored(json.loads(Path(args.from_file).read_text(encoding="utf-8")))
+    else:
+        if args.sessions < 0 or args.paper_sessions < 0 or args.concurrency < 1:
+            raise SystemExit("--sessions and --paper-sessions must be >= 0, --concurrency >= 1")
+        for name in ("gap", "pat", "confidence"):
+            low, high = getattr(args, name)
+            if not 0 <= low <= high:
+                raise SystemExit(f"--{name}: expected 0 <= LOW <= HIGH, got {low:g} {high:g}")
+        record = run_benchmark(args)
     if args.save:
         Path(args.save).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps(record, indent=1))
     else:
-        print(f"human pace: the paper's scenario against the virtual Pepper, seed {args.seed}, "
-              f"{args.concurrency} sessions at a time, {record['cpus']} CPUs, load average "
-              f"{record['load_before'][0]:.2f} before, {record['load_after'][0]:.2f} after, "
-              f"{record['seconds']:.0f} s in all")
-        if "paper_pace" in record:
-            _print_summary("paper pace (paper.toml)", record["paper_pace"]["summary"])
-        if "human_pace" in record:
-            _print_summary(f"human pace ({args.people} people, gaps {args.gap[0]:g}-{args.gap[1]:g} s, "
-                           f"pat {args.pat[0]:g}-{args.pat[1]:g} s)", record["human_pace"]["summary"])
+        _print_record(record)
     # libqi can abort at interpreter exit once goToPosture was served here (End's posture).
     sys.stdout.flush()
     sys.stderr.flush()
