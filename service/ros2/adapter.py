@@ -205,6 +205,10 @@ class Adapter:
         if any("*" in entry.pattern for entry in self._inputs):
             self._declared.append(session.liveliness().declare_subscriber(
                 f"{rmw.ADMIN_SPACE}/{self.domain}/**", self._pusher("graph", None), history=True))
+        info = session.info
+        if not list(info.routers_zid()) and not list(info.peers_zid()):
+            log.warning("ros2 adapter reaches no zenoh router or peer yet: is rmw_zenoh's router (or the "
+                        "service) running where --connect says? zenoh keeps trying")
         log.info("ros2 adapter ready", robot=self.robot, domain=self.domain, node=f"{ns}/{cfg.node}",
                  inputs=[e.pattern for e in self._inputs], outputs=[o.topic for outs in self._outputs.values() for o in outs])
 
