@@ -224,7 +224,7 @@ def test_demo_commands_are_ones_the_programs_accept() -> None:
 
     commands = _demo_commands()
     assert commands["zenoh-router"][:2] == ["pepper-pomdp", "router"]
-    for name, argv in commands.items():
+    for argv in commands.values():
         if argv[0] == "pepper-pomdp":
             build_parser(argv[1:]).parse_args(argv[1:])
         else:
