@@ -625,7 +625,8 @@ def _print_summary(title: str, summary: dict[str, Any]) -> None:
         if row["answered_before"]:
             extra.append(f"{row['answered_before']} answered before it came (counted as 0)")
         if row["answered_otherwise"]:
-            extra.append(f"{row['answered_otherwise']} first answered by another act's action")
+            extra.append(f"{row['answered_otherwise']} never answered by {PAPER_ANSWERS[row['act']]} "
+                         "(timed to the next command)")
         verdict = "meets the goal" if row["meets"] else "misses the goal"
         name = f"{row['modality']} ({row['act']})"
         print(f"    {name:<34} {figures}{'; ' + ', '.join(extra) if extra else ''}  [{verdict}]")
