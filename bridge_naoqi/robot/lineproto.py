@@ -339,9 +339,19 @@ class LineProtoLink(RobotLink):
     def execute(self, command):
         # type: (Dict[str, Any]) -> None
         command_id = text(command.get("id", "") if isinstance(command, dict) else "")
+        message = {"type": "cmd", "command": command}
+        try:
+            size = len(encode_line(message)) - 1
+        except (TypeError, ValueError) as exc:
+            self._call(self._on_result, command_id, "rejected", "not a JSON command: %s" % shorten(exc))
+            return
+        if size > self._peer_max_line:
+            self._call(self._on_result, command_id, "rejected",
+                       "a command of %d bytes, more than the robot side reads (%d)" % (size, self._peer_max_line))
+            return
         with self._lock:
             self._unfinished.add(command_id)
-        if not self._send({"type": "cmd", "command": command}):
+        if not self._send(message):
             with self._lock:
                 self._unfinished.discard(command_id)
             self._call(self._on_result, command_id, "rejected", "robot link not connected")
@@ -403,7 +413,11 @@ class LineProtoLink(RobotLink):
             transport = self._transport
         if transport is None:
             return False
-        data = encode_line(message)
+        try:
+            data = encode_line(message)
+        except (TypeError, ValueError) as exc:
+            log.warning("%s message not sent: not JSON: %s", message.get("type"), shorten(exc))
+            return False
         if len(data) - 1 > self._peer_max_line:
             log.warning("%s message not sent: %d bytes, more than the robot side reads (%d)",
                         message.get("type"), len(data) - 1, self._peer_max_line)
@@ -501,9 +515,9 @@ class LineProtoLink(RobotLink):
         """Follow the limits the robot side's hello announces: its line cap, and its idle
         timeout, before which a ping goes out whenever nothing else did."""
         max_line, idle_s = hello.get("max_line"), hello.get("idle_s")
-        if isinstance(max_line, int) and max_line > 0:
+        if isinstance(max_line, int) and not isinstance(max_line, bool) and max_line > 0:
             self._peer_max_line = max_line
-        if isinstance(idle_s, (int, float)) and idle_s > 0:
+        if isinstance(idle_s, (int, float)) and not isinstance(idle_s, bool) and idle_s > 0:
             period = max(0.05, idle_s / 4.0)
             if transport.keepalive(period):
                 self._ping_every = period

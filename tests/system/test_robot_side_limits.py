@@ -361,6 +361,27 @@ def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpret
     assert "Traceback" not in log.read_text()
 
 
+def test_the_bus_side_sends_no_line_longer_than_the_robot_side_reads(start_robot_side):
+    from pepper_pomdp.bridge_naoqi.robot.lineproto import LineProtoLink
+
+    interpreter, start = start_robot_side
+    side = start("line_max_bytes=4096")
+    rec = Recorder()
+    pc = LineProtoLink("127.0.0.1", side.port).start(rec.on_observation, rec.on_result, rec.on_state)
+    try:
+        assert wait_for(lambda: pc.hello and rec.states, 10)
+        assert pc.hello["max_line"] == 4096
+        pc.execute(command("long", say="word " * 2000))
+        rejected = rec.result("long", "rejected")
+        assert rejected and rejected[2].startswith("a command of 10"), rejected
+        assert rejected[2].endswith("bytes, more than the robot side reads (4096)")
+        pc.execute(command("short", say="Hello."))
+        assert rec.result("short", "done" if interpreter == "python3" else "rejected")
+        assert len([line for line in side.log() if "line client" in line and line.endswith("connected")]) == 1
+    finally:
+        pc.close()
+
+
 PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 
 
