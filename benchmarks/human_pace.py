@@ -1,6 +1,7 @@
 """The paper's dialogue at human pace: is every session right, and how soon does Pepper answer? Printed, not asserted.
 
-Run: .venv/bin/python benchmarks/human_pace.py [--sessions N] [--seed S] [--concurrency K] [--json]
+Run: .venv/bin/python benchmarks/human_pace.py [--sessions N] [--seed S] [--concurrency K]
+     [--people mixed|patient|impatient] [--json] [--save FILE] [--from FILE]
 
 The paper's scenario (Table 1: far, near, "Hello.", a sad face, "Thank you."
 with a pat on the head, leaving) is played many times against the virtual
@@ -21,9 +22,9 @@ Pepper, each session with its own timing drawn at random (an explicit
 Each session is one robot id with its own virtual Pepper (in this process)
 and its own bridge (``pepper-bridge``, a process), all against one dialogue
 service (``pepper-pomdp serve``, a process, with its default settings or
-``--service-config``). The service's turn windows are wall-clock seconds,
+``--service-config``). The service times its turns in wall-clock seconds,
 so the play is in real time (no time scale: a faster play would need the
-windows scaled too, and would measure them, not the service); sessions run
+turns' timing scaled too, and would measure that, not the service); sessions run
 ``--concurrency`` at a time to keep the run short. Whether that is
 faithful is itself measured: ``--concurrency 1`` plays them one after the
 other (see below).
