@@ -53,8 +53,6 @@ def test_every_act_reaches_the_robot_and_every_session_ends(quick_people: list[d
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.xfail(strict=False, reason="acts a second apart still join one turn: within a turn's window, or "
-                   "held while Pepper is still answering and then released together as one turn")
 def test_people_who_do_not_wait_get_the_papers_six_actions(quick_people: list[dict[str, Any]]) -> None:
     wrong = {s["robot"]: (s["actions"], s["draw"]["gaps"]) for s in quick_people if s["actions"] != PAPER_ACTIONS}
     assert wrong == {}
