@@ -10,13 +10,15 @@ the help names whichever was run.)
 With ``--listen`` (default ``127.0.0.1:9600``, loopback only; port 0 picks a
 free one) it prints one ready line on stdout,
 ``{"type": "listening", "host": ..., "port": ...}``, then serves clients
-until SIGINT/SIGTERM. With ``--stdio`` stdout carries the protocol.
+until SIGINT/SIGTERM. With ``--stdio`` stdout carries the protocol and
+nothing else (what libqi would log there goes to stderr).
 Logs go to stderr.
 """
 
 import json
 import logging
 import optparse
+import os
 import signal
 import sys
 import threading
@@ -89,6 +91,16 @@ def build_config(args):
     return RobotConfig(**settings)
 
 
+def protocol_stdout():
+    # type: () -> Any
+    """Stdout kept for the protocol alone; file descriptor 1 then goes to stderr, so that what
+    libqi logs there (it does, unless QI_LOG_LEVEL quiets it) cannot break the lines."""
+    sys.stdout.flush()
+    protocol = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    return protocol
+
+
 def main(argv=None):
     # type: (Optional[List[str]]) -> int
     args = parse_args(argv)
@@ -114,8 +126,9 @@ def main(argv=None):
 
     try:
         if args.stdio:
+            protocol = protocol_stdout()
             server.start()
-            server.serve_stdio()
+            server.serve_stdio(stdout=protocol)
             return 0
         host, port = parse_address(args.listen or "", "127.0.0.1", DEFAULT_PORT)
         host, port = server.listen(host, port)

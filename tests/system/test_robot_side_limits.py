@@ -318,6 +318,10 @@ def test_an_idle_client_is_dropped_and_the_pc_side_keeps_alive(start_robot_side)
         pc.close()
 
 
+# libqi logging as it does by default, onto stdout: none of it may reach the protocol's lines
+NOISY_QI = {k: v for k, v in QI_ENV.items() if k != "QI_LOG_LEVEL"}
+
+
 @pytest.mark.parametrize("interpreter", INTERPRETERS)
 def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpreter, request, tmp_path):
     python = interpreter_or_skip(interpreter)
@@ -325,7 +329,7 @@ def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpret
     log = tmp_path / "stderr.log"
     with log.open("wb") as stderr:
         proc = subprocess.Popen([python, "-B", "-m", "bridge_naoqi.robot", "--url", url, "--stdio"], cwd=REPO,
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr, env=QI_ENV)
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr, env=NOISY_QI)
     try:
         assert json.loads(proc.stdout.readline())["type"] == "hello"
 
