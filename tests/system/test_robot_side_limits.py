@@ -297,19 +297,19 @@ def test_an_idle_client_is_dropped_and_the_pc_side_keeps_alive(start_robot_side)
     from pepper_pomdp.bridge_naoqi.robot.lineproto import LineProtoLink
 
     interpreter, start = start_robot_side
-    side = start("line_idle_s=1")
+    side = start("line_idle_s=2")
     rec = Recorder()
     pc = LineProtoLink("127.0.0.1", side.port).start(rec.on_observation, rec.on_result, rec.on_state)
     idle = LinePeer(side.port)
     try:
         hello = idle.until("hello")
-        assert hello and hello["idle_s"] == 1.0
+        assert hello and hello["idle_s"] == 2.0
         t0 = time.monotonic()
         error = idle.until("error", 5)
-        assert error and error["reason"].startswith("nothing received for 1 s"), error
-        assert 0.9 < time.monotonic() - t0 < 3.0
+        assert error and error["reason"].startswith("nothing received for 2 s"), error
+        assert 1.9 < time.monotonic() - t0 < 5.0
         assert idle.line(5) is None
-        time.sleep(2.0)  # twice the idle time: the PC side's pings keep it
+        time.sleep(4.0)  # twice the idle time: the PC side's pings keep it
         connected = [line for line in side.log() if "line client" in line and line.endswith("connected")]
         assert len(connected) == 2, connected  # the PC side once, the idle one once
         assert pc.ping()
