@@ -404,6 +404,7 @@ def _quiet(args: argparse.Namespace) -> None:
 
 
 def learn_command(args: argparse.Namespace) -> int:
+    from pepper_pomdp.cli.progress import Progress
     from pepper_pomdp.dialogue.sessions import episodes_of, read_labels
     from pepper_pomdp.pomdp.io.model_file import load_model
     from pepper_pomdp.pomdp.io.model_writer import write_model
@@ -424,8 +425,17 @@ def learn_command(args: argparse.Namespace) -> int:
     if labels is not None and not any(s.state is not None for e in episodes for s in e.steps):
         raise ModelError(f"{args.labels}: no annotation matches a recorded turn (by robot and turn)")
     method: Literal["labelled", "unlabelled"] = "labelled" if labels is not None else "unlabelled"
-    learned = learn(model, episodes, method=method, strength=args.strength, held_out=args.held_out,
-                    restarts=args.restarts, max_iterations=args.max_iterations, seed=args.seed)
+    starts = len(model.strata) * (1 if method == "labelled" else args.restarts)
+    with Progress("learn", starts, "starts" if method == "unlabelled" else "strata") as shown:
+        def progress(stratum: str, start: int, iteration: int) -> None:
+            if iteration == 0:  # a start (or, with labels, a stratum) is done
+                shown.update(1)
+            else:
+                shown.update(0, f"stratum {stratum}, start {start + 1}/{args.restarts}, EM iteration {iteration}")
+
+        learned = learn(model, episodes, method=method, strength=args.strength, held_out=args.held_out,
+                        restarts=args.restarts, max_iterations=args.max_iterations, seed=args.seed,
+                        progress=progress)
     how = (f"counts with a Dirichlet prior of strength {args.strength:g}" if method == "labelled" else
            f"EM (Baum-Welch), {args.restarts} starts, prior strength {args.strength:g}")
     notes = {r.stratum: f"T and Z learned from {r.steps} steps in {r.episodes} episodes; R and b0 as in {model.source}."
@@ -500,6 +510,7 @@ def _worse_on_held_out(learned: Learned, keep: bool) -> set[str]:
 
 def simulate_users_command(args: argparse.Namespace) -> int:
     from pepper_pomdp.app import load_brain
+    from pepper_pomdp.cli.progress import Progress
     from pepper_pomdp.config import load_config
     from pepper_pomdp.dialogue.sessions import write_labels
     from pepper_pomdp.dialogue.users import simulate
@@ -520,8 +531,9 @@ def simulate_users_command(args: argparse.Namespace) -> int:
     writer = RecordingWriter(out, prefix="synthetic", flush_every=5.0, clock=lambda: clock[0])
     rows: list[tuple[str, int, str, str]] = []
     turns = mismatched = 0
-    with writer:
+    with writer, Progress("simulate-users", args.sessions, "sessions") as shown:
         for session in simulate(config, model, policy, sessions=args.sessions, seed=args.seed, max_turns=args.max_turns):
+            shown.update(1)
             for when, key, payload in session.messages:
                 clock[0] = when
                 writer.write(Entry(when, when, key, payload))

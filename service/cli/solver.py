@@ -85,6 +85,8 @@ def _solve_one(solver: PointBased, stratum: Stratum, quiet: bool,
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
+    from pepper_pomdp.cli.progress import Progress
+
     model = load_model_args(args)
     strata = model_strata(model, args.stratum)
     if args.policy == "random":
@@ -104,7 +106,9 @@ def evaluate_command(args: argparse.Namespace) -> int:
         if policy is not None and stratum.name not in policy.strata:
             raise PolicyError(f"{args.policy}: no policy for stratum {stratum.name!r}")
         acting = None if policy is None else policy[stratum.name]
-        result = evaluate(stratum, acting, episodes=args.episodes, horizon=args.horizon, seed=args.seed)
+        with Progress(f"evaluate {stratum.name}", args.episodes, "episodes") as shown:
+            result = evaluate(stratum, acting, episodes=args.episodes, horizon=args.horizon, seed=args.seed,
+                              progress=shown.update)
         if args.plot:
             episodes[stratum.name] = trace_episode(stratum, acting, horizon=min(args.horizon, PLOTTED_STEPS), seed=args.seed)
         results.append({"stratum": stratum.name, **result.as_dict()})

@@ -32,7 +32,7 @@ Z[a, s, o]·q(o) normalised per state.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -423,13 +423,16 @@ def learn(
     tolerance: float = 1e-6,
     patience: int = 3,
     seed: int = 0,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> Learned:
     """Learn every stratum's T and Z from ``episodes`` (see the module's description).
 
     ``held_out``: the fraction of each stratum's episodes kept aside to stop
     EM and to compare the learned model with the hand-set one. With labels,
     the comparison is made with counts from the other episodes, and the model
-    returned uses them all.
+    returned uses them all. ``progress(stratum, start, iteration)`` is called
+    after each EM iteration (and with iteration 0 when a start is done), and
+    once per stratum with labels.
     """
     if strength < 0:
         raise ModelError(f"prior strength must be 0 or more, got {strength}")
@@ -456,9 +459,11 @@ def learn(
             learned, counts = _fit_labelled(prior, mine, strength)
             compared = _fit_labelled(prior, train, strength)[0] if held else learned
             iterations = restart = 0
+            if progress is not None:
+                progress(prior.name, 0, 0)
         else:
             learned, counts, iterations, restart = _learn_em(
-                prior, train, held, strength, restarts, max_iterations, tolerance, patience, rng)
+                prior, train, held, strength, restarts, max_iterations, tolerance, patience, rng, progress)
             compared = learned
         results.append(StratumResult(
             prior.name, sum(len(e.steps) for e in mine), len(mine), len(held),
@@ -481,6 +486,7 @@ def _fit_labelled(prior: Stratum, episodes: Sequence[Episode], strength: float) 
 def _learn_em(
     prior: Stratum, train: Sequence[Episode], held: Sequence[Episode], strength: float, restarts: int,
     max_iterations: int, tolerance: float, patience: int, rng: np.random.Generator,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> tuple[Stratum, _Counts, int, int]:
     data = _arrays(prior, train)
     held_data = _arrays(prior, held) if held else None
@@ -494,6 +500,8 @@ def _learn_em(
             counts, train_ll = _expected_counts(current, data)
             current = _apply(current, prior, counts, strength)
             score = float(_forward_backward(current, held_data)[2].sum()) if held_data is not None else train_ll
+            if progress is not None:
+                progress(prior.name, restart, iteration)
             if run_best is None or score > run_best[0] + 1e-9:
                 run_best, worse = (score, current, counts, iteration), 0
             else:
@@ -504,6 +512,8 @@ def _learn_em(
                 break
             previous_train = train_ll
         assert run_best is not None
+        if progress is not None:
+            progress(prior.name, restart, 0)
         if best is None or run_best[0] > best[0]:
             best = (*run_best, restart)
     assert best is not None

@@ -11,6 +11,7 @@ is a few matrix products whatever the number of episodes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,15 +51,22 @@ BATCH_NUMBERS = 2_000_000
 
 
 def evaluate(
-    stratum: Stratum, policy: StratumPolicy | None, *, episodes: int = 2000, horizon: int = 100, seed: int = 0
+    stratum: Stratum, policy: StratumPolicy | None, *, episodes: int = 2000, horizon: int = 100, seed: int = 0,
+    progress: Callable[[int], None] | None = None,
 ) -> Evaluation:
-    """Simulate ``policy`` (None: a uniformly random action each step) on ``stratum``."""
+    """Simulate ``policy`` (None: a uniformly random action each step) on ``stratum``.
+
+    ``progress(n)`` is called with the number of episodes of each batch once it has run.
+    """
     pomdp = flatten(stratum)
     rng = np.random.default_rng(seed)
     batch = max(1, BATCH_NUMBERS // pomdp.n_states)
-    returns = np.concatenate([
-        _episodes(pomdp, policy, min(batch, episodes - lo), horizon, rng) for lo in range(0, episodes, batch)
-    ])
+    runs = []
+    for lo in range(0, episodes, batch):
+        runs.append(_episodes(pomdp, policy, min(batch, episodes - lo), horizon, rng))
+        if progress is not None:
+            progress(len(runs[-1]))
+    returns = np.concatenate(runs)
     sd = float(returns.std(ddof=1)) if episodes > 1 else 0.0
     return Evaluation(float(returns.mean()), 1.96 * sd / math.sqrt(episodes), episodes, horizon, seed)
 
