@@ -115,7 +115,8 @@ Limits (settings, ``--set NAME=VALUE``):
   its connection is closed; the robot side never holds more of it than
   that plus 64 KiB;
 - a line that is not UTF-8 or not a JSON object, JSON nested deeper than 32
-  or with more than 10,000 arrays and objects, a number of more than 100
+  or with more than 10,000 arrays and objects or 20,000 values (a parsed
+  line costs a few times its size, not tens), a number of more than 100
   characters or beyond a double's range, NaN, Infinity, a command ``id`` of
   more than 200 characters or fields of the wrong kind get an ``error`` line
   and the client stays served (the robot side logs the first ten of each

@@ -43,6 +43,7 @@ DEFAULT_PORT = 9600
 MAX_LINE = 1 << 20  # bytes of one line, without its newline; the robot side's line_max_bytes
 MAX_DEPTH = 32  # arrays and objects nested in one line (the protocol's own need 3)
 MAX_CONTAINERS = 10000  # arrays and objects in one line: each costs far more memory than its bytes
+MAX_VALUES = 20000  # values in one line (a vocabulary has at most 1000)
 MAX_NUMBER = 100  # characters of one number
 READ_CHUNK = 1 << 16
 
@@ -50,8 +51,8 @@ ROBOT_TO_BUS = ("listening", "hello", "obs", "result", "state", "asr", "pong", "
 BUS_TO_ROBOT = ("cmd", "stop", "idle", "vocabulary", "ping")
 
 # A string (its closing quote optional, so that an unterminated one ends the scan in one
-# step), an opening or a closing bracket. Unambiguous, so the scan is linear.
-_TOKENS = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?|[\[{]|[\]}]', re.DOTALL)
+# step), an opening or a closing bracket, a comma. Unambiguous, so the scan is linear.
+_TOKENS = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"?|[\[{]|[\]}]|,', re.DOTALL)
 
 
 class LineTooLong(ValueError):
@@ -140,23 +141,28 @@ def _parse_constant(name):
     raise ValueError("%s is not a JSON number" % name)
 
 
-def check_nesting(line, max_depth=MAX_DEPTH, max_containers=MAX_CONTAINERS):
-    # type: (Any, int, int) -> None
-    """Raise ValueError when the JSON text ``line`` nests deeper than ``max_depth`` or holds
-    more than ``max_containers`` arrays and objects (brackets inside strings do not count).
+def check_structure(line, max_depth=MAX_DEPTH, max_containers=MAX_CONTAINERS, max_values=MAX_VALUES):
+    # type: (Any, int, int, int) -> None
+    """Raise ValueError when the JSON text ``line`` nests deeper than ``max_depth``, or holds
+    more than ``max_containers`` arrays and objects or more than about ``max_values`` values
+    (brackets and commas inside strings do not count).
 
-    Both Python 2.7's and 3's ``json`` recurse once per level, so this runs first;
-    it is one regular-expression scan, and none at all for a line with few brackets.
+    Both Python 2.7's and 3's ``json`` recurse once per level, so this runs first; and a
+    1 MiB line of many small values would cost tens of MB once parsed. It is one
+    regular-expression scan, and none at all for a line with few brackets and commas.
     """
-    opening = line.count("[") + line.count("{")
-    if opening <= max_depth:
+    if line.count("[") + line.count("{") <= max_depth and line.count(",") < max_values:
         return
-    depth = containers = 0
+    depth = containers = commas = 0
     for match in _TOKENS.finditer(line):
         char = line[match.start()]
         if char == '"':
             continue
-        if char in "[{":
+        if char == ",":
+            commas += 1
+            if commas >= max_values:
+                raise ValueError("more than %d values" % max_values)
+        elif char in "[{":
             depth += 1
             containers += 1
             if depth > max_depth:
@@ -173,9 +179,9 @@ def decode_line(line, max_line=MAX_LINE):
 
     Refused, each with a short reason: a line longer than ``max_line``, bytes
     that are not UTF-8, JSON nested deeper than ``MAX_DEPTH`` or with more than
-    ``MAX_CONTAINERS`` arrays and objects, numbers of more than ``MAX_NUMBER``
-    characters or beyond a double's range, NaN and Infinity, anything but an
-    object, an unknown ``type``.
+    ``MAX_CONTAINERS`` arrays and objects or ``MAX_VALUES`` values, numbers of
+    more than ``MAX_NUMBER`` characters or beyond a double's range, NaN and
+    Infinity, anything but an object, an unknown ``type``.
     """
     if len(line) > max_line + 1:  # its newline aside
         raise LineTooLong(max_line)
@@ -186,11 +192,11 @@ def decode_line(line, max_line=MAX_LINE):
             raise ValueError("not UTF-8: %s" % exc)
     else:
         line = text(line)
-    check_nesting(line)
+    check_structure(line)
     try:
         message = json.loads(line, parse_int=_parse_int, parse_float=_parse_float,
                              parse_constant=_parse_constant)
-    except RuntimeError as exc:  # RecursionError on 3; a safety net, check_nesting refuses these first
+    except RuntimeError as exc:  # RecursionError on 3; a safety net, check_structure refuses these first
         raise ValueError("nested too deep: %s" % exc)
     except ValueError as exc:
         raise ValueError("not JSON: %s" % exc)

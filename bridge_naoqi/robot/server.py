@@ -23,7 +23,7 @@ Limits, so that no client can spend the robot's memory, threads or log:
 - a line longer than ``line_max_bytes`` (1 MiB) is refused with an ``error``
   line and its client dropped, having never held more than that plus one
   read chunk; any other bad line (not UTF-8, not JSON, nested deeper than
-  ``lineproto.MAX_DEPTH``, outsized numbers, not an object, unknown type,
+  ``lineproto.MAX_DEPTH``, too many values, outsized numbers, not an object, unknown type,
   wrong fields) gets an ``error`` line, one log line (the first ten of a
   client; then they are counted) and the client stays served;
 - a TCP client that sends nothing for ``line_idle_s`` (60 s) is dropped

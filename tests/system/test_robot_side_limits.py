@@ -141,6 +141,8 @@ BAD_LINES = [
                  id="nested-100000-objects"),
     pytest.param(b'{"type": "ping", "x": [' + b"[]," * 20_000 + b"[]]}",
                  "bad line: more than 10000 arrays and objects", id="many-arrays"),
+    pytest.param(b'{"type": "ping", "x": [' + b"0," * 500_000 + b"0]}", "bad line: more than 20000 values",
+                 id="million-values"),
     pytest.param(b'{"type": "ping", "say": "\xff\xfe"}', "bad line: not UTF-8", id="not-utf-8"),
     pytest.param(b"[1, 2]", "bad line: a line must hold a JSON object, got list", id="array"),
     pytest.param(b'"ping"', "bad line: a line must hold a JSON object", id="string"),

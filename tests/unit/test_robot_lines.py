@@ -12,7 +12,7 @@ from pepper_pomdp.bridge_naoqi.robot.lineproto import (
     MAX_DEPTH,
     LineReader,
     LineTooLong,
-    check_nesting,
+    check_structure,
     decode_line,
 )
 
@@ -83,6 +83,9 @@ def test_a_read_that_times_out_leaves_the_reader_as_it_was():
         pytest.param(b'{"a":' * 100_000, "nested deeper than 32", id="deep-objects"),
         pytest.param(b"[" * (MAX_DEPTH + 1) + b"]" * (MAX_DEPTH + 1), "nested deeper than 32", id="depth-33"),
         pytest.param(b"[" + b"{}," * 10_001 + b"{}]", "more than 10000 arrays and objects", id="many-objects"),
+        pytest.param(b"[" + b"0," * 20_000 + b"0]", "more than 20000 values", id="many-values"),
+        pytest.param(b'{"type": "ping", ' + b",".join(b'"k%d": 0' % i for i in range(20_001)) + b"}",
+                     "more than 20000 values", id="many-members"),
         pytest.param(b'{"type": "ping", "t": "\xc3"}', "not UTF-8", id="truncated-utf-8"),
         pytest.param(b'{"type": "ping", "n": ' + b"1" * 101 + b"}", "a number of more than 100 characters",
                      id="101-digits"),
@@ -106,8 +109,9 @@ def test_brackets_inside_strings_do_not_count():
     deep_text = '"' + "[" * 1000 + '\\"' + "{" * 1000 + '"'
     message = decode_line('{"type": "obs", "payload": {"text": ' + deep_text + "}}\n")
     assert message["payload"]["text"].startswith("[[[")
-    check_nesting("[" * MAX_DEPTH + "]" * MAX_DEPTH)  # as deep as allowed
-    check_nesting('["\\\\", ' + "[]," * 100 + "[]]")  # an escaped backslash ends before the quote
+    check_structure("[" * MAX_DEPTH + "]" * MAX_DEPTH)  # as deep as allowed
+    check_structure('["\\\\", ' + "[]," * 100 + "[]]")  # an escaped backslash ends before the quote
+    check_structure('["' + "," * 50_000 + '"]')  # commas inside a string are no values
 
 
 def test_an_unterminated_string_ends_the_scan():
