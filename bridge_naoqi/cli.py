@@ -16,7 +16,7 @@ import anyio
 
 from pepper_pomdp import __version__
 from pepper_pomdp.errors import ConfigError
-from pepper_pomdp.runtime.command import leave_without_finalising, report_errors
+from pepper_pomdp.runtime.command import complete_if_asked, leave_without_finalising, report_errors
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
 from pepper_pomdp.runtime.logs import configure_logging
 from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
@@ -75,6 +75,7 @@ def _link(config: BridgeConfig) -> RobotLink:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    complete_if_asked(build_parser)  # the shell's completion, then exit
     args = build_parser().parse_args(argv)
     os.environ.setdefault("QI_LOG_LEVEL", "error")
     return report_errors("pepper-bridge", lambda: _run(args))

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from importlib import import_module
 
 from pepper_pomdp import __version__
-from pepper_pomdp.runtime.command import report_errors
+from pepper_pomdp.runtime.command import complete_if_asked, report_errors
 
 __all__ = ["main"]
 
@@ -91,6 +91,7 @@ def _add_plugins(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    complete_if_asked(build_parser)  # the shell's completion (every subcommand's parser), then exit
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(argv)
     args = parser.parse_args(argv)

@@ -42,6 +42,8 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
+from pepper_pomdp.cli.options import plain_text
+
 __all__ = ["add_commands"]
 
 DEFAULT_ROBOTS = (1, 100, 1000)
@@ -54,7 +56,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p = sub.add_parser(
         "bench",
         help="measure the service against raw zenoh on this machine (separate processes)",
-        description=__doc__.split("\n\n", 1)[1].split("``--json``")[0] if __doc__ else None,
+        description=plain_text(__doc__.split("\n\n", 1)[1].split("``--json``")[0]) if __doc__ else None,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--samples", type=int, default=500, help="round trips of each kind for the latency (default 500)")

@@ -66,10 +66,16 @@ def parse_turn(text: str) -> dict[str, EvidenceValue]:
 
 
 def load_model_args(args: argparse.Namespace) -> Model:
-    """The model a command names, with its loading notes logged."""
+    """The model a command names, with its loading notes logged in one line.
+
+    The shipped paper model has rows that are rescaled on every load, so every
+    offline command would open with the same notes: they are shown when asked
+    for (``--log-level info`` or ``debug``), and at debug level otherwise.
+    """
     model = load_model(args.model, normalise=getattr(args, "normalise", False), limits=model_limits(args))
-    for note in model.notes:
-        log.info("model loaded with rescaled rows", note=note)
+    if model.notes:
+        shown = log.info if getattr(args, "log_level_given", False) else log.debug
+        shown("model loaded with rescaled rows", notes=list(model.notes))
     return model
 
 

@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from pepper_pomdp.pomdp.io.limits import Limits
 
-__all__ = ["add_model_loading", "model_limits", "non_negative_int", "positive_float", "positive_int"]
+__all__ = ["add_model_loading", "model_limits", "non_negative_int", "plain_text", "positive_float", "positive_int"]
+
+
+def plain_text(text: str) -> str:
+    """A docstring's reStructuredText as plain text for ``--help``: ``code`` and **strong** unmarked."""
+    import re
+
+    text = re.sub(r"``([^`]+)``", r"\1", text)
+    return re.sub(r"\*\*([^*]+)\*\*", r"\1", text)
 
 
 def positive_float(text: str) -> float:

@@ -59,8 +59,9 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     p.add_argument("--version", action="version",
                    version=f"pepper-pomdp router {__version__} (eclipse-zenoh {_zenoh_version()})")
-    p.add_argument("-c", "--config", metavar="NAME|FILE",
-                   help=f"a shipped router configuration ({', '.join(ROUTER_CONFIGS)}) or a zenoh JSON5 file")
+    config = p.add_argument("-c", "--config", metavar="NAME|FILE",
+                            help=f"a shipped router configuration ({', '.join(ROUTER_CONFIGS)}) or a zenoh JSON5 file")
+    config.completer = _complete_config  # type: ignore[attr-defined]  # read by argcomplete
     p.add_argument("--list", action="store_true", help="print the shipped router configurations' paths and exit")
     group = p.add_argument_group("zenoh", "the usual flags of zenoh programs (override the configuration)")
     group.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
@@ -72,6 +73,15 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
                        help="set one zenoh configuration key to a JSON5 value, e.g. "
                        'transport/auth/usrpwd/dictionary_file:"/etc/zenoh/credentials.txt"')
     p.set_defaults(handler=router_command)
+
+
+def _complete_config(prefix: str, **kwargs: Any) -> list[str]:
+    """Shell completion of --config: the shipped names, then JSON5 files."""
+    from argcomplete.completers import FilesCompleter
+
+    from pepper_pomdp.deploy import ROUTER_CONFIGS
+
+    return [n for n in ROUTER_CONFIGS if n.startswith(prefix)] + list(FilesCompleter(("json5",))(prefix, **kwargs))
 
 
 def resolve_config(name: str) -> Path:

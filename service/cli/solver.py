@@ -163,7 +163,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         description="Simulate a policy (a Q-table JSON file, an alpha-vector XML file, SARSOP's own output, or "
         "'random' or 'qmdp') on each stratum of a model, each on its own from its b0, as SARSOP's pomdpsim does: act on "
         "the belief, collect the reward, move, observe (every modality), update. Prints the mean discounted "
-        "return and its 95%% confidence interval.",
+        "return and its 95% confidence interval.",
     )
     p.add_argument("model", help="model file (.toml, .pomdp, .pomdpx), or 'paper'")
     p.add_argument("policy", help="policy file, 'random' for a uniformly random action each step, or 'qmdp' "

@@ -7,13 +7,27 @@ else is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from collections.abc import Callable
 
 from pepper_pomdp.errors import PepperPomdpError
 
-__all__ = ["leave_without_finalising", "report_errors"]
+__all__ = ["complete_if_asked", "leave_without_finalising", "report_errors"]
+
+
+def complete_if_asked(parser: Callable[[], argparse.ArgumentParser]) -> None:
+    """Answer the shell's completion request and exit, when it is one (argcomplete sets
+    ``$_ARGCOMPLETE``; ``eval "$(register-python-argcomplete pepper-pomdp)"`` makes bash or zsh
+    ask); return at once otherwise. ``parser`` builds the whole parser, only when needed."""
+    if "_ARGCOMPLETE" not in os.environ:
+        return
+    try:
+        import argcomplete
+    except ImportError:  # completion is a convenience: without it the command still runs
+        return
+    argcomplete.autocomplete(parser())
 
 
 def report_errors(prog: str, run: Callable[[], int]) -> int:
