@@ -11,7 +11,8 @@ of the top stratum alone is opened by the user saying something when the distanc
 has not changed (only events and changes open a turn). A child
 stratum's state is drawn from its b0 when the robot enters it.
 
-The robot is the real dialogue (``RobotDialogue``) on a simulated clock, its
+The robot is the real fleet (``Fleet``, serving the one robot) on a simulated
+clock (``Simulation``), its
 bridge answers each command ("started", then "done" once the line and the
 animation would have played), and the user waits for the robot to finish
 and thinks a while (log-normal) before the next turn. A session ends when
@@ -23,7 +24,6 @@ its bus time) and the true state of every stratum that stepped, by turn.
 
 from __future__ import annotations
 
-import heapq
 import json
 import zlib
 from collections.abc import Iterator
@@ -31,9 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pepper_pomdp.dialogue.fleet import Action, Fleet
 from pepper_pomdp.dialogue.ids import CommandIds
-from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
+from pepper_pomdp.dialogue.robot import Publish
 from pepper_pomdp.dialogue.settings import DialogueSettings
+from pepper_pomdp.dialogue.simulation import Arrival, Simulation, liveliness, observation
+from pepper_pomdp.dialogue.simulation import result as result_of
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.pomdp.model import Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy
@@ -68,13 +71,6 @@ class SyntheticSession:
     #: User turns the service did not take as exactly one turn of the strata stepped (should be 0).
     mismatches: int = 0
     turns: int = 0
-
-
-@dataclass(frozen=True, slots=True)
-class _Sample:
-    payload: bytes
-    bus_stamp: float | None
-    arrival: float
 
 
 class _Vocabulary:
@@ -193,80 +189,71 @@ class _Session:
         self.rng = rng
         self.robot = robot
         self.max_turns = max_turns
-        self.now = start
-        self.dialogue = RobotDialogue(robot, config, model, policy, clock=lambda: self.now,
-                                      new_id=CommandIds(_session_prefix(robot, start)))
+        self.fleet = Fleet(config, model, policy, robots=[robot], clock=lambda: self.sim.now,
+                           new_id=CommandIds(_session_prefix(robot, start)))
+        self.sim = Simulation(self.fleet, start=start, on_action=self._publish, on_input=self._handle)
+        self.fleet.start(start)
+        self.dialogue = self.fleet.robots[robot]
         self.user = _User(model, rng)
         self.out = SyntheticSession(robot)
-        self._events: list[tuple[float, int, tuple[str, bytes] | ActionResult]] = []
-        self._order = 0
         self._snapshots: list[BeliefSnapshot] = []
         self._commands: dict[str, float] = {}  # id -> when the robot is done
         self._shown: dict[str, str] = {}  # the last value of each state modality the user showed
 
     # -- the clock -------------------------------------------------------------
 
+    @property
+    def now(self) -> float:
+        return self.sim.now
+
     def _at(self, when: float, data: tuple[str, bytes] | ActionResult) -> None:
         """At ``when``: an observation (modality, payload) reaches the service, or the bridge's result."""
-        self._order += 1
-        heapq.heappush(self._events, (when, self._order, data))
+        if isinstance(data, ActionResult):
+            self.sim.at(when, result_of(self.robot, encode(data), when))
+        else:
+            modality, payload = data
+            self.sim.at(when, observation(self.robot, modality, payload, when, when + self.timing.latency))
 
     def _advance(self, until: float) -> None:
         """Run events and the dialogue's deadlines up to ``until``."""
-        while True:
-            deadline = self.dialogue.deadline()
-            next_event = self._events[0][0] if self._events else None
-            candidates = [t for t in (deadline, next_event) if t is not None and t <= until]
-            if not candidates:
-                break
-            when = min(candidates)
-            self.now = max(self.now, when)
-            if next_event is not None and next_event == when:
-                _, _, data = heapq.heappop(self._events)
-                self._handle(data)
-            else:
-                self._publish(self.dialogue.poll(self.now))
-        self.now = max(self.now, until)
+        self.sim.advance(until)
 
     def _record(self, key: str, payload: bytes) -> None:
         self.out.messages.append((self.now, key, payload))
 
-    def _handle(self, data: tuple[str, bytes] | ActionResult) -> None:
-        if isinstance(data, ActionResult):
-            payload = encode(data)
-            self._record(keys.result(self.robot), payload)
-            self._publish(self.dialogue.on_result(payload, self.now))
-        else:
-            modality, payload = data
-            self._record(keys.observation(self.robot, modality), payload)
-            sample = _Sample(payload, self.now, self.now + self.timing.latency)
-            self._publish(self.dialogue.observe_batch([(modality, sample)], self.now))
+    def _handle(self, item: Arrival) -> None:
+        if item.kind != "alive":
+            self._record(item.key, item.payload)
 
-    def _publish(self, out: list[Publish]) -> None:
-        for p in out:
-            self._record(p.key, p.payload)
-            if p.key.endswith("/cmd/action"):
-                command = json.loads(p.payload)
-                length = (self.timing.speech_rate * len(command.get("say", "")) +
-                          (self.timing.animation if command.get("animation") else 0.0))
-                done = self.now + max(length, 0.3) * float(self.rng.uniform(0.9, 1.2))
-                self._commands[command["id"]] = done
-                self._at(self.now + self.timing.started, ActionResult(id=command["id"], status="started"))
-                self._at(done, ActionResult(id=command["id"], status="done", action=command["action"]))
-            elif p.key.endswith("/state/belief"):
-                self._snapshots.append(decoder_for(BeliefSnapshot).decode(p.payload))
+    def _publish(self, action: Action) -> None:
+        if not isinstance(action, Publish):
+            return  # tokens and keys: a bus's business
+        p = action
+        self._record(p.key, p.payload)
+        if p.key.endswith("/cmd/action"):
+            command = json.loads(p.payload)
+            length = (self.timing.speech_rate * len(command.get("say", "")) +
+                      (self.timing.animation if command.get("animation") else 0.0))
+            done = self.now + max(length, 0.3) * float(self.rng.uniform(0.9, 1.2))
+            self._commands[command["id"]] = done
+            self._at(self.now + self.timing.started, ActionResult(id=command["id"], status="started"))
+            self._at(done, ActionResult(id=command["id"], status="done", action=command["action"]))
+        elif p.key.endswith("/state/belief"):
+            self._snapshots.append(decoder_for(BeliefSnapshot).decode(p.payload))
 
     # -- the session -----------------------------------------------------------
 
     def run(self) -> SyntheticSession:
         self._record(keys.alive(self.robot, "bridge"), b'{"alive": true}')
-        self.dialogue.on_bridge(True, self.now)
+        self.sim.at(self.now, liveliness(self.robot, True, self.now))
+        self._advance(self.now)
         for _ in range(self.max_turns):
             if self._turn():
                 break
         self._advance(self.now + 5.0)  # the last command's results
         self._record(keys.alive(self.robot, "bridge"), b'{"alive": false}')
-        self._publish(self.dialogue.on_bridge(False, self.now))
+        self.sim.at(self.now, liveliness(self.robot, False, self.now))
+        self._advance(self.now)
         return self.out
 
     def _turn(self) -> bool:

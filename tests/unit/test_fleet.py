@@ -75,7 +75,7 @@ def test_a_robot_is_served_on_its_first_input_with_its_token_and_keys_and_a_call
     out = fleet.handle([obs("r1")], now=10.0)
     assert actions(out)[:2] == ["hold r1/alive/service", "expect r1"]
     assert commands(out) == ["Call"]
-    assert fleet.handle([obs("r1", {"band": "none"})], now=10.5)[0].key == keys.command("r1")  # no second hold
+    assert actions(fleet.handle([obs("r1", {"band": "none"})], now=10.5))[0] == "put r1/cmd/action"  # no second hold
 
 
 def test_a_flood_of_made_up_ids_fills_the_cap_but_never_keeps_out_a_robot_with_a_bridge(brain) -> None:

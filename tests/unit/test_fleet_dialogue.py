@@ -16,6 +16,8 @@ from structlog.testing import capture_logs
 
 from pepper_pomdp.app import DialogueService, load_brain
 from pepper_pomdp.config import parse_config
+from pepper_pomdp.dialogue.fleet import Action, Publish
+from pepper_pomdp.dialogue.simulation import Simulation, observation
 from pepper_pomdp.runtime.bus import Inbound
 from pepper_pomdp.schemas import keys
 
@@ -49,30 +51,17 @@ def simulate(brain, events: list[tuple[float, str, str, dict[str, object]]]) -> 
     service = DialogueService(config, zenoh.Config(), model, policy, clock=lambda: STAMP0)
     out: dict[str, list[tuple[str, dict]]] = {}
 
-    def collect(published: list) -> None:
-        for p in published:
-            body = json.loads(p.payload)
+    def collect(action: Action) -> None:
+        if isinstance(action, Publish):
+            body = json.loads(action.payload)
             body.pop("id", None), body.pop("command_id", None)  # ids are unique per process, by design
-            out.setdefault(keys.parse(p.key).robot, []).append((p.key, body))
+            out.setdefault(keys.parse(action.key).robot, []).append((action.key, body))
 
-    events = sorted(events, key=lambda e: e[0])
-    i = 0
-    now = 0.0
-    while i < len(events) or service.next_deadline() is not None:
-        deadline = service.next_deadline()
-        arrival = events[i][0] if i < len(events) else float("inf")
-        if deadline is not None and deadline <= arrival:
-            now = deadline
-            collect(service.tick(now))
-            continue
-        now = arrival
-        batch = []
-        while i < len(events) and events[i][0] <= now + 0.005:
-            t, robot, modality, body = events[i]
-            payload = json.dumps({**body, "stamp": STAMP0 + t}).encode()
-            batch.append(Inbound("obs", keys.observation(robot, modality), payload, None, STAMP0 + t, size=len(payload)))
-            i += 1
-        collect(service.handle(batch, now))
+    sim = Simulation(service.fleet, start=0.0, on_action=collect, batch=0.005)
+    for t, robot, modality, body in events:
+        payload = json.dumps({**body, "stamp": STAMP0 + t}).encode()
+        sim.at(t, observation(robot, modality, payload, STAMP0 + t, arrival=STAMP0 + t))
+    sim.run()
     return out
 
 
