@@ -44,6 +44,7 @@ VIEW = "127.0.0.1:8470"
 # keeps the two alike), which is the user's timing: a user played faster gets it scaled alike.
 TURN_RESPOND = {"default": 0.5}
 TURN_JOIN = {"default": {"default": 0.5}, "speech": {"touch": 1.5}, "touch": {"speech": 1.0}}
+TURN_BARGE_IN = {"speech": 1.0, "touch": 1.0}
 
 
 def service_config(time_scale: float) -> str:
@@ -52,7 +53,7 @@ def service_config(time_scale: float) -> str:
     def table(row: dict[str, float]) -> str:
         return "{ " + ", ".join(f"{m} = {w * time_scale:g}" for m, w in row.items()) + " }"
 
-    lines = ["[turns]", f"respond = {table(TURN_RESPOND)}", "[turns.join]"]
+    lines = ["[turns]", f"respond = {table(TURN_RESPOND)}", f"barge_in = {table(TURN_BARGE_IN)}", "[turns.join]"]
     lines += [f"{opener} = {table(row)}" for opener, row in TURN_JOIN.items()]
     return "\n".join(lines) + "\n"
 

@@ -244,6 +244,7 @@ def check_against_model(config: DialogueSettings, model: Model) -> None:
         if isinstance(table, dict):
             modality_names(setting, table)
     modality_names("join", turns.join)
+    modality_names("barge_in", turns.barge_in)
     for opener, row in turns.join.items():
         modality_names(f"join.{opener}", row)
     confidences = [c for c, _p in obs.speech.calibration]

@@ -89,6 +89,7 @@ class _Decoded(msgspec.Struct, frozen=True):
 class _Pending:
     command: ActionCommand
     deadline: float
+    sent: float  # monotonic time the command went out
     started: bool = False
 
 
@@ -146,7 +147,7 @@ class RobotDialogue:
         self._deciding: tuple[Turn, TurnOutcome, dict[str, EvidenceValue], ActionCommand | None] | None = None
         self.bridge_alive = False
         self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "future": 0, "commands": 0, "lost": 0,
-                       "results": 0}
+                       "results": 0, "interrupted": 0}
         self.log = log.bind(robot=robot)
 
     # -- input -----------------------------------------------------------------
@@ -169,7 +170,8 @@ class RobotDialogue:
                 self.log.debug("observation gives no evidence", key=d.key, reason=mapped.reason)
                 continue
             reading = Reading(mapped.modality, mapped.value, mapped.label, d.stamp, d.identity)
-            hold = self.pending is not None and self.config.turns.hold_while_busy
+            hold = (self.pending is not None and self.config.turns.hold_while_busy
+                    and not self._interrupts(mapped.modality, now))
             outcome = self.aligner.offer(reading, now, hold=hold)
             if outcome == "duplicate" or outcome == "late":
                 self.drop(outcome, now, key=d.key, stamp=d.stamp)
@@ -270,7 +272,22 @@ class RobotDialogue:
         turn = self.aligner.deadline()
         if self.pending is None:
             return turn
-        return self.pending.deadline if turn is None else min(turn, self.pending.deadline)
+        due = [t for t in (turn, self.pending.deadline, self._interrupt_at()) if t is not None]
+        return min(due)
+
+    def _interrupts(self, modality: str, now: float) -> bool:
+        """Whether an act of ``modality`` now takes the floor from Pepper's answer (``turns.barge_in``)."""
+        after = self.config.turns.barge_in.get(modality)
+        return (after is not None and self.pending is not None and not self.aligner.held
+                and now >= self.pending.sent + after)
+
+    def _interrupt_at(self) -> float | None:
+        """When the acts waiting for Pepper's answer to end interrupt it instead, if one of them may."""
+        if self.pending is None or not self.aligner.held:
+            return None
+        barge_in = self.config.turns.barge_in
+        afters = [barge_in[m] for m in self.aligner.held_modalities() if m in barge_in]
+        return self.pending.sent + min(afters) if afters else None
 
     def poll(self, now: float) -> list[Publish]:
         """Do what is due: command timeouts first, then turns to decide and turns to commit."""
@@ -280,6 +297,13 @@ class RobotDialogue:
             command = self.pending.command
             self.log.warning("command lost: no result in time", id=command.id, action=command.action,
                              timeout=self.config.turns.command_timeout, started=self.pending.started)
+            out += self._free(now)
+        interrupt = self._interrupt_at()
+        if interrupt is not None and now >= interrupt:
+            assert self.pending is not None
+            self.counts["interrupted"] += 1
+            self.log.info("answer interrupted by the person's act", id=self.pending.command.id,
+                          action=self.pending.command.action)
             out += self._free(now)
         while (event := self.aligner.next_event(now, self._expected())) is not None:
             kind, turn = event
@@ -364,7 +388,7 @@ class RobotDialogue:
         if self.pending is not None:
             self.log.info("command superseded", id=self.pending.command.id, by=command.id)
         # Without a bridge nobody will answer: do not hold the dialogue for a result.
-        self.pending = _Pending(command, now + timeout) if self.bridge_alive else None
+        self.pending = _Pending(command, now + timeout, now) if self.bridge_alive else None
         return command
 
     def _snapshot(self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None) -> BeliefSnapshot:

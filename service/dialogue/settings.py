@@ -72,6 +72,15 @@ class TurnSpec(_Spec):
     command_timeout: Positive = 15.0
     #: Hold dialogue observations while the robot is still carrying out a command.
     hold_while_busy: bool = True
+    #: Seconds into Pepper's answer after which an act of this modality interrupts it
+    #: instead of waiting for it to end (acts already waiting are answered first, in
+    #: order); a modality not listed always waits. Words and a touch address Pepper and
+    #: take the floor; a face does not. Between people, overlapping talk is resolved
+    #: within a syllable or two (Schegloff, "Overlapping talk and the organization of
+    #: turn-taking for conversation", Language in Society 29, 2000); Pepper gets one
+    #: second of its answer out first, so that a person who answers its first words
+    #: does not cut it off at once. {}: never interrupt.
+    barge_in: dict[str, NonNegative] = msgspec.field(default_factory=lambda: {"speech": 1.0, "touch": 1.0})
     #: Observations waiting to enter the event loop; beyond it the oldest are dropped.
     queue_size: Annotated[int, msgspec.Meta(ge=1)] = 4096
     #: How many recent observation keys per modality are remembered to drop duplicates, and

@@ -365,6 +365,10 @@ class TurnAligner:
             acts.append({reading.modality: reading})
         return acts
 
+    def held_modalities(self) -> set[str]:
+        """The modalities of the readings waiting for the robot."""
+        return {r.modality for r in self._held} | {m for act in self._acts for m in act}
+
     @property
     def held_acts(self) -> int:
         """Acts released from the hold and still waiting for the robot to be free."""

@@ -93,11 +93,13 @@ def test_the_papers_scenario_end_to_end(loop: dict[str, object], subscriber_fail
     (face,) = probe.messages[keys.observation("r1", "emotion")]
     assert face["scores"]["sad"] == 0.85
     assert [s["confidence"] for s in probe.messages[keys.observation("r1", "speech")]] == [0.5, 0.55]
-    # Every command ran; the only one that may not finish is the one the user's leaving cut short.
-    end = probe.of("r1", "cmd")[-1]["id"]
+    # Every command ran; one may be cut short only by the next, when the user's words or
+    # leaving came while it played ("Thank you." a second into the dance interrupts it).
+    ids = [c["id"] for c in probe.of("r1", "cmd")]
     results = probe.of("r1", "result")
     for r in results:
-        assert r["status"] in ("started", "done") or r["reason"] == f"preempted by {end}", r
+        if r["status"] not in ("started", "done"):
+            assert r["id"] in ids[:-1] and r["reason"] == f"preempted by {ids[ids.index(r['id']) + 1]}", r
     polled = "ALMemory.subscriber failed" in "\n".join(bridge.lines)
     assert polled is subscriber_fails
 

@@ -32,7 +32,7 @@ class Clock:
 
 @pytest.fixture(scope="module")
 def brain():
-    config = parse_config(b"[turns]\nwindow = 0.5\ncommand_timeout = 2.0\n", "test.toml")
+    config = parse_config(b"[turns]\nwindow = 0.5\ncommand_timeout = 2.0\nbarge_in = {}\n", "test.toml")
     return config, *load_brain(config)
 
 

@@ -338,8 +338,14 @@ def test_the_demo_scales_the_services_own_default_timing() -> None:
     assert halved.longest_wait == pytest.approx(defaults.longest_wait / 2)
 
 
-def test_acts_made_while_pepper_answers_are_answered_in_turn(brain: tuple[object, ...]) -> None:
-    robot = Robot(brain)
+@pytest.fixture(scope="module")
+def waiting_brain() -> tuple[object, ...]:
+    config = parse_config(b"[turns]\nbarge_in = {}\n", "robot.toml")  # acts never interrupt Pepper
+    return (config, *load_brain(config))
+
+
+def impatient(robot: Robot) -> float:
+    """A sad face while Pepper greets, then "Thank you." and a pat; returns when "Hello." was heard."""
     near(robot)
     start = robot.now
     robot.put("speech", {"text": "hello", "confidence": 0.5})
@@ -349,6 +355,12 @@ def test_acts_made_while_pepper_answers_are_answered_in_turn(brain: tuple[object
     robot.put("speech", {"text": "thank you", "confidence": 0.55})  # ...and the person thanks it already
     watching(robot, start + 2.5)
     robot.put("touch", {"part": "head", "sensor": "FrontTactilTouched"})
+    return start
+
+
+def test_acts_made_while_pepper_answers_are_answered_in_turn(waiting_brain: tuple[object, ...]) -> None:
+    robot = Robot(waiting_brain)
+    start = impatient(robot)
     watching(robot, start + 3.5)
     assert robot.actions == ["Speak to", "Greet"]
     robot.done()  # the greeting is over: the first act made meanwhile is answered at once
@@ -356,3 +368,26 @@ def test_acts_made_while_pepper_answers_are_answered_in_turn(brain: tuple[object
     watching(robot, robot.now + 2.0)
     robot.done()
     assert robot.actions == ["Speak to", "Greet", "Cheer", "Shy"]
+
+
+def test_words_a_second_into_peppers_answer_interrupt_it(brain: tuple[object, ...]) -> None:
+    robot = Robot(brain)
+    start = impatient(robot)
+    # Greet went out at 0.5 s; "Thank you." at 2.0 s takes the floor: the face waiting since 0.9 s is
+    # answered first (Cheer at 2.0 s), and the words and the pat a second into Cheer (Shy at 3.0 s).
+    watching(robot, start + 3.6)
+    assert robot.actions == ["Speak to", "Greet", "Cheer", "Shy"]
+    assert [round(t - start, 1) for t in robot.sent[1:]] == [0.5, 2.0, 3.0]
+    assert robot.dialogue.counts["interrupted"] == 2
+
+
+def test_a_face_never_interrupts_pepper(brain: tuple[object, ...]) -> None:
+    robot = Robot(brain)
+    near(robot)
+    robot.put("speech", {"text": "hello", "confidence": 0.5})
+    robot.at(robot.now + 0.9)
+    robot.put("emotion", SAD)
+    watching(robot, robot.now + 3.0)
+    assert robot.actions == ["Speak to", "Greet"]
+    robot.done()
+    assert robot.actions[-1] == "Cheer"
