@@ -127,6 +127,7 @@ class Fleet:
         clock: Callable[[], float],
         new_id: Callable[[], str],
         limits: LimitSpec | None = None,
+        quiet: bool = False,
     ) -> None:
         self.config = config
         self.model = model
@@ -137,6 +138,8 @@ class Fleet:
         self.any_robot = "*" in robots
         self.listed = frozenset(r for r in robots if r != "*")
         self.robots: dict[str, RobotDialogue] = {}
+        #: Robots served and let go are logged at debug level only (a replay of many robots).
+        self._say = log.debug if quiet else log.info
         self.internal_errors = 0
         self.expired = 0
         self.evicted = 0
@@ -152,6 +155,7 @@ class Fleet:
         self._invalid_logged: dict[str, float] = {}
         #: Keys already taken apart, of robots served (a key is parsed once, not per sample).
         self._parsed: dict[str, keys.BusKey] = {}
+        self._parsed_of: dict[str, list[str]] = defaultdict(list)  # robot → its keys in ``_parsed``
         self._parsed_cap = 8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
         self._refusal_logged: dict[str, float] = {}
         self._overflow_since = 0
@@ -177,6 +181,14 @@ class Fleet:
         """Dispatch one batch, and close what it made due."""
         out, touched = self._dispatch(batch, now)
         self._poll(touched, now, out)
+        return out
+
+    def restart(self, robot_id: str, now: float) -> list[Action]:
+        """Start the robot's dialogue afresh (a recorded service that restarted); its bridge stays as it is."""
+        out: list[Action] = []
+        if robot_id in self.robots:
+            self._forget(robot_id, out)
+            self._serve(robot_id, now, out)
         return out
 
     def tick(self, now: float) -> list[Action]:
@@ -267,7 +279,7 @@ class Fleet:
         out.append(Expect(input_keys(robot_id)))
         if self._bridges.pop(robot_id, False) is None:  # its bridge came first: say so at once
             out += robot.on_bridge(True, now)
-        log.info("serving robot", robot=robot_id, listed=listed)
+        self._say("serving robot", robot=robot_id, listed=listed)
         return robot
 
     def _wait(self, robot_id: str, now: float) -> None:
@@ -285,7 +297,7 @@ class Fleet:
         self._forget(robot_id, out)
         self.evicted += 1
         self._waiting[robot_id] = now  # it waits now, as any robot refused for want of room
-        log.info("robot with no bridge let go for one with a bridge", robot=robot_id, limit=self.limits.robots,
+        self._say("robot with no bridge let go for one with a bridge", robot=robot_id, limit=self.limits.robots,
                  evicted=self.evicted)
         return True
 
@@ -310,7 +322,8 @@ class Fleet:
             self._serve(robot_id, now, out)
 
     def _forget(self, robot_id: str, out: list[Action]) -> None:
-        self._parsed = {k: v for k, v in self._parsed.items() if v.robot != robot_id}
+        for key in self._parsed_of.pop(robot_id, ()):
+            del self._parsed[key]
         robot = self.robots.pop(robot_id, None)
         self._last_input.pop(robot_id, None)
         self._due.pop(robot_id, None)
@@ -331,7 +344,7 @@ class Fleet:
         for robot_id in idle:
             self._forget(robot_id, out)
             self.expired += 1
-            log.info("robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry)
+            self._say("robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry)
 
     def _forget_waiting(self, now: float) -> None:
         limit = now - WAITING_MEMORY
@@ -399,6 +412,7 @@ class Fleet:
         parsed = self._parsed
         for item in batch:
             key = parsed.get(item.key)
+            fresh = key is None
             if key is None:
                 try:
                     key = keys.parse(item.key)
@@ -412,8 +426,9 @@ class Fleet:
                 robot = self._robot(key.robot, now, out)
             if robot is None:
                 continue
-            if len(parsed) < self._parsed_cap:  # keys of robots served only: bounded
+            if fresh and len(parsed) < self._parsed_cap:  # keys of robots served only: bounded
                 parsed[item.key] = key
+                self._parsed_of[key.robot].append(item.key)
             if kind == "obs":  # checked against its cap by the robot, in arrival order
                 observations[key.robot].append((key.name, item))
                 continue

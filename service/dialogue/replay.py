@@ -1,9 +1,9 @@
 """A recorded dialogue played again through a fresh dialogue on a simulated clock, and compared.
 
 What the recorded service received (observations, the bridge's results and
-liveliness) is given to a new ``RobotDialogue`` per robot at the times the
-recorder received it, the clock jumping from one input (or due deadline)
-to the next; what it decides is compared turn by turn with what the
+liveliness) is given to a fresh fleet (``Fleet``, every robot served, none
+expiring) at the times the recorder received it, on a simulated clock
+(``Simulation``) jumping from one input (or due deadline) to the next; what it decides is compared turn by turn with what the
 recorded service decided (its belief snapshots, or its commands when no
 snapshot was recorded). Command ids are new in the replay, so a recorded
 result is passed on for the replayed command in the same place. When the
@@ -16,7 +16,6 @@ play, and the posture) differ, or when one side has a turn the other lacks.
 
 from __future__ import annotations
 
-import heapq
 import json
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
@@ -24,9 +23,11 @@ from dataclasses import dataclass, field
 
 import msgspec
 
+from pepper_pomdp.dialogue.fleet import Action, Fleet
 from pepper_pomdp.dialogue.ids import CommandIds
-from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
-from pepper_pomdp.dialogue.settings import DialogueSettings
+from pepper_pomdp.dialogue.robot import Publish
+from pepper_pomdp.dialogue.settings import DialogueSettings, LimitSpec
+from pepper_pomdp.dialogue.simulation import Simulation, liveliness, observation, result
 from pepper_pomdp.pomdp.model import Model
 from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.schemas import (
@@ -88,33 +89,17 @@ class CheckReport:
     replayed: dict[str, list[Decision]] = field(default_factory=dict)
 
 
-@dataclass(frozen=True, slots=True)
-class _Sample:
-    payload: bytes
-    bus_stamp: float | None
-    arrival: float
-
-
 def _command(cmd: ActionCommand) -> tuple[str, str | None, str | None]:
     return cmd.say, cmd.animation, cmd.posture
 
 
 class _Robot:
-    def __init__(self, dialogue: RobotDialogue) -> None:
-        self.dialogue = dialogue
+    def __init__(self) -> None:
         self.snapshots: list[BeliefSnapshot] = []
         self.commands: list[ActionCommand] = []
         self.recorded_ids: list[str] = []  # recorded command ids, in order
-        self.pending_results: dict[str, list[tuple[float, bytes]]] = defaultdict(list)
-        self.bridge_alive = False
+        self.pending_results: dict[str, list[bytes]] = defaultdict(list)
         self.service_gone = False
-
-    def take(self, out: list[Publish]) -> None:
-        for p in out:
-            if p.key.endswith("/state/belief"):
-                self.snapshots.append(decoder_for(BeliefSnapshot).decode(p.payload))
-            elif p.key.endswith("/cmd/action"):
-                self.commands.append(decoder_for(ActionCommand).decode(p.payload))
 
     def translate(self, recorded_id: str) -> str | None:
         """The replayed command in the place of recorded command ``recorded_id``."""
@@ -141,93 +126,72 @@ def check(
     recorded_snapshots: dict[str, list[BeliefSnapshot]] = defaultdict(list)
     recorded_commands: dict[str, list[ActionCommand]] = defaultdict(list)
     ordered = sorted(entries, key=lambda e: e[0])
-    ids = CommandIds("replay")
+    # Every robot of the recording served, none forgotten: the recorded service's own cap
+    # and expiry are not what is checked.
+    limits = LimitSpec(robots=len(ordered) + 1, idle_expiry=0.0)
+    fleet = Fleet(config, model, policy, robots=["*"], clock=lambda: sim.now, new_id=CommandIds("replay"),
+                  limits=limits, quiet=True)
 
-    def robot_for(robot_id: str) -> _Robot:
-        robot = robots.get(robot_id)
-        if robot is None:
-            robot = robots[robot_id] = _Robot(RobotDialogue(robot_id, config, model, policy, clock=lambda: now, new_id=ids))
-            order[robot_id] = len(order)
-        return robot
+    def take(action: Action) -> None:
+        """What the replayed fleet publishes, and the results that waited for its commands."""
+        if not isinstance(action, Publish):
+            return
+        key = keys.parse(action.key)
+        robot = robots[key.robot]
+        if key.channel == "state" and key.name == "belief":
+            robot.snapshots.append(decoder_for(BeliefSnapshot).decode(action.payload))
+        elif key.channel == "cmd":
+            robot.commands.append(decoder_for(ActionCommand).decode(action.payload))
+            deliver(key.robot, robot)
 
-    now = ordered[0][0] if ordered else 0.0
-    # The robots' deadlines in a heap (earliest first, then the first robot seen), each robot's
-    # rescheduled whenever it was given something: a recording of many robots costs each input
-    # its own robot's work, not a look at every robot.
-    due: list[tuple[float, int, str]] = []
-    scheduled: dict[str, float] = {}
-    order: dict[str, int] = {}
-
-    def schedule(robot_id: str) -> None:
-        deadline = robots[robot_id].dialogue.deadline()
-        if deadline is None:
-            scheduled.pop(robot_id, None)
-        elif scheduled.get(robot_id) != deadline:
-            scheduled[robot_id] = deadline
-            heapq.heappush(due, (deadline, order[robot_id], robot_id))
-
-    def advance(until: float) -> None:
-        nonlocal now
-        while due and due[0][0] <= until:
-            when, _, robot_id = heapq.heappop(due)
-            if scheduled.get(robot_id) != when:
-                continue  # rescheduled since
-            del scheduled[robot_id]
-            robot = robots[robot_id]
-            if robot.dialogue.deadline() == when:
-                now = max(now, when)
-                robot.take(robot.dialogue.poll(now))
-                deliver(robot)
-            schedule(robot_id)
-        now = max(now, until)
-
-    def deliver(robot: _Robot) -> None:
+    def deliver(robot_id: str, robot: _Robot) -> None:
         """Results that waited for the replayed command they answer."""
         for recorded_id in list(robot.pending_results):
             new_id = robot.translate(recorded_id)
             if new_id is not None:
-                for _, payload in robot.pending_results.pop(recorded_id):
-                    robot.take(robot.dialogue.on_result(_with_id(payload, new_id), now))
+                for payload in robot.pending_results.pop(recorded_id):
+                    sim.at(sim.now, result(robot_id, _with_id(payload, new_id), sim.now))
 
+    sim = Simulation(fleet, start=ordered[0][0] if ordered else 0.0, on_action=take)
     for log_time, key, payload in ordered:
         try:
             parsed = keys.parse(key)
         except ValueError:
             report.skipped += 1
             continue
-        advance(log_time)
-        robot = robot_for(parsed.robot)
+        sim.advance(log_time)
+        robot = robots.setdefault(parsed.robot, _Robot())
+        now = sim.now
         try:
             if parsed.channel == "obs":
-                robot.take(robot.dialogue.observe_batch([(parsed.name, _Sample(payload, log_time, log_time))], now))
+                sim.at(now, observation(parsed.robot, parsed.name, payload, log_time, log_time))
             elif parsed.channel == "evt":
-                result = decoder_for(ActionResult).decode(payload)
-                new_id = robot.translate(result.id)
+                answer = decoder_for(ActionResult).decode(payload)
+                new_id = robot.translate(answer.id)
                 if new_id is None:
-                    robot.pending_results[result.id].append((log_time, payload))
+                    robot.pending_results[answer.id].append(payload)
                 else:
-                    robot.take(robot.dialogue.on_result(_with_id(payload, new_id), now))
+                    sim.at(now, result(parsed.robot, _with_id(payload, new_id), now))
             elif parsed.channel == "alive" and parsed.name == "bridge":
-                robot.bridge_alive = bool(json.loads(payload).get("alive"))
-                robot.take(robot.dialogue.on_bridge(robot.bridge_alive, now))
+                sim.at(now, liveliness(parsed.robot, bool(json.loads(payload).get("alive")), now))
             elif parsed.channel == "alive" and parsed.name == "service":
                 alive = bool(json.loads(payload).get("alive"))
                 if alive and robot.service_gone:
                     # The recorded service restarted: so does the replayed one, with the bridge as it is.
-                    robot.dialogue = RobotDialogue(parsed.robot, config, model, policy, clock=lambda: now, new_id=ids)
-                    robot.take(robot.dialogue.on_bridge(robot.bridge_alive, now))
+                    for action in fleet.restart(parsed.robot, now):
+                        take(action)
                 robot.service_gone = not alive
             elif parsed.channel == "cmd":
                 command = decoder_for(ActionCommand).decode(payload)
                 robot.recorded_ids.append(command.id)
                 recorded_commands[parsed.robot].append(command)
+                deliver(parsed.robot, robot)
             elif parsed.channel == "state" and parsed.name == "belief":  # not the robot's health
                 recorded_snapshots[parsed.robot].append(decoder_for(BeliefSnapshot).decode(payload))
         except (msgspec.DecodeError, ValueError, AttributeError):
             report.skipped += 1
-        deliver(robot)
-        schedule(parsed.robot)
-    advance(now + 3600.0)  # every window and timeout that is still open
+        sim.advance(now)  # what was given now is taken now
+    sim.advance(sim.now + 3600.0)  # every window and timeout that is still open
 
     use_snapshots = any(recorded_snapshots.values())
     report.compared = "belief snapshots" if use_snapshots else "commands"
