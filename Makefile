@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
-# The installed package's layout (pepper_pomdp/ with schemas/ and bridge_naoqi/
+# The installed package's layout (pepper_pomdp/ with schemas/, bridge_naoqi/ and deploy/
 # inside), made of links to the folders, for the checkers that read files.
 VIEW    = build/view
 
@@ -24,9 +24,10 @@ view:
 	for f in service/*; do ln -s ../../../$$f $(VIEW)/pepper_pomdp/; done
 	ln -s ../../../schemas $(VIEW)/pepper_pomdp/schemas
 	ln -s ../../../bridge_naoqi $(VIEW)/pepper_pomdp/bridge_naoqi
+	ln -s ../../../deploy $(VIEW)/pepper_pomdp/deploy
 
 lint: $(STAMP) view
-	$(BIN)/ruff check service schemas bridge_naoqi tests benchmarks
+	$(BIN)/ruff check service schemas bridge_naoqi deploy tests benchmarks
 	cd $(VIEW) && PYTHONPATH=. ../../$(BIN)/lint-imports ../../pyproject.toml
 	$(BIN)/mypy
 

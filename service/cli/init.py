@@ -310,7 +310,7 @@ def _header(*lines: str) -> str:
 
 def _per_robot(text: str, robots: list[str]) -> str:
     """The router's access control with r1's rules, subject and policy copied for each robot (r2's dropped)."""
-    out = []
+    out: list[str] = []
     for line in text.splitlines(keepends=True):
         stripped = line.lstrip()
         about_r2 = re.search(r"\br2\b", line) is not None
