@@ -19,19 +19,19 @@ pytestmark = pytest.mark.timeout(120)
 ENV = {**os.environ, "PEPPER_PROGRESS_INTERVAL": "0.2"}
 
 
-def _run(*args: str) -> subprocess.CompletedProcess[str]:
+def _run(*args: str, interval: str = "0.2") -> subprocess.CompletedProcess[str]:
     result = subprocess.run([sys.executable, "-m", "pepper_pomdp", *args], capture_output=True, text=True,
-                            timeout=100, env=ENV)
+                            timeout=100, env={**ENV, "PEPPER_PROGRESS_INTERVAL": interval})
     assert result.returncode == 0, result.stderr
     return result
 
 
 def test_simulate_users_and_learn_on_a_large_input_print_progress_lines(tmp_path: Path) -> None:
     users = tmp_path / "users"
-    made = _run("simulate-users", "--sessions", "400", "-o", str(users))
-    assert re.search(r"^simulate-users: \d+/400 sessions \(\d+%\), \d+ s$", made.stderr, re.MULTILINE), made.stderr
-    learned = _run("learn", str(users), "-o", str(tmp_path / "learned.toml"), "--restarts", "5")
-    lines = re.findall(r"^learn: \d+/10 starts \(\d+%\).*EM iteration \d+, \d+ s$", learned.stderr, re.MULTILINE)
+    made = _run("simulate-users", "--sessions", "250", "-o", str(users))
+    assert re.search(r"^simulate-users: \d+/250 sessions \(\d+%\), \d+ s$", made.stderr, re.MULTILINE), made.stderr
+    learned = _run("learn", str(users), "-o", str(tmp_path / "learned.toml"), "--restarts", "4")
+    lines = re.findall(r"^learn: \d+/8 starts \(\d+%\).*EM iteration \d+, \d+ s$", learned.stderr, re.MULTILINE)
     assert lines, learned.stderr
     # Plain lines, no bar redrawn with carriage returns, and nothing of it on stdout.
     assert "\r" not in learned.stderr
@@ -40,9 +40,9 @@ def test_simulate_users_and_learn_on_a_large_input_print_progress_lines(tmp_path
 
 def test_evaluate_prints_progress_lines(tmp_path: Path) -> None:
     """A line every interval, also while one batch of episodes runs (the paper's model is one batch)."""
-    result = _run("evaluate", "paper", "random", "--episodes", "20000", "--horizon", "100")
+    result = _run("evaluate", "paper", "random", "--episodes", "8000", "--horizon", "100", interval="0.05")
     assert "\r" not in result.stderr
-    assert re.search(r"^evaluate \w+: \d+/20000 episodes \(\d+%\), \d+ s$", result.stderr, re.MULTILINE), result.stderr
+    assert re.search(r"^evaluate \w+: \d+/8000 episodes \(\d+%\), \d+ s$", result.stderr, re.MULTILINE), result.stderr
     assert "mean discounted return" in result.stdout and "episodes (" not in result.stdout
 
 

@@ -5,10 +5,12 @@ configurations by name: plain, acl, mtls, fleet-a and fleet-b, the listen
 endpoint moved to a free loopback port), ``pepper-pomdp serve``,
 ``pepper-bridge`` and a virtual Pepper playing the paper's scenario. The
 secured routers run with what ``pepper-pomdp init secured`` wrote: its
-passwords or test certificates, and the service's and the bridge's files as
-written; the mTLS topology's router is init's own router.json5, as written,
-so that a secured topology written by init is seen to carry the dialogue on
-one machine without an edit. One scenario run per configuration.
+passwords or test certificates, and the bridge's and the service's zenoh
+files as written; the mTLS topology is init's whole set as written (its own
+router.json5 and service.toml too, at the user's own pace), so that a secured
+topology written by init is seen to carry the dialogue on one machine
+without an edit. One scenario run per configuration; the others at twice
+the pace, with turn windows to match.
 """
 
 from __future__ import annotations
@@ -82,8 +84,11 @@ def _acl(tmp: Path, stack: ExitStack) -> Topology:
     dictionary = json.dumps(str(folder / "credentials.txt"))
     stack.callback(_router("--config", "acl", "--listen", f"tcp/127.0.0.1:{port}",
                            "--cfg", f"transport/auth/usrpwd/dictionary_file:{dictionary}").stop)
-    # The service's and the bridge's files as init wrote them: the user's own pace (no scaled windows).
-    return Topology(["--config", str(folder / "service.toml")], ["--config", str(folder / "bridge-r1.toml")], 1.0)
+    # The bridge's files as init wrote them; the service's zenoh file too, under turn windows
+    # scaled to a user played twice as fast (the mTLS run below takes init's service.toml whole).
+    config = scaled_service_config(tmp / "service.toml")
+    config.write_text(config.read_text() + f'\n[zenoh]\nconfig = "{folder / "service-zenoh.json5"}"\n')
+    return Topology(["--config", str(config)], ["--config", str(folder / "bridge-r1.toml")], 0.5)
 
 
 def _mtls(tmp: Path, stack: ExitStack) -> Topology:
@@ -92,7 +97,8 @@ def _mtls(tmp: Path, stack: ExitStack) -> Topology:
     port = free_port()
     folder = tmp / "secured"
     _init("secured", str(folder), "--auth", "mtls", "--port", str(port))
-    # init's router.json5 (the shipped router-mtls.json5 with its paths filled in), as written.
+    # init's router.json5 (the shipped router-mtls.json5 with its paths filled in), as written,
+    # and its service.toml: at the user's own pace, which its turn windows are for.
     stack.callback(_router("--config", str(folder / "router.json5")).stop)
     return Topology(["--config", str(folder / "service.toml")], ["--config", str(folder / "bridge-r1.toml")], 1.0)
 
