@@ -1,11 +1,11 @@
-"""The README's "On the robot itself" route, with its commands as written: the paper's six actions.
+"""docs/robot.md's "On the robot itself" route, with its commands as written: the paper's six actions.
 
 The robot side runs from a copy of ``bridge_naoqi/__init__.py`` and
-``bridge_naoqi/robot/`` (what the README says to copy onto the robot), on
+``bridge_naoqi/robot/`` (what the page says to copy onto the robot), on
 this machine's Python 3 since there is no ``qi`` for Python 2.7 here, against
 the virtual Pepper; the PC side is ``pepper-bridge --robot pepper
 --robot-side HOST:PORT`` and the service ``pepper-pomdp serve``, each its
-own process. The commands are read from the README, so that the README
+own process. The commands are read from the page, so that the page
 cannot drift from what works; only the ports (and the bus the test owns)
 are changed.
 """
@@ -36,8 +36,8 @@ PAPER_SAYS = ["Come on, here!", "Let's talk with me.", "Hello.", "You look so sa
 
 
 def readme_robot_commands() -> tuple[list[str], list[str]]:
-    """The robot side's and the PC side's command lines of the README's "On the robot itself"."""
-    text = (REPO / "README.md").read_text(encoding="utf-8")
+    """The robot side's and the PC side's command lines of docs/robot.md's "On the robot itself"."""
+    text = (REPO / "docs" / "robot.md").read_text(encoding="utf-8")
     section = text[text.index("**On the robot itself**"):]
     block = section[section.index("```sh"):]
     block = block[:block.index("```", 5)]
@@ -48,7 +48,7 @@ def readme_robot_commands() -> tuple[list[str], list[str]]:
 
 
 def robot_tree(tmp_path: Path) -> Path:
-    """What the README has one copy onto the robot: bridge_naoqi/__init__.py and bridge_naoqi/robot/."""
+    """What the page has one copy onto the robot: bridge_naoqi/__init__.py and bridge_naoqi/robot/."""
     root = tmp_path / "robot-home"
     (root / "bridge_naoqi").mkdir(parents=True)
     shutil.copy(REPO / "bridge_naoqi" / "__init__.py", root / "bridge_naoqi" / "__init__.py")
