@@ -250,8 +250,12 @@ def test_completion_lines(tmp_path: Path) -> None:
 # --- every such line is one of these --------------------------------------------------------------
 
 def test_every_such_command_is_run_here() -> None:
-    """Runs last in this file (pytest keeps a file's order): the lines the tests above ran."""
-    wanted = {line for doc in DOCS for block in _blocks(doc) for line in _commands(block) if KINDS.search(line)}
+    """Runs last in this file (pytest keeps a file's order): the lines the tests above ran, which
+    are also every such line of the pages in docs/ (where the README's sections are told in full)."""
+    pages = [REPO / "README.md", REPO / "deploy" / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    blocks = [b for page in pages if page.is_file() for b in
+              re.findall(r"^```sh\n(.*?)^```", page.read_text(encoding="utf-8"), re.MULTILINE | re.DOTALL)]
+    wanted = {line for block in blocks for line in _commands(block) if KINDS.search(line)}
     # Lines of that kind in sections written before (not this file's to run) are named here.
     older = {line for line in wanted if "zenoh_router_proc" in line}
     missing = wanted - older - RAN
