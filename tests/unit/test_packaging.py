@@ -43,3 +43,17 @@ def test_the_commands_and_their_plugins_point_into_pepper_pomdp() -> None:
         folder = REPO / folder_of(module)
         path = folder / "__init__.py" if folder.is_dir() else folder.with_suffix(".py")
         assert f"def {function}(" in path.read_text(), target
+
+
+def test_the_deploy_files_router_and_init_read_are_installed() -> None:
+    """``pepper-pomdp router --config acl`` and ``init`` read deploy/ from the installed package:
+    every zenoh configuration, example configuration, unit and the test-CA script is package data."""
+    from fnmatch import fnmatch
+
+    globs = SETUPTOOLS["package-data"]["pepper_pomdp.deploy"]
+    deploy = REPO / "deploy"
+    wanted = [p.relative_to(deploy).as_posix() for folder in ("zenoh", "config", "systemd")
+              for p in (deploy / folder).rglob("*") if p.is_file()] + ["make-test-ca.sh"]
+    missing = [name for name in wanted if not any(fnmatch(name, g) for g in globs)]
+    assert missing == []
+    assert SETUPTOOLS["package-dir"]["pepper_pomdp.deploy"] == "deploy"
