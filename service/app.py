@@ -50,7 +50,7 @@ from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
 from pepper_pomdp.errors import PepperPomdpError
 from pepper_pomdp.pomdp.io.model_file import load_model
-from pepper_pomdp.pomdp.io.policy_file import load_policy
+from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
 from pepper_pomdp.pomdp.model import Model
 from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.pomdp.solvers import default_policy
@@ -108,7 +108,7 @@ def load_brain(config: ServiceConfig) -> tuple[Model, Policy]:
     policy = default_policy(model)
     try:
         cached.parent.mkdir(parents=True, exist_ok=True)
-        policy.save(cached)  # atomic: a concurrent start reads the old file or the whole new one
+        save_policy(policy, cached)  # atomic: a concurrent start reads the old file or the whole new one
     except (OSError, PepperPomdpError) as exc:  # a read-only home, a full disk: serve all the same
         log.info("policy not cached", path=str(cached), error=str(exc))
     return model, policy

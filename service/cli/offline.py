@@ -18,7 +18,7 @@ from pepper_pomdp.cli.stopping import stop_on_signals
 from pepper_pomdp.errors import EvidenceError, ModelError, PepperPomdpError
 from pepper_pomdp.pomdp.belief import EvidenceValue, resolve_evidence, update
 from pepper_pomdp.pomdp.io.model_file import load_model
-from pepper_pomdp.pomdp.io.policy_file import load_policy
+from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
 from pepper_pomdp.pomdp.model import FloatArray, Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.pomdp.solvers import (
@@ -295,7 +295,7 @@ def train_command(args: argparse.Namespace) -> int:
                 policy = q_learning_policy(model, learner, count, stop=stop)
         if stop():
             policy = dataclasses.replace(policy, settings=policy.settings | {"stopped_by": stop.name})
-        policy.save(args.output)
+        save_policy(policy, args.output)
     if stop():
         after = f" after {done[0]} of {total} episodes" if learner is not None else ""
         print(f"stopped by {stop.name}{after}: wrote the best policy found so far to {args.output} ({args.method})",

@@ -19,7 +19,7 @@ from pepper_pomdp.cli.options import (
 )
 from pepper_pomdp.cli.stopping import StopRequest, stop_on_signals
 from pepper_pomdp.errors import PolicyError
-from pepper_pomdp.pomdp.io.policy_file import load_policy
+from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
 from pepper_pomdp.pomdp.model import Stratum
 from pepper_pomdp.pomdp.policy import Policy, StratumPolicy
 from pepper_pomdp.pomdp.simulate import evaluate, trace_episode
@@ -55,7 +55,7 @@ def solve_command(args: argparse.Namespace) -> int:
         settings = solver.settings() | ({"stopped_by": stop.name} if stop() else {})
         policy = Policy(model_hash=model.content_hash(), method=solver.name, strata=solved, settings=settings,
                         model_source=model.source)
-        policy.save(args.output)
+        save_policy(policy, args.output)
     if stop():
         print(f"stopped by {stop.name}: wrote the best policy found so far to {args.output} "
               f"({solver.name}, {', '.join(solved)})", file=sys.stderr)

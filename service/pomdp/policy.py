@@ -14,12 +14,13 @@ policy whose names differ, so a file with its columns permuted acts right
 or not at all.
 
 How policies are made is in ``pomdp.solvers``; how they are written and
-read is in ``pomdp.io`` (``load_policy``, re-exported here).
+read is in ``pomdp.io.policy_file`` (``save_policy``, ``load_policy``): this
+module knows no files, so the policy and its file format do not import each
+other.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -164,10 +165,4 @@ class Policy:
 
     def __getitem__(self, stratum: str) -> StratumPolicy:
         return self.strata[stratum]
-
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the policy: SARSOP's XML format for alpha vectors, JSON for Q tables."""
-        from pepper_pomdp.pomdp.io.policy_file import save_policy
-
-        save_policy(self, path)
 

@@ -10,6 +10,7 @@ from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
 from pepper_pomdp.pomdp.io.model_file import load_model
+from pepper_pomdp.pomdp.io.policy_file import save_policy
 from pepper_pomdp.pomdp.solvers import PointBased, solve_model
 from pepper_pomdp.schemas import keys
 from tests.unit.test_robot_dialogue import Clock, put
@@ -17,7 +18,7 @@ from tests.unit.test_robot_dialogue import Clock, put
 
 def test_a_robot_asks_when_unsure_under_the_solvers_policy(tmp_path: Path) -> None:
     policy_path = tmp_path / "asking.policy"
-    solve_model(load_model("asking"), PointBased(time_limit=30, max_trials=40)).save(policy_path)
+    save_policy(solve_model(load_model("asking"), PointBased(time_limit=30, max_trials=40)), policy_path)
     config = parse_config(
         f'model = "asking"\npolicy = "{policy_path}"\n[turns]\nwindow = 0.5\ncommand_timeout = 2.0\n'
         '[actions.Ask]\nsay = "How are you feeling?"\n'.encode(),

@@ -7,7 +7,7 @@ import pytest
 
 from pepper_pomdp.errors import PolicyError
 from pepper_pomdp.pomdp.io.model_file import load_model, parse_model
-from pepper_pomdp.pomdp.io.policy_file import load_policy
+from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
 from pepper_pomdp.pomdp.policy import QTablePolicy
 from pepper_pomdp.pomdp.solvers import train
 from pepper_pomdp.pomdp.solvers.qlearning import q_learning
@@ -81,7 +81,7 @@ def test_acting_on_the_belief_is_equation_3(paper) -> None:
 def test_policy_files_round_trip_and_refuse_another_model(paper, tmp_path) -> None:
     policy = train(paper, "qlearning", episodes=100, seed=3)
     path = tmp_path / "p.json"
-    policy.save(path)
+    save_policy(policy, path)
     loaded = load_policy(path, paper)
     for name in ("distance", "dialogue"):
         saved, read = policy[name], loaded[name]

@@ -13,7 +13,7 @@ import pytest
 from pepper_pomdp.errors import PolicyError
 from pepper_pomdp.pomdp.io.cassandra import parse_cassandra
 from pepper_pomdp.pomdp.io.model_file import load_model
-from pepper_pomdp.pomdp.io.policy_file import load_policy
+from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy, Policy
 from pepper_pomdp.pomdp.solvers import QMDP, PointBased, solve_model
 from tests.unit.test_pointbased import TIGER
@@ -72,7 +72,7 @@ def test_sarsop_files_that_do_not_fit_are_refused(tiger, tmp_path) -> None:
 def test_solver_policies_round_trip_through_the_xml_format(tiger, tmp_path) -> None:
     policy = solve_model(tiger, PointBased(time_limit=10, precision=1e-2))
     path = tmp_path / "tiger.policy"
-    policy.save(path)
+    save_policy(policy, path)
     text = path.read_text(encoding="latin-1")
     assert text.startswith('<?xml version="1.0" encoding="ISO-8859-1"?>')
     assert '<AlphaVector vectorLength="2" numObsValue="1"' in text
@@ -89,7 +89,7 @@ def test_a_stratified_model_gets_one_file_with_a_section_per_stratum(tmp_path) -
     paper = load_model()
     policy = solve_model(paper, PointBased(time_limit=1, precision=0.1))
     path = tmp_path / "paper.policy"
-    policy.save(path)
+    save_policy(policy, path)
     assert path.read_text().count("<Policy ") == 2
     loaded = load_policy(path, paper)
     assert set(loaded.strata) == {"distance", "dialogue"}
@@ -101,7 +101,7 @@ def test_a_stratified_model_gets_one_file_with_a_section_per_stratum(tmp_path) -
 def test_policies_are_matched_by_names_not_positions(tiger, tmp_path) -> None:
     policy = solve_model(tiger, QMDP())
     path = tmp_path / "q.json"
-    policy.save(path)
+    save_policy(policy, path)
     doc = json.loads(path.read_text())
     entry = doc["strata"][0]
     # Permute the actions and states together with their columns and rows: same policy.
@@ -121,7 +121,7 @@ def test_policies_are_matched_by_names_not_positions(tiger, tmp_path) -> None:
 def test_a_policy_naming_an_unknown_stratum_is_refused(tiger, tmp_path) -> None:
     policy = solve_model(tiger, QMDP())
     path = tmp_path / "q.json"
-    policy.save(path)
+    save_policy(policy, path)
     doc = json.loads(path.read_text())
     doc["strata"][0]["stratum"] = "elsewhere"
     path.write_text(json.dumps(doc))
@@ -136,7 +136,7 @@ def test_a_permuted_alpha_vector_policy_acts_the_same(tiger, tmp_path) -> None:
     swapped = AlphaVectorPolicy(stratum.name, stratum.states[::-1], stratum.actions[::-1],
                                 original.vectors[:, ::-1].copy(), 2 - original.vector_actions)
     path = tmp_path / "swapped.policy"
-    Policy(tiger.content_hash(), "test", {stratum.name: swapped}).save(path)
+    save_policy(Policy(tiger.content_hash(), "test", {stratum.name: swapped}), path)
     loaded = load_policy(path, tiger)[stratum.name]
     for b in (np.array([0.5, 0.5]), np.array([0.01, 0.99]), np.array([0.99, 0.01])):
         assert loaded.choose(b) == original.choose(b)
@@ -147,26 +147,27 @@ def test_a_stratum_named_with_a_double_hyphen_still_gives_a_readable_file(tmp_pa
     model = parse_cassandra(TIGER, "tiger--v2.POMDP")
     policy = solve_model(model, PointBased(time_limit=5, max_trials=20))
     path = tmp_path / "t.policy"
-    policy.save(path)
+    save_policy(policy, path)
     assert set(load_policy(path, model).strata) == {"tiger--v2"}
 
 
 def test_a_write_that_fails_half_way_leaves_the_old_policy_whole(tiger, tmp_path) -> None:
     """A full disk, in a child process: its files may grow to half the new policy's size."""
     path = tmp_path / "tiger.policy"
-    solve_model(tiger, QMDP()).save(path)
+    save_policy(solve_model(tiger, QMDP()), path)
     before = path.read_bytes()
     child = f"""
 import resource, signal, sys
 from pepper_pomdp.errors import PolicyError
 from pepper_pomdp.pomdp.io.cassandra import parse_cassandra
+from pepper_pomdp.pomdp.io.policy_file import save_policy
 from pepper_pomdp.pomdp.solvers import PointBased, solve_model
 from tests.unit.test_pointbased import TIGER
 policy = solve_model(parse_cassandra(TIGER, "tiger.pomdp"), PointBased(time_limit=5, max_trials=20))
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write over the limit fails (EFBIG) instead of killing
 resource.setrlimit(resource.RLIMIT_FSIZE, ({len(before) // 2}, resource.RLIM_INFINITY))
 try:
-    policy.save({str(path)!r})
+    save_policy(policy, {str(path)!r})
 except PolicyError as exc:
     print(exc)
     sys.exit(3)
@@ -184,6 +185,6 @@ def test_bounds_given_as_numpy_floats_are_written_as_numbers(tiger, tmp_path) ->
     policy = AlphaVectorPolicy(stratum.name, stratum.states, stratum.actions, vectors, np.array([1, 0, 2]),
                                lower=np.float64(19.25), upper=np.float64(19.5))
     path = tmp_path / "np.policy"
-    Policy(tiger.content_hash(), "test", {stratum.name: policy}).save(path)
+    save_policy(Policy(tiger.content_hash(), "test", {stratum.name: policy}), path)
     loaded = load_policy(path, tiger)[stratum.name]
     assert isinstance(loaded, AlphaVectorPolicy) and (loaded.lower, loaded.upper) == (19.25, 19.5)
