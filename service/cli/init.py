@@ -75,7 +75,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
 
     q = kinds.add_parser("robot", help="the robot side's settings (python -m bridge_naoqi.robot --config)",
                          description="The robot side's settings as JSON (which has no comments: the "
-                         "settings are described by `python -m bridge_naoqi.robot --help`, and each "
+                         "settings are described by python -m bridge_naoqi.robot --help, and each "
                          "written here is one that is commonly changed).")
     common(q, "robot.json")
     q.add_argument("--url", default="tcp://127.0.0.1:9559", help="NAOqi's address, as seen from the robot")
