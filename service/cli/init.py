@@ -144,7 +144,7 @@ def _zenoh_table(router: str | None, role: str) -> str:
                     '# One machine: a zenoh peer listening on tcp/127.0.0.1:7447 only (the embedded default);\n'
                     '# the bridge and the other programs connect there. To go through a router instead:\n'
                     '#   mode = "client"\n#   connect = ["tcp/ROUTER:7447"]\n#   listen = []\n'
-                    '# or name a zenoh JSON5 file (deploy/zenoh/*.json5, `pepper-pomdp init secured`):\n'
+                    '# or name a zenoh JSON5 file (deploy/zenoh/*.json5, pepper-pomdp init secured):\n'
                     '#   config = "service-zenoh.json5"   # read beside this file\n'
                     'config = ""\n')
         return ('[zenoh]\n'

@@ -54,7 +54,7 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         f"(no Docker, no zenohd). --config takes a shipped configuration by name: {names}; or a zenoh "
         "JSON5 file. The shipped ones listen on every interface (tcp/0.0.0.0:7447 or tls/0.0.0.0:7447) "
         "and name their credentials under /etc/pepper-pomdp/ (move them with --listen and --cfg, or with "
-        f"files from `pepper-pomdp init`). Without --config: a router on {LOOPBACK_ROUTER} only, no "
+        f"files from pepper-pomdp init). Without --config: a router on {LOOPBACK_ROUTER} only, no "
         "authentication. Prints where it listens once it does; stops cleanly on SIGINT/SIGTERM.",
     )
     p.add_argument("--version", action="version",
