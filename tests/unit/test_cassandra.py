@@ -46,8 +46,8 @@ def standard(name: str) -> Model:
     return load_cassandra(shared_pomdp_dir() / name)
 
 
-def parse(text: str, **kwargs: bool) -> Stratum:
-    return parse_cassandra(text, "test.pomdp", **kwargs).top
+def parse(text: str, *, normalise: bool = False) -> Stratum:
+    return parse_cassandra(text, "test.pomdp", normalise=normalise).top
 
 
 def error(text: str) -> str:

@@ -69,7 +69,8 @@ def test_a_stamp_mcap_cannot_hold_is_recorded_at_its_arrival_and_spoils_nothing(
     with RecordingWriter(tmp_path) as writer:
         for entry in [*MIXED[:2], odd, *MIXED[2:]]:
             writer.write(entry)
-    recording = read_recording(*writer.files)
+    (path,) = writer.files
+    recording = read_recording(path)
     assert recording.complete and recording.problem == ""
     assert recording.entries == [*MIXED[:2], odd._replace(publish_time=2.5), *MIXED[2:]]
 
