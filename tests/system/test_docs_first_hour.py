@@ -54,11 +54,19 @@ def _commands(block: str) -> list[str]:
     return [line.split("  #")[0].strip() for line in text.splitlines() if line.strip() and not line.startswith("#")]
 
 
-RAN: set[str] = set()
-
-
-def _mark(block: str) -> None:
-    RAN.update(line for line in _commands(block) if KINDS.search(line))
+#: The blocks the tests below run, by document and anchor: what test_every_such_command_is_run_here
+#: counts as run (each test runs every line of its block of these kinds).
+RUN = [
+    ("deploy/README.md", "pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload\nsudo systemctl enable --now"),
+    ("deploy/README.md", "pepper-router-acl.conf"),
+    ("deploy/README.md", "pepper-router-mtls.conf"),
+    ("deploy/README.md", "PEPPER_ROUTER_ARGS="),
+    ("deploy/README.md", "router --config plain --listen"),
+    ("deploy/README.md", "pepper-pomdp init secured"),
+    ("deploy/README.md", "compose.demo.yaml up"),
+    ("README.md", "pepper-pomdp init secured"),
+    ("README.md", "register-python-argcomplete"),
+]
 
 
 # --- bash with stand-ins ------------------------------------------------------------------------
@@ -100,7 +108,6 @@ def _bash(block: str, root: Path, cwd: Path | None = None) -> subprocess.Complet
     result = subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60, env=env,
                             cwd=cwd or root)
     assert result.returncode == 0, f"{text}\n--- stderr:\n{result.stderr}"
-    _mark(block)
     return result
 
 
@@ -164,7 +171,6 @@ def test_router_by_hand(tmp_path: Path) -> None:
     router = Process(argv, ready=f"listening on tcp/127.0.0.1:{port}")
     router.stop()
     assert router.proc.returncode == 0
-    _mark(line)
 
 
 # --- init: deploy/README.md (e) and README.md ------------------------------------------------------
@@ -190,7 +196,6 @@ def _first_hour(doc: str, block: str, tmp_path: Path, secured: str, scheme: str)
                                        ready="bridge ready", cwd=tmp_path))
             else:
                 continue
-            _mark(line)
     finally:
         for process in reversed(started):
             process.stop()
@@ -234,7 +239,6 @@ def test_image_runs_the_router() -> None:
 
     args = build_parser(command).parse_args(command)
     assert args.config == "plain"
-    RAN.add("docker-run-router")
 
 
 # --- completion: README.md -----------------------------------------------------------------------
@@ -250,15 +254,12 @@ def test_completion_lines(tmp_path: Path) -> None:
 # --- every such line is one of these --------------------------------------------------------------
 
 def test_every_such_command_is_run_here() -> None:
-    """Runs last in this file (pytest keeps a file's order): the lines the tests above ran, which
-    are also every such line of the pages in docs/ (where the README's sections are told in full)."""
+    """Every line of those kinds in the documents (and in the pages of docs/, where the README's
+    sections are told in full) is a line of a block that a test here runs."""
     pages = [REPO / "README.md", REPO / "deploy" / "README.md", *sorted((REPO / "docs").glob("*.md"))]
     blocks = [b for page in pages if page.is_file() for b in
               re.findall(r"^```sh\n(.*?)^```", page.read_text(encoding="utf-8"), re.MULTILINE | re.DOTALL)]
     wanted = {line for block in blocks for line in _commands(block) if KINDS.search(line)}
-    # Lines of that kind in sections written before (not this file's to run) are named here.
-    older = {line for line in wanted if "zenoh_router_proc" in line}
-    missing = wanted - older - RAN
-    if len(RAN) < 3:
-        pytest.skip("run with the whole file: the lines are those the other tests ran")
+    ran = {line for doc, anchor in RUN for line in _commands(_block(doc, anchor))}
+    missing = wanted - ran
     assert not missing, "commands of the documents that no test runs:\n" + "\n".join(sorted(missing))
