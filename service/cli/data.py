@@ -426,12 +426,12 @@ def learn_command(args: argparse.Namespace) -> int:
         raise ModelError(f"{args.labels}: no annotation matches a recorded turn (by robot and turn)")
     method: Literal["labelled", "unlabelled"] = "labelled" if labels is not None else "unlabelled"
     starts = len(model.strata) * (1 if method == "labelled" else args.restarts)
-    with Progress("learn", starts, "starts" if method == "unlabelled" else "strata") as shown:
+    with Progress("learn", starts, "starts" if method == "unlabelled" else "strata") as bar:
         def progress(stratum: str, start: int, iteration: int) -> None:
             if iteration == 0:  # a start (or, with labels, a stratum) is done
-                shown.update(1)
+                bar.update(1)
             else:
-                shown.update(0, f"stratum {stratum}, start {start + 1}/{args.restarts}, EM iteration {iteration}")
+                bar.update(0, f"stratum {stratum}, start {start + 1}/{args.restarts}, EM iteration {iteration}")
 
         learned = learn(model, episodes, method=method, strength=args.strength, held_out=args.held_out,
                         restarts=args.restarts, max_iterations=args.max_iterations, seed=args.seed,
