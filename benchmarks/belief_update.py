@@ -5,11 +5,14 @@ Reports the median and p99 of batches of single updates for the paper's
 two strata and for hallway2.POMDP (92 states, when ../shared is present).
 
 Then, for a fleet of 1,000 robots each taking one turn, the update and the
-policy's choice per robot three ways: in plain floats (``pomdp.small``, the
-service's path for small strata), through numpy one robot at a time, and
-through numpy for all robots at once (their beliefs as rows of one array,
-one call per step of the update, the work a vectorised service would do per
-batch). Medians of 30 rounds, per robot.
+policy's choice per robot three ways: in plain floats (``PlainUpdater`` of
+``pomdp.updaters``, the service's updater for small strata), through numpy
+one robot at a time, and through numpy for all robots at once (their beliefs
+as rows of one array, one call per step of the update, the work a vectorised
+service would do per batch). Medians of 30 rounds, per robot.
+
+Last, a whole turn of the strata controller on the paper's model (resolving
+the evidence, the update, the choice, the reports), with each updater.
 """
 
 from __future__ import annotations
@@ -22,9 +25,11 @@ import numpy as np
 
 from pepper_pomdp.pomdp.belief import resolve_evidence, update, update_resolved
 from pepper_pomdp.pomdp.io.model_file import load_model
-from pepper_pomdp.pomdp.model import Stratum
+from pepper_pomdp.pomdp.model import Model, Stratum
 from pepper_pomdp.pomdp.policy import QTablePolicy
-from pepper_pomdp.pomdp.small import kernel_for
+from pepper_pomdp.pomdp.solvers import default_policy
+from pepper_pomdp.pomdp.strata import StrataController
+from pepper_pomdp.pomdp.updaters import NumpyUpdater, PlainUpdater, updater_for
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "pomdp"
 BATCH = 1000
@@ -57,17 +62,16 @@ def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int =
     policy = QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)
     beliefs = rng.dirichlet(np.ones(stratum.n_states), size=robots)
     actions = rng.integers(stratum.n_actions, size=robots)
-    kernel = kernel_for(stratum, policy)
+    updater = updater_for(stratum, policy)
     T, Z = np.asarray(stratum.T), stratum.modalities[modality].Z
     evidence = [(modality, value)]
     rows = [b.copy() for b in beliefs]
 
     def plain() -> None:
-        assert kernel is not None
+        assert isinstance(updater, PlainUpdater)
         for b, a in zip(rows, actions.tolist(), strict=True):
-            post, _ = kernel.weigh(kernel.predict(b.tolist(), a), kernel.likelihood(a, evidence))
-            values = kernel.values(post)
-            max(range(len(values)), key=values.__getitem__)
+            post, _ = updater.weigh(updater.predict(b.tolist(), a), a, evidence)
+            updater.choose(post)
 
     def numpy_each() -> None:
         for b, a in zip(rows, actions.tolist(), strict=True):
@@ -82,7 +86,7 @@ def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int =
         list(posterior)  # and give each robot its row back
 
     ways = {"plain floats": plain, "numpy per robot": numpy_each, "numpy, all rows at once": numpy_all}
-    if kernel is None:
+    if not isinstance(updater, PlainUpdater):
         del ways["plain floats"]
     for way, run in ways.items():
         samples = []
@@ -91,6 +95,25 @@ def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int =
             run()
             samples.append((time.perf_counter() - t0) / robots)
         print(f"{label:<34} {stratum.n_states:>4} states  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per robot")
+
+
+def controller_turns(model: Model, turns: int = 2000) -> None:
+    """Whole turns of the controller on a mix of the paper's evidence, with each updater."""
+    policy = default_policy(model)
+    evidence: list[dict[str, object]] = [
+        {"distance": "far"}, {"distance": "near"}, {"speech": "happy", "touch": "head"},
+        {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]}, {"speech": "greet"}, {"distance": "near"},
+    ]
+    for way, updater in (("plain floats (default)", updater_for), ("numpy", NumpyUpdater)):
+        samples = []
+        for _ in range(ROUNDS):
+            controller = StrataController(model, policy, updater=updater)
+            t0 = time.perf_counter()
+            for _ in range(turns // len(evidence)):
+                for ev in evidence:
+                    controller.step(ev)  # type: ignore[arg-type]
+            samples.append((time.perf_counter() - t0) / (turns // len(evidence) * len(evidence)))
+        print(f"{'paper: controller turn':<34} {'':>11}  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per turn")
 
 
 def main() -> None:
@@ -110,6 +133,8 @@ def main() -> None:
     fleet("paper: dialogue", paper.stratum("dialogue"), "speech", 0)
     if hallway2.exists():
         fleet("hallway2.POMDP", load_model(hallway2).top, "obs", 0)
+    print("the strata controller, one turn")
+    controller_turns(paper)
 
 
 if __name__ == "__main__":

@@ -22,23 +22,15 @@ Rules, for any tree of strata (the paper's two are one instance):
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from typing import Any
 
 import msgspec
-import numpy as np
 
 from pepper_pomdp.errors import EvidenceError, PolicyError
-from pepper_pomdp.pomdp.belief import (
-    BeliefUpdate,
-    EvidenceValue,
-    Resolved,
-    likelihood,
-    observe_resolved,
-    resolve_evidence,
-    update_resolved,
-)
+from pepper_pomdp.pomdp.belief import EvidenceValue, Resolved, resolve_evidence
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, FloatArray, Model, Stratum
-from pepper_pomdp.pomdp.policy import Policy
-from pepper_pomdp.pomdp.small import SmallKernel, first_max, kernel_for
+from pepper_pomdp.pomdp.policy import Policy, StratumPolicy
+from pepper_pomdp.pomdp.updaters import Updater, updater_for
 
 __all__ = ["StrataController", "StratumReport", "TurnOutcome"]
 
@@ -79,51 +71,49 @@ class TurnOutcome(msgspec.Struct, frozen=True):
 class _Node:
     """Mutable per-stratum state: belief, last executed action, active child.
 
-    A belief is replaced on every update, never written in place, so reports
-    share it rather than copy it (it is read-only). ``plain`` is the same
-    belief as a list, for the plain-float path.
+    ``state`` is the belief as the stratum's updater keeps it, ``belief`` the
+    same as a read-only array. A belief is replaced on every update, never
+    written in place, so reports share it rather than copy it.
     """
 
-    __slots__ = ("active_child", "belief", "last_action", "modalities", "plain", "stratum")
+    __slots__ = ("active_child", "belief", "last_action", "modalities", "state", "stratum", "updater")
     belief: FloatArray
-    plain: list[float] | None
+    state: Any
 
-    def __init__(self, stratum: Stratum) -> None:
+    def __init__(self, stratum: Stratum, updater: Updater[Any]) -> None:
         self.stratum = stratum
+        self.updater = updater
         self.modalities = frozenset(stratum.modalities)
         self.last_action: int | None = None  # None until the stratum's first step
         self.active_child: _Node | None = None
         self.reset()
 
     def reset(self) -> None:
-        self.set_belief(self.stratum.b0.tolist())
+        self.set(self.updater.initial())
         self.last_action = None
         self.active_child = None
 
-    def set_belief(self, belief: list[float]) -> None:
-        array = np.array(belief, dtype=np.float64)
-        array.flags.writeable = False
-        self.belief, self.plain = array, belief
-
-    def set_array(self, belief: FloatArray) -> None:
-        array = belief.copy() if belief.flags.writeable else belief
-        array.flags.writeable = False
-        self.belief, self.plain = array, None
+    def set(self, state: Any) -> None:
+        self.state, self.belief = state, self.updater.array(state)
 
 
 class StrataController:
-    """Keeps one belief per stratum and decides each turn's action."""
+    """Keeps one belief per stratum and decides each turn's action.
 
-    def __init__(self, model: Model, policy: Policy) -> None:
+    Each stratum's belief is updated, and its policy consulted, by the updater
+    ``updater(stratum, its policy)`` returns, chosen once here: by default
+    plain floats for small strata with Q tables, numpy for the others
+    (``pomdp.updaters``).
+    """
+
+    def __init__(self, model: Model, policy: Policy, *,
+                 updater: Callable[[Stratum, StratumPolicy], Updater[Any]] = updater_for) -> None:
         missing = [s.name for s in model.strata if s.name not in policy.strata]
         if missing:
             raise PolicyError(f"the policy has nothing for stratum {missing[0]!r} (solve or train every stratum)")
         self.model = model
         self.policy = policy
-        self._policies = policy.strata
-        #: Small strata with Q tables decide in plain floats; the others through numpy.
-        self._kernels = {s.name: kernel_for(s, policy.strata[s.name]) for s in model.strata}
-        self._nodes = {s.name: _Node(s) for s in model.strata}
+        self._nodes = {s.name: _Node(s, updater(s, policy.strata[s.name])) for s in model.strata}
         self._top = self._nodes[model.top.name]
         self._listening_now: frozenset[str] | None = None
         #: The child a stratum's action enters, by action name (the first child that names it).
@@ -225,19 +215,8 @@ class StrataController:
             impossible = False
             chosen = second = None
             if ev:
-                kernel = self._kernels[stratum.name]
-                if kernel is not None:
-                    belief, impossible = self._update_small(node, kernel, ev)
-                    node.set_belief(belief)
-                    values = kernel.values(belief)
-                    best = first_max(values)
-                    best_value = values[best]
-                else:
-                    result = self._update(node, ev)
-                    node.set_array(result.belief)
-                    impossible = result.impossible
-                    best, best_value, array = self._policies[stratum.name].choose_with_values(node.belief)
-                    values = array.tolist()
+                impossible = self._update(node, ev)
+                best, best_value, values = node.updater.choose(node.state)
                 chosen = (best, best_value)
                 second = _runner_up(values, best)
                 any_impossible = any_impossible or impossible
@@ -271,20 +250,25 @@ class StrataController:
         ignored = () if listening.issuperset(evidence) else tuple(m for m in evidence if m not in listening)
         return TurnOutcome(self.turn, tuple(reports), action, stratum_name, value, ignored, any_impossible, left)
 
-    def _update_small(self, node: _Node, kernel: SmallKernel, evidence: Resolved) -> tuple[list[float], bool]:
-        """``_update`` in plain floats (``pomdp.small``)."""
-        belief = node.plain if node.plain is not None else node.belief.tolist()
-        action = self._action_before(node, lambda: first_max(kernel.values(belief)))
+    def _update(self, node: _Node, evidence: Resolved) -> bool:
+        """Equation (1) for ``node``'s stratum: predict with the action before, weigh ``evidence`` in;
+        True when the evidence was impossible (the predicted belief is kept)."""
+        updater = node.updater
+        action = self._action_before(node)
+        if action is None:  # weighed against the belief as it is, with action 0's Z (no action yet)
+            state, impossible = updater.weigh(node.state, 0, evidence)
+        else:
+            state, impossible = updater.weigh(updater.predict(node.state, action), action, evidence)
+        node.set(state)
         self._weighed[node.stratum.name] = (node, 0 if action is None else action)
-        if action is None:
-            return kernel.weigh(belief, kernel.likelihood(0, evidence))
-        return kernel.weigh(kernel.predict(belief, action), kernel.likelihood(action, evidence))
+        return impossible
 
-    def _action_before(self, node: _Node, policy_choice: Callable[[], int]) -> int | None:
+    @staticmethod
+    def _action_before(node: _Node) -> int | None:
         """The action to predict with before this step's evidence; None: weigh it against the belief as is.
 
         The last action taken, or on a stratum's first step what ``first_step`` says
-        (``policy_choice`` gives the policy's action at the belief, for ``FIRST_BY_POLICY``).
+        (for ``FIRST_BY_POLICY``, the policy's action at the belief).
         """
         stratum = node.stratum
         if node.last_action is not None:
@@ -292,16 +276,8 @@ class StrataController:
         if stratum.first_step == FIRST_OBSERVE:
             return None
         if stratum.first_step == FIRST_BY_POLICY:
-            return policy_choice()
+            return node.updater.choose(node.state)[0]
         return stratum.action_index(stratum.first_step)
-
-    def _update(self, node: _Node, evidence: Resolved) -> BeliefUpdate:
-        stratum = node.stratum
-        action = self._action_before(node, lambda: self._policies[stratum.name].choose(node.belief)[0])
-        self._weighed[stratum.name] = (node, 0 if action is None else action)
-        if action is None:
-            return observe_resolved(stratum, node.belief, evidence)
-        return update_resolved(stratum, node.belief, action, evidence)
 
     def weighed_modalities(self) -> frozenset[str]:
         """The modalities of the strata that weighed evidence on the last turn: what ``amend`` can take."""
@@ -328,20 +304,9 @@ class StrataController:
                 targets.append((node, action, resolved))
         amended: dict[str, tuple[FloatArray, bool]] = {}
         for node, action, resolved in targets:
-            stratum = node.stratum
-            kernel = self._kernels[stratum.name]
-            if kernel is not None:
-                plain = node.plain if node.plain is not None else node.belief.tolist()
-                belief, impossible = kernel.weigh(plain, kernel.likelihood(action, resolved))
-                node.set_belief(belief)
-            else:
-                lik = likelihood(stratum, action, resolved)
-                posterior = node.belief if lik is None else node.belief * lik
-                total = float(posterior.sum())
-                impossible = not total > 0.0
-                if not impossible:
-                    node.set_array(posterior / total)
-            amended[stratum.name] = (node.belief, impossible)
+            state, impossible = node.updater.weigh(node.state, action, resolved)
+            node.set(state)
+            amended[node.stratum.name] = (node.belief, impossible)
         if not amended:
             return msgspec.structs.replace(outcome, ignored=(*outcome.ignored, *ignored))
         reports = tuple(

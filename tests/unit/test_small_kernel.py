@@ -1,6 +1,8 @@
-"""Small strata decide in plain floats (pomdp/small.py): the same beliefs and choices as numpy."""
+"""Small strata decide in plain floats (pomdp/updaters.py, ``PlainUpdater``): the same beliefs and choices as numpy."""
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import pytest
@@ -8,8 +10,8 @@ import pytest
 from pepper_pomdp.pomdp.belief import observe_resolved, update_resolved
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, Modality, Model, Stratum
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy, Policy, QTablePolicy
-from pepper_pomdp.pomdp.small import MAX_STATES, kernel_for
 from pepper_pomdp.pomdp.strata import StrataController
+from pepper_pomdp.pomdp.updaters import MAX_STATES, NumpyUpdater, PlainUpdater, Updater, updater_for
 
 
 def random_stratum(rng: np.random.Generator, n: int, actions: int, first_step: str = FIRST_OBSERVE) -> Stratum:
@@ -42,20 +44,22 @@ def test_the_plain_float_update_and_choice_agree_with_numpy(seed: int) -> None:
     n, actions = int(rng.integers(1, MAX_STATES + 1)), int(rng.integers(1, 6))
     stratum = random_stratum(rng, n, actions)
     policy = QTablePolicy("s", stratum.states, stratum.actions, rng.normal(size=(n, actions)))
-    kernel = kernel_for(stratum, policy)
-    assert kernel is not None
+    plain, numpy = updater_for(stratum, policy), NumpyUpdater(stratum, policy)
+    assert isinstance(plain, PlainUpdater)
     belief = stratum.b0.copy()
     for _ in range(30):
         action, evidence = int(rng.integers(actions)), random_evidence(rng)
         expected = update_resolved(stratum, belief, action, evidence)
-        got, impossible = kernel.weigh(kernel.predict(belief.tolist(), action), kernel.likelihood(action, evidence))
-        assert impossible == expected.impossible
-        np.testing.assert_allclose(got, expected.belief, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(kernel.values(got), expected.belief @ policy.Q, rtol=1e-12, atol=1e-12)
         observed = observe_resolved(stratum, belief, evidence)
-        got, impossible = kernel.weigh(belief.tolist(), kernel.likelihood(0, evidence))
-        assert impossible == observed.impossible
-        np.testing.assert_allclose(got, observed.belief, rtol=1e-12, atol=1e-15)
+        updaters: list[tuple[Updater[Any], Any]] = [(plain, belief.tolist()), (numpy, belief)]
+        for updater, start in updaters:
+            got, impossible = updater.weigh(updater.predict(start, action), action, evidence)
+            assert impossible == expected.impossible
+            np.testing.assert_allclose(updater.array(got), expected.belief, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(updater.choose(got)[2], expected.belief @ policy.Q, rtol=1e-12, atol=1e-12)
+            got, impossible = updater.weigh(start, 0, evidence)
+            assert impossible == observed.impossible
+            np.testing.assert_allclose(updater.array(got), observed.belief, rtol=1e-12, atol=1e-15)
         belief = expected.belief
 
 
@@ -65,8 +69,7 @@ def test_a_controller_decides_as_it_would_through_numpy(first_step: str) -> None
     stratum = random_stratum(rng, 4, 3, first_step)
     policy = Policy("h", "test", {"s": QTablePolicy("s", stratum.states, stratum.actions, rng.normal(size=(4, 3)))})
     model = Model((stratum,), source="random")
-    small, plain = StrataController(model, policy), StrataController(model, policy)
-    plain._kernels = {"s": None}  # the numpy path, as for a big stratum
+    small, plain = StrataController(model, policy), StrataController(model, policy, updater=NumpyUpdater)
     for _ in range(200):
         evidence = {"sense": f"o{rng.integers(3)}"} if rng.random() < 0.8 else {"sense": rng.dirichlet(np.ones(3)).tolist()}
         a, b = small.step(evidence), plain.step(evidence)
@@ -80,8 +83,9 @@ def test_a_controller_decides_as_it_would_through_numpy(first_step: str) -> None
 def test_big_or_sparse_strata_and_alpha_vector_policies_go_through_numpy() -> None:
     rng = np.random.default_rng(1)
     big = random_stratum(rng, MAX_STATES + 1, 2)
-    assert kernel_for(big, QTablePolicy("s", big.states, big.actions, np.zeros((MAX_STATES + 1, 2)))) is None
+    big_q = QTablePolicy("s", big.states, big.actions, np.zeros((MAX_STATES + 1, 2)))
+    assert isinstance(updater_for(big, big_q), NumpyUpdater)
     small = random_stratum(rng, 3, 2)
     alpha = AlphaVectorPolicy("s", small.states, small.actions, np.zeros((2, 3)), np.array([0, 1]))
-    assert kernel_for(small, alpha) is None
-    assert kernel_for(small, QTablePolicy("s", small.states, small.actions, np.zeros((3, 2)))) is not None
+    assert isinstance(updater_for(small, alpha), NumpyUpdater)
+    assert isinstance(updater_for(small, QTablePolicy("s", small.states, small.actions, np.zeros((3, 2)))), PlainUpdater)

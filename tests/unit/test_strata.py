@@ -9,6 +9,7 @@ from pepper_pomdp.errors import EvidenceError, ModelError
 from pepper_pomdp.pomdp.io.model_file import load_model, parse_model
 from pepper_pomdp.pomdp.solvers import train
 from pepper_pomdp.pomdp.strata import StrataController
+from pepper_pomdp.pomdp.updaters import NumpyUpdater
 
 SCENARIO = [
     ({"distance": "far"}, "Call"),
@@ -201,9 +202,8 @@ accuracy = 0.8
 @pytest.mark.parametrize("path", ["plain floats", "numpy"])
 def test_evidence_weighed_after_the_decision_gives_the_belief_of_the_whole_act(paper, path: str) -> None:
     def controller() -> StrataController:
-        c = StrataController(*paper)
-        if path == "numpy":
-            c._kernels = dict.fromkeys(c._kernels)  # the path of strata without a small Q-table kernel
+        # The numpy updater: the path of strata without a small Q table.
+        c = StrataController(*paper, updater=NumpyUpdater) if path == "numpy" else StrataController(*paper)
         for evidence, _ in SCENARIO[:4]:
             c.step(evidence)
         return c
