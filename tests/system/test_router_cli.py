@@ -6,11 +6,11 @@ endpoint moved to a free loopback port), ``pepper-pomdp serve``,
 ``pepper-bridge`` and a virtual Pepper playing the paper's scenario. The
 secured routers run with what ``pepper-pomdp init secured`` wrote: its
 passwords or test certificates, and the bridge's and the service's zenoh
-files as written; the mTLS topology is init's whole set as written (its own
-router.json5 and service.toml too, at the user's own pace), so that a secured
-topology written by init is seen to carry the dialogue on one machine
-without an edit. One scenario run per configuration; the others at twice
-the pace, with turn windows to match.
+files as written; the mTLS topology's router is init's own router.json5, as
+written, so that a secured topology written by init is seen to carry the
+dialogue on one machine without an edit. One scenario run per configuration,
+each at twice the pace, with the service's turn windows to match (the one
+change made to init's service.toml; test_docs_first_hour.py runs it whole).
 """
 
 from __future__ import annotations
@@ -84,11 +84,18 @@ def _acl(tmp: Path, stack: ExitStack) -> Topology:
     dictionary = json.dumps(str(folder / "credentials.txt"))
     stack.callback(_router("--config", "acl", "--listen", f"tcp/127.0.0.1:{port}",
                            "--cfg", f"transport/auth/usrpwd/dictionary_file:{dictionary}").stop)
-    # The bridge's files as init wrote them; the service's zenoh file too, under turn windows
-    # scaled to a user played twice as fast (the mTLS run below takes init's service.toml whole).
+    return Topology(["--config", str(_scaled(tmp, folder))], ["--config", str(folder / "bridge-r1.toml")], 0.5)
+
+
+def _scaled(tmp: Path, folder: Path) -> Path:
+    """init's service.toml with turn windows for a user played twice as fast: its own [zenoh] table
+    (the zenoh file init wrote beside it) under the tests' scaled [turns]."""
+    written = (folder / "service.toml").read_text()
     config = scaled_service_config(tmp / "service.toml")
-    config.write_text(config.read_text() + f'\n[zenoh]\nconfig = "{folder / "service-zenoh.json5"}"\n')
-    return Topology(["--config", str(config)], ["--config", str(folder / "bridge-r1.toml")], 0.5)
+    zenoh_table = written[written.index("[zenoh]"):written.index("[log]")]
+    config.write_text(config.read_text() + "\n" + zenoh_table.replace('"service-zenoh.json5"',
+                                                                     f'"{folder / "service-zenoh.json5"}"'))
+    return config
 
 
 def _mtls(tmp: Path, stack: ExitStack) -> Topology:
@@ -97,10 +104,9 @@ def _mtls(tmp: Path, stack: ExitStack) -> Topology:
     port = free_port()
     folder = tmp / "secured"
     _init("secured", str(folder), "--auth", "mtls", "--port", str(port))
-    # init's router.json5 (the shipped router-mtls.json5 with its paths filled in), as written,
-    # and its service.toml: at the user's own pace, which its turn windows are for.
+    # init's router.json5 (the shipped router-mtls.json5 with its paths filled in), as written.
     stack.callback(_router("--config", str(folder / "router.json5")).stop)
-    return Topology(["--config", str(folder / "service.toml")], ["--config", str(folder / "bridge-r1.toml")], 1.0)
+    return Topology(["--config", str(_scaled(tmp, folder))], ["--config", str(folder / "bridge-r1.toml")], 0.5)
 
 
 TOPOLOGIES = {"plain": _plain, "fleet": _fleet, "acl": _acl, "mtls": _mtls}
