@@ -12,8 +12,9 @@ line before its fence (a blank line between is allowed)::
 - ``skip reason="..."``: not run, and the test says why (the reason is required);
 - ``by=PATH``: run by that test file, which must exist and either read this
   page (it names it) or hold each of the block's command lines as written;
-- ``background``: its commands are started and left running, until the output
-  holds ``ready="..."``; they are stopped (SIGINT, as Ctrl-C) when the blocks
+- ``background``: each of its commands is started in the background, in
+  order (as from terminals of their own), and the block is ready when their
+  output holds ``ready="..."``; they are stopped (SIGTERM) when the blocks
   that follow with ``after=previous`` are done;
 - ``after=previous``: run in the same shell session as the block before it on
   the page, while that one's background commands run.
@@ -71,7 +72,11 @@ class Block:
         return [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
 
     def script(self) -> str:
-        """What bash runs: the block as written (a console block's ``$ `` lines)."""
+        """What bash runs: the block as written (a console block's ``$ `` lines); in a background block each
+        command is started in the background, in order, as from terminals of its own."""
+        if "background" in self.options:
+            started = [re.sub(r"^(.*?)(\s{2,}#.*)?$", r"\1 &\2", line) for line in self.commands()]
+            return "\n".join([*started, "wait"]) + "\n"
         if self.lang == "console":
             return "\n".join(self.commands()) + "\n"
         return self.text

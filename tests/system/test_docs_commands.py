@@ -41,7 +41,7 @@ ip link set lo up 2>/dev/null || true
 set -m  # each background block in a process group of its own, so that it can be stopped whole
 started=()
 stop() {
-  for pid in "${started[@]}"; do kill -INT -- "-$pid" 2>/dev/null; done
+  for pid in "${started[@]}"; do kill -TERM -- "-$pid" 2>/dev/null; done
   for pid in "${started[@]}"; do
     for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
     kill -KILL -- "-$pid" 2>/dev/null
