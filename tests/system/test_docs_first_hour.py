@@ -254,11 +254,9 @@ def test_completion_lines(tmp_path: Path) -> None:
 # --- every such line is one of these --------------------------------------------------------------
 
 def test_every_such_command_is_run_here() -> None:
-    """Every line of those kinds in the documents (and in the pages of docs/, where the README's
-    sections are told in full) is a line of a block that a test here runs."""
-    pages = [REPO / "README.md", REPO / "deploy" / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-    blocks = [b for page in pages if page.is_file() for b in
-              re.findall(r"^```sh\n(.*?)^```", page.read_text(encoding="utf-8"), re.MULTILINE | re.DOTALL)]
+    """Every line of those kinds in README.md and deploy/README.md is a line of a block that a test
+    here runs (the pages of docs/ have tests of their own)."""
+    blocks = [b for doc in DOCS for b in _blocks(doc)]
     wanted = {line for block in blocks for line in _commands(block) if KINDS.search(line)}
     ran = {line for doc, anchor in RUN for line in _commands(_block(doc, anchor))}
     missing = wanted - ran
