@@ -68,7 +68,7 @@ def main() -> None:
                     seen[m] = p
 
         started = time.monotonic()
-        policy = PointBased(time_limit=args.time_limit).solve(stratum, record)
+        policy = PointBased(time_limit=args.time_limit).solve(stratum, progress=record)
         solve_time = time.monotonic() - started
         for m in marks:  # stopped early (precision reached): the last bounds stand
             seen.setdefault(m, last[0])

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 from collections.abc import Sequence
@@ -21,13 +20,7 @@ from pepper_pomdp.pomdp.io.model_file import load_model
 from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
 from pepper_pomdp.pomdp.model import FloatArray, Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy
-from pepper_pomdp.pomdp.solvers import (
-    QMDP,
-    QLearning,
-    default_policy,
-    q_learning_policy,
-    solve_model,
-)
+from pepper_pomdp.pomdp.solvers import QMDP, Progress, QLearning, default_policy, solve_model
 from pepper_pomdp.pomdp.strata import StrataController, TurnOutcome
 
 __all__ = ["check_output_path", "load_model_args", "model_strata", "parse_turn", "simulate", "trace", "train_command"]
@@ -282,20 +275,21 @@ def train_command(args: argparse.Namespace) -> int:
     model = load_model_args(args)
     with stop_on_signals() as stop:
         if learner is None:
-            policy = solve_model(model, QMDP())  # seconds at most: finished, then stopped
+            policy = solve_model(model, QMDP(), stop=stop)  # seconds at most
         else:
             total = args.episodes * len(model.strata)
             done = [0]  # episodes run, for the message if stopped
+            counted: dict[str, int] = {}
 
-            def count(_episode: int) -> None:
-                done[0] += 1
-                bar.update(1)
+            def count(p: Progress) -> None:
+                new = p.done - counted.get(p.stratum, 0)
+                counted[p.stratum] = p.done
+                done[0] += new
+                bar.update(new)
 
             with tqdm(total=total, unit="episode", disable=None if total >= 1000 else True, file=sys.stderr) as bar:
-                policy = q_learning_policy(model, learner, count, stop=stop)
-        if stop():
-            policy = dataclasses.replace(policy, settings=policy.settings | {"stopped_by": stop.name})
-        save_policy(policy, args.output)
+                policy = solve_model(model, learner, progress=count, stop=stop)
+        save_policy(policy, args.output)  # stopped, its settings say by what
     if stop():
         after = f" after {done[0]} of {total} episodes" if learner is not None else ""
         print(f"stopped by {stop.name}{after}: wrote the best policy found so far to {args.output} ({args.method})",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
+from types import TracebackType
 
 import msgspec
 from tqdm import tqdm
@@ -17,11 +17,10 @@ from pepper_pomdp.cli.options import (
     positive_float,
     positive_int,
 )
-from pepper_pomdp.cli.stopping import StopRequest, stop_on_signals
+from pepper_pomdp.cli.stopping import stop_on_signals
 from pepper_pomdp.errors import PolicyError
 from pepper_pomdp.pomdp.io.policy_file import load_policy, save_policy
-from pepper_pomdp.pomdp.model import Stratum
-from pepper_pomdp.pomdp.policy import Policy, StratumPolicy
+from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.pomdp.simulate import evaluate, trace_episode
 from pepper_pomdp.pomdp.solvers import QMDP, PointBased, Progress, solve_model
 
@@ -41,21 +40,12 @@ def solve_command(args: argparse.Namespace) -> int:
 
         require_matplotlib()
         check_plot_path(args.plot)
-    start = time.monotonic()
-    solved: dict[str, StratumPolicy] = {}
-    bounds: dict[str, list[tuple[float, float, float]]] = {}
     solver = PointBased(time_limit=args.time_limit, precision=args.precision, max_trials=args.max_trials)
-    with stop_on_signals() as stop:
-        for i, stratum in enumerate(strata):
-            # Each stratum gets an even share of what is left, so fast ones leave time to the others.
-            # Once stopped, the strata left keep the bound their search starts from: still a policy.
-            left = max(0.0, args.time_limit - (time.monotonic() - start))
-            share = PointBased(time_limit=left / (len(strata) - i), precision=args.precision, max_trials=args.max_trials)
-            solved[stratum.name] = _solve_one(share, stratum, args.quiet, bounds.setdefault(stratum.name, []), stop)
-        settings = solver.settings() | ({"stopped_by": stop.name} if stop() else {})
-        policy = Policy(model_hash=model.content_hash(), method=solver.name, strata=solved, settings=settings,
-                        model_source=model.source)
+    with stop_on_signals() as stop, _Display(args.quiet) as display:
+        # The time limit is for the whole model: solve_model shares it among the strata.
+        policy = solve_model(model, solver, strata=strata, time_limit=args.time_limit, progress=display.show, stop=stop)
         save_policy(policy, args.output)
+    solved = policy.strata
     if stop():
         print(f"stopped by {stop.name}: wrote the best policy found so far to {args.output} "
               f"({solver.name}, {', '.join(solved)})", file=sys.stderr)
@@ -65,23 +55,39 @@ def solve_command(args: argparse.Namespace) -> int:
     if args.plot:
         from pepper_pomdp.plots import solver_bounds
 
-        print(f"wrote {solver_bounds(bounds, args.plot, title=f'{model.source}: bounds at b0')}")
+        print(f"wrote {solver_bounds(display.bounds, args.plot, title=f'{model.source}: bounds at b0')}")
     return 0
 
 
-def _solve_one(solver: PointBased, stratum: Stratum, quiet: bool,
-               bounds: list[tuple[float, float, float]], stop: StopRequest) -> StratumPolicy:
-    with tqdm(total=round(solver.time_limit, 1), unit="s", desc=stratum.name, file=sys.stderr,
-              disable=True if quiet else None, bar_format="{desc}: {n:.1f}/{total:.1f} s |{bar:20}| {postfix}") as bar:
-        def show(p: Progress) -> None:
-            bounds.append((p.elapsed, p.lower, p.upper))
-            bar.n = min(round(p.elapsed, 1), bar.total)
-            bar.set_postfix_str(f"lower {p.lower:.5g}  upper {p.upper:.5g}  gap {p.gap:.3g}  vectors {p.vectors}")
+class _Display:
+    """The search as it goes: a bar per stratum on stderr, its bounds at b0 on stdout when it is done,
+    and every report's bounds kept for ``--plot``."""
 
-        policy = solver.solve(stratum, show, stop=stop)
-    print(f"{stratum.name}: value at b0 in [{policy.lower:.6g}, {policy.upper:.6g}] "
-          f"(gap {policy.upper - policy.lower:.3g}), {len(policy.vectors)} vectors")
-    return policy
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.bounds: dict[str, list[tuple[float, float, float]]] = {}
+        self._bar: tqdm | None = None
+
+    def __enter__(self) -> _Display:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, tb: TracebackType | None) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def show(self, p: Progress) -> None:
+        self.bounds.setdefault(p.stratum, []).append((p.elapsed, p.lower, p.upper))
+        if self._bar is None:
+            self._bar = tqdm(total=round(p.time_limit, 1), unit="s", desc=p.stratum, file=sys.stderr,
+                             disable=True if self.quiet else None,
+                             bar_format="{desc}: {n:.1f}/{total:.1f} s |{bar:20}| {postfix}")
+        bar = self._bar
+        bar.n = min(round(p.elapsed, 1), bar.total)
+        bar.set_postfix_str(f"lower {p.lower:.5g}  upper {p.upper:.5g}  gap {p.gap:.3g}  vectors {p.vectors}")
+        if p.final:
+            bar.close()
+            self._bar = None
+            print(f"{p.stratum}: value at b0 in [{p.lower:.6g}, {p.upper:.6g}] (gap {p.gap:.3g}), {p.vectors} vectors")
 
 
 def evaluate_command(args: argparse.Namespace) -> int:

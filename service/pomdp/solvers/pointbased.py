@@ -29,7 +29,7 @@ them, 15.9 against a lower bound of 20.5 on RockSample 7,8.)
 
 The search has no randomness: for the same model, settings and number of
 trials it gives the same bounds and vectors. A time limit stops it between
-backups.
+backups: its own ``time_limit``, or the caller's if that is shorter.
 """
 
 from __future__ import annotations
@@ -44,29 +44,13 @@ from pepper_pomdp.errors import ModelError
 from pepper_pomdp.pomdp.model import FloatArray, Stratum
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy
 from pepper_pomdp.pomdp.solvers.arrays import FlatPomdp, flatten, settings_of
+from pepper_pomdp.pomdp.solvers.interface import Progress, ProgressCallback, Stop
 from pepper_pomdp.pomdp.solvers.qmdp import value_iteration
 from pepper_pomdp.pomdp.transitions import next_values_each, predict_each, weighted_rows
 
-__all__ = ["Bounds", "PointBased", "Progress", "SearchState"]
+__all__ = ["Bounds", "PointBased", "SearchState"]
 
 IntArray = np.ndarray
-
-
-@dataclass(frozen=True, slots=True)
-class Progress:
-    """A snapshot of the search, as the progress callback receives it."""
-
-    elapsed: float
-    lower: float
-    upper: float
-    vectors: int
-    points: int
-    trials: int
-    backups: int
-
-    @property
-    def gap(self) -> float:
-        return self.upper - self.lower
 
 
 @dataclass(frozen=True, slots=True)
@@ -279,10 +263,11 @@ class PointBased:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, progress: Callable[[Progress], None] | None = None, *,
-              stop: Callable[[], bool] | None = None) -> AlphaVectorPolicy:
-        """The lower bound's alpha vectors; ``stop()`` true ends the search early (with what it has)."""
-        state, bounds = self.search(stratum, progress, stop=stop)
+    def solve(self, stratum: Stratum, *, time_limit: float | None = None, progress: ProgressCallback | None = None,
+              stop: Stop | None = None, index: int = 0) -> AlphaVectorPolicy:
+        """The lower bound's alpha vectors; ``stop()`` true ends the search early (with what it has).
+        A report every half second or so, with both bounds at b0."""
+        state, bounds = self.search(stratum, progress, stop=stop, time_limit=time_limit)
         return AlphaVectorPolicy(
             stratum=stratum.name, states=stratum.states, actions=stratum.actions,
             vectors=state.lower.G.copy(), vector_actions=state.lower.actions.copy(),
@@ -292,17 +277,25 @@ class PointBased:
     # -- the search ----------------------------------------------------------
 
     def search(
-        self, stratum: Stratum, progress: Callable[[Progress], None] | None = None, *,
-        stop: Callable[[], bool] | None = None,
+        self, stratum: Stratum, progress: ProgressCallback | None = None, *,
+        stop: Stop | None = None, time_limit: float | None = None,
     ) -> tuple[SearchState, Bounds]:
+        """Both bounds as the search left them, and why it stopped (``solve``'s options)."""
         if not 0.0 <= stratum.discount < 1.0:
             # Both bounds start from sums over an infinite horizon: R / (1 - γ) has no value at γ = 1.
             raise ModelError(f"stratum {stratum.name!r}: the point-based solver needs a discount in [0, 1), "
                              f"not {stratum.discount:g} (Q-learning and QMDP take any)")
         start = time.monotonic()
-        deadline = start + self.time_limit
+        limit = self.time_limit if time_limit is None else min(self.time_limit, time_limit)
+        deadline = start + limit
         pomdp = flatten(stratum)
-        state = SearchState(pomdp, _blind_lower_bound(pomdp), _UpperBound(_fib_corners(pomdp, self.fib_share * self.time_limit, stop)))
+        state = SearchState(pomdp, _blind_lower_bound(pomdp), _UpperBound(_fib_corners(pomdp, self.fib_share * limit, stop)))
+
+        def report(now: float, lower: float, upper: float, final: bool = False) -> None:
+            assert progress is not None
+            progress(Progress(stratum.name, now - start, limit, state.trials, self.max_trials, final, lower, upper,
+                              state.lower.size, state.upper.size, state.backups))
+
         b0 = pomdp.b0
         last_report = -1.0
         last_upper_prune = 64
@@ -313,7 +306,7 @@ class PointBased:
             now = time.monotonic()
             if progress is not None and now - last_report >= 0.5:
                 last_report = now
-                progress(Progress(now - start, lower, upper, state.lower.size, state.upper.size, state.trials, state.backups))
+                report(now, lower, upper)
             if upper - lower <= self.precision:
                 reason = "precision reached"
                 break
@@ -335,10 +328,10 @@ class PointBased:
                 state.upper.prune()
                 last_upper_prune = max(64, state.upper.size)
         lower, upper = state.lower.value(b0), float(state.upper.values(b0[None])[0])
-        elapsed = time.monotonic() - start
+        now = time.monotonic()
         if progress is not None:
-            progress(Progress(elapsed, lower, upper, state.lower.size, state.upper.size, state.trials, state.backups))
-        return state, Bounds(lower, upper, elapsed, state.trials, state.backups, reason)
+            report(now, lower, upper, final=True)
+        return state, Bounds(lower, upper, now - start, state.trials, state.backups, reason)
 
     def _trial(self, state: SearchState, epsilon: float, deadline: float) -> None:
         gamma = state.pomdp.discount

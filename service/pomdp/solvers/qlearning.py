@@ -6,6 +6,8 @@ through the learnt Q. In the limit it converges to QMDP's Q.
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -15,6 +17,7 @@ from pepper_pomdp.errors import PolicyError
 from pepper_pomdp.pomdp.model import FloatArray, Stratum
 from pepper_pomdp.pomdp.policy import QTablePolicy
 from pepper_pomdp.pomdp.solvers.arrays import settings_of
+from pepper_pomdp.pomdp.solvers.interface import Progress, ProgressCallback, Stop, halting
 from pepper_pomdp.pomdp.transitions import SparseTransitions, sample_next
 
 __all__ = ["QLearning", "q_learning"]
@@ -93,9 +96,23 @@ class QLearning:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, progress: Callable[[int], None] | None = None, *, offset: int = 0,
-              stop: Callable[[], bool] | None = None) -> QTablePolicy:
-        """Q-learning on ``stratum`` with seed ``seed + offset`` (a model's strata get offsets 0, 1, ...)."""
+    def solve(self, stratum: Stratum, *, time_limit: float | None = None, progress: ProgressCallback | None = None,
+              stop: Stop | None = None, index: int = 0) -> QTablePolicy:
+        """Q-learning on ``stratum`` with seed ``seed + index``; a report after each episode.
+
+        Stopped or out of time, it ends between episodes with the Q learnt so far."""
+        start = time.monotonic()
+        limit = math.inf if time_limit is None else time_limit
+        done = 0
+
+        def each(episode: int) -> None:
+            nonlocal done
+            done = episode + 1
+            if progress is not None and done < self.episodes:  # the last one is the final report
+                progress(Progress(stratum.name, time.monotonic() - start, limit, done, self.episodes))
+
         Q = q_learning(stratum, episodes=self.episodes, steps=self.steps, alpha=self.alpha, epsilon=self.epsilon,
-                       seed=self.seed + offset, progress=progress, stop=stop)
+                       seed=self.seed + index, progress=each, stop=halting(stop, time_limit, start))
+        if progress is not None:
+            progress(Progress(stratum.name, time.monotonic() - start, limit, done, self.episodes, final=True))
         return QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)
