@@ -84,7 +84,8 @@ class Block:
 
 def parse_marker(text: str) -> dict[str, str]:
     """``skip reason="x", by=PATH`` -> ``{"skip": "", "reason": "x", "by": "PATH"}``."""
-    lexer = shlex.shlex(text.replace(",", " "), posix=True)
+    lexer = shlex.shlex(text, posix=True)
+    lexer.whitespace += ","
     lexer.whitespace_split = True
     options: dict[str, str] = {}
     for word in lexer:
