@@ -30,7 +30,7 @@ from pepper_pomdp.errors import EvidenceError, PolicyError
 from pepper_pomdp.pomdp.belief import EvidenceValue, Resolved, resolve_evidence
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, FloatArray, Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy, StratumPolicy
-from pepper_pomdp.pomdp.updaters import Updater, updater_for
+from pepper_pomdp.pomdp.updaters import Updater, update, updater_for
 
 __all__ = ["StrataController", "StratumReport", "TurnOutcome"]
 
@@ -258,7 +258,7 @@ class StrataController:
         if action is None:  # weighed against the belief as it is, with action 0's Z (no action yet)
             state, impossible = updater.weigh(node.state, 0, evidence)
         else:
-            state, impossible = updater.weigh(updater.predict(node.state, action), action, evidence)
+            state, impossible = update(updater, node.state, action, evidence)
         node.set(state)
         self._weighed[node.stratum.name] = (node, 0 if action is None else action)
         return impossible

@@ -1,11 +1,12 @@
 """Belief updaters: equation (1) for one stratum, each in a representation of the belief of its own.
 
-As POMDPs.jl's ``update(up, b, a, o)``: an ``Updater`` predicts a belief
-forward, weighs a turn's evidence in (alone, for evidence that comes after
-the turn was decided), and gives its stratum policy's choice at the belief,
-computed in the same representation (``choose``, which is where a
-representation pays or costs most). Its beliefs are opaque to the caller,
-who keeps them and asks ``array`` for the read-only numpy view it reports.
+As POMDPs.jl's ``update(up, b, a, o)`` (``update`` here): an ``Updater``
+predicts a belief forward, weighs a turn's evidence in (alone, for evidence
+that comes after the turn was decided, or against b0 on a first step), and
+gives its stratum policy's choice at the belief, computed in the same
+representation (``choose``, which is where a representation pays or costs
+most). Its beliefs are opaque to the caller, who keeps them and asks
+``array`` for the read-only numpy view it reports.
 
 - ``NumpyUpdater``: the functions of ``pomdp.belief`` on read-only arrays;
   any stratum, any policy.
@@ -34,7 +35,7 @@ from pepper_pomdp.pomdp.belief import Resolved, likelihood, predict
 from pepper_pomdp.pomdp.model import FloatArray, Stratum
 from pepper_pomdp.pomdp.policy import QTablePolicy, StratumPolicy
 
-__all__ = ["MAX_ACTIONS", "MAX_STATES", "NumpyUpdater", "PlainUpdater", "Updater", "updater_for"]
+__all__ = ["MAX_ACTIONS", "MAX_STATES", "NumpyUpdater", "PlainUpdater", "Updater", "update", "updater_for"]
 
 #: Strata up to this size with a Q table and dense transitions take the plain-float updater.
 MAX_STATES = 8
@@ -66,6 +67,12 @@ class Updater(Protocol[B]):
     def array(self, belief: B) -> FloatArray:
         """``belief`` as a read-only array, in state order."""
         ...
+
+
+def update(updater: Updater[B], belief: B, action: int, evidence: Resolved) -> tuple[B, bool]:
+    """Equation (1), POMDPs.jl's ``update(up, b, a, o)``: ``belief`` predicted with ``action``, then
+    ``evidence`` weighed in; True when it was impossible (the prediction is kept)."""
+    return updater.weigh(updater.predict(belief, action), action, evidence)
 
 
 def _frozen(array: FloatArray) -> FloatArray:
