@@ -11,7 +11,8 @@ line before its fence (a blank line between is allowed)::
 
 - ``skip reason="..."``: not run, and the test says why (the reason is required);
 - ``by=PATH``: run by that test file, which must exist and either read this
-  page (it names it) or hold each of the block's command lines as written;
+  page (it names it) or hold each of the block's command lines, as written or
+  as the strings of an argument list;
 - ``background``: each of its commands is started in the background, in
   order (as from terminals of their own), and the block is ready when their
   output holds ``ready="..."``; they are stopped (SIGTERM) when the blocks
@@ -142,8 +143,15 @@ def deferred_to(block: Block) -> str | None:
     return block.options.get("by") or PAGE_TESTS.get(block.page)
 
 
+def _as_arguments(line: str, source: str) -> bool:
+    """Whether every argument of ``line`` after its program is a string of ``source``, as in an argv list."""
+    words = shlex.split(line, comments=True)[1:]
+    return bool(words) and all(f'"{word}"' in source or f"'{word}'" in source for word in words)
+
+
 def check_deferral(block: Block, test_file: str) -> None:
-    """That ``test_file`` exists and runs ``block``: it reads the page, or holds each command line."""
+    """That ``test_file`` exists and runs ``block``: it reads the page, or holds each command line (as written,
+    or as the strings of an argument list)."""
     path = REPO / test_file
     assert path.is_file(), f"{block.name}: the test named to run it, {test_file}, does not exist"
     source = path.read_text(encoding="utf-8")
@@ -153,5 +161,5 @@ def check_deferral(block: Block, test_file: str) -> None:
     if names_page:
         return
     bare = [re.sub(r"(?<![\w/])\.venv/bin/", "", line) for line in block.commands()]
-    missing = [line for line in bare if line not in source]
+    missing = [line for line in bare if line not in source and not _as_arguments(line, source)]
     assert not missing, f"{block.name}: {test_file} neither reads {block.page} nor holds these lines: {missing}"

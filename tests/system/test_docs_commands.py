@@ -14,6 +14,7 @@ background block is skipped while that port is taken.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shlex
 import shutil
@@ -102,7 +103,15 @@ def _driver(group: list[Block], work: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _needs_qi(group: list[Block]) -> bool:
+    """The virtual Pepper, the bridge and the demo run on libqi (PyPI has it for Linux x86_64 only)."""
+    words = {word for block in group for line in block.commands() for word in shlex.split(line, comments=True)}
+    return bool({".venv/bin/pepper-bridge", "virtual-pepper", "demo", "make"} & words)
+
+
 def _run(group: list[Block], tmp_path: Path) -> None:
+    if _needs_qi(group) and importlib.util.find_spec("qi") is None:
+        pytest.skip("needs the qi package (libqi), which PyPI has for Linux x86_64 and CPython 3.10-3.12 only")
     if not NAMESPACE and any("background" in b.options for b in group) and _port_taken():
         pytest.skip("tcp/127.0.0.1:7447 is taken on this machine and no network namespace can be made here")
     work = _scratch(tmp_path)
