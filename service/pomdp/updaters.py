@@ -140,7 +140,7 @@ class PlainUpdater:
     def predict(self, belief: list[float], action: int) -> list[float]:
         return [sum(map(mul, belief, column)) for column in self._columns[action]]
 
-    def likelihood(self, action: int, evidence: Sequence[tuple[str, int | FloatArray]]) -> list[float] | None:
+    def _likelihood(self, action: int, evidence: Sequence[tuple[str, int | FloatArray]]) -> list[float] | None:
         """P(evidence | s', a) for every s', or None with no evidence (as ``belief.likelihood``)."""
         result: list[float] | None = None
         for name, value in evidence:
@@ -153,7 +153,7 @@ class PlainUpdater:
         return result
 
     def weigh(self, belief: list[float], action: int, evidence: Resolved) -> tuple[list[float], bool]:
-        lik = self.likelihood(action, evidence)
+        lik = self._likelihood(action, evidence)
         if lik is None:
             return belief, False
         posterior = list(map(mul, belief, lik))
