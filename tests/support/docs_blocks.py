@@ -33,16 +33,23 @@ from pathlib import Path
 from tests.support.paths import REPO
 
 #: The pages whose blocks are run; deploy/README.md stays beside the files it installs.
-PAGES = ("README.md", *sorted(p.relative_to(REPO).as_posix() for p in (REPO / "docs").glob("*.md")),
-         "deploy/README.md")
+PAGES = (
+    "README.md",
+    *sorted(p.relative_to(REPO).as_posix() for p in (REPO / "docs").glob("*.md")),
+    "deploy/README.md",
+)
 #: Pages whose every block is run by a test of their own, which reads the page.
 PAGE_TESTS = {"docs/ros2.md": "tests/system/test_ros2_docs.py"}
 LANGUAGES = ("sh", "bash", "console")
 OPTIONS = {"skip", "reason", "by", "background", "ready", "after"}
 
-_FENCE = re.compile(r"^(?P<indent> *)```(?P<lang>[\w-]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
-                    re.MULTILINE | re.DOTALL)
-_MARKER = re.compile(r"<!--\s*docs-test:(?P<options>(?:(?!-->).)*)-->[ \t]*\n(?:[ \t]*\n)?[ \t]*\Z", re.DOTALL)
+_FENCE = re.compile(
+    r"^(?P<indent> *)```(?P<lang>[\w-]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
+    re.MULTILINE | re.DOTALL,
+)
+_MARKER = re.compile(
+    r"<!--\s*docs-test:(?P<options>(?:(?!-->).)*)-->[ \t]*\n(?:[ \t]*\n)?[ \t]*\Z", re.DOTALL
+)
 
 
 class MarkerError(ValueError):
@@ -70,7 +77,9 @@ class Block:
             lines = [line[2:] for line in self.text.splitlines() if line.startswith("$ ")]
         else:
             lines = self.text.replace("\\\n", " ").splitlines()
-        return [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
+        return [
+            line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")
+        ]
 
     def script(self) -> str:
         """What bash runs: the block as written (a console block's ``$ `` lines); in a background block each
@@ -97,7 +106,9 @@ def parse_marker(text: str) -> dict[str, str]:
     if "skip" in options and not options.get("reason"):
         raise MarkerError(f"a skipped block says why (reason=...): {text.strip()!r}")
     if "background" in options and not options.get("ready"):
-        raise MarkerError(f"a background block says what it prints when ready (ready=...): {text.strip()!r}")
+        raise MarkerError(
+            f"a background block says what it prints when ready (ready=...): {text.strip()!r}"
+        )
     if "after" in options and options["after"] != "previous":
         raise MarkerError(f"after= takes 'previous' only: {text.strip()!r}")
     if "by" in options and not options["by"]:
@@ -112,11 +123,11 @@ def page_blocks(page: str) -> list[Block]:
     for match in _FENCE.finditer(text):
         if match["lang"] not in LANGUAGES:
             continue
-        before = text[:match.start()]
+        before = text[: match.start()]
         start = before.rfind("<!--")
         marker = _MARKER.match(before, start) if start >= 0 else None
         options = parse_marker(marker["options"]) if marker else {}
-        body = "\n".join(line[len(match["indent"]):] for line in match["body"].splitlines()) + "\n"
+        body = "\n".join(line[len(match["indent"]) :] for line in match["body"].splitlines()) + "\n"
         found.append(Block(page, before.count("\n") + 1, match["lang"], body, options))
     return found
 
@@ -131,7 +142,9 @@ def groups(blocks: list[Block]) -> list[list[Block]]:
     for block in blocks:
         if "after" in block.options:
             if not out or out[-1][-1].page != block.page:
-                raise MarkerError(f"{block.name}: after=previous, but no block comes before it on the page")
+                raise MarkerError(
+                    f"{block.name}: after=previous, but no block comes before it on the page"
+                )
             out[-1].append(block)
         else:
             out.append([block])
@@ -156,10 +169,15 @@ def check_deferral(block: Block, test_file: str) -> None:
     assert path.is_file(), f"{block.name}: the test named to run it, {test_file}, does not exist"
     source = path.read_text(encoding="utf-8")
     page = Path(block.page)
-    names_page = block.page in source or f'"{page.parent}" / "{page.name}"' in source or (
-        page.parent == Path(".") and f'"{page.name}"' in source)
+    names_page = (
+        block.page in source
+        or f'"{page.parent}" / "{page.name}"' in source
+        or (page.parent == Path(".") and f'"{page.name}"' in source)
+    )
     if names_page:
         return
     bare = [re.sub(r"(?<![\w/])\.venv/bin/", "", line) for line in block.commands()]
     missing = [line for line in bare if line not in source and not _as_arguments(line, source)]
-    assert not missing, f"{block.name}: {test_file} neither reads {block.page} nor holds these lines: {missing}"
+    assert not missing, (
+        f"{block.name}: {test_file} neither reads {block.page} nor holds these lines: {missing}"
+    )

@@ -6,9 +6,10 @@ scratch folder that links every top-level entry of the checkout (so
 ``.venv/bin/pepper-pomdp``, ``service/models/paper.toml`` and
 ``deploy/...`` are where the page says, and what a command writes stays in
 the scratch folder), with the checkout's ``.venv/bin`` first on ``PATH``.
-Where ``unshare`` may make a network namespace, a group runs in one of its
-own, so that its service may listen on ``tcp/127.0.0.1:7447`` as the
-documents say, whatever else runs on this machine; elsewhere a group with a
+Where ``unshare`` may make namespaces, a group runs in a network and a
+process namespace of its own, so that its service may listen on
+``tcp/127.0.0.1:7447`` as the documents say, whatever else runs on this
+machine, and nothing it started outlives it; elsewhere a group with a
 background block is skipped while that port is taken.
 """
 
@@ -62,10 +63,13 @@ ready() {  # LOG PID TEXT: wait until LOG holds TEXT, while PID runs
 
 def _namespace() -> list[str]:
     """``unshare`` into a network namespace of our own, when this machine allows it."""
-    if shutil.which("unshare") is None:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:  # ip brings its loopback up
         return []
-    probe = subprocess.run(["unshare", "-rn", "true"], capture_output=True)
-    return ["unshare", "-rn"] if probe.returncode == 0 else []
+    # A pid namespace too, with unshare's child as its init: when the group is killed (a timeout),
+    # whatever it started goes with it.
+    command = ["unshare", "-rn", "--pid", "--fork", "--kill-child"]
+    probe = subprocess.run([*command, "true"], capture_output=True)
+    return command if probe.returncode == 0 else []
 
 
 NAMESPACE = _namespace()
@@ -94,38 +98,61 @@ def _driver(group: list[Block], work: Path) -> str:
         log = shlex.quote(str(work.parent / f"block{number}.log"))
         name = shlex.quote(block.name)
         if "background" in block.options:
-            lines += [f"bash -x {shlex.quote(str(script))} > {log} 2>&1 &",
-                      "started+=($!)",
-                      f"ready {log} $! {shlex.quote(block.options['ready'])} || {{ echo 'in '{name}; exit 1; }}"]
+            lines += [
+                f"bash -x {shlex.quote(str(script))} > {log} 2>&1 &",
+                "started+=($!)",
+                f"ready {log} $! {shlex.quote(block.options['ready'])} || {{ echo 'in '{name}; exit 1; }}",
+            ]
         else:
-            lines += [f"bash -e -x {shlex.quote(str(script))} > {log} 2>&1 < /dev/null"
-                      f" || {{ status=$?; echo '--- '{name}' failed ('$status'):'; cat {log}; exit 1; }}"]
+            lines += [
+                f"bash -e -x {shlex.quote(str(script))} > {log} 2>&1 < /dev/null"
+                f" || {{ status=$?; echo '--- '{name}' failed ('$status'):'; cat {log}; exit 1; }}"
+            ]
     return "\n".join(lines) + "\n"
 
 
 def _needs_qi(group: list[Block]) -> bool:
     """The virtual Pepper, the bridge and the demo run on libqi (PyPI has it for Linux x86_64 only)."""
-    words = {word for block in group for line in block.commands() for word in shlex.split(line, comments=True)}
+    words = {
+        word
+        for block in group
+        for line in block.commands()
+        for word in shlex.split(line, comments=True)
+    }
     return bool({".venv/bin/pepper-bridge", "virtual-pepper", "demo", "make"} & words)
 
 
 def _run(group: list[Block], tmp_path: Path) -> None:
     if _needs_qi(group) and importlib.util.find_spec("qi") is None:
-        pytest.skip("needs the qi package (libqi), which PyPI has for Linux x86_64 and CPython 3.10-3.12 only")
+        pytest.skip(
+            "needs the qi package (libqi), which PyPI has for Linux x86_64 and CPython 3.10-3.12 only"
+        )
     if not NAMESPACE and any("background" in b.options for b in group) and _port_taken():
-        pytest.skip("tcp/127.0.0.1:7447 is taken on this machine and no network namespace can be made here")
+        pytest.skip(
+            "tcp/127.0.0.1:7447 is taken on this machine and no network namespace can be made here"
+        )
     work = _scratch(tmp_path)
     cache = tmp_path.parent.parent / "docs-cache"  # one policy cache for the whole session
-    env = {**os.environ, "PATH": f"{REPO / '.venv' / 'bin'}:{BIN}:{os.environ['PATH']}",
-           "XDG_CACHE_HOME": str(cache), "PYTHONUNBUFFERED": "1", "QI_LOG_LEVEL": "error"}
+    env = {
+        **os.environ,
+        "PATH": f"{REPO / '.venv' / 'bin'}:{BIN}:{os.environ['PATH']}",
+        "XDG_CACHE_HOME": str(cache),
+        "PYTHONUNBUFFERED": "1",
+        "QI_LOG_LEVEL": "error",
+    }
     env.pop("VIRTUAL_ENV", None)
     driver = tmp_path / "driver.sh"
     driver.write_text(_driver(group, work), encoding="utf-8")
     try:
-        result = subprocess.run([*NAMESPACE, "bash", str(driver)], capture_output=True, text=True, env=env,
-                                timeout=GROUP_TIMEOUT)
+        result = subprocess.run(
+            [*NAMESPACE, "bash", str(driver)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=GROUP_TIMEOUT,
+        )
     except subprocess.TimeoutExpired as timeout:
-        pytest.fail(f"{group[0].name}: not done within {GROUP_TIMEOUT} s\n{timeout.stdout}")
+        pytest.fail(f"{group[0].name}: not done within {GROUP_TIMEOUT} s\n{timeout.stdout!r}")
     assert result.returncode == 0, result.stdout + result.stderr
 
 
