@@ -445,7 +445,8 @@ class Fleet:
         robots = self.robots
         for robot_id, items in observations.items():
             robot = robots.get(robot_id)
-            if robot is None:  # let go for a robot with a bridge later in this batch
+            if robot is None:  # let go for a robot with a bridge later in this batch: refused as it waits
+                self.refused["robot_cap"] += len(items)
                 continue
             try:
                 out += robot.observe_batch(items, now)  # ends with a poll at ``now``
