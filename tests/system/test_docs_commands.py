@@ -15,10 +15,12 @@ background block is skipped while that port is taken.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import shlex
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -78,6 +80,18 @@ NAMESPACE = _namespace()
 def _port_taken(port: int = 7447) -> bool:
     with socket.socket() as sock:
         return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _kill_session(session: int) -> None:
+    """SIGKILL every process of the session the group's driver leads (its background blocks included)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == session:  # the fields after the name: state, ppid, pgrp, session
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(int(stat.parent.name), signal.SIGKILL)
 
 
 def _scratch(tmp_path: Path) -> Path:
@@ -143,17 +157,21 @@ def _run(group: list[Block], tmp_path: Path) -> None:
     env.pop("VIRTUAL_ENV", None)
     driver = tmp_path / "driver.sh"
     driver.write_text(_driver(group, work), encoding="utf-8")
+    proc = subprocess.Popen(
+        [*NAMESPACE, "bash", str(driver)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
     try:
-        result = subprocess.run(
-            [*NAMESPACE, "bash", str(driver)],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=GROUP_TIMEOUT,
-        )
-    except subprocess.TimeoutExpired as timeout:
-        pytest.fail(f"{group[0].name}: not done within {GROUP_TIMEOUT} s\n{timeout.stdout!r}")
-    assert result.returncode == 0, result.stdout + result.stderr
+        output, _ = proc.communicate(timeout=GROUP_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        _kill_session(proc.pid)
+        output, _ = proc.communicate()
+        pytest.fail(f"{group[0].name}: not done within {GROUP_TIMEOUT} s\n{output}")
+    assert proc.returncode == 0, output
 
 
 def _group_id(group: list[Block]) -> str:
