@@ -146,7 +146,9 @@ class Fleet:
         #: Inputs no robot took, by reason.
         self.refused: dict[str, int] = dict.fromkeys(REFUSALS, 0)
         self._result_cap = self.limits.payload_cap("result")
-        self._last_input: dict[str, float] = {}  # robots served on the fly → time of their last input
+        self._last_input: dict[
+            str, float
+        ] = {}  # robots served on the fly → time of their last input
         self._bridges: dict[str, None] = {}  # robots not served whose bridge is up, oldest first
         self._waiting: dict[str, float] = {}  # robots refused for want of room → when last heard
         self._deadlines: list[tuple[float, int, str]] = []
@@ -156,7 +158,9 @@ class Fleet:
         #: Keys already taken apart, of robots served (a key is parsed once, not per sample).
         self._parsed: dict[str, keys.BusKey] = {}
         self._parsed_of: dict[str, list[str]] = defaultdict(list)  # robot → its keys in ``_parsed``
-        self._parsed_cap = 8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
+        self._parsed_cap = (
+            8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
+        )
         self._refusal_logged: dict[str, float] = {}
         self._overflow_since = 0
         self._overflow_robots: set[str] = set()
@@ -242,14 +246,24 @@ class Fleet:
         return dict(total)
 
     def service_health(self) -> ServiceHealth:
-        return ServiceHealth(service=self._service_id or "-", served=len(self.robots), listed=len(self.listed),
-                             bridged=self.bridged, cap=self.limits.robots if self.any_robot else 0,
-                             waiting=self.waiting, refused=dict(self.refused), evicted=self.evicted,
-                             expired=self.expired, stamp=self.clock())
+        return ServiceHealth(
+            service=self._service_id or "-",
+            served=len(self.robots),
+            listed=len(self.listed),
+            bridged=self.bridged,
+            cap=self.limits.robots if self.any_robot else 0,
+            waiting=self.waiting,
+            refused=dict(self.refused),
+            evicted=self.evicted,
+            expired=self.expired,
+            stamp=self.clock(),
+        )
 
     # -- admission -----------------------------------------------------------------
 
-    def _robot(self, robot_id: str, now: float, out: list[Action], bridged: bool = False) -> RobotDialogue | None:
+    def _robot(
+        self, robot_id: str, now: float, out: list[Action], bridged: bool = False
+    ) -> RobotDialogue | None:
         """The robot's dialogue, made on its input if it may be served; None if not."""
         robot = self.robots.get(robot_id)
         if robot is not None:
@@ -259,7 +273,9 @@ class Fleet:
         if robot_id in self.listed:
             return self._serve(robot_id, now, out)
         if not self.any_robot:
-            self.refused["not_served"] += 1  # another service's robot on a shared wildcard: not ours
+            self.refused["not_served"] += (
+                1  # another service's robot on a shared wildcard: not ours
+            )
             return None
         bridged = bridged or robot_id in self._bridges
         if len(self._last_input) >= self.limits.robots and not (bridged and self._evict(now, out)):
@@ -269,7 +285,13 @@ class Fleet:
 
     def _serve(self, robot_id: str, now: float, out: list[Action]) -> RobotDialogue:
         robot = self.robots[robot_id] = RobotDialogue(
-            robot_id, self.config, self.model, self.policy, clock=self.clock, new_id=self.new_id, limits=self.limits,
+            robot_id,
+            self.config,
+            self.model,
+            self.policy,
+            clock=self.clock,
+            new_id=self.new_id,
+            limits=self.limits,
         )
         listed = robot_id in self.listed
         if not listed:
@@ -297,11 +319,17 @@ class Fleet:
         self._forget(robot_id, out)
         self.evicted += 1
         self._waiting[robot_id] = now  # it waits now, as any robot refused for want of room
-        self._say("robot with no bridge let go for one with a bridge", robot=robot_id, limit=self.limits.robots,
-                 evicted=self.evicted)
+        self._say(
+            "robot with no bridge let go for one with a bridge",
+            robot=robot_id,
+            limit=self.limits.robots,
+            evicted=self.evicted,
+        )
         return True
 
-    def _on_liveliness(self, key: keys.BusKey, alive: bool, now: float, out: list[Action]) -> RobotDialogue | None:
+    def _on_liveliness(
+        self, key: keys.BusKey, alive: bool, now: float, out: list[Action]
+    ) -> RobotDialogue | None:
         """A bridge's token came or went: for a robot not served, that may admit it (or it waits)."""
         robot_id = key.robot
         robot = self.robots.get(robot_id)
@@ -330,8 +358,17 @@ class Fleet:
         self._health_sent.pop(robot_id, None)
         if robot is not None and robot.bridge_alive:
             self._bridges[robot_id] = None
-        out.append(Release((keys.alive(robot_id, "service"), keys.command(robot_id), keys.belief(robot_id),
-                            keys.health(robot_id), *input_keys(robot_id))))
+        out.append(
+            Release(
+                (
+                    keys.alive(robot_id, "service"),
+                    keys.command(robot_id),
+                    keys.belief(robot_id),
+                    keys.health(robot_id),
+                    *input_keys(robot_id),
+                )
+            )
+        )
 
     def _expire(self, now: float, out: list[Action]) -> None:
         if self.limits.idle_expiry <= 0:
@@ -339,12 +376,17 @@ class Fleet:
         limit = now - self.limits.idle_expiry
         # A robot whose bridge is up is a robot, however quiet: forgetting it would take away
         # the token its bridge watches, and send the robot to its safe idle.
-        idle = [r for r, t in self._last_input.items()
-                if t < limit and self.robots[r].pending is None and not self.robots[r].bridge_alive]
+        idle = [
+            r
+            for r, t in self._last_input.items()
+            if t < limit and self.robots[r].pending is None and not self.robots[r].bridge_alive
+        ]
         for robot_id in idle:
             self._forget(robot_id, out)
             self.expired += 1
-            self._say("robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry)
+            self._say(
+                "robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry
+            )
 
     def _forget_waiting(self, now: float) -> None:
         limit = now - WAITING_MEMORY
@@ -359,7 +401,12 @@ class Fleet:
         last = self._refusal_logged.get(reason)
         if last is None or now >= last + self.limits.log_interval:
             self._refusal_logged[reason] = now
-            log.warning(f"input refused: {reason.replace('_', ' ')}", reason=reason, total=self.refused[reason], **why)
+            log.warning(
+                f"input refused: {reason.replace('_', ' ')}",
+                reason=reason,
+                total=self.refused[reason],
+                **why,
+            )
 
     def _invalid_key(self, key: str, now: float) -> None:
         self.refused["invalid_key"] += 1
@@ -373,7 +420,11 @@ class Fleet:
             if len(self._invalid_logged) >= INVALID_KEYS_REMEMBERED:
                 return  # a flood of distinct keys: counted, not each logged
         self._invalid_logged[memo] = now
-        log.warning("sample on a key with no valid robot id: ignored", key=shown, total=self.refused["invalid_key"])
+        log.warning(
+            "sample on a key with no valid robot id: ignored",
+            key=shown,
+            total=self.refused["invalid_key"],
+        )
 
     def _count_overflow(self, counts: Mapping[str, int], now: float) -> None:
         """Overflow drops, counted per robot; logged as one line for them all per ``log_interval``.
@@ -392,9 +443,14 @@ class Fleet:
         last = self._refusal_logged.get("overflow drops")
         if self._overflow_since and (last is None or now >= last + self.limits.log_interval):
             self._refusal_logged["overflow drops"] = now
-            log.warning("input dropped: overflow", cause="overflow", dropped=self._overflow_since,
-                        robots=len(self._overflow_robots), example=min(self._overflow_robots),
-                        queue_size=self.config.turns.queue_size)
+            log.warning(
+                "input dropped: overflow",
+                cause="overflow",
+                dropped=self._overflow_since,
+                robots=len(self._overflow_robots),
+                example=min(self._overflow_robots),
+                queue_size=self.config.turns.queue_size,
+            )
             self._overflow_since, self._overflow_robots = 0, set()
 
     # -- dispatch ----------------------------------------------------------------
@@ -437,7 +493,12 @@ class Fleet:
                 if kind == "alive":
                     out += robot.on_bridge(item.alive, now)
                 elif item.size > result_cap:
-                    robot.drop("over_cap", now, key=item.key, error=f"payload of {item.size} bytes, over the cap of {result_cap}")
+                    robot.drop(
+                        "over_cap",
+                        now,
+                        key=item.key,
+                        error=f"payload of {item.size} bytes, over the cap of {result_cap}",
+                    )
                 else:
                     out += robot.on_result(item.payload, now)
             except Exception:
@@ -445,7 +506,9 @@ class Fleet:
         robots = self.robots
         for robot_id, items in observations.items():
             robot = robots.get(robot_id)
-            if robot is None:  # let go for a robot with a bridge later in this batch: refused as it waits
+            if (
+                robot is None
+            ):  # let go for a robot with a bridge later in this batch: refused as it waits
                 self.refused["robot_cap"] += len(items)
                 continue
             try:
@@ -493,13 +556,26 @@ class Fleet:
             if sent[0] == version or now < sent[1] + interval:
                 continue  # nothing new to say (a robot that never dropped anything says nothing)
             self._health_sent[robot_id] = (version, now)
-            health = RobotHealth(robot=robot_id, dropped=dict(robot.drops.counts), observations=robot.counts["observations"],
-                                 commands=robot.counts["commands"], lost=robot.counts["lost"],
-                                 bridge_alive=robot.bridge_alive, stamp=self.clock())
+            health = RobotHealth(
+                robot=robot_id,
+                dropped=dict(robot.drops.counts),
+                observations=robot.counts["observations"],
+                commands=robot.counts["commands"],
+                lost=robot.counts["lost"],
+                bridge_alive=robot.bridge_alive,
+                stamp=self.clock(),
+            )
             out.append(Publish(keys.health(robot_id), encode(health)))
         if self._service_health_key is None:
             return
-        state = (len(self.robots), self.bridged, self.waiting, *self.refused.values(), self.evicted, self.expired)
+        state = (
+            len(self.robots),
+            self.bridged,
+            self.waiting,
+            *self.refused.values(),
+            self.evicted,
+            self.expired,
+        )
         sent_state, sent_at = self._service_sent
         if state != sent_state and now >= sent_at + interval:
             self._service_sent = (state, now)

@@ -72,26 +72,56 @@ def test_a_real_robot_gets_its_call_after_2000_made_up_ids(tmp_path: Path) -> No
             return health[-1] if health else {}
 
     try:
-        started.append(Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve",
-                                "--config", str(config), "--listen", endpoint, "--metrics-listen", metrics],
-                               ready="service ready"))
+        started.append(
+            Process(
+                [
+                    sys.executable,
+                    "-m",
+                    "pepper_pomdp",
+                    "--log-format",
+                    "json",
+                    "serve",
+                    "--config",
+                    str(config),
+                    "--listen",
+                    endpoint,
+                    "--metrics-listen",
+                    metrics,
+                ],
+                ready="service ready",
+            )
+        )
         probe = Probe(endpoint)
         sub = probe.session.declare_subscriber(keys.service_health("*"), on_health)
         for n in range(FLOOD):
             probe.put(f"made-up-{n}", "distance", {"band": "far"})
             if n % 250 == 249:
                 time.sleep(0.05)
-        wait_for(lambda: last().get("served") == CAP and last().get("waiting", 0) >= FLOOD - CAP,
-                 "fleet at its cap with the rest waiting", 60)
+        wait_for(
+            lambda: last().get("served") == CAP and last().get("waiting", 0) >= FLOOD - CAP,
+            "fleet at its cap with the rest waiting",
+            60,
+        )
         flooded = last()
         assert flooded["bridged"] == 0 and flooded["refused"]["robot_cap"] >= FLOOD - CAP
 
         # The real robot: a virtual Pepper with the paper's user, and its bridge.
         pepper = virtual_pepper(qi_port)
         started.append(pepper)
-        started.append(Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi",
-                                "--config", str(bridge_config(tmp_path / "bridge.toml", qi_port, robot="newbie")),
-                                "--connect", endpoint], ready="bridge ready"))
+        started.append(
+            Process(
+                [
+                    sys.executable,
+                    "-m",
+                    "pepper_pomdp.bridge_naoqi",
+                    "--config",
+                    str(bridge_config(tmp_path / "bridge.toml", qi_port, robot="newbie")),
+                    "--connect",
+                    endpoint,
+                ],
+                ready="bridge ready",
+            )
+        )
         pepper.wait_line(lambda line: '.say("Come on, here!")' in line, 60, what="the Call")
         assert said(pepper)[0] == "Come on, here!"
         assert probe.actions("newbie")[:1] == ["Call"]
@@ -102,7 +132,10 @@ def test_a_real_robot_gets_its_call_after_2000_made_up_ids(tmp_path: Path) -> No
         seen = scrape(f"http://{metrics}/metrics")
         assert seen["pepper_pomdp_robots"] == CAP and seen["pepper_pomdp_robots_cap"] == CAP
         assert seen["pepper_pomdp_robots_waiting"] >= FLOOD - CAP + 1
-        assert seen["pepper_pomdp_robots_bridged"] == 1 and seen["pepper_pomdp_robots_evicted_total"] == 1
+        assert (
+            seen["pepper_pomdp_robots_bridged"] == 1
+            and seen["pepper_pomdp_robots_evicted_total"] == 1
+        )
         assert seen['pepper_pomdp_refused_total{reason="robot_cap"}'] >= FLOOD - CAP
         sub.undeclare()
     finally:
