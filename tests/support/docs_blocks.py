@@ -7,6 +7,7 @@ line before its fence (a blank line between is allowed)::
     <!-- docs-test: skip reason="needs a robot" -->
     <!-- docs-test: by=tests/system/test_demo.py -->
     <!-- docs-test: background, ready="service ready" -->
+    <!-- docs-test: background, after=previous, ready="watching", expect="-> Greet" -->
     <!-- docs-test: after=previous -->
 
 - ``skip reason="..."``: not run, and the test says why (the reason is required);
@@ -17,6 +18,8 @@ line before its fence (a blank line between is allowed)::
   order (as from terminals of their own), and the block is ready when their
   output holds ``ready="..."``; they are stopped (SIGTERM) when the blocks
   that follow with ``after=previous`` are done;
+- ``expect="..."`` (on a background block): what its output holds by the time
+  the blocks after it are done, e.g. the decision a watcher shows;
 - ``after=previous``: run in the same shell session as the block before it on
   the page, while that one's background commands run.
 
@@ -41,7 +44,7 @@ PAGES = (
 #: Pages whose every block is run by a test of their own, which reads the page.
 PAGE_TESTS = {"docs/ros2.md": "tests/system/test_ros2_docs.py"}
 LANGUAGES = ("sh", "bash", "console")
-OPTIONS = {"skip", "reason", "by", "background", "ready", "after"}
+OPTIONS = {"skip", "reason", "by", "background", "ready", "expect", "after"}
 
 _FENCE = re.compile(
     r"^(?P<indent> *)```(?P<lang>[\w-]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
@@ -109,6 +112,8 @@ def parse_marker(text: str) -> dict[str, str]:
         raise MarkerError(
             f"a background block says what it prints when ready (ready=...): {text.strip()!r}"
         )
+    if "expect" in options and ("background" not in options or not options["expect"]):
+        raise MarkerError(f"expect=... is for what a background block prints: {text.strip()!r}")
     if "after" in options and options["after"] != "previous":
         raise MarkerError(f"after= takes 'previous' only: {text.strip()!r}")
     if "by" in options and not options["by"]:

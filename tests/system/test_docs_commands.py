@@ -114,6 +114,7 @@ def _driver(group: list[Block], work: Path) -> str:
         if "background" in block.options:
             lines += [
                 f"bash -x {shlex.quote(str(script))} > {log} 2>&1 &",
+                f"pid{number}=$!",
                 "started+=($!)",
                 f"ready {log} $! {shlex.quote(block.options['ready'])} || {{ echo 'in '{name}; exit 1; }}",
             ]
@@ -122,6 +123,15 @@ def _driver(group: list[Block], work: Path) -> str:
                 f"bash -e -x {shlex.quote(str(script))} > {log} 2>&1 < /dev/null"
                 f" || {{ status=$?; echo '--- '{name}' failed ('$status'):'; cat {log}; exit 1; }}"
             ]
+    for number, block in enumerate(
+        group
+    ):  # what the background blocks show once the others are done
+        if "expect" in block.options:
+            log = shlex.quote(str(work.parent / f"block{number}.log"))
+            expect = shlex.quote(block.options["expect"])
+            lines.append(
+                f"ready {log} $pid{number} {expect} || {{ echo 'in '{shlex.quote(block.name)}; exit 1; }}"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -195,3 +205,21 @@ def test_the_pages_have_blocks_and_every_marker_is_understood() -> None:
     """Parsing the markers raised nothing (collection did); and each page that holds commands is read."""
     pages = {block.page for group in GROUPS for block in group}
     assert {"README.md", "docs/service.md", "docs/models.md", "deploy/README.md"} <= pages
+
+
+@pytest.mark.parametrize(("expect", "holds"), [("hello", True), ("goodbye", False)])
+def test_a_background_block_must_print_what_it_expects(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, expect: str, holds: bool
+) -> None:
+    """The runner itself: a group fails when a background block never prints its ``expect``."""
+    monkeypatch.setattr(sys.modules[__name__], "READY_TIMEOUT", 2)
+    options = {"background": "", "ready": "up", "expect": expect}
+    group = [
+        Block("x.md", 1, "sh", "sh -c 'echo up; sleep 0.5; echo hello; sleep 30'\n", options),
+        Block("x.md", 5, "sh", "true\n", {"after": "previous"}),
+    ]
+    if holds:
+        _run(group, tmp_path)
+    else:
+        with pytest.raises(AssertionError, match="no 'goodbye'"):
+            _run(group, tmp_path)

@@ -61,7 +61,7 @@ def test_blocks_markers_and_groups(page: str) -> None:
 
 @pytest.mark.parametrize(
     "marker",
-    ["skip", 'skip reason=""', "background", "after=next", "by=", "timeout=3"],
+    ["skip", 'skip reason=""', "background", 'expect="x"', "after=next", "by=", "timeout=3"],
 )
 def test_a_marker_that_cannot_be_followed_is_refused(marker: str) -> None:
     with pytest.raises(MarkerError):
