@@ -230,7 +230,8 @@ class _Session:
             return  # tokens and keys: a bus's business
         p = action
         self._record(p.key, p.payload)
-        if p.key.endswith("/cmd/action"):
+        channel = keys.parse(p.key).channel
+        if channel == "cmd":
             command = json.loads(p.payload)
             length = (self.timing.speech_rate * len(command.get("say", "")) +
                       (self.timing.animation if command.get("animation") else 0.0))
@@ -238,7 +239,7 @@ class _Session:
             self._commands[command["id"]] = done
             self._at(self.now + self.timing.started, ActionResult(id=command["id"], status="started"))
             self._at(done, ActionResult(id=command["id"], status="done", action=command["action"]))
-        elif p.key.endswith("/state/belief"):
+        elif channel == "state" and p.key == keys.belief(self.robot):
             self._snapshots.append(decoder_for(BeliefSnapshot).decode(p.payload))
 
     # -- the session -----------------------------------------------------------
