@@ -39,10 +39,16 @@ class _Sample:
     arrival: float
 
 
+# Acts never interrupt the robot here (barge_in = {}): the point is what is held, and when an
+# interruption falls depends on the service's own clock, which a replay as fast as the service
+# answers does not keep.
+HELD = 'robots = ["*"]\n[zenoh]\nlisten = ["{endpoint}"]\n[turns]\nwindow = 0.3\nbarge_in = {{}}\n'
+
+
 def answered_while_acting() -> list[Entry]:
     """A recorded dialogue in which the user answers while the robot still speaks: the recorded
-    service held it all until the robot was done, then made one turn of it (the last face)."""
-    config = parse_config(b"", "t.toml")
+    service held it all until the robot was done, then answered it act by act (``HELD``)."""
+    config = parse_config(HELD.format(endpoint="tcp/127.0.0.1:0").encode(), "t.toml")
     now = [1_800_000_000.0]
     dialogue = RobotDialogue("r1", config, *load_brain(config), clock=lambda: now[0], new_id=CommandIds("rec"))
     entries: list[Entry] = []
@@ -121,9 +127,10 @@ async def test_as_fast_as_the_service_answers_it_decides_as_recorded() -> None:
 async def test_what_the_user_did_while_the_robot_acted_is_held_as_the_recorded_service_held_it() -> None:
     entries = answered_while_acting()
     recorded = beliefs(entries, "r1")
-    assert [b["turn"] for b in recorded] == [1, 2]  # the face that changed while the robot spoke made no turn
+    # Held while the robot spoke: a happy face with a pat, then a sad face with "I am sad": two acts.
+    assert [b["turn"] for b in recorded] == [1, 2, 3]
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = settings(endpoint, '["*"]')
+    config = parse_config(HELD.format(endpoint=endpoint).encode(), "test.toml")
     async with service(config, zenoh_config("listen", config.zenoh)):
         probe = Probe(endpoint)
         player = zenoh.open(peer_config(listen="tcp/127.0.0.1:0", connect=endpoint))
