@@ -306,6 +306,18 @@ def test_d_each_bridge_gets_its_own_robots_catalogue_and_reports_its_own_health(
     )
 
 
+def test_d_the_services_fleet_health_reaches_the_watchers_from_the_service_only(acl_sessions, acl_configs) -> None:
+    s, c = acl_sessions, acl_configs
+    health = Inbox()
+    s["watch"].declare_subscriber("pepper/@service/*/health", health)
+    _denied_then_allowed(
+        health,
+        denied=[(c["bridge"], "pepper/@service/0123abcd/health"), (c["watch"], "pepper/@service/0123abcd/health")],
+        allowed=(c["service"], "pepper/@service/0123abcd/health"),
+        tag="fleet",
+    )
+
+
 def test_d_bridges_see_the_services_own_token(acl_sessions) -> None:
     s = acl_sessions
     seen = Inbox()
