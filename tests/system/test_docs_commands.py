@@ -10,7 +10,7 @@ Where ``unshare`` may make namespaces, a group runs in a network and a
 process namespace of its own, so that its service may listen on
 ``tcp/127.0.0.1:7447`` as the documents say, whatever else runs on this
 machine, and nothing it started outlives it; elsewhere a group with a
-background block is skipped while that port is taken.
+background block is skipped while a port the documents use is taken.
 """
 
 from __future__ import annotations
@@ -77,9 +77,17 @@ def _namespace() -> list[str]:
 NAMESPACE = _namespace()
 
 
-def _port_taken(port: int = 7447) -> bool:
-    with socket.socket() as sock:
-        return sock.connect_ex(("127.0.0.1", port)) == 0
+#: The ports the documents' programs listen on by default: zenoh, the view, metrics, NAOqi, the line protocol.
+PORTS = (7447, 8470, 9464, 9559, 9600)
+
+
+def _ports_taken() -> list[int]:
+    taken = []
+    for port in PORTS:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                taken.append(port)
+    return taken
 
 
 def _kill_session(session: int) -> None:
@@ -151,9 +159,12 @@ def _run(group: list[Block], tmp_path: Path) -> None:
         pytest.skip(
             "needs the qi package (libqi), which PyPI has for Linux x86_64 and CPython 3.10-3.12 only"
         )
-    if not NAMESPACE and any("background" in b.options for b in group) and _port_taken():
+    taken = (
+        _ports_taken() if not NAMESPACE and any("background" in b.options for b in group) else []
+    )
+    if taken:
         pytest.skip(
-            "tcp/127.0.0.1:7447 is taken on this machine and no network namespace can be made here"
+            f"ports {taken} of 127.0.0.1 are taken here, and no network namespace can be made"
         )
     work = _scratch(tmp_path)
     cache = tmp_path.parent.parent / "docs-cache"  # one policy cache for the whole session
