@@ -172,8 +172,9 @@ class TurnAligner:
         if self._legacy:
             return float("-inf")  # the single window: nothing joins after the decision
         last = float("-inf")
-        for modality in self.kinds:
-            if modality not in turn.readings and (turn.late_ok is None or modality in turn.late_ok):
+        readings = turn.readings
+        for modality in self.kinds if turn.late_ok is None else turn.late_ok:
+            if modality not in readings:
                 window = self.join_of(turn.cause, modality)
                 if turn.opened_at + window > last:
                     last = turn.opened_at + window
@@ -305,6 +306,8 @@ class TurnAligner:
             if not due:
                 return
             self._decide(turn)
+            if not self._legacy:
+                return  # committed on the next call, once the caller has said who may still join
         if now >= self._commit_at(turn):
             self._finish()
 
@@ -444,6 +447,8 @@ class TurnAligner:
     @property
     def held(self) -> int:
         """Readings waiting for the robot: held, or in acts released and not yet answered."""
+        if not self._acts:  # the usual case, asked on every poll
+            return len(self._held)
         return len(self._held) + sum(len(a) for a in self._acts)
 
 
