@@ -30,7 +30,13 @@ def test_every_folder_with_an_init_is_a_listed_package_and_nothing_else_is_insta
     for root in ("service", "schemas", "bridge_naoqi", "deploy"):
         for init in (REPO / root).rglob("__init__.py"):
             on_disk.add(str(init.parent.relative_to(REPO)))
-    assert {folder_of(name) for name in listed} == on_disk
+    code = {folder_of(name) for name in listed if (REPO / folder_of(name) / "__init__.py").exists()}
+    assert code == on_disk
+    # The others are folders of data files (models, the page, scenarios, deploy files, .msg files).
+    for name in listed:
+        folder = REPO / folder_of(name)
+        if str(folder.relative_to(REPO)) not in code:
+            assert folder.is_dir() and not list(folder.glob("*.py")), name
 
 
 def test_the_commands_and_their_plugins_point_into_pepper_pomdp() -> None:
