@@ -21,10 +21,12 @@ Rules, for any tree of strata (the paper's two are one instance):
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from typing import Any
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol
 
 import msgspec
+import numpy as np
 
 from pepper_pomdp.errors import EvidenceError, PolicyError
 from pepper_pomdp.pomdp.belief import EvidenceValue, Resolved, resolve_evidence
@@ -32,7 +34,7 @@ from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, FloatArray,
 from pepper_pomdp.pomdp.policy import Policy, StratumPolicy
 from pepper_pomdp.pomdp.updaters import Updater, update, updater_for
 
-__all__ = ["StrataController", "StratumReport", "TurnOutcome"]
+__all__ = ["SnapshotLike", "StrataController", "StratumReport", "TurnOutcome"]
 
 
 class StratumReport(msgspec.Struct, frozen=True):
@@ -66,6 +68,31 @@ class TurnOutcome(msgspec.Struct, frozen=True):
     impossible: bool = False
     #: A stratum was left this turn (its parent chose its exit action).
     left: bool = False
+
+
+class _StratumLike(Protocol):
+    @property
+    def name(self) -> str: ...
+    @property
+    def belief(self) -> Mapping[str, float]: ...
+
+
+class SnapshotLike(Protocol):
+    """What ``restore`` reads of a turn's snapshot (``schemas.BeliefSnapshot`` is one)."""
+
+    @property
+    def turn(self) -> int: ...
+    @property
+    def strata(self) -> Sequence[_StratumLike]: ...
+    @property
+    def action(self) -> str | None: ...
+    @property
+    def acting_stratum(self) -> str | None: ...
+
+
+def _read_only(array: FloatArray) -> FloatArray:
+    array.flags.writeable = False
+    return array
 
 
 class _Node:
@@ -142,6 +169,56 @@ class StrataController:
         self.turn = 0
         self._listening_now = None
         self._weighed = {}
+
+    def restore(self, snapshot: SnapshotLike) -> None:
+        """Continue from a turn's snapshot (``schemas.BeliefSnapshot``) instead of b0.
+
+        Takes the chain of strata it lists (top first) with their beliefs, the
+        stratum that acted and its action (entering a child, as the turn did), and
+        the turn number. A stratum with an active child is taken to have last
+        done the child's ``enter`` action; a stratum that did not act on that turn
+        starts as if on its first step. Late evidence for that turn cannot be
+        weighed in after it. Checked before anything changes: a snapshot that does
+        not fit the model raises ``EvidenceError`` and leaves everything as it was.
+        """
+        listed = list(snapshot.strata)
+        if not listed or listed[0].name != self.model.top.name:
+            raise EvidenceError(f"a snapshot starts with the top stratum {self.model.top.name!r}")
+        beliefs: list[tuple[_Node, list[float]]] = []
+        parent: _Node | None = None
+        for entry in listed:
+            node = self._nodes.get(entry.name)
+            if node is None or (parent is not None and node.stratum.parent != parent.stratum.name):
+                raise EvidenceError(f"stratum {entry.name!r} of the snapshot is not in the model's chain")
+            states = node.stratum.states
+            if set(entry.belief) != set(states):
+                raise EvidenceError(f"the belief of stratum {entry.name!r} does not name its states {list(states)}")
+            values = [float(entry.belief[s]) for s in states]
+            total = sum(values)
+            if not all(math.isfinite(v) and v >= 0.0 for v in values) or not total > 0.0:
+                raise EvidenceError(f"the belief of stratum {entry.name!r} is not a distribution")
+            beliefs.append((node, [v / total for v in values]))
+            parent = node
+        last = beliefs[-1][0]
+        acted: int | None = None
+        if snapshot.action is not None and snapshot.acting_stratum == last.stratum.name:
+            if snapshot.action not in last.stratum.actions:
+                raise EvidenceError(f"stratum {last.stratum.name!r} has no action {snapshot.action!r}")
+            acted = last.stratum.action_index(snapshot.action)
+        self.reset()
+        for (node, values), child in zip(beliefs, [*(n for n, _ in beliefs[1:]), None], strict=True):
+            plain = isinstance(node.updater.initial(), list)
+            node.set(values if plain else _read_only(np.array(values, dtype=np.float64)))
+            if child is not None:
+                node.active_child = child
+                enter = child.stratum.enter
+                node.last_action = node.stratum.action_index(enter) if enter in node.stratum.actions else None
+        last.last_action = acted
+        if acted is not None:
+            entered = self._entered[last.stratum.name].get(last.stratum.actions[acted])
+            if entered is not None:
+                last.active_child = self._nodes[entered]
+        self.turn = snapshot.turn
 
     def active_strata(self) -> list[Stratum]:
         """The chain of active strata, top first."""
