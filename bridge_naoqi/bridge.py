@@ -20,6 +20,15 @@
   gone. (A process that also subscribes to the observations is, to the
   bridge, a service: only the router's access control, deploy/README.md (d)
   and (e), tells them apart.)
+- Services that share the robots (``[fleet] share``) hold
+  ``pepper/@service/{id}/shared`` and put their id in each command
+  (``ActionCommand.service``). A command that names a service is carried out
+  only if that service is the one rendezvous hashing over the sharing services
+  the bridge sees gives its robot (``dialogue.rendezvous``), so a service that
+  lost the robot, or thinks it got it too early, is not obeyed: such a command
+  is dropped, counted (``not_owner``) and logged at most once a minute. A
+  command id already seen (of the last ``RECENT_COMMAND_IDS``) is dropped and
+  counted (``duplicate``). A command that names no service is taken as before.
 - When no service is up for this robot for ``service_wait`` seconds, the
   bridge warns, naming the robot ids it sees services alive for: a robot id
   that differs between service and bridge is not silent.
@@ -53,6 +62,7 @@ import structlog
 import zenoh
 
 from pepper_pomdp.bridge_naoqi.robot.link import RobotLink
+from pepper_pomdp.dialogue.rendezvous import owner
 from pepper_pomdp.runtime import sdnotify
 from pepper_pomdp.runtime.bus import Bus, Inbound
 from pepper_pomdp.schemas import (
@@ -86,6 +96,10 @@ MAX_CATALOGUE_BYTES = 1 << 20
 HEALTH_PERIOD_S = 30.0
 #: The service's own liveliness tokens (``pepper_pomdp.app.SERVICE_TOKEN_PREFIX``).
 _SERVICE_TOKENS = f"{keys.PREFIX}/@service/*"
+#: The tokens of the services that share the robots.
+_SHARING_TOKENS = keys.service_member("*")
+#: Ids of the commands carried out lately, remembered to drop one that comes again.
+RECENT_COMMAND_IDS = 1024
 
 log = structlog.get_logger("pepper_pomdp.bridge")
 
@@ -137,7 +151,11 @@ class Bridge:
         self.observed = False  # someone subscribes to pepper/{robot}/obs/distance
         self.robot_connected = False
         self.counts = {"observations": 0, "invalid_observations": 0, "commands": 0, "rejected": 0,
-                       "markup_removed": 0}
+                       "markup_removed": 0, "not_owner": 0, "duplicate": 0}
+        #: The services that share the robots, as their tokens say, and the ids of recent commands.
+        self.sharing: set[str] = set()
+        self._recent: dict[str, None] = {}
+        self._not_owner_logged = float("-inf")
         self.log = log.bind(robot=self.robot)
         self._service_changed = time.monotonic()
         self._service_warned = float("-inf")
@@ -163,6 +181,7 @@ class Bridge:
             on_matching(presence.matching_status)
             bus.subscribe(keys.catalogue(self.robot), "catalogue")
             bus.watch_liveliness(_SERVICE_TOKENS)
+            bus.watch_liveliness(_SHARING_TOKENS)
             self._fetch_wanted = anyio.Event()
             self._fetch_wanted.set()  # at start
             self._give_vocabulary(self.in_use.vocabulary)
@@ -214,6 +233,13 @@ class Bridge:
         elif item.kind == "catalogue":  # a service announces its catalogue: fetch it (the query's reply is used)
             self._want_catalogue()
         elif item.kind == "alive":
+            member = keys.service_member_id(item.key)
+            if member is not None:
+                if item.alive:
+                    self.sharing.add(member)
+                else:
+                    self.sharing.discard(member)
+                return
             if item.key.startswith(_SERVICE_TOKENS[:-1]):
                 if item.alive:  # a service started: it may serve this robot from its first input on
                     self._want_catalogue()
@@ -288,6 +314,8 @@ class Bridge:
             if command_id:
                 self._publish_result(bus, command_id, "rejected", f"malformed command: {exc}")
             return
+        if not self._obeyed(command):
+            return
         reason = self._refusal(command)
         if reason:
             self._publish_result(bus, command.id, "rejected", reason, command.action)
@@ -298,9 +326,38 @@ class Bridge:
                 self.counts["markup_removed"] += 1
                 self.log.warning("speech markup removed from a command", id=_short(command.id), pieces=removed)
                 command.say = said
+        self._carried_out(command.id)
         self.log.info("command", id=_short(command.id), action=command.action, say=command.say,
                       animation=command.animation, posture=command.posture)
         self.link.execute(msgspec.to_builtins(command))
+
+    def _obeyed(self, command: ActionCommand) -> bool:
+        """False for a command from a service that does not serve this robot now, or one carried out before."""
+        if command.service is not None:
+            serving = owner(self.robot, self.sharing)
+            if command.service != serving:
+                self.counts["not_owner"] += 1
+                now = time.monotonic()
+                if now >= self._not_owner_logged + _SERVICE_WARNING_PERIOD_S:
+                    self._not_owner_logged = now
+                    self.log.warning("command from a service that does not serve this robot: dropped",
+                                     id=_short(command.id), service=_short(command.service),
+                                     serving=serving or "none", dropped=self.counts["not_owner"])
+                return False
+        recent = self._recent
+        if command.id in recent:
+            self.counts["duplicate"] += 1
+            self.log.info("command already carried out: dropped", id=_short(command.id),
+                          dropped=self.counts["duplicate"])
+            return False
+        return True
+
+    def _carried_out(self, command_id: str) -> None:
+        """Remember ``command_id``: the same command coming again is not carried out twice."""
+        recent = self._recent
+        recent[command_id] = None
+        if len(recent) > RECENT_COMMAND_IDS:
+            del recent[next(iter(recent))]
 
     def _refusal(self, command: ActionCommand) -> str:
         """Why ``command`` is not carried out, or "" if it is."""

@@ -12,6 +12,7 @@
 | ``pepper/{robot}/alive/service``, ``…/alive/bridge`` | both | liveliness tokens |
 | ``pepper/@service/{zenoh id}`` | service | its own liveliness token |
 | ``pepper/@service/{zenoh id}/health`` | service → anyone | ``ServiceHealth`` |
+| ``pepper/@service/{zenoh id}/shared`` | service | liveliness token: it shares the robots (``[fleet] share``) |
 
 ``@service`` is a verbatim chunk: no wildcard matches it (``pepper/**`` does
 not), and no robot id can be it.
@@ -40,6 +41,8 @@ __all__ = [
     "robot_of",
     "service",
     "service_health",
+    "service_member",
+    "service_member_id",
 ]
 
 PREFIX = "pepper"
@@ -115,6 +118,19 @@ def service(zid: str) -> str:
 def service_health(zid: str) -> str:
     """The fleet's state as that service sees it (``ServiceHealth``)."""
     return f"{service(zid)}/health"
+
+
+def service_member(zid: str) -> str:
+    """The liveliness token of a service that shares the robots with the others holding one."""
+    return f"{service(zid)}/shared"
+
+
+def service_member_id(key: str) -> str | None:
+    """The zenoh id in a ``service_member`` key; None if ``key`` is not one."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == PREFIX and parts[1] == "@service" and parts[3] == "shared" and parts[2]:
+        return parts[2]
+    return None
 
 
 def catalogue(robot: str) -> str:

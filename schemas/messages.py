@@ -146,6 +146,9 @@ class ActionCommand(Message):
     animation: str | None = None
     posture: str | None = None
     timeout: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
+    #: The zenoh id of the service that sent it, when services share the robots: a bridge
+    #: carries it out only if that service serves its robot now (``dialogue.rendezvous``).
+    service: NonEmpty | None = None
 
 
 class ActionResult(Message):

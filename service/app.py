@@ -25,6 +25,12 @@ The service holds ``pepper/@service/{zenoh id}`` for as long as it runs,
 from before it is ready. ``@service`` is a verbatim chunk: no wildcard
 matches it (so it never answers ``pepper/*/alive/*`` or ``pepper/**``) and
 no robot id can be it.
+
+With ``[fleet] share = true`` it also holds ``pepper/@service/{zenoh id}/shared``,
+watches the others' (asking for those already there before it serves anyone,
+the query bounded in time), and subscribes to ``pepper/*/state/belief``: the
+fleet (``dialogue.fleet``) splits the robots among the services holding that
+token and continues a robot it takes over from its last snapshot.
 """
 
 from __future__ import annotations
@@ -76,6 +82,9 @@ HOUSEKEEPING_PERIOD = 1.0
 #: A sample arriving within this long of the last one decided in zenoh's thread goes
 #: through the loop instead: under load, batches on the loop beat one at a time.
 INLINE_IDLE_GAP = 0.0002
+#: Seconds the services already sharing the robots are asked for at start (the query is bounded:
+#: a liveliness query was seen to hang inside zenoh).
+MEMBERS_QUERY_TIMEOUT = 1.0
 
 # -- the model and policy -------------------------------------------------------------
 
@@ -147,7 +156,8 @@ class DialogueService:
         self._catalogue_payload = encode(self.catalogue)
         self.clock = clock
         self.fleet = Fleet(config, model, policy, robots=config.robots, clock=clock,
-                           new_id=new_id if new_id is not None else CommandIds(), limits=self.limits)
+                           new_id=new_id if new_id is not None else CommandIds(), limits=self.limits,
+                           share=config.fleet.share)
         self.any_robot = self.fleet.any_robot
         self.listed = self.fleet.listed
         self.metrics_listen = metrics_listen
@@ -213,8 +223,12 @@ class DialogueService:
                 self.token_key = keys.service(zid)
                 bus.token(self.token_key)  # at once, whoever is served
                 bus.handoff.on_drop = self._on_overflow
+                members: list[str] = []
+                if self.fleet.share:
+                    bus.token(keys.service_member(zid))
+                    members = await _members_now(bus)
                 with self._state:
-                    self._carry_out(self.fleet.start(self._now(), service_id=zid))
+                    self._carry_out(self.fleet.start(self._now(), service_id=zid, members=members))
                 self._subscribe(bus)
                 self._serve_catalogue(bus)
                 self.snapshot = self._snapshot()  # the metrics are right from the start
@@ -254,6 +268,9 @@ class DialogueService:
             bus.subscribe(keys.observation(robot, "*"), "obs", droppable=True)
             bus.subscribe(keys.result(robot), "result")
             bus.watch_liveliness(keys.alive(robot, "bridge"))
+        if self.fleet.share:
+            bus.watch_liveliness(keys.service_member("*"))
+            bus.subscribe(keys.belief("*"), "belief")
 
     def _serve_catalogue(self, bus: Bus[Inbound]) -> None:
         """A queryable for the catalogue of every robot served, and one put of it now."""
@@ -414,6 +431,22 @@ class DialogueService:
                               cap=self.limits.robots if fleet.any_robot else 0, waiting=fleet.waiting,
                               evicted=fleet.evicted),
         )
+
+
+async def _members_now(bus: Bus[Inbound]) -> list[str]:
+    """The ids of the services holding their sharing token now, asked once, within a bound."""
+    session = bus.session
+    assert session is not None
+
+    def ask() -> list[str]:
+        replies = session.liveliness().get(keys.service_member("*"), timeout=MEMBERS_QUERY_TIMEOUT)
+        found = (keys.service_member_id(str(r.ok.key_expr)) for r in replies if r.ok is not None)
+        return sorted(m for m in found if m is not None)
+
+    with anyio.move_on_after(MEMBERS_QUERY_TIMEOUT + 1.0):
+        return await anyio.to_thread.run_sync(ask, abandon_on_cancel=True)
+    log.warning("no answer in time to who shares the robots: starting as if alone")
+    return []
 
 
 async def serve(service: DialogueService) -> None:

@@ -23,6 +23,9 @@ Example (every key optional)::
     robots = 1000                  # robots served at once beyond those listed
     idle_expiry = 600.0            # seconds before an idle unlisted robot is forgotten
 
+    [fleet]
+    share = false                  # true: services with this configuration split the robots (docs/fleet.md)
+
     [observations.speech]
     vocabulary = { "howdy" = "greet", "hi" = "" }   # added to the defaults; "" takes one out
     replace_vocabulary = false     # true: this table is the whole vocabulary
@@ -53,9 +56,18 @@ from pepper_pomdp.runtime.logs import LogSpec
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec
 from pepper_pomdp.schemas import keys
 from pepper_pomdp.schemas.catalogue import default_actions, default_vocabulary
-from pepper_pomdp.tomlfile import decode_toml, read_file
+from pepper_pomdp.tomlfile import Table, decode_toml, read_file
 
-__all__ = ["ServiceConfig", "load_config", "parse_config"]
+__all__ = ["FleetSpec", "ServiceConfig", "load_config", "parse_config"]
+
+
+class FleetSpec(Table):
+    """How this service stands with others on the same bus."""
+
+    #: Share the robots with every service that shares them too: each serves the robots
+    #: rendezvous hashing gives it, and takes over those of one that goes, from their
+    #: last belief snapshot. Give them all the same configuration.
+    share: bool = False
 
 
 class ServiceConfig(DialogueSettings):
@@ -67,6 +79,7 @@ class ServiceConfig(DialogueSettings):
     zenoh: ZenohSpec = msgspec.field(default_factory=ZenohSpec)
     log: LogSpec = msgspec.field(default_factory=LogSpec)
     limits: LimitSpec = msgspec.field(default_factory=LimitSpec)
+    fleet: FleetSpec = msgspec.field(default_factory=FleetSpec)
 
 
 def _over_defaults(raw: dict[str, Any]) -> None:

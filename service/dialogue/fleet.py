@@ -29,6 +29,18 @@ Who is served:
 - a key whose robot id is not valid (``schemas.keys``) is never served and
   never used to build another key: it is counted, and logged once per key
   per minute.
+
+Shared (``share``): the services that hold ``pepper/@service/{id}/shared``
+split the robots by rendezvous hashing over their ids (``dialogue.rendezvous``),
+and each serves, by the rules above, only the robots it gets; the others'
+inputs are refused as ``not_served``. It learns who shares from the liveliness
+of those tokens (``alive`` inputs on them); when one comes or goes, it lets go
+of the robots it no longer gets and takes those it now gets: a listed robot at
+once, one served on the fly when its bridge is up or on its next input. It keeps
+the last ``BeliefSnapshot`` of every robot (``belief`` inputs, at most
+``SNAPSHOTS_REMEMBERED``) and a robot it takes continues from it, not from b0.
+Its commands carry its id (``ActionCommand.service``), so that a bridge obeys
+only the service that serves its robot.
 """
 
 from __future__ import annotations
@@ -43,11 +55,21 @@ from typing import Protocol
 import msgspec
 import structlog
 
+from pepper_pomdp.dialogue.rendezvous import owner
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
 from pepper_pomdp.dialogue.settings import DialogueSettings, LimitSpec
+from pepper_pomdp.errors import PepperPomdpError
 from pepper_pomdp.pomdp.model import Model
 from pepper_pomdp.pomdp.policy import Policy
-from pepper_pomdp.schemas import OBSERVATION_TYPES, RobotHealth, ServiceHealth, encode, keys
+from pepper_pomdp.schemas import (
+    OBSERVATION_TYPES,
+    BeliefSnapshot,
+    RobotHealth,
+    ServiceHealth,
+    decoder_for,
+    encode,
+    keys,
+)
 
 __all__ = ["REFUSALS", "Action", "Expect", "Fleet", "Hold", "Input", "Publish", "Release"]
 
@@ -62,13 +84,15 @@ WAITING_MEMORY = 60.0
 #: Robots remembered as waiting, and bridges remembered as up while not served, at most
 #: (beyond, they are counted and not remembered: a flood of ids does not grow the service).
 WAITING_REMEMBERED = 4096
+#: Robots whose last belief snapshot is kept when shared, at most (the least recently updated go).
+SNAPSHOTS_REMEMBERED = 4096
 
 
 class Input(Protocol):
     """What the fleet needs of a sample or liveliness change (``runtime.bus.Inbound`` is one)."""
 
     @property
-    def kind(self) -> str: ...  # "obs", "result" or "alive"
+    def kind(self) -> str: ...  # "obs", "result", "alive" or (shared) "belief"
     @property
     def key(self) -> str: ...
     @property
@@ -128,6 +152,7 @@ class Fleet:
         new_id: Callable[[], str],
         limits: LimitSpec | None = None,
         quiet: bool = False,
+        share: bool = False,
     ) -> None:
         self.config = config
         self.model = model
@@ -168,18 +193,35 @@ class Fleet:
         self._service_health_key: str | None = None
         self._service_id = ""
         self._service_sent: tuple[tuple[int, ...], float] = ((), float("-inf"))
+        self.share = share
+        #: The ids of the services sharing the robots (this one's included), when shared.
+        self.members: set[str] = set()
+        self._snapshots: dict[str, bytes] = {}  # robot → its last BeliefSnapshot, oldest first
+        #: Robots let go because another service now gets them, and robots taken from a snapshot.
+        self.handed_over = 0
+        self.restored = 0
 
     # -- the caller's verbs -------------------------------------------------------
 
-    def start(self, now: float, service_id: str | None = None) -> list[Action]:
-        """Serve the listed robots; ``service_id`` (a zenoh id) names the service's health key."""
+    def start(self, now: float, service_id: str | None = None, members: Iterable[str] = ()) -> list[Action]:
+        """Serve the listed robots; ``service_id`` (a zenoh id) names the service's health key.
+
+        Shared: ``members`` are the other services known to share the robots now.
+        """
         if service_id is not None:
             self._service_id = service_id
             self._service_health_key = keys.service_health(service_id)
+        if self.share:
+            self.members = {self._service_id, *members}
         out: list[Action] = []
         for robot_id in sorted(self.listed):
-            self._serve(robot_id, now, out)
+            if self.owns(robot_id):
+                self._serve(robot_id, now, out)
         return out
+
+    def owns(self, robot_id: str) -> bool:
+        """Whether this service gets ``robot_id`` (always, unless shared)."""
+        return not self.share or owner(robot_id, self.members) == self._service_id
 
     def handle(self, batch: Iterable[Input], now: float) -> list[Action]:
         """Dispatch one batch, and close what it made due."""
@@ -270,6 +312,9 @@ class Fleet:
             if robot_id in self._last_input:
                 self._last_input[robot_id] = now
             return robot
+        if self.share and not self.owns(robot_id):
+            self.refused["not_served"] += 1  # another service's robot
+            return None
         if robot_id in self.listed:
             return self._serve(robot_id, now, out)
         if not self.any_robot:
@@ -293,6 +338,9 @@ class Fleet:
             new_id=self.new_id,
             limits=self.limits,
         )
+        if self.share:
+            robot.service = self._service_id
+            self._restore(robot)
         listed = robot_id in self.listed
         if not listed:
             self._last_input[robot_id] = now
@@ -338,13 +386,18 @@ class Fleet:
         if not alive:
             self._bridges.pop(robot_id, None)
             return None
-        if robot_id not in self.listed and self.any_robot:
+        if (robot_id not in self.listed and self.any_robot) or self.share:
             if robot_id in self._bridges or len(self._bridges) < WAITING_REMEMBERED:
                 self._bridges[robot_id] = None
         return self._robot(robot_id, now, out, bridged=True)
 
     def _admit_bridged(self, now: float, out: list[Action]) -> None:
         """Robots whose bridge is up and who waited: admitted while there is room (oldest first)."""
+        if self.share:  # only those this service gets; a listed one whatever the room
+            for robot_id in [r for r in self._bridges if self.owns(r)]:
+                if robot_id in self.listed or (self.any_robot and len(self._last_input) < self.limits.robots):
+                    self._serve(robot_id, now, out)
+            return
         while self._bridges and len(self._last_input) < self.limits.robots:
             robot_id = next(iter(self._bridges))
             self._serve(robot_id, now, out)
@@ -473,9 +526,16 @@ class Fleet:
                 try:
                     key = keys.parse(item.key)
                 except ValueError:
-                    self._invalid_key(item.key, now)
+                    member = keys.service_member_id(item.key) if self.share else None
+                    if member is not None and item.kind == "alive":
+                        self._on_member(member, item.alive, now, out)
+                    else:
+                        self._invalid_key(item.key, now)
                     continue
             kind = item.kind
+            if kind == "belief":
+                self._keep_snapshot(key.robot, item)
+                continue
             if kind == "alive":
                 robot = self._on_liveliness(key, item.alive, now, out)
             else:
@@ -544,6 +604,54 @@ class Fleet:
         """A bug met while handling one robot's input is logged; the service goes on."""
         self.internal_errors += 1
         log.exception("internal error; the service goes on", robot=robot, key=key)
+
+    # -- sharing the robots with other services ---------------------------------
+
+    def _on_member(self, member: str, alive: bool, now: float, out: list[Action]) -> None:
+        """A service sharing the robots came or went: let go of, and take, what changed hands."""
+        if member == self._service_id or (member in self.members) == alive:
+            return
+        if alive:
+            self.members.add(member)
+        else:
+            self.members.discard(member)
+        gone = [r for r in self.robots if not self.owns(r)]
+        for robot_id in gone:
+            self._forget(robot_id, out)
+            self.handed_over += 1
+        served = len(self.robots)
+        for robot_id in sorted(self.listed - self.robots.keys()):
+            if self.owns(robot_id):
+                self._serve(robot_id, now, out)
+        self._admit_bridged(now, out)
+        log.info("services sharing the robots changed", service=member, alive=alive,
+                 services=len(self.members), let_go=len(gone), taken=len(self.robots) - served,
+                 served=len(self.robots))
+
+    def _keep_snapshot(self, robot_id: str, item: Input) -> None:
+        """The robot's latest belief snapshot, kept for the service that may take it over."""
+        snapshots = self._snapshots
+        if item.size > len(item.payload):  # over the bus's payload cap: not kept whole
+            return
+        snapshots.pop(robot_id, None)
+        snapshots[robot_id] = item.payload
+        if len(snapshots) > SNAPSHOTS_REMEMBERED:
+            del snapshots[next(iter(snapshots))]
+
+    def _restore(self, robot: RobotDialogue) -> None:
+        """A robot taken over continues from its last snapshot, when one is kept and fits."""
+        payload = self._snapshots.get(robot.robot)
+        if payload is None:
+            return
+        try:
+            snapshot = decoder_for(BeliefSnapshot).decode(payload)
+            robot.controller.restore(snapshot)
+        except (msgspec.DecodeError, msgspec.ValidationError, PepperPomdpError) as exc:
+            log.warning("belief snapshot not usable: the dialogue starts from b0", robot=robot.robot,
+                        error=str(exc))
+            return
+        self.restored += 1
+        self._say("dialogue continued from its last belief snapshot", robot=robot.robot, turn=snapshot.turn)
 
     # -- health ------------------------------------------------------------------
 

@@ -146,6 +146,8 @@ class RobotDialogue:
         #: The turn decided and not yet committed: (turn, outcome, evidence, command).
         self._deciding: tuple[Turn, TurnOutcome, dict[str, EvidenceValue], ActionCommand | None] | None = None
         self.bridge_alive = False
+        #: Written into each command: the id of the service sending it, when services share the robots.
+        self.service: str | None = None
         self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "future": 0, "commands": 0, "lost": 0,
                        "results": 0, "interrupted": 0}
         self.log = log.bind(robot=robot)
@@ -382,7 +384,7 @@ class RobotDialogue:
         command = ActionCommand(
             id=self.new_id(), robot=self.robot, turn=outcome.turn, stratum=outcome.stratum,
             action=outcome.action, say=spec.say, animation=spec.animation, posture=spec.posture,
-            timeout=timeout, stamp=self.clock(),
+            timeout=timeout, stamp=self.clock(), service=self.service,
         )
         self.counts["commands"] += 1
         if self.pending is not None:

@@ -237,3 +237,30 @@ def test_a_robot_id_nobody_serves_is_said_with_what_is_served(tmp_path: Path) ->
     finally:
         for process in reversed(started):
             process.stop()
+
+
+def test_with_services_sharing_the_robots_only_the_one_serving_it_is_obeyed(
+        rig: tuple[Probe, Process, Process]) -> None:
+    from pepper_pomdp.dialogue.rendezvous import owner
+
+    probe, _pepper, bridge = rig
+    services = ["a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0", "b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1"]
+    tokens = {s: probe.session.liveliness().declare_token(keys.service_member(s)) for s in services}
+    serving = owner("r1", services)
+    assert serving is not None
+    other = next(s for s in services if s != serving)
+    probe.service_token("r1")
+    bridge.wait_line(lambda line: "dialogue service is up" in line, 10, what="the service seen")
+    time.sleep(0.3)
+    send(probe, command(1, service=other))
+    bridge.wait_line(lambda line: "does not serve this robot" in line, 5, what="the command dropped")
+    send(probe, command(2, service=serving))
+    assert results_for(probe, "c2")[-1]["status"] == "done"
+    send(probe, command(2, service=serving))  # the same command again: not carried out twice
+    bridge.wait_line(lambda line: "already carried out" in line, 5, what="the duplicate dropped")
+    assert not [r for r in probe.of("r1", "result") if r["id"] == "c1"]
+    assert [r["status"] for r in probe.of("r1", "result") if r["id"] == "c2"] == ["started", "done"]
+    tokens[serving].undeclare()  # it is gone: the other serves the robot now
+    time.sleep(0.3)
+    send(probe, command(3, service=other))
+    assert results_for(probe, "c3")[-1]["status"] == "done"
