@@ -207,8 +207,9 @@ def inject_command(args: argparse.Namespace) -> int:
 
 
 def _format(key: str, payload: bytes) -> str:
-    robot = keys.robot_of(key)
-    if key.endswith("/state/belief"):
+    parsed = keys.parse(key)
+    robot, what = parsed.robot, (parsed.channel, parsed.name)
+    if what == ("state", "belief"):
         snap = decoder_for(BeliefSnapshot).decode(payload)
         strata = "; ".join(
             f"{s.name}: " + " ".join(f"{state} {p:.2f}" for state, p in s.belief.items()) for s in snap.strata
@@ -216,7 +217,7 @@ def _format(key: str, payload: bytes) -> str:
         evidence = " ".join(f"{m}={v if isinstance(v, str) else max(v, key=v.__getitem__)}" for m, v in snap.evidence.items())
         action = f"-> {snap.action} ({snap.value:.3f})" if snap.action is not None and snap.value is not None else "-> (no action)"
         return f"[{robot}] turn {snap.turn}  {evidence:<32} {strata}  {action}"
-    if key.endswith("/cmd/action"):
+    if what == ("cmd", "action"):
         cmd = decoder_for(ActionCommand).decode(payload)
         extra = f" + {cmd.animation}" if cmd.animation else ""
         return f"[{robot}] command {cmd.id[:8]} {cmd.action}: say {cmd.say!r}{extra}"

@@ -239,19 +239,20 @@ def start_service_recorder(directory: str, service_config: zenoh.Config,
 
 def _plot_recorded_beliefs(entries: list[Entry], path: str) -> None:
     """The recorded belief snapshots of each robot, drawn turn by turn."""
-    import json
-
     from pepper_pomdp.plots import belief_trajectories, check_plot_path, require_matplotlib
 
     require_matplotlib()
     target = check_plot_path(path)
-    by_robot: dict[str, list[dict[str, object]]] = {}
+    # Drawn from any JSON of a snapshot's shape (older recordings, simulate --json objects),
+    # as belief_trajectories takes them.
+    by_robot: dict[str, list[object]] = {}
     for e in sorted(entries, key=lambda e: e.log_time):
-        if e.key.endswith("/state/belief"):
-            try:
-                by_robot.setdefault(keys.robot_of(e.key), []).append(json.loads(e.payload))
-            except (ValueError, UnicodeDecodeError):
-                continue  # an invalid snapshot is not drawn; --check reports what it skips
+        try:
+            parsed = keys.parse(e.key)
+            if (parsed.channel, parsed.name) == ("state", "belief"):
+                by_robot.setdefault(parsed.robot, []).append(msgspec.json.decode(e.payload))
+        except (ValueError, msgspec.DecodeError):
+            continue  # not a snapshot, or an invalid one: not drawn; --check reports what it skips
     if not by_robot:
         raise ConfigError(f"{target}: the recording holds no belief snapshot to plot")
     for robot, snapshots in sorted(by_robot.items()):

@@ -32,13 +32,17 @@ def turns_by_robot(messages: Iterable[tuple[float, str, bytes]], source: str, la
     out: dict[str, list[TurnRecord]] = defaultdict(list)
     decoder = decoder_for(BeliefSnapshot)
     for _, key, payload in messages:
-        if not key.endswith("/state/belief"):
+        try:
+            parsed = keys.parse(key)
+        except ValueError:
+            continue  # not a robot's key
+        if (parsed.channel, parsed.name) != ("state", "belief"):
             continue
         try:
             snapshot = decoder.decode(payload)
         except msgspec.DecodeError as exc:
             raise ModelError(f"{source}: an undecodable belief snapshot on {key}: {exc}") from None
-        robot = keys.robot_of(key)
+        robot = parsed.robot
         states = (labels or {}).get((robot, snapshot.turn), {})
         out[robot].append(TurnRecord(
             turn=snapshot.turn, evidence=dict(snapshot.evidence),
