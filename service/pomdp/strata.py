@@ -358,7 +358,10 @@ class StrataController:
 
     def weighed_modalities(self) -> frozenset[str]:
         """The modalities of the strata that weighed evidence on the last turn: what ``amend`` can take."""
-        return frozenset(m for node, _a in self._weighed.values() for m in node.modalities)
+        weighed = self._weighed
+        if len(weighed) == 1:  # the usual turn: one stratum stepped, its set as it is
+            return next(iter(weighed.values()))[0].modalities
+        return frozenset(m for node, _a in weighed.values() for m in node.modalities)
 
     def amend(self, outcome: TurnOutcome, evidence: Mapping[str, EvidenceValue]) -> TurnOutcome:
         """Weigh evidence that came after the last turn was decided into that turn's beliefs.
