@@ -24,7 +24,7 @@
   ``pepper/@service/{id}/shared`` and put their id in each command
   (``ActionCommand.service``). A command that names a service is carried out
   only if that service is the one rendezvous hashing over the sharing services
-  the bridge sees gives its robot (``dialogue.rendezvous``), so a service that
+  the bridge sees gives its robot (``schemas.ownership``), so a service that
   lost the robot, or thinks it got it too early, is not obeyed: such a command
   is dropped, counted (``not_owner``) and logged at most once a minute. A
   command id already seen (of the last ``RECENT_COMMAND_IDS``) is dropped and
@@ -62,7 +62,6 @@ import structlog
 import zenoh
 
 from pepper_pomdp.bridge_naoqi.robot.link import RobotLink
-from pepper_pomdp.dialogue.rendezvous import owner
 from pepper_pomdp.runtime import sdnotify
 from pepper_pomdp.runtime.bus import Bus, Inbound
 from pepper_pomdp.schemas import (
@@ -76,6 +75,7 @@ from pepper_pomdp.schemas import (
     encode,
     keys,
 )
+from pepper_pomdp.schemas.ownership import owner
 
 from .catalogue import MAX_REPORTED, Catalogues, InUse, animation_allowed, verified
 from .config import BridgeConfig

@@ -147,7 +147,7 @@ class ActionCommand(Message):
     posture: str | None = None
     timeout: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     #: The zenoh id of the service that sent it, when services share the robots: a bridge
-    #: carries it out only if that service serves its robot now (``dialogue.rendezvous``).
+    #: carries it out only if that service serves its robot now (``schemas.ownership``).
     service: NonEmpty | None = None
 
 

@@ -31,7 +31,7 @@ Who is served:
   per minute.
 
 Shared (``share``): the services that hold ``pepper/@service/{id}/shared``
-split the robots by rendezvous hashing over their ids (``dialogue.rendezvous``),
+split the robots by rendezvous hashing over their ids (``schemas.ownership``),
 and each serves, by the rules above, only the robots it gets; the others'
 inputs are refused as ``not_served``. It learns who shares from the liveliness
 of those tokens (``alive`` inputs on them); when one comes or goes, it lets go
@@ -55,7 +55,6 @@ from typing import Protocol
 import msgspec
 import structlog
 
-from pepper_pomdp.dialogue.rendezvous import owner
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
 from pepper_pomdp.dialogue.settings import DialogueSettings, LimitSpec
 from pepper_pomdp.errors import PepperPomdpError
@@ -70,6 +69,7 @@ from pepper_pomdp.schemas import (
     encode,
     keys,
 )
+from pepper_pomdp.schemas.ownership import owner
 
 __all__ = ["REFUSALS", "Action", "Expect", "Fleet", "Hold", "Input", "Publish", "Release"]
 

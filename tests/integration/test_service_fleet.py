@@ -11,8 +11,8 @@ import pytest
 
 from pepper_pomdp.app import DialogueService, load_brain
 from pepper_pomdp.config import parse_config
-from pepper_pomdp.dialogue.rendezvous import owner
 from pepper_pomdp.runtime.zenoh_config import zenoh_config
+from pepper_pomdp.schemas.ownership import owner
 from tests.integration.test_service_bus import PAPER_TURNS
 from tests.support.zenoh_probe import Probe, free_port
 

@@ -241,7 +241,7 @@ def test_a_robot_id_nobody_serves_is_said_with_what_is_served(tmp_path: Path) ->
 
 def test_with_services_sharing_the_robots_only_the_one_serving_it_is_obeyed(
         rig: tuple[Probe, Process, Process]) -> None:
-    from pepper_pomdp.dialogue.rendezvous import owner
+    from pepper_pomdp.schemas.ownership import owner
 
     probe, _pepper, bridge = rig
     services = ["a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0", "b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1"]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pepper_pomdp.dialogue.rendezvous import owner
+from pepper_pomdp.schemas.ownership import owner
 from tests.integration.test_service_bus import PAPER_TURNS
 from tests.support.processes import Process
 from tests.support.zenoh_probe import Probe, free_port

@@ -10,8 +10,8 @@ from pepper_pomdp.app import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish, Release
 from pepper_pomdp.dialogue.ids import CommandIds
-from pepper_pomdp.dialogue.rendezvous import owner
 from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas.ownership import owner
 from tests.unit.test_fleet import STAMP0, Item, bridge, obs
 
 ROBOTS = [f"r{i}" for i in range(1, 9)]

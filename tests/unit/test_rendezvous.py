@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 
-from pepper_pomdp.dialogue.rendezvous import owner, weight
+from pepper_pomdp.schemas.ownership import owner, weight
 
 ROBOTS = [f"r{i}" for i in range(3000)]
 INSTANCES = ["7a1f0c9e2b3d4f56", "0c4d9e8f7a6b5c41", "e3f2a1b0c9d8e7f6"]

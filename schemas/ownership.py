@@ -1,5 +1,8 @@
 """Who serves a robot when several services share the robots: rendezvous hashing.
 
+A rule of the bus, like its keys: the services apply it to split the robots and
+the bridges to obey only the service that serves theirs, so it lives with them.
+
 Every instance and every bridge computes the same answer from the same two
 things, the robot id and the ids of the live instances, with no coordinator:
 each instance gets a weight per robot (a hash of both ids) and the heaviest
