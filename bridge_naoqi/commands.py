@@ -8,6 +8,7 @@ command line lists them without importing the bridge.
 from __future__ import annotations
 
 import argparse
+import re
 
 from pepper_pomdp.runtime.command import leave_without_finalising
 
@@ -35,7 +36,8 @@ def add_demo(sub: SubParsers) -> None:
     p = sub.add_parser(
         "demo",
         help="the whole robot loop on one machine: virtual Pepper, bridge and service, the paper's scenario",
-        description=(demo.__doc__ or "").split("\n\n")[1].replace("\n", " "),
+        # The module's docstring is reStructuredText: ``name`` reads as 'name' in a terminal.
+        description=re.sub(r"``([^`]+)``", r"'\1'", (demo.__doc__ or "").split("\n\n")[1].replace("\n", " ")),
     )
     demo.add_arguments(p)
     p.set_defaults(handler=_run_demo)

@@ -72,7 +72,7 @@ def test_bench_help_is_plain_text() -> None:
     assert "1. Latency:" in text and "the service (serve)" in text
 
 
-@pytest.mark.parametrize("command", ["evaluate", "router", "init"])
+@pytest.mark.parametrize("command", ["evaluate", "router", "init", "demo", "virtual-pepper"])
 def test_help_has_no_markup(command: str) -> None:
     text = _help(command)
     assert "``" not in text and "%%" not in text
