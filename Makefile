@@ -31,13 +31,16 @@ lint: $(STAMP) view
 	cd $(VIEW) && PYTHONPATH=. ../../$(BIN)/lint-imports ../../pyproject.toml
 	$(BIN)/mypy
 
-# The unit tier is pure code, so it runs on every core; the other tiers keep one
-# process, since their timings and ports are shared by what runs at once.
+# The unit tier is pure code, so it runs on every core. The other tiers run on two
+# workers, a test file each at a time (--dist loadfile): most of their time is spent
+# waiting on processes and the bus, and the tests of one file share its fixtures and
+# timings. Measured on 2 cores: 7.5 min for both tiers, against 14 min in one process.
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest tests/unit -q -n auto
 
 test: $(STAMP) lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest tests/unit -q -n auto
+	$(BIN)/python -m pytest tests/integration tests/system -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/belief_update.py
