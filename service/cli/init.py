@@ -281,14 +281,9 @@ def _check_robot(robot: str) -> None:
 
 
 def _is_loopback(host: str) -> bool:
-    import ipaddress
+    from pepper_pomdp.runtime.access import is_loopback
 
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    return is_loopback(host)
 
 
 def _template(name: str) -> str:

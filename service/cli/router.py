@@ -260,16 +260,10 @@ def _wait(stop: threading.Event) -> None:
 
 
 def _is_loopback(endpoint: str) -> bool:
-    import ipaddress
+    """Whether a zenoh endpoint (``tcp/127.0.0.1:7447``, ``tls/[::1]:7447``) is on loopback."""
     import re
 
+    from pepper_pomdp.runtime.access import is_loopback
+
     m = re.fullmatch(r"\w+/\[?([^\]#?]+?)\]?:\d+(?:[?#].*)?", endpoint)
-    if m is None:
-        return False
-    host = m[1]
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
+    return m is not None and is_loopback(m[1])
