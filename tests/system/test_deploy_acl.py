@@ -318,6 +318,30 @@ def test_d_the_services_fleet_health_reaches_the_watchers_from_the_service_only(
     )
 
 
+def test_d_services_sharing_the_robots_see_each_other_and_the_bridges_see_them(acl_sessions) -> None:
+    s = acl_sessions
+    by_bridge, by_service = Inbox(), Inbox()
+    s["bridge"].liveliness().declare_subscriber("pepper/@service/*/shared", by_bridge, history=True)
+    s["service"].liveliness().declare_subscriber("pepper/@service/*/shared", by_service, history=True)
+    token = s["service"].liveliness().declare_token("pepper/@service/0123abcd/shared")
+    forged = s["bridge2"].liveliness().declare_token("pepper/@service/forged/shared")  # a bridge shares nothing
+    try:
+        for inbox in (by_bridge, by_service):
+            assert inbox.wait_for(lambda items: any(i.key == "pepper/@service/0123abcd/shared" for i in items), 10)
+        time.sleep(MARGIN)
+        assert {i.key for i in by_bridge.items} == {"pepper/@service/0123abcd/shared"}
+    finally:
+        forged.undeclare()
+        token.undeclare()
+
+
+def test_d_a_sharing_service_reads_every_robots_beliefs(acl_sessions, acl_configs) -> None:
+    s, c = acl_sessions, acl_configs
+    beliefs = Inbox()
+    s["service"].declare_subscriber("pepper/*/state/belief", beliefs)  # where a take-over resumes
+    deliver_through_bus(c["service"], "pepper/r1/state/belief", beliefs, "belief")
+
+
 def test_d_bridges_see_the_services_own_token(acl_sessions) -> None:
     s = acl_sessions
     seen = Inbox()
