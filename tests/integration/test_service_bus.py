@@ -147,12 +147,18 @@ async def test_garbage_on_every_key_leaves_the_service_running_and_answering() -
         assert probe.actions("r1") == ["Call"]
         drops = service.robots["r1"].drops.counts
         # 9 malformed payloads per key, and the action result; 10 kB is over every payload cap.
+        # The result comes on a subscription of its own, which may be handled a moment later.
+        for _ in range(40):
+            if drops["invalid"] == 5 * 9 + 1:
+                break
+            await asyncio.sleep(0.05)
         assert drops["invalid"] == 5 * 9 + 1 and drops["over_cap"] == 5
         assert service.robots["r1"].counts["invalid"] == 5 * 9 + 1
         # A flood is counted, not logged line by line: the first of each cause, then one a minute.
         lines = [e for e in logs if e["event"].startswith("input dropped")]
         assert [e["cause"] for e in lines] == ["invalid", "over_cap"]
-        assert lines[0]["key"] == "pepper/r1/obs/distance" and lines[0]["error"]
+        # The line names the key (each key's samples keep their order, not the keys between them).
+        assert lines[0]["key"].startswith("pepper/r1/obs/") and lines[0]["error"]
         assert "10000 bytes" in lines[1]["error"]
 
 
