@@ -482,10 +482,8 @@ def _fit_turn_timing(args: argparse.Namespace, messages: list[tuple[float, str, 
     from pepper_pomdp.dialogue.turns import TurnAligner
 
     config = load_config(args.config)
-    spec = config.observations
-    kinds = {s.modality: s.kind for s in (spec.distance, spec.speech, spec.emotion, spec.touch)}
     fit = fit_turn_timing(acts_of(messages, config, model), TurnAligner(
-        kinds, window=config.turns.window, respond=config.turns.respond, join=config.turns.join))
+        config.observations.kinds(), window=config.turns.window, respond=config.turns.respond, join=config.turns.join))
     Path(args.turn_timing).write_text(fit.toml(config.turns.join), encoding="utf-8")
     print(f"\nturn timing from {fit.acts} acts, written to {args.turn_timing} ([turns.join]):")
     for p in fit.pairs:

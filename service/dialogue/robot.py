@@ -25,11 +25,7 @@ from pepper_pomdp.dialogue.drops import Cause, Drops
 from pepper_pomdp.dialogue.evidence import EvidenceMapper, Mapped
 from pepper_pomdp.dialogue.settings import (
     DialogueSettings,
-    DistanceSpec,
-    EmotionSpec,
     LimitSpec,
-    SpeechSpec,
-    TouchSpec,
 )
 from pepper_pomdp.dialogue.turns import Reading, Turn, TurnAligner
 from pepper_pomdp.errors import EvidenceError
@@ -131,14 +127,11 @@ class RobotDialogue:
         self.controller = StrataController(model, policy)
         self.mapper = EvidenceMapper(config, model)
         obs = config.observations
-        specs: tuple[DistanceSpec | SpeechSpec | EmotionSpec | TouchSpec, ...] = (
-            obs.distance, obs.speech, obs.emotion, obs.touch,
-        )
         top = set(model.top.modalities)
         self.aligner = TurnAligner(
-            {s.modality: s.kind for s in specs},
+            obs.kinds(),
             window=config.turns.window, respond=config.turns.respond, join=config.turns.join,
-            max_age={s.modality: s.max_age for s in specs},
+            max_age={s.modality: s.max_age for s in obs.specs()},
             holdable={m for s in model.strata[1:] for m in s.modalities} - top,
             duplicate_memory=config.turns.duplicate_memory,
         )

@@ -194,6 +194,13 @@ class ObservationSpec(_Spec):
     emotion: EmotionSpec = msgspec.field(default_factory=EmotionSpec)
     touch: TouchSpec = msgspec.field(default_factory=TouchSpec)
 
+    def specs(self) -> tuple[DistanceSpec | SpeechSpec | EmotionSpec | TouchSpec, ...]:
+        return (self.distance, self.speech, self.emotion, self.touch)
+
+    def kinds(self) -> dict[str, Literal["state", "event", "change"]]:
+        """Each model modality's kind, as the turn aligner takes them."""
+        return {s.modality: s.kind for s in self.specs()}
+
 
 class DialogueSettings(_Spec):
     turns: TurnSpec = msgspec.field(default_factory=TurnSpec)

@@ -110,8 +110,7 @@ def acts_of(messages: Iterable[tuple[float, str, bytes]], config: DialogueSettin
         mapper.commit(mapped)
         stamp = obs.stamp if obs.stamp is not None else bus_time
         readings[parsed.robot].append((stamp, mapped.modality, mapped))
-    spec = config.observations
-    kinds = {s.modality: s.kind for s in (spec.distance, spec.speech, spec.emotion, spec.touch)}
+    kinds = config.observations.kinds()
     out: dict[str, list[Act]] = {}
     for robot, items in readings.items():
         items.sort(key=lambda r: r[0])
