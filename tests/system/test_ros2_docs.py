@@ -136,7 +136,8 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
             # `ros2 node list` in domain 3 shows /pepper1/pepper_pomdp, and its topics are under /pepper1.
             other_domain.wait(lambda: any(k.startswith("@ros2_lv/3/") and k.endswith("/NN/%/%pepper1/pepper_pomdp")
                                           for k in other_domain.graph))
-            assert any("/MP/%/%pepper1/pepper_pomdp/%pepper1%pepper%decision/" in k for k in other_domain.graph)
+            other_domain.wait(lambda: any("/MP/%/%pepper1/pepper_pomdp/%pepper1%pepper%decision/" in k
+                                          for k in other_domain.graph))  # its publishers' tokens come after the node's
             time.sleep(0.5)
             level = STORE.types["hri_msgs/msg/EngagementLevel"](header=header(), level=1)  # far: Call
             peer.publish("/humans/persons/p1/engagement_status", "hri_msgs/msg/EngagementLevel", level)
