@@ -329,6 +329,10 @@ def test_animations_postures_and_motion_take_time_and_change_state(pepper: Virtu
     moving = posture.goToPosture("StandInit", 0.1, _async=True)
     # _async calls to a multi-threaded service can start in any order: wait for this one
     assert pepper.wait_for_call("ALRobotPosture", "goToPosture", since=mark) is not None
+    # the journal has the call as it arrives; under load its body may not have started moving yet
+    deadline = time.monotonic() + 5.0
+    while not pepper.state()["moving"] and time.monotonic() < deadline:
+        time.sleep(0.005)
     posture.stopMove()
     assert moving.value(1000) is False
     started = time.monotonic()

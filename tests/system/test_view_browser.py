@@ -196,12 +196,14 @@ def test_a_fleet_shows_as_coloured_tiles_that_filter_and_open(tmp_path: Path) ->
                 status = "failed" if robot == "r07" else "done"
                 probe.session.put(f"pepper/{robot}/evt/action", json.dumps({"id": f"c-{robot}", "status": status, "reason": "arm blocked"}))
             tokens["r13"].undeclare()  # its service is gone
-            page.wait_for_function(
-                """() => document.querySelector('#robots li[data-robot="r07"]').dataset.status === 'trouble'
-                         && document.querySelector('#robots li[data-robot="r13"]').dataset.status === 'down'""",
-                timeout=15_000)
-            statuses = page.evaluate("Object.fromEntries([...document.querySelectorAll('#robots li')].map(li => [li.dataset.robot, li.dataset.status]))")
-            assert statuses == {r: "trouble" if r == "r07" else "down" if r == "r13" else "ok" for r in robots}
+            expected = {r: "trouble" if r == "r07" else "down" if r == "r13" else "ok" for r in robots}
+            # zenoh keeps order per key only: each robot's result may come after another's token
+            shown = "Object.fromEntries([...document.querySelectorAll('#robots li')].map(li => [li.dataset.robot, li.dataset.status]))"
+            try:
+                page.wait_for_function(f"(expected) => {{ const shown = {shown}; return Object.keys(expected).length === Object.keys(shown).length && Object.entries(expected).every(([r, s]) => shown[r] === s); }}",
+                                       arg=expected, timeout=15_000)
+            finally:
+                assert page.evaluate(shown) == expected
             assert page.evaluate("document.querySelector('#robots').classList.contains('dense')")
             assert "18 ok" in page.inner_text("#fleet-counts") and "1 trouble" in page.inner_text("#fleet-counts")
             page.select_option("#status-filter", "trouble")
