@@ -157,8 +157,9 @@ async def test_garbage_on_every_key_leaves_the_service_running_and_answering() -
         # A flood is counted, not logged line by line: the first of each cause, then one a minute.
         lines = [e for e in logs if e["event"].startswith("input dropped")]
         assert [e["cause"] for e in lines] == ["invalid", "over_cap"]
-        # The line names the key (each key's samples keep their order, not the keys between them).
-        assert lines[0]["key"].startswith("pepper/r1/obs/") and lines[0]["error"]
+        # The line names the key (each key's samples keep their order, not the keys between them,
+        # and the result comes on a subscription of its own).
+        assert lines[0]["key"].startswith(("pepper/r1/obs/", "pepper/r1/evt/action")) and lines[0]["error"]
         assert "10000 bytes" in lines[1]["error"]
 
 

@@ -126,6 +126,7 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
         for command in (c for c in commands if c not in short and c not in after):
             kind = "serve" if " serve " in f" {command} " else "ros2"
             running.append(Started(_shell(command), READY[kind], cwd=tmp_path))
+        from pepper_pomdp.ros2.rmw import parse_endpoint_token
         from tests.support.ros2_peer import STORE, RosPeer, header
 
         peer = RosPeer("tcp/127.0.0.1:7447")
@@ -133,6 +134,13 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
         try:
             peer.subscribe("/pepper/decision", "std_msgs/msg/String")
             peer.wait(lambda: any("/NN/%/%/pepper_pomdp" in k for k in peer.graph))
+            # Both adapters of domain 0 (one records) must hear the service's decision: each declares its
+            # subscriptions to the service's keys before its last input's token (/hand_touch), in order.
+            def hand_touch_readers() -> set[str]:
+                tokens = [parse_endpoint_token(k) for k in list(peer.graph)]
+                return {t.zid for t in tokens if t and t.domain == 0 and t.kind == "MS" and t.topic == "/hand_touch"}
+
+            peer.wait(lambda: len(hand_touch_readers()) >= 2, timeout=15)
             # `ros2 node list` in domain 3 shows /pepper1/pepper_pomdp, and its topics are under /pepper1.
             other_domain.wait(lambda: any(k.startswith("@ros2_lv/3/") and k.endswith("/NN/%/%pepper1/pepper_pomdp")
                                           for k in other_domain.graph))
