@@ -5,7 +5,7 @@ does with it is said, when it is not "run it", by one HTML comment on the
 line before its fence (a blank line between is allowed)::
 
     <!-- docs-test: skip reason="needs a robot" -->
-    <!-- docs-test: by=tests/system/test_demo.py -->
+    <!-- docs-test: by=tests/system/service/test_demo.py -->
     <!-- docs-test: background, ready="service ready" -->
     <!-- docs-test: background, after=previous, ready="watching", expect="-> Greet" -->
     <!-- docs-test: after=previous -->
@@ -42,7 +42,7 @@ PAGES = (
     "deploy/README.md",
 )
 #: Pages whose every block is run by a test of their own, which reads the page.
-PAGE_TESTS = {"docs/ros2.md": "tests/system/test_ros2_docs.py"}
+PAGE_TESTS = {"docs/ros2.md": "tests/system/docs/test_ros2_docs.py"}
 LANGUAGES = ("sh", "bash", "console")
 OPTIONS = {"skip", "reason", "by", "background", "ready", "expect", "after"}
 
