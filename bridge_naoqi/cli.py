@@ -16,7 +16,11 @@ import anyio
 
 from pepper_pomdp import __version__
 from pepper_pomdp.errors import ConfigError
-from pepper_pomdp.runtime.command import complete_if_asked, leave_without_finalising, report_errors
+from pepper_pomdp.runtime.exit_status import (
+    complete_if_asked,
+    leave_without_finalising,
+    report_errors,
+)
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
 from pepper_pomdp.runtime.logs import configure_logging
 from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config

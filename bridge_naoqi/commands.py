@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import re
 
-from pepper_pomdp.runtime.command import leave_without_finalising
+from pepper_pomdp.runtime.exit_status import leave_without_finalising
 
 __all__ = ["add_demo", "add_virtual_pepper"]
 

@@ -66,10 +66,10 @@ from typing import Annotated, Any
 import msgspec
 
 from pepper_pomdp.errors import ConfigError
+from pepper_pomdp.files import decode_toml, read_file
 from pepper_pomdp.runtime.logs import LogSpec
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec
 from pepper_pomdp.schemas import keys
-from pepper_pomdp.tomlfile import decode_toml, read_file
 
 __all__ = ["BridgeConfig", "load_bridge_config", "require_qi"]
 

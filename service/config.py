@@ -51,12 +51,12 @@ import msgspec
 
 from pepper_pomdp.dialogue.settings import DialogueSettings, LimitSpec
 from pepper_pomdp.errors import ConfigError
+from pepper_pomdp.files import Table, decode_toml, read_file
 from pepper_pomdp.pomdp.io.model_file import PAPER_MODEL
 from pepper_pomdp.runtime.logs import LogSpec
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec
 from pepper_pomdp.schemas import keys
 from pepper_pomdp.schemas.catalogue import default_actions, default_vocabulary
-from pepper_pomdp.tomlfile import Table, decode_toml, read_file
 
 __all__ = ["FleetSpec", "ServiceConfig", "load_config", "parse_config"]
 

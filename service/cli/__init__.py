@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from importlib import import_module
 
 from pepper_pomdp import __version__
-from pepper_pomdp.runtime.command import complete_if_asked, report_errors
+from pepper_pomdp.runtime.exit_status import complete_if_asked, report_errors
 
 __all__ = ["main"]
 

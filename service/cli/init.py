@@ -257,7 +257,7 @@ def _check_loads(path: Path) -> None:
 
         load_config(path)
     elif path.suffix == ".toml":
-        from pepper_pomdp.tomlfile import decode_toml
+        from pepper_pomdp.files import decode_toml
 
         decode_toml(path.read_bytes(), dict, str(path), ConfigError)
     elif path.suffix == ".json5":

@@ -11,8 +11,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from pepper_pomdp.files import Table as _Spec
 from pepper_pomdp.schemas.catalogue import ActionSpec, default_actions, default_vocabulary
-from pepper_pomdp.tomlfile import Table as _Spec
 
 __all__ = [
     "Band",

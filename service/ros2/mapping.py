@@ -32,6 +32,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from pepper_pomdp.errors import ConfigError
+from pepper_pomdp.files import Table, decode_toml, read_file
 from pepper_pomdp.ros2 import rmw, types
 from pepper_pomdp.schemas import (
     ActionCommand,
@@ -44,7 +45,6 @@ from pepper_pomdp.schemas import (
     TouchObservation,
     keys,
 )
-from pepper_pomdp.tomlfile import Table, decode_toml, read_file
 
 __all__ = [
     "CONVERTERS",

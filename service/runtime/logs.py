@@ -11,7 +11,7 @@ from typing import Literal, TextIO
 
 import structlog
 
-from pepper_pomdp.tomlfile import Table
+from pepper_pomdp.files import Table
 
 __all__ = ["LogFormat", "LogSpec", "configure_logging"]
 

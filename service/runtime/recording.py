@@ -295,7 +295,7 @@ class ReadLimits:
 
     def for_file(self, size: int) -> tuple[int, int]:
         """(records, unpacked bytes) allowed for a file of ``size`` bytes."""
-        from pepper_pomdp.tomlfile import max_file_bytes
+        from pepper_pomdp.files import max_file_bytes
 
         records = self.records if self.records is not None else max(MIN_RECORDS, size // BYTES_PER_RECORD)
         unpacked = self.unpacked_bytes if self.unpacked_bytes is not None else max(max_file_bytes(), MAX_EXPANSION * size)

@@ -31,7 +31,7 @@ from typing import Any, Literal
 import zenoh
 
 from pepper_pomdp.errors import ConfigError
-from pepper_pomdp.tomlfile import Table
+from pepper_pomdp.files import Table
 
 __all__ = [
     "CREDENTIAL_FILES", "DEFAULT_ENDPOINT", "TX_QUEUE_BATCHES", "Role", "ZenohSpec", "add_zenoh_arguments",

@@ -20,7 +20,7 @@ import sys
 import anyio
 
 from pepper_pomdp.runtime.bus import Bus
-from pepper_pomdp.runtime.command import report_errors
+from pepper_pomdp.runtime.exit_status import report_errors
 from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
 from pepper_pomdp.schemas import ActionCommand, encode, keys
 

@@ -58,6 +58,7 @@ from pathlib import PurePath
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
+from pepper_pomdp.files import read_file
 from pepper_pomdp.pomdp.io.limits import TABLES_READ, Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import (
     FIRST_BY_POLICY,
@@ -68,7 +69,6 @@ from pepper_pomdp.pomdp.model import (
     Stratum,
 )
 from pepper_pomdp.pomdp.validate import FLAG_REMEDY, validate_stratum
-from pepper_pomdp.tomlfile import read_file
 
 __all__ = ["ROW_TOLERANCE", "load_cassandra", "parse_cassandra"]
 

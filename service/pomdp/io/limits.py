@@ -7,7 +7,7 @@ refuses in one line that names the file, the cap and the flag that lifts
 it. Each cap can be lifted on the command line of the commands that read
 models and policies (``--max-states``, ``--max-values``,
 ``--max-table-size``); the file's size in bytes is capped apart
-(``PEPPER_POMDP_MAX_FILE_BYTES``, see ``pepper_pomdp.tomlfile``).
+(``PEPPER_POMDP_MAX_FILE_BYTES``, see ``pepper_pomdp.files``).
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ import msgspec
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
+from pepper_pomdp.files import decode_toml, read_file
 from pepper_pomdp.pomdp.io.limits import Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import (
     FIRST_BY_POLICY,
@@ -44,7 +45,6 @@ from pepper_pomdp.pomdp.model import (
     Stratum,
 )
 from pepper_pomdp.pomdp.validate import validate_model, validate_stratum
-from pepper_pomdp.tomlfile import decode_toml, read_file
 
 __all__ = ["PAPER_MODEL", "SHIPPED_MODELS", "load_model", "load_model_file", "parse_model"]
 

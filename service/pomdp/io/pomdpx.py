@@ -40,11 +40,11 @@ from pathlib import PurePath
 import numpy as np
 
 from pepper_pomdp.errors import ModelError
+from pepper_pomdp.files import read_file
 from pepper_pomdp.pomdp.io.limits import TABLES_READ, Limits, over_table_cap, over_values_cap
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FloatArray, Modality, Model, Stratum
 from pepper_pomdp.pomdp.transitions import SparseTransitions, TransitionTable, scipy_sparse
 from pepper_pomdp.pomdp.validate import FLAG_REMEDY, validate_stratum
-from pepper_pomdp.tomlfile import read_file
 
 __all__ = ["load_pomdpx", "parse_pomdpx"]
 

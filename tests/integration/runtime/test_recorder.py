@@ -15,7 +15,7 @@ import zenoh
 
 from pepper_pomdp.app import DialogueService, load_brain
 from pepper_pomdp.config import ServiceConfig, parse_config
-from pepper_pomdp.dialogue.replay import check
+from pepper_pomdp.dialogue.replay_check import check
 from pepper_pomdp.runtime.recorder import BackgroundRecorder, Recorder, service_recorder_config
 from pepper_pomdp.runtime.recording import RecordingWriter, read_recording
 from pepper_pomdp.runtime.zenoh_config import zenoh_config

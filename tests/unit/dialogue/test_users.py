@@ -9,7 +9,7 @@ import pytest
 
 from pepper_pomdp.app import load_brain
 from pepper_pomdp.config import parse_config
-from pepper_pomdp.dialogue.replay import check
+from pepper_pomdp.dialogue.replay_check import check
 from pepper_pomdp.dialogue.users import SyntheticSession, simulate
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.pomdp.policy import Policy, QTablePolicy

@@ -16,8 +16,8 @@ from pepper_pomdp.bridge_naoqi.config import load_bridge_config
 from pepper_pomdp.config import load_config, parse_config
 from pepper_pomdp.dialogue.evidence import check_against_model
 from pepper_pomdp.errors import ConfigError, PepperPomdpError
+from pepper_pomdp.files import DEFAULT_MAX_FILE_BYTES, MAX_FILE_BYTES_ENV, read_file
 from pepper_pomdp.pomdp.io.model_file import load_model
-from pepper_pomdp.tomlfile import DEFAULT_MAX_FILE_BYTES, MAX_FILE_BYTES_ENV, read_file
 
 pytestmark = pytest.mark.timeout(10)  # a reader that blocks on a FIFO fails here instead of hanging
 

@@ -10,7 +10,7 @@ import pytest
 
 from pepper_pomdp.bridge_naoqi.speech import plain_speech
 from pepper_pomdp.errors import ConfigError
-from pepper_pomdp.runtime.command import report_errors
+from pepper_pomdp.runtime.exit_status import report_errors
 from pepper_pomdp.runtime.zenoh_config import zenoh_reason
 
 
