@@ -28,6 +28,7 @@ view:
 
 lint: $(STAMP) view
 	$(BIN)/ruff check service schemas bridge_naoqi deploy tests benchmarks
+	$(BIN)/ruff format --check service schemas bridge_naoqi deploy tests benchmarks
 	cd $(VIEW) && PYTHONPATH=. ../../$(BIN)/lint-imports ../../pyproject.toml
 	$(BIN)/mypy
 

@@ -53,7 +53,9 @@ def bench(label: str, stratum: Stratum, evidence: dict[str, object]) -> None:
         samples.sort()
         median = statistics.median(samples) * 1e6
         p99 = samples[int(0.99 * (len(samples) - 1))] * 1e6
-        print(f"{label:<34} {stratum.n_states:>4} states  {kind:<13} median {median:7.2f} µs   p99 of batch means {p99:7.2f} µs")
+        print(
+            f"{label:<34} {stratum.n_states:>4} states  {kind:<13} median {median:7.2f} µs   p99 of batch means {p99:7.2f} µs"
+        )
 
 
 def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int = 1000) -> None:
@@ -94,15 +96,21 @@ def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int =
             t0 = time.perf_counter()
             run()
             samples.append((time.perf_counter() - t0) / robots)
-        print(f"{label:<34} {stratum.n_states:>4} states  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per robot")
+        print(
+            f"{label:<34} {stratum.n_states:>4} states  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per robot"
+        )
 
 
 def controller_turns(model: Model, turns: int = 2000) -> None:
     """Whole turns of the controller on a mix of the paper's evidence, with each updater."""
     policy = default_policy(model)
     evidence: list[dict[str, object]] = [
-        {"distance": "far"}, {"distance": "near"}, {"speech": "happy", "touch": "head"},
-        {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]}, {"speech": "greet"}, {"distance": "near"},
+        {"distance": "far"},
+        {"distance": "near"},
+        {"speech": "happy", "touch": "head"},
+        {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]},
+        {"speech": "greet"},
+        {"distance": "near"},
     ]
     for way, updater in (("plain floats (default)", updater_for), ("numpy", NumpyUpdater)):
         samples = []
@@ -113,7 +121,9 @@ def controller_turns(model: Model, turns: int = 2000) -> None:
                 for ev in evidence:
                     controller.step(ev)  # type: ignore[arg-type]
             samples.append((time.perf_counter() - t0) / (turns // len(evidence) * len(evidence)))
-        print(f"{'paper: controller turn':<34} {'':>11}  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per turn")
+        print(
+            f"{'paper: controller turn':<34} {'':>11}  {way:<24} median {statistics.median(samples) * 1e6:7.2f} µs per turn"
+        )
 
 
 def main() -> None:

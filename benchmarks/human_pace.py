@@ -118,8 +118,15 @@ ROWS = [
 # An event that is part of an act another event opens: the pat goes with "Thank you.".
 PART_OF = {"pat": "thanks"}
 # The paper's answer to each act (Table 1): an act first answered by another action was lost or merged.
-PAPER_ANSWERS = {"far": "Call", "near": "Speak to", "hello": "Greet", "face": "Cheer", "thanks": "Shy",
-                 "pat": "Shy", "leave": "End"}
+PAPER_ANSWERS = {
+    "far": "Call",
+    "near": "Speak to",
+    "hello": "Greet",
+    "face": "Cheer",
+    "thanks": "Shy",
+    "pat": "Shy",
+    "leave": "End",
+}
 GOAL_SHARE, GOAL_MEDIAN_S, GOAL_P90_S = 0.99, 1.0, 1.5
 
 
@@ -140,29 +147,41 @@ class Draw:
     def describe(self) -> str:
         who = "patient" if self.patient else "does not wait"
         gaps = " ".join(f"{g:.2f}" for g in self.gaps)
-        return (f"{who}; gaps {gaps} s; pat {self.pat:.2f} s after the words; "
-                f"confidences {self.hello_confidence:.2f}/{self.thanks_confidence:.2f}")
+        return (
+            f"{who}; gaps {gaps} s; pat {self.pat:.2f} s after the words; "
+            f"confidences {self.hello_confidence:.2f}/{self.thanks_confidence:.2f}"
+        )
 
 
-def draw_sessions(rng: np.random.Generator, count: int, *, people: str = "mixed",
-                  gap: tuple[float, float] = (0.8, 3.0), pat: tuple[float, float] = (0.1, 1.0),
-                  confidence: tuple[float, float] = (0.45, 0.70)) -> list[Draw]:
+def draw_sessions(
+    rng: np.random.Generator,
+    count: int,
+    *,
+    people: str = "mixed",
+    gap: tuple[float, float] = (0.8, 3.0),
+    pat: tuple[float, float] = (0.1, 1.0),
+    confidence: tuple[float, float] = (0.45, 0.70),
+) -> list[Draw]:
     """``count`` sessions' timing; ``people``: "mixed" (patient and not, alternately), "patient" or "impatient"."""
     draws = []
     for index in range(count):
         patient = people == "patient" or (people == "mixed" and index % 2 == 0)
-        draws.append(Draw(
-            index=index, patient=patient,
-            gaps=tuple(float(g) for g in rng.uniform(gap[0], gap[1], size=5)),
-            pat=float(rng.uniform(pat[0], pat[1])),
-            hello_confidence=float(rng.uniform(confidence[0], confidence[1])),
-            thanks_confidence=float(rng.uniform(confidence[0], confidence[1])),
-        ))
+        draws.append(
+            Draw(
+                index=index,
+                patient=patient,
+                gaps=tuple(float(g) for g in rng.uniform(gap[0], gap[1], size=5)),
+                pat=float(rng.uniform(pat[0], pat[1])),
+                hello_confidence=float(rng.uniform(confidence[0], confidence[1])),
+                thanks_confidence=float(rng.uniform(confidence[0], confidence[1])),
+            )
+        )
     return draws
 
 
 def scenario_for(draw: Draw, patience_timeout: float = 6.0) -> Scenario:
     """The paper's scenario with ``draw``'s timing, as the TOML ``scenario.py`` reads (parsed, so checked)."""
+
     def anchor(gap: float) -> str:
         if draw.patient:
             return f'after = "say"\nat = {gap:.3f}\ntimeout = {patience_timeout:g}'
@@ -245,6 +264,7 @@ class MemoryTap:
 
 def act_events(tap: MemoryTap, user_log: Sequence[Any]) -> dict[str, float | None]:
     """Each act's recogniser event (monotonic seconds), ``None`` when the robot never perceived it."""
+
     def when(what: str, number: int = 1) -> float | None:
         times = [a.t for a in user_log if a.key == what and a.delivered]
         return times[number - 1] if len(times) >= number else None
@@ -304,8 +324,13 @@ class SessionResult:
     def timeline(self) -> str:
         """Acts and commands in time order, in seconds from the start."""
         items = [(t, f"{act}") for act, t in self.events.items() if t is not None]
-        items += [(c.started if c.started is not None else c.decided,
-                   f"{c.action.upper() if c.action != 'None' else c.action}") for c in self.commands]
+        items += [
+            (
+                c.started if c.started is not None else c.decided,
+                f"{c.action.upper() if c.action != 'None' else c.action}",
+            )
+            for c in self.commands
+        ]
         return "  ".join(f"{t - self.origin:5.2f} {what}" for t, what in sorted(items))
 
     def as_dict(self) -> dict[str, Any]:
@@ -313,10 +338,15 @@ class SessionResult:
         record["draw"] = None if self.draw is None else asdict(self.draw)
         rel = {k: (None if v is None else round(v - self.origin, 4)) for k, v in self.events.items()}
         record["events"] = rel
-        record["commands"] = [{**asdict(c), "decided": round(c.decided - self.origin, 4),
-                               "started": None if c.started is None else round(c.started - self.origin, 4),
-                               "spoke": None if c.spoke is None else round(c.spoke - self.origin, 4)}
-                              for c in self.commands]
+        record["commands"] = [
+            {
+                **asdict(c),
+                "decided": round(c.decided - self.origin, 4),
+                "started": None if c.started is None else round(c.started - self.origin, 4),
+                "spoke": None if c.spoke is None else round(c.spoke - self.origin, 4),
+            }
+            for c in self.commands
+        ]
         record.pop("origin")
         return record
 
@@ -326,16 +356,22 @@ class Watch:
 
     def __init__(self, endpoint: str) -> None:
         config = zenoh.Config()
-        for key, value in {"mode": '"peer"', "scouting/multicast/enabled": "false",
-                           "listen/endpoints": "[]", "connect/endpoints": json.dumps([endpoint])}.items():
+        for key, value in {
+            "mode": '"peer"',
+            "scouting/multicast/enabled": "false",
+            "listen/endpoints": "[]",
+            "connect/endpoints": json.dumps([endpoint]),
+        }.items():
             config.insert_json5(key, value)
         self.session = zenoh.open(config)
         self.lock = threading.Lock()
         self.commands: dict[str, list[Command]] = {}
         self.ended: dict[str, threading.Event] = {}
         self._offset = time.time() - time.monotonic()
-        self._subs = [self.session.declare_subscriber(keys.command("*"), self._on_command),
-                      self.session.declare_subscriber(keys.result("*"), self._on_result)]
+        self._subs = [
+            self.session.declare_subscriber(keys.command("*"), self._on_command),
+            self.session.declare_subscriber(keys.result("*"), self._on_result),
+        ]
 
     def expect(self, robot: str) -> threading.Event:
         with self.lock:
@@ -348,8 +384,14 @@ class Watch:
         body = json.loads(sample.payload.to_bytes())
         stamp = body.get("stamp")
         decided = min(arrived, stamp - self._offset) if isinstance(stamp, int | float) else arrived
-        command = Command(id=str(body["id"]), action=str(body["action"]), say=str(body.get("say") or ""),
-                          animation=body.get("animation"), posture=body.get("posture"), decided=decided)
+        command = Command(
+            id=str(body["id"]),
+            action=str(body["action"]),
+            say=str(body.get("say") or ""),
+            animation=body.get("animation"),
+            posture=body.get("posture"),
+            decided=decided,
+        )
         with self.lock:
             self.commands.setdefault(str(sample.key_expr).split("/")[1], []).append(command)
 
@@ -429,11 +471,23 @@ def result_from_record(record: dict[str, Any]) -> SessionResult:
     """A session of a saved ``--json`` record (times from its start), scored afresh."""
     draw = record.get("draw")
     commands = [Command(**c) for c in record["commands"]]
-    return score(SessionResult(
-        robot=record["robot"], draw=None if draw is None else Draw(**{**draw, "gaps": tuple(draw["gaps"])}),
-        actions=list(record["actions"]), right=bool(record["right"]), finished=bool(record["finished"]),
-        origin=0.0, events=dict(record["events"]), latency={}, spoken={}, answered_by={}, commands=commands,
-        undelivered=list(record.get("undelivered", [])), log_tail=record.get("log_tail", "")))
+    return score(
+        SessionResult(
+            robot=record["robot"],
+            draw=None if draw is None else Draw(**{**draw, "gaps": tuple(draw["gaps"])}),
+            actions=list(record["actions"]),
+            right=bool(record["right"]),
+            finished=bool(record["finished"]),
+            origin=0.0,
+            events=dict(record["events"]),
+            latency={},
+            spoken={},
+            answered_by={},
+            commands=commands,
+            undelivered=list(record.get("undelivered", [])),
+            log_tail=record.get("log_tail", ""),
+        )
+    )
 
 
 def _since(t: float | None, later: float | None) -> float | None:
@@ -444,8 +498,9 @@ def _since(t: float | None, later: float | None) -> float | None:
 def _process(args: list[str], log: Path, ready: str, timeout: float) -> Iterator[subprocess.Popen[bytes]]:
     """A child process whose stderr goes to ``log``; waits until ``ready`` appears in it."""
     with log.open("wb") as sink:
-        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=sink,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        proc = subprocess.Popen(
+            args, stdout=subprocess.DEVNULL, stderr=sink, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+        )
     try:
         deadline = time.monotonic() + timeout
         while ready not in log.read_text(errors="replace"):
@@ -463,8 +518,9 @@ def _process(args: list[str], log: Path, ready: str, timeout: float) -> Iterator
                 proc.wait()
 
 
-def play_session(robot: str, scenario: Scenario, draw: Draw | None, endpoint: str, watch: Watch,
-                 logs: Path, timeout: float = 90.0) -> SessionResult:
+def play_session(
+    robot: str, scenario: Scenario, draw: Draw | None, endpoint: str, watch: Watch, logs: Path, timeout: float = 90.0
+) -> SessionResult:
     """One robot: a virtual Pepper playing ``scenario``, its bridge, until Pepper's End (or ``timeout``)."""
     from pepper_pomdp.bridge_naoqi.virtual.pepper import VirtualPepper
 
@@ -472,8 +528,19 @@ def play_session(robot: str, scenario: Scenario, draw: Draw | None, endpoint: st
     log = logs / f"bridge-{robot}.log"
     with VirtualPepper("tcp://127.0.0.1:0", scenario=scenario, autoplay="subscribe") as pepper:
         tap = MemoryTap(pepper.robot.memory)
-        bridge = [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--log-format", "console",
-                  "--robot", robot, "--robot-url", pepper.url, "--connect", endpoint]
+        bridge = [
+            sys.executable,
+            "-m",
+            "pepper_pomdp.bridge_naoqi",
+            "--log-format",
+            "console",
+            "--robot",
+            robot,
+            "--robot-url",
+            pepper.url,
+            "--connect",
+            endpoint,
+        ]
         with _process(bridge, log, "bridge ready", 60):
             deadline = time.monotonic() + timeout
             played: float | None = None
@@ -495,11 +562,22 @@ def play_session(robot: str, scenario: Scenario, draw: Draw | None, endpoint: st
     commands = watch.of(robot)
     _match_starts(commands, calls)
     actions = [c.action for c in commands]
-    result = score(SessionResult(
-        robot=robot, draw=draw, actions=actions, right=actions == PAPER_ACTIONS, finished=ended.is_set(),
-        origin=origin, events=events, latency={}, spoken={}, answered_by={}, commands=commands,
-        undelivered=[f"{a.key}: {a.reason}" for a in user_log if not a.delivered],
-    ))
+    result = score(
+        SessionResult(
+            robot=robot,
+            draw=draw,
+            actions=actions,
+            right=actions == PAPER_ACTIONS,
+            finished=ended.is_set(),
+            origin=origin,
+            events=events,
+            latency={},
+            spoken={},
+            answered_by={},
+            commands=commands,
+            undelivered=[f"{a.key}: {a.reason}" for a in user_log if not a.delivered],
+        )
+    )
     if not result.right:
         result.log_tail = log.read_text(errors="replace")[-3000:]
     return result
@@ -518,16 +596,31 @@ def _free_port() -> int:
 def service(logs: Path, config: Path | None = None) -> Iterator[str]:
     """The dialogue service on a free loopback port; yields its zenoh endpoint."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    args = [sys.executable, "-m", "pepper_pomdp", "--log-format", "console", "serve", "--listen", endpoint,
-            "--no-multicast-scouting"]
+    args = [
+        sys.executable,
+        "-m",
+        "pepper_pomdp",
+        "--log-format",
+        "console",
+        "serve",
+        "--listen",
+        endpoint,
+        "--no-multicast-scouting",
+    ]
     if config is not None:
         args += ["--config", str(config)]
     with _process(args, logs / "service.log", "service ready", 180):
         yield endpoint
 
 
-def run_sessions(plays: Sequence[tuple[str, Scenario, Draw | None]], endpoint: str, watch: Watch, logs: Path,
-                 concurrency: int, progress: bool = True) -> list[SessionResult]:
+def run_sessions(
+    plays: Sequence[tuple[str, Scenario, Draw | None]],
+    endpoint: str,
+    watch: Watch,
+    logs: Path,
+    concurrency: int,
+    progress: bool = True,
+) -> list[SessionResult]:
     """Every play, ``concurrency`` at a time, in the order given."""
     results: list[SessionResult | None] = [None] * len(plays)
     pending = list(enumerate(plays))
@@ -581,43 +674,77 @@ def summarise(results: list[SessionResult]) -> dict[str, Any]:
         unperceived = sum(1 for r in results if r.events.get(act) is None)
         otherwise = sum(1 for r in results if r.answered_by.get(act) not in (None, PAPER_ANSWERS[act]))
         stats = _stats([max(0.0, v) for v in values])  # an answer begun before the event: no wait at all
-        meets = (stats["n"] > 0 and stats["median"] <= GOAL_MEDIAN_S and stats["p90"] <= GOAL_P90_S
-                 and unanswered == 0)
-        rows.append({"act": act, "modality": modality, "meets": meets, **stats, "unanswered": unanswered,
-                     "unperceived": unperceived, "answered_otherwise": otherwise,
-                     "answered_before": sum(1 for v in values if v < 0)})
+        meets = stats["n"] > 0 and stats["median"] <= GOAL_MEDIAN_S and stats["p90"] <= GOAL_P90_S and unanswered == 0
+        rows.append(
+            {
+                "act": act,
+                "modality": modality,
+                "meets": meets,
+                **stats,
+                "unanswered": unanswered,
+                "unperceived": unperceived,
+                "answered_otherwise": otherwise,
+                "answered_before": sum(1 for v in values if v < 0),
+            }
+        )
     right = sum(r.right for r in results)
     share = right / len(results) if results else 0.0
-    people = {name: [r for r in results if r.draw is not None and r.draw.patient == patient]
-              for name, patient in (("patient", True), ("does not wait", False))}
+    people = {
+        name: [r for r in results if r.draw is not None and r.draw.patient == patient]
+        for name, patient in (("patient", True), ("does not wait", False))
+    }
     return {
-        "sessions": len(results), "right": right, "share_right": share,
-        "by_people": {name: {"sessions": len(group), "right": sum(r.right for r in group)}
-                      for name, group in people.items() if group},
-        "wrong": [{"robot": r.robot, "actions": r.actions, "timing": r.draw.describe() if r.draw else "paper.toml",
-                   "timeline": r.timeline()} for r in results if not r.right],
+        "sessions": len(results),
+        "right": right,
+        "share_right": share,
+        "by_people": {
+            name: {"sessions": len(group), "right": sum(r.right for r in group)}
+            for name, group in people.items()
+            if group
+        },
+        "wrong": [
+            {
+                "robot": r.robot,
+                "actions": r.actions,
+                "timing": r.draw.describe() if r.draw else "paper.toml",
+                "timeline": r.timeline(),
+            }
+            for r in results
+            if not r.right
+        ],
         "latency": rows,
         "meets_goals": share >= GOAL_SHARE and all(row["meets"] for row in rows),
     }
 
 
 def _print_summary(title: str, summary: dict[str, Any]) -> None:
-    print(f"\n{title}: {summary['right']} of {summary['sessions']} sessions gave "
-          f"{', '.join(PAPER_ACTIONS)} ({summary['share_right']:.0%}; goal >= {GOAL_SHARE:.0%})")
+    print(
+        f"\n{title}: {summary['right']} of {summary['sessions']} sessions gave "
+        f"{', '.join(PAPER_ACTIONS)} ({summary['share_right']:.0%}; goal >= {GOAL_SHARE:.0%})"
+    )
     if len(summary["by_people"]) > 1:
-        print("  " + "; ".join(f"{name}: {group['right']} of {group['sessions']}"
-                               for name, group in summary["by_people"].items()))
+        print(
+            "  "
+            + "; ".join(
+                f"{name}: {group['right']} of {group['sessions']}" for name, group in summary["by_people"].items()
+            )
+        )
     for wrong in summary["wrong"]:
         print(f"  wrong: {wrong['robot']}: {', '.join(wrong['actions']) or 'nothing'}")
         print(f"         {wrong['timing']}")
         print(f"         {wrong['timeline']}")
-    print(f"  response latency, recogniser's event on the robot -> Pepper starts answering "
-          f"(goal: median <= {GOAL_MEDIAN_S:g} s, p90 <= {GOAL_P90_S:g} s):")
+    print(
+        f"  response latency, recogniser's event on the robot -> Pepper starts answering "
+        f"(goal: median <= {GOAL_MEDIAN_S:g} s, p90 <= {GOAL_P90_S:g} s):"
+    )
     for row in summary["latency"]:
         if row["n"] == 0 and row["unperceived"] == summary["sessions"]:
             continue
-        figures = (f"median {row['median']:.2f} s, p90 {row['p90']:.2f} s, max {row['max']:.2f} s, n {row['n']}"
-                   if row["n"] else "no answer")
+        figures = (
+            f"median {row['median']:.2f} s, p90 {row['p90']:.2f} s, max {row['max']:.2f} s, n {row['n']}"
+            if row["n"]
+            else "no answer"
+        )
         extra = []
         if row["unanswered"]:
             extra.append(f"{row['unanswered']} unanswered")
@@ -626,8 +753,9 @@ def _print_summary(title: str, summary: dict[str, Any]) -> None:
         if row["answered_before"]:
             extra.append(f"{row['answered_before']} answered before it came (counted as 0)")
         if row["answered_otherwise"]:
-            extra.append(f"{row['answered_otherwise']} never answered by {PAPER_ANSWERS[row['act']]} "
-                         "(timed to the next command)")
+            extra.append(
+                f"{row['answered_otherwise']} never answered by {PAPER_ANSWERS[row['act']]} (timed to the next command)"
+            )
         verdict = "meets the goal" if row["meets"] else "misses the goal"
         name = f"{row['modality']} ({row['act']})"
         print(f"    {name:<34} {figures}{'; ' + ', '.join(extra) if extra else ''}  [{verdict}]")
@@ -637,16 +765,28 @@ def _print_summary(title: str, summary: dict[str, Any]) -> None:
 def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
     """Both runs (human pace, then the shipped pace) against one service; the JSON record."""
     rng = np.random.default_rng(args.seed)
-    draws = draw_sessions(rng, args.sessions, people=args.people, gap=tuple(args.gap), pat=tuple(args.pat),
-                          confidence=tuple(args.confidence))
+    draws = draw_sessions(
+        rng,
+        args.sessions,
+        people=args.people,
+        gap=tuple(args.gap),
+        pat=tuple(args.pat),
+        confidence=tuple(args.confidence),
+    )
     tag = f"{args.seed % 10000:04d}"
     human = [(f"human-{tag}-{d.index:03d}", scenario_for(d, args.patience_timeout), d) for d in draws]
     paper = load_scenario("paper")
     shipped = [(f"paper-{tag}-{n:02d}", paper, None) for n in range(args.paper_sessions)]
     record: dict[str, Any] = {
-        "seed": args.seed, "sessions": args.sessions, "paper_sessions": args.paper_sessions,
-        "concurrency": args.concurrency, "people": args.people, "gap": list(args.gap), "pat": list(args.pat),
-        "confidence": list(args.confidence), "cpus": os.cpu_count(),
+        "seed": args.seed,
+        "sessions": args.sessions,
+        "paper_sessions": args.paper_sessions,
+        "concurrency": args.concurrency,
+        "people": args.people,
+        "gap": list(args.gap),
+        "pat": list(args.pat),
+        "confidence": list(args.confidence),
+        "cpus": os.cpu_count(),
         "load_before": list(os.getloadavg()),
     }
     with tempfile.TemporaryDirectory(prefix="pepper-human-pace-") as tmp:
@@ -675,29 +815,68 @@ def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--sessions", type=int, default=40, help="sessions at human pace (default 40)")
-    parser.add_argument("--paper-sessions", type=int, default=4,
-                        help="sessions of the shipped scenario at its own pace, for comparison (default 4; 0: none)")
+    parser.add_argument(
+        "--paper-sessions",
+        type=int,
+        default=4,
+        help="sessions of the shipped scenario at its own pace, for comparison (default 4; 0: none)",
+    )
     parser.add_argument("--seed", type=int, default=1, help="seed of the draw (default 1)")
-    parser.add_argument("--concurrency", type=int, default=4,
-                        help="sessions played at once, each its own robot id (default 4; 1: one after the other)")
-    parser.add_argument("--people", choices=("mixed", "patient", "impatient"), default="mixed",
-                        help="who acts: patient people wait for Pepper's reply, impatient ones do not "
-                        "(default mixed: alternately)")
-    parser.add_argument("--gap", type=float, nargs=2, default=[0.8, 3.0], metavar=("LOW", "HIGH"),
-                        help="seconds between acts, drawn uniformly (default 0.8 3.0)")
-    parser.add_argument("--pat", type=float, nargs=2, default=[0.1, 1.0], metavar=("LOW", "HIGH"),
-                        help="seconds from \"Thank you.\" to the pat, drawn uniformly (default 0.1 1.0)")
-    parser.add_argument("--confidence", type=float, nargs=2, default=[0.45, 0.70], metavar=("LOW", "HIGH"),
-                        help="word-spotting confidences, drawn uniformly (default 0.45 0.70)")
-    parser.add_argument("--patience-timeout", type=float, default=6.0, metavar="SECONDS",
-                        help="a patient person who gets no spoken reply acts anyway after this long (default 6)")
-    parser.add_argument("--service-config", metavar="FILE", help="the service's configuration (default: none, "
-                        "its defaults)")
+    parser.add_argument(
+        "--concurrency",
+        type=int,
+        default=4,
+        help="sessions played at once, each its own robot id (default 4; 1: one after the other)",
+    )
+    parser.add_argument(
+        "--people",
+        choices=("mixed", "patient", "impatient"),
+        default="mixed",
+        help="who acts: patient people wait for Pepper's reply, impatient ones do not (default mixed: alternately)",
+    )
+    parser.add_argument(
+        "--gap",
+        type=float,
+        nargs=2,
+        default=[0.8, 3.0],
+        metavar=("LOW", "HIGH"),
+        help="seconds between acts, drawn uniformly (default 0.8 3.0)",
+    )
+    parser.add_argument(
+        "--pat",
+        type=float,
+        nargs=2,
+        default=[0.1, 1.0],
+        metavar=("LOW", "HIGH"),
+        help='seconds from "Thank you." to the pat, drawn uniformly (default 0.1 1.0)',
+    )
+    parser.add_argument(
+        "--confidence",
+        type=float,
+        nargs=2,
+        default=[0.45, 0.70],
+        metavar=("LOW", "HIGH"),
+        help="word-spotting confidences, drawn uniformly (default 0.45 0.70)",
+    )
+    parser.add_argument(
+        "--patience-timeout",
+        type=float,
+        default=6.0,
+        metavar="SECONDS",
+        help="a patient person who gets no spoken reply acts anyway after this long (default 6)",
+    )
+    parser.add_argument(
+        "--service-config", metavar="FILE", help="the service's configuration (default: none, its defaults)"
+    )
     parser.add_argument("--logs", metavar="DIR", help="keep the service's and the bridges' logs in DIR")
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of the text")
     parser.add_argument("--save", metavar="FILE", help="also write the JSON document to FILE")
-    parser.add_argument("--from", dest="from_file", metavar="FILE",
-                        help="play nothing: print a saved JSON document (--save, --json), scored afresh")
+    parser.add_argument(
+        "--from",
+        dest="from_file",
+        metavar="FILE",
+        help="play nothing: print a saved JSON document (--save, --json), scored afresh",
+    )
     return parser
 
 
@@ -711,16 +890,20 @@ def rescored(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def _print_record(record: dict[str, Any]) -> None:
-    print(f"human pace: the paper's scenario against the virtual Pepper, seed {record['seed']}, "
-          f"{record['concurrency']} sessions at a time, {record['cpus']} CPUs, load average "
-          f"{record['load_before'][0]:.2f} before, {record['load_after'][0]:.2f} after, "
-          f"{record['seconds']:.0f} s in all")
+    print(
+        f"human pace: the paper's scenario against the virtual Pepper, seed {record['seed']}, "
+        f"{record['concurrency']} sessions at a time, {record['cpus']} CPUs, load average "
+        f"{record['load_before'][0]:.2f} before, {record['load_after'][0]:.2f} after, "
+        f"{record['seconds']:.0f} s in all"
+    )
     if "paper_pace" in record:
         _print_summary("paper pace (paper.toml)", record["paper_pace"]["summary"])
     if "human_pace" in record:
         gap, pat = record["gap"], record["pat"]
-        _print_summary(f"human pace ({record['people']} people, gaps {gap[0]:g}-{gap[1]:g} s, "
-                       f"pat {pat[0]:g}-{pat[1]:g} s)", record["human_pace"]["summary"])
+        _print_summary(
+            f"human pace ({record['people']} people, gaps {gap[0]:g}-{gap[1]:g} s, pat {pat[0]:g}-{pat[1]:g} s)",
+            record["human_pace"]["summary"],
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -59,22 +59,30 @@ def main() -> None:
     episodes = [e for s in sessions for e in episodes_of(paper, s.messages, s.robot, labels)]
     unlabelled = [Episode(e.stratum, tuple(replace(s, state=None) for s in e.steps), e.source) for e in episodes]
     steps = {st.name: sum(len(e.steps) for e in episodes if e.stratum == st.name) for st in paper.strata}
-    print(f"{args.sessions} synthetic sessions ({sum(s.turns for s in sessions)} turns; steps per stratum: "
-          f"{', '.join(f'{k} {v}' for k, v in steps.items())}) simulated in {simulated:.1f} s")
-    print(f"  paper's model vs the truth: MAE T {mean_absolute_error(paper, truth, ('T',)):.3f}, "
-          f"Z {mean_absolute_error(paper, truth, ('Z',)):.3f}, both {mean_absolute_error(paper, truth):.3f}")
+    print(
+        f"{args.sessions} synthetic sessions ({sum(s.turns for s in sessions)} turns; steps per stratum: "
+        f"{', '.join(f'{k} {v}' for k, v in steps.items())}) simulated in {simulated:.1f} s"
+    )
+    print(
+        f"  paper's model vs the truth: MAE T {mean_absolute_error(paper, truth, ('T',)):.3f}, "
+        f"Z {mean_absolute_error(paper, truth, ('Z',)):.3f}, both {mean_absolute_error(paper, truth):.3f}"
+    )
     for method, data in (("labelled", episodes), ("unlabelled", unlabelled)):
         t0 = time.perf_counter()
         learned = learn(paper, data, method=method, strength=args.strength, restarts=args.restarts)  # type: ignore[arg-type]
         took = time.perf_counter() - t0
         m = learned.model
-        print(f"  {method:<10} in {took:5.1f} s: MAE T {mean_absolute_error(m, truth, ('T',)):.3f}, "
-              f"Z {mean_absolute_error(m, truth, ('Z',)):.3f}, both {mean_absolute_error(m, truth):.3f}")
+        print(
+            f"  {method:<10} in {took:5.1f} s: MAE T {mean_absolute_error(m, truth, ('T',)):.3f}, "
+            f"Z {mean_absolute_error(m, truth, ('Z',)):.3f}, both {mean_absolute_error(m, truth):.3f}"
+        )
         for r in learned.strata:
-            print(f"      {r.stratum:<9} T {mean_absolute_error(one(m, r.stratum), one(truth, r.stratum), ('T',)):.3f} "
-                  f"Z {mean_absolute_error(one(m, r.stratum), one(truth, r.stratum), ('Z',)):.3f}   held-out "
-                  f"log-likelihood paper {r.held_out_before:9.1f}, learned {r.held_out_after:9.1f}"
-                  + (f"   ({r.iterations} iterations, start {r.restart + 1})" if method == "unlabelled" else ""))
+            print(
+                f"      {r.stratum:<9} T {mean_absolute_error(one(m, r.stratum), one(truth, r.stratum), ('T',)):.3f} "
+                f"Z {mean_absolute_error(one(m, r.stratum), one(truth, r.stratum), ('Z',)):.3f}   held-out "
+                f"log-likelihood paper {r.held_out_before:9.1f}, learned {r.held_out_after:9.1f}"
+                + (f"   ({r.iterations} iterations, start {r.restart + 1})" if method == "unlabelled" else "")
+            )
 
 
 if __name__ == "__main__":

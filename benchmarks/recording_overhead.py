@@ -77,17 +77,38 @@ def service(kind: str, tmp: Path) -> Iterator[str]:
     config = tmp / f"{kind}.toml"
     config.write_text(f'robots = ["*"]\n[zenoh]\nlisten = ["{endpoint}"]\n[log]\nformat = "json"\nlevel = "warning"\n')
     record = ["--record", str(tmp / f"rec-{kind}-{time.monotonic_ns()}")] if kind == "serve --record" else []
-    procs = [subprocess.Popen([*CLI, "--log-level", "info", "serve", "--config", str(config), *record],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV)]
+    procs = [
+        subprocess.Popen(
+            [*CLI, "--log-level", "info", "serve", "--config", str(config), *record],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=ENV,
+        )
+    ]
     try:
         _wait_line(procs[0], "service ready")
         if kind == "record process":
-            procs.append(subprocess.Popen([*CLI, "record", "-o", str(tmp / f"rec-{time.monotonic_ns()}"), "--connect", endpoint],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV))
+            procs.append(
+                subprocess.Popen(
+                    [*CLI, "record", "-o", str(tmp / f"rec-{time.monotonic_ns()}"), "--connect", endpoint],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    env=ENV,
+                )
+            )
             _wait_line(procs[1], "recording pepper/")
         elif kind == "bare subscriber":
-            procs.append(subprocess.Popen([sys.executable, "-c", BARE, endpoint],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV))
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-c", BARE, endpoint],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    env=ENV,
+                )
+            )
             _wait_line(procs[1], "recording pepper/")
         yield endpoint
     finally:
@@ -140,8 +161,10 @@ def main() -> None:
     print(f"observation -> command on loopback, {args.rounds} rounds x {args.samples} samples per set-up, one run")
     for kind in kinds:
         m = statistics.median(results[kind])
-        print(f"  {kind:<16} median {us(m)}   p99 {us(percentile(results[kind], 0.99))}   "
-              f"ratio {m / base:.3f} ({(m / base - 1) * 100:+.1f} %)")
+        print(
+            f"  {kind:<16} median {us(m)}   p99 {us(percentile(results[kind], 0.99))}   "
+            f"ratio {m / base:.3f} ({(m / base - 1) * 100:+.1f} %)"
+        )
     print(f"  recordings written: {sizes / 1024:.0f} KiB")
 
 

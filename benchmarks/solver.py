@@ -44,8 +44,10 @@ def main() -> None:
     args = parser.parse_args()
     marks = [m for m in MARKS if m <= args.time_limit] or [args.time_limit]
     print(f"time limit {args.time_limit:g} s; {args.episodes} episodes of {args.horizon} steps; seed 0")
-    print(f"{'model':<15} {'bounds at ' + ', '.join(f'{m:g}' for m in marks) + ' s':<60} "
-          f"{'policy':>16} {'random':>16} {'SARSOP':>7} {'ratio':>6}")
+    print(
+        f"{'model':<15} {'bounds at ' + ', '.join(f'{m:g}' for m in marks) + ' s':<60} "
+        f"{'policy':>16} {'random':>16} {'SARSOP':>7} {'ratio':>6}"
+    )
     for name in args.names:
         filename, sarsop = MODELS[name]
         path = SHARED / filename
@@ -76,8 +78,11 @@ def main() -> None:
         mine = evaluate(stratum, policy, episodes=args.episodes, horizon=args.horizon, seed=0)
         random = evaluate(stratum, None, episodes=args.episodes, horizon=args.horizon, seed=0)
         ratio = (mine.mean - random.mean) / (sarsop - random.mean)
-        print(f"{name:<15} {bounds:<60} {mine.mean:>8.3f} ± {mine.ci95:<5.3f} {random.mean:>8.3f} ± {random.ci95:<5.3f}"
-              f" {sarsop:>7.2f} {ratio:>6.3f}   ({solve_time:.0f} s, {len(policy.vectors)} vectors)", flush=True)
+        print(
+            f"{name:<15} {bounds:<60} {mine.mean:>8.3f} ± {mine.ci95:<5.3f} {random.mean:>8.3f} ± {random.ci95:<5.3f}"
+            f" {sarsop:>7.2f} {ratio:>6.3f}   ({solve_time:.0f} s, {len(policy.vectors)} vectors)",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -67,8 +67,12 @@ def main() -> None:
         notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         notify.bind(address)
         policy = tmpdir / "policy.json"
-        subprocess.run([python, "-m", "pepper_pomdp", "train", "-o", str(policy)], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [python, "-m", "pepper_pomdp", "train", "-o", str(policy)],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         cache = tmpdir / "cache"
 
         def config(name: str, policy_line: str) -> Path:
@@ -101,7 +105,9 @@ def main() -> None:
                 times[name].append(until_ready(argv, env, notify))
         print(f"start-up, median of {args.runs} interleaved runs (min–max), {os.cpu_count()} CPUs:")
         for name, values in times.items():
-            print(f"  {name:<22} {statistics.median(values) * 1000:7.0f} ms  ({min(values) * 1000:.0f}–{max(values) * 1000:.0f})")
+            print(
+                f"  {name:<22} {statistics.median(values) * 1000:7.0f} ms  ({min(values) * 1000:.0f}–{max(values) * 1000:.0f})"
+            )
 
 
 if __name__ == "__main__":

@@ -67,15 +67,32 @@ def free_port() -> int:
 
 def snapshot(robot: str, turn: int, command: str) -> bytes:
     far = (turn % 10) / 10
-    return encode(BeliefSnapshot(
-        robot=robot, turn=turn, action="Call", acting_stratum="distance", value=44.9, command_id=command,
-        strata=[
-            StratumBelief(name="distance", belief={"None": 0.1, "Far": far * 0.9, "Near": 0.9 - far * 0.9}, updated=True,
-                          action="Call", value=44.9, runner_up="None", runner_up_value=44.0),
-            StratumBelief(name="dialogue", belief={"Greet": 0.2, "Sad": 0.2, "Fun": 0.2, "Happy": 0.2, "Unhappy": 0.2}),
-        ],
-        evidence={"distance": "far"}, stamp=time.time(),
-    ))
+    return encode(
+        BeliefSnapshot(
+            robot=robot,
+            turn=turn,
+            action="Call",
+            acting_stratum="distance",
+            value=44.9,
+            command_id=command,
+            strata=[
+                StratumBelief(
+                    name="distance",
+                    belief={"None": 0.1, "Far": far * 0.9, "Near": 0.9 - far * 0.9},
+                    updated=True,
+                    action="Call",
+                    value=44.9,
+                    runner_up="None",
+                    runner_up_value=44.0,
+                ),
+                StratumBelief(
+                    name="dialogue", belief={"Greet": 0.2, "Sad": 0.2, "Fun": 0.2, "Happy": 0.2, "Unhappy": 0.2}
+                ),
+            ],
+            evidence={"distance": "far"},
+            stamp=time.time(),
+        )
+    )
 
 
 def percentiles(values: list[float]) -> str:
@@ -83,8 +100,10 @@ def percentiles(values: list[float]) -> str:
         return "no samples"
     values = sorted(values)
     q = statistics.quantiles(values, n=100) if len(values) > 1 else values * 99
-    return (f"median {statistics.median(values):.1f} ms, p90 {q[89]:.1f} ms, p99 {q[98]:.1f} ms, "
-            f"max {values[-1]:.1f} ms ({len(values)} turns)")
+    return (
+        f"median {statistics.median(values):.1f} ms, p90 {q[89]:.1f} ms, p99 {q[98]:.1f} ms, "
+        f"max {values[-1]:.1f} ms ({len(values)} turns)"
+    )
 
 
 class Bus:
@@ -99,13 +118,17 @@ class Bus:
         publisher = self.publishers.get(key)
         if publisher is None:
             publisher = self.publishers[key] = self.session.declare_publisher(
-                key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK
+            )
         publisher.put(payload)
         self.sent += 1
 
     def turn(self, robot: str, turn: int, previous: str | None) -> str:
         command = uuid.uuid4().hex
-        self.put(keys.command(robot), encode(ActionCommand(id=command, robot=robot, turn=turn, stratum="distance", action="Call")))
+        self.put(
+            keys.command(robot),
+            encode(ActionCommand(id=command, robot=robot, turn=turn, stratum="distance", action="Call")),
+        )
         self.put(keys.belief(robot), snapshot(robot, turn, command))
         self.put(keys.result(robot), encode(ActionResult(id=command, status="started")))
         if previous is not None:
@@ -127,9 +150,22 @@ def beside_the_service(pages: int, samples: int) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
     url = f"http://127.0.0.1:{port}/"
-    service = subprocess.Popen([sys.executable, "-m", "pepper_pomdp", "--log-level", "warning", "serve", "--listen",
-                                endpoint, "--view-listen", f"127.0.0.1:{port}"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    service = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp",
+            "--log-level",
+            "warning",
+            "serve",
+            "--listen",
+            endpoint,
+            "--view-listen",
+            f"127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 90
         while True:
@@ -150,8 +186,12 @@ def beside_the_service(pages: int, samples: int) -> None:
             async def loaded() -> tuple[list[float], Any]:
                 async with open_pages(url, pages, loader="big") as opened:
                     await asyncio.sleep(2.0)
-                    feeder = threading.Thread(target=publish_snapshots, args=(session, "big", 100, 60_000),
-                                              kwargs={"pause": 0.05}, daemon=True)
+                    feeder = threading.Thread(
+                        target=publish_snapshots,
+                        args=(session, "big", 100, 60_000),
+                        kwargs={"pause": 0.05},
+                        daemon=True,
+                    )
                     feeder.start()
                     started = opened.loads
                     times = await asyncio.to_thread(round_trips, session, "lat", samples, 0.02)
@@ -159,18 +199,24 @@ def beside_the_service(pages: int, samples: int) -> None:
                     return times, (opened, opened.loads - started)
 
             times, (opened, loads) = asyncio.run(loaded())
-            print(f"   with {pages} pages open and one loading a robot at the cap ({loads} whole logs of 4 MiB "
-                  f"while timed): {percentiles([t * 1000 for t in times])}")
-            print(f"   the largest message a page got: {opened.largest / 1024:.0f} KiB; "
-                  f"{opened.received} messages to the pages in all")
+            print(
+                f"   with {pages} pages open and one loading a robot at the cap ({loads} whole logs of 4 MiB "
+                f"while timed): {percentiles([t * 1000 for t in times])}"
+            )
+            print(
+                f"   the largest message a page got: {opened.largest / 1024:.0f} KiB; "
+                f"{opened.received} messages to the pages in all"
+            )
             before = rss(service.pid)
             publish_snapshots(session, "forged", 400, MB, pause=0.005)
             time.sleep(2.0)
             after = rss(service.pid)
             with urllib.request.urlopen(url + "api/fleet") as response:
                 counters = json.loads(response.read())["counters"]
-            print(f"   400 forged 1 MB snapshots: {counters['oversized']} refused unread; the service's RSS "
-                  f"{before / MB:.0f} MB -> {after / MB:.0f} MB")
+            print(
+                f"   400 forged 1 MB snapshots: {counters['oversized']} refused unread; the service's RSS "
+                f"{before / MB:.0f} MB -> {after / MB:.0f} MB"
+            )
     finally:
         service.terminate()
         service.wait(10)
@@ -195,15 +241,35 @@ def main() -> int:
     bus = Bus(endpoint)
     port = free_port()
     url = f"http://127.0.0.1:{port}/"
-    view = subprocess.Popen([sys.executable, "-m", "pepper_pomdp", "--log-level", "warning", "view", "--view-listen",
-                             f"127.0.0.1:{port}", "--view-history", "50", "--connect", endpoint],
-                            stdout=subprocess.PIPE, text=True)
+    view = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp",
+            "--log-level",
+            "warning",
+            "view",
+            "--view-listen",
+            f"127.0.0.1:{port}",
+            "--view-history",
+            "50",
+            "--connect",
+            endpoint,
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert view.stdout is not None
         print(view.stdout.readline().strip())
         with tempfile.TemporaryDirectory(prefix="view-bench-") as profile, sync_playwright() as p:
-            context = p.chromium.launch_persistent_context(profile, executable_path=args.chromium, headless=True,
-                                                           args=CHROMIUM_FLAGS, viewport={"width": 1400, "height": 1000})
+            context = p.chromium.launch_persistent_context(
+                profile,
+                executable_path=args.chromium,
+                headless=True,
+                args=CHROMIUM_FLAGS,
+                viewport={"width": 1400, "height": 1000},
+            )
             page = context.pages[0] if context.pages else context.new_page()
             page.goto(url + "#lat")
             page.wait_for_selector("#connection.conn-up")
@@ -214,8 +280,9 @@ def main() -> int:
             for turn in range(1, args.samples + 1):
                 previous = bus.turn("lat", turn, previous)
                 time.sleep(0.05)
-            page.wait_for_function(f"window.pepperView.applied.filter(a => a.robot === 'lat').length >= {args.samples}",
-                                   timeout=30_000)
+            page.wait_for_function(
+                f"window.pepperView.applied.filter(a => a.robot === 'lat').length >= {args.samples}", timeout=30_000
+            )
             quiet = [a["at"] - a["stamp"] * 1000 for a in applied(page, "lat")]
             print(f"1. bus -> page DOM, one robot, 20 turns/s: {percentiles(quiet)}")
 
@@ -237,29 +304,39 @@ def main() -> int:
                 for robot in robots:
                     previous_of[robot] = bus.turn(robot, turn, previous_of[robot])
                 if turn % max(1, int(args.rate / 2)) == 0:  # twice a second: how far behind is the list?
-                    shown = page.evaluate("[...document.querySelectorAll('#robots li:not([data-robot=lat])')]"
-                                          ".map(li => li.children[2].textContent)")
+                    shown = page.evaluate(
+                        "[...document.querySelectorAll('#robots li:not([data-robot=lat])')]"
+                        ".map(li => li.children[2].textContent)"
+                    )
                     numbers = [int(t.split()[1]) if t.startswith("turn ") else 0 for t in shown]
                     behind.append(turn - min(numbers) if len(numbers) == len(robots) else turn)
             published = time.monotonic()
             page.wait_for_function(
                 f"""() => {{ const lis = [...document.querySelectorAll('#robots li:not([data-robot=lat])')];
                     return lis.length === {len(robots)} && lis.every(li => li.children[2].textContent.startsWith('turn {turns} ')); }}""",
-                timeout=60_000, polling=20)
+                timeout=60_000,
+                polling=20,
+            )
             caught_up = time.monotonic() - published
             elapsed = published - start
             sent = bus.sent - before
             shown = [a["at"] - a["stamp"] * 1000 for a in applied(page, "r000")]
             with urllib.request.urlopen(url + "api/fleet") as response:
                 counters = json.loads(response.read())["counters"]
-            print(f"2. fleet: {len(robots)} robots x {args.rate:g} turns/s for {elapsed:.1f} s "
-                  f"({sent} messages, {sent / elapsed:.0f}/s; publisher at most {late * 1000:.0f} ms late)")
+            print(
+                f"2. fleet: {len(robots)} robots x {args.rate:g} turns/s for {elapsed:.1f} s "
+                f"({sent} messages, {sent / elapsed:.0f}/s; publisher at most {late * 1000:.0f} ms late)"
+            )
             print(f"   the shown robot, bus -> page DOM: {percentiles(shown)}")
-            print(f"   fleet list behind the bus while it ran (turns, sampled twice a second): "
-                  f"median {statistics.median(behind):.0f}, max {max(behind)}")
+            print(
+                f"   fleet list behind the bus while it ran (turns, sampled twice a second): "
+                f"median {statistics.median(behind):.0f}, max {max(behind)}"
+            )
             print(f"   every robot's last turn on the page {caught_up * 1000:.0f} ms after it was published")
-            print(f"   the view received {counters['messages']} bus messages in all, {counters['undecodable']} undecodable, {counters['dropped']} dropped "
-                  f"(published: {bus.sent}; liveliness changes are not counted)")
+            print(
+                f"   the view received {counters['messages']} bus messages in all, {counters['undecodable']} undecodable, {counters['dropped']} dropped "
+                f"(published: {bus.sent}; liveliness changes are not counted)"
+            )
             shot = Path(tempfile.gettempdir()) / "view-fleet.png"
             page.screenshot(path=str(shot))
             print(f"   screenshot: {shot}")

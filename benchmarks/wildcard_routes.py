@@ -48,13 +48,18 @@ def session(endpoint, role):
     return zenoh.open(c)
 """
 
-ROUTER = SESSION + """
+ROUTER = (
+    SESSION
+    + """
 with session(sys.argv[1], "router") as s:
     print("ready", flush=True)
     sys.stdin.read()
 """
+)
 
-RECEIVER = SESSION + """
+RECEIVER = (
+    SESSION
+    + """
 endpoint, robots, declare, role = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1", sys.argv[4]
 with session(endpoint, role) as s:
     pubs = {"b%d" % i: s.declare_publisher("pepper/b%d/cmd/action" % i) for i in range(robots)}
@@ -69,8 +74,11 @@ with session(endpoint, role) as s:
         cpu, n = time.process_time(), got[0]
         print(json.dumps({"cpu": cpu, "got": n}), flush=True)
 """
+)
 
-SENDER = SESSION + """
+SENDER = (
+    SESSION
+    + """
 endpoint, robots, rate, seconds, role = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5]
 with session(endpoint, role) as s:
     pubs = [s.declare_publisher("pepper/b%d/obs/distance" % i) for i in range(robots)]
@@ -89,6 +97,7 @@ with session(endpoint, role) as s:
     time.sleep(0.5)  # the last answers
     print("done", flush=True)
 """
+)
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -97,8 +106,9 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def _start(script: str, *args: str) -> subprocess.Popen[str]:
-    proc = subprocess.Popen([sys.executable, "-c", script, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout is not None
     if proc.stdout.readline().strip() != "ready":
         proc.kill()
@@ -122,8 +132,20 @@ def measure(declare: bool, port: int, routed: bool) -> list[tuple[int, float, fl
     try:
         rows = []
         for rate in RATES:
-            sender = subprocess.Popen([sys.executable, "-c", SENDER, endpoint, str(ROBOTS), str(rate), str(SECONDS),
-                                       "client" if routed else "connect"], stdout=subprocess.PIPE, text=True)
+            sender = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    SENDER,
+                    endpoint,
+                    str(ROBOTS),
+                    str(rate),
+                    str(SECONDS),
+                    "client" if routed else "connect",
+                ],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert sender.stdout is not None
             if sender.stdout.readline().strip() != "go":
                 raise RuntimeError("the sender did not start")
@@ -132,9 +154,12 @@ def measure(declare: bool, port: int, routed: bool) -> list[tuple[int, float, fl
                 raise RuntimeError("the sender failed")
             (after, router_after), wall = counts(), time.perf_counter() - t0
             sender.wait(timeout=30)
-            router_cores = None if router_before is None or router_after is None else (router_after - router_before) / wall
-            rows.append((rate, (after["got"] - before["got"]) / SECONDS, (after["cpu"] - before["cpu"]) / wall,
-                         router_cores))
+            router_cores = (
+                None if router_before is None or router_after is None else (router_after - router_before) / wall
+            )
+            rows.append(
+                (rate, (after["got"] - before["got"]) / SECONDS, (after["cpu"] - before["cpu"]) / wall, router_cores)
+            )
         return rows
     finally:
         for proc in (receiver, router):
@@ -155,8 +180,10 @@ def main() -> None:
             for rate, received, cpu, router in measure(declare, port, routed):
                 path = "router" if routed else "direct"
                 label = "declared (expect)" if declare else "wildcard only"
-                print(f"  {path:<8} {label:<18} {rate:>9} {received:>10.0f} {cpu:>5.2f} "
-                      + (f"{router:>6.2f}" if router is not None else f"{'-':>6}"))
+                print(
+                    f"  {path:<8} {label:<18} {rate:>9} {received:>10.0f} {cpu:>5.2f} "
+                    + (f"{router:>6.2f}" if router is not None else f"{'-':>6}")
+                )
 
 
 if __name__ == "__main__":

@@ -150,8 +150,15 @@ class Bridge:
         self.service_token = False  # pepper/{robot}/alive/service is there
         self.observed = False  # someone subscribes to pepper/{robot}/obs/distance
         self.robot_connected = False
-        self.counts = {"observations": 0, "invalid_observations": 0, "commands": 0, "rejected": 0,
-                       "markup_removed": 0, "not_owner": 0, "duplicate": 0}
+        self.counts = {
+            "observations": 0,
+            "invalid_observations": 0,
+            "commands": 0,
+            "rejected": 0,
+            "markup_removed": 0,
+            "not_owner": 0,
+            "duplicate": 0,
+        }
         #: The services that share the robots, as their tokens say, and the ids of recent commands.
         self.sharing: set[str] = set()
         self._recent: dict[str, None] = {}
@@ -253,8 +260,11 @@ class Bridge:
             else:
                 # A token on a wildcard key (pepper/*/alive/service) intersects this
                 # robot's, but speaks for no robot in particular: it does not count.
-                self.log.warning("liveliness token on a key that is not this robot's: ignored",
-                                 key=_short(item.key, 120), alive=item.alive)
+                self.log.warning(
+                    "liveliness token on a key that is not this robot's: ignored",
+                    key=_short(item.key, 120),
+                    alive=item.alive,
+                )
                 return
             self._service(self.service_token and self.observed)
 
@@ -303,8 +313,12 @@ class Bridge:
         self.counts["commands"] += 1
         if len(payload) > self.config.max_command_bytes:
             self.counts["rejected"] += 1
-            self.log.warning("command refused unread: too big", key=keys.command(self.robot), bytes=len(payload),
-                             limit=self.config.max_command_bytes)
+            self.log.warning(
+                "command refused unread: too big",
+                key=keys.command(self.robot),
+                bytes=len(payload),
+                limit=self.config.max_command_bytes,
+            )
             return
         try:
             command = decoder_for(ActionCommand).decode(payload)
@@ -327,8 +341,14 @@ class Bridge:
                 self.log.warning("speech markup removed from a command", id=_short(command.id), pieces=removed)
                 command.say = said
         self._carried_out(command.id)
-        self.log.info("command", id=_short(command.id), action=command.action, say=command.say,
-                      animation=command.animation, posture=command.posture)
+        self.log.info(
+            "command",
+            id=_short(command.id),
+            action=command.action,
+            say=command.say,
+            animation=command.animation,
+            posture=command.posture,
+        )
         self.link.execute(msgspec.to_builtins(command))
 
     def _obeyed(self, command: ActionCommand) -> bool:
@@ -340,15 +360,20 @@ class Bridge:
                 now = time.monotonic()
                 if now >= self._not_owner_logged + _SERVICE_WARNING_PERIOD_S:
                     self._not_owner_logged = now
-                    self.log.warning("command from a service that does not serve this robot: dropped",
-                                     id=_short(command.id), service=_short(command.service),
-                                     serving=serving or "none", dropped=self.counts["not_owner"])
+                    self.log.warning(
+                        "command from a service that does not serve this robot: dropped",
+                        id=_short(command.id),
+                        service=_short(command.service),
+                        serving=serving or "none",
+                        dropped=self.counts["not_owner"],
+                    )
                 return False
         recent = self._recent
         if command.id in recent:
             self.counts["duplicate"] += 1
-            self.log.info("command already carried out: dropped", id=_short(command.id),
-                          dropped=self.counts["duplicate"])
+            self.log.info(
+                "command already carried out: dropped", id=_short(command.id), dropped=self.counts["duplicate"]
+            )
             return False
         return True
 
@@ -390,8 +415,12 @@ class Bridge:
         if alive:
             self.log.info("dialogue service is up: commands accepted")
             return
-        self.log.warning("dialogue service lost: stopping the current action, robot to its idle posture",
-                         posture=self.config.idle_posture, token=self.service_token, observed=self.observed)
+        self.log.warning(
+            "dialogue service lost: stopping the current action, robot to its idle posture",
+            posture=self.config.idle_posture,
+            token=self.service_token,
+            observed=self.observed,
+        )
         self.link.go_idle(self.config.idle_posture)
 
     async def _watch_for_service(self, bus: Bus) -> None:
@@ -400,21 +429,28 @@ class Bridge:
         while True:
             await anyio.sleep(period)
             now = time.monotonic()
-            if (self.service_alive or now - self._service_changed < self.config.service_wait
-                    or now - self._service_warned < _SERVICE_WARNING_PERIOD_S):
+            if (
+                self.service_alive
+                or now - self._service_changed < self.config.service_wait
+                or now - self._service_warned < _SERVICE_WARNING_PERIOD_S
+            ):
                 continue
             self._service_warned = now
             if self.observed and not self.service_token:
                 # A service subscribes to this robot's observations (one serving any
                 # robot id takes a robot, and declares its token, at its first sample).
-                self.log.info("a service listens for this robot but has not taken it yet: waiting for its "
-                              "first observation", waited_s=round(now - self._service_changed, 1))
+                self.log.info(
+                    "a service listens for this robot but has not taken it yet: waiting for its first observation",
+                    waited_s=round(now - self._service_changed, 1),
+                )
                 continue
             others = await anyio.to_thread.run_sync(self._services_alive, bus)
             self.log.warning(
                 "no dialogue service is alive for this robot",
-                robot=self.robot, waited_s=round(now - self._service_changed, 1),
-                token=self.service_token, observed=self.observed,
+                robot=self.robot,
+                waited_s=round(now - self._service_changed, 1),
+                token=self.service_token,
+                observed=self.observed,
                 services_alive_for=others or "none seen",
                 hint="does the service's robots list name this robot id?",
             )
@@ -434,8 +470,11 @@ class Bridge:
             try:
                 replies = await anyio.to_thread.run_sync(bus.fetch, keys.catalogue(self.robot), _CATALOGUE_TIMEOUT_S)
             except Exception as exc:  # a closing session, a query the router refuses
-                self.log.warning("catalogue query failed; keeping the catalogue in use", error=_short(str(exc), 200),
-                                 catalogue=self.in_use.version or "shipped defaults")
+                self.log.warning(
+                    "catalogue query failed; keeping the catalogue in use",
+                    error=_short(str(exc), 200),
+                    catalogue=self.in_use.version or "shipped defaults",
+                )
                 replies = []
             catalogue = self._first_usable(replies)
             if catalogue is not None and catalogue.version != self.in_use.version:
@@ -448,7 +487,9 @@ class Bridge:
             if key != keys.catalogue(self.robot):
                 continue
             if len(payload) > MAX_CATALOGUE_BYTES:
-                self.log.warning("catalogue refused unread: too big", key=key, bytes=len(payload), limit=MAX_CATALOGUE_BYTES)
+                self.log.warning(
+                    "catalogue refused unread: too big", key=key, bytes=len(payload), limit=MAX_CATALOGUE_BYTES
+                )
                 continue
             try:
                 catalogue = decoder_for(Catalogue).decode(payload)
@@ -466,9 +507,14 @@ class Bridge:
         before = self.in_use
         self.in_use = self.catalogues.adopt(catalogue)
         self.known = frozenset(self.in_use.actions)
-        self.log.info("catalogue from the service in use", catalogue=catalogue.version,
-                      previous=before.version or "shipped defaults", actions=len(self.known),
-                      refused=len(self.in_use.refused), phrases=len(self.in_use.vocabulary))
+        self.log.info(
+            "catalogue from the service in use",
+            catalogue=catalogue.version,
+            previous=before.version or "shipped defaults",
+            actions=len(self.known),
+            refused=len(self.in_use.refused),
+            phrases=len(self.in_use.vocabulary),
+        )
         if self.in_use.vocabulary != before.vocabulary:
             await anyio.to_thread.run_sync(self._give_vocabulary, self.in_use.vocabulary)
         self._hearing(bus)
@@ -487,7 +533,9 @@ class Bridge:
 
     def _asr_status(self, bus: Bus, status: Any) -> None:
         if not isinstance(status, dict):
-            self.log.warning("recogniser status from the robot link is not a dict: ignored", status=_short(repr(status)))
+            self.log.warning(
+                "recogniser status from the robot link is not a dict: ignored", status=_short(repr(status))
+            )
             return
         self.asr = status
         self._hearing(bus)
@@ -502,12 +550,19 @@ class Bridge:
         if words == 0:
             state, reason = "deaf", "empty vocabulary"
         elif not self.asr:
-            reason = "the robot link does not report the recogniser's state" if not _takes(
-                self.link.start, "on_asr") else "not reported yet"
+            reason = (
+                "the robot link does not report the recogniser's state"
+                if not _takes(self.link.start, "on_asr")
+                else "not reported yet"
+            )
         refused = dict(list(self.in_use.refused.items())[:MAX_REPORTED])
         return BridgeHealth(
-            robot=self.robot, asr=state, reason=reason, words=words,  # type: ignore[arg-type]
-            missing_intents=[_short(i, 80) for i in self.in_use.missing[:64]], catalogue=self.in_use.version,
+            robot=self.robot,
+            asr=state,  # type: ignore[arg-type]
+            reason=reason,
+            words=words,
+            missing_intents=[_short(i, 80) for i in self.in_use.missing[:64]],
+            catalogue=self.in_use.version,
             refused={_short(k, 80): _short(v, 200) for k, v in refused.items()},
         )
 
@@ -519,18 +574,30 @@ class Bridge:
             self._hearing_said = said
             source = self.in_use.source
             if health.asr == "deaf":
-                self.log.warning("the speech recogniser is deaf: Pepper hears nothing said", reason=health.reason,
-                                 phrases=health.words, vocabulary_from=source,
-                                 missing=health.missing_intents or None)
+                self.log.warning(
+                    "the speech recogniser is deaf: Pepper hears nothing said",
+                    reason=health.reason,
+                    phrases=health.words,
+                    vocabulary_from=source,
+                    missing=health.missing_intents or None,
+                )
             elif health.missing_intents:
-                self.log.warning("the vocabulary has no phrase for some intents the model needs: Pepper cannot "
-                                 "hear them", missing=health.missing_intents, phrases=health.words,
-                                 vocabulary_from=source, asr=health.asr)
+                self.log.warning(
+                    "the vocabulary has no phrase for some intents the model needs: Pepper cannot hear them",
+                    missing=health.missing_intents,
+                    phrases=health.words,
+                    vocabulary_from=source,
+                    asr=health.asr,
+                )
             elif health.asr == "listening":
                 self.log.info("speech recogniser listening", phrases=health.words, vocabulary_from=source)
             else:  # not connected yet, or a link that does not say
-                self.log.debug("speech recogniser state not known", phrases=health.words, vocabulary_from=source,
-                               reason=health.reason or None)
+                self.log.debug(
+                    "speech recogniser state not known",
+                    phrases=health.words,
+                    vocabulary_from=source,
+                    reason=health.reason or None,
+                )
         self._send_health(bus, health)
 
     def _send_health(self, bus: Bus, health: BridgeHealth, *, force: bool = False) -> None:

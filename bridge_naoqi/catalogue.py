@@ -52,8 +52,9 @@ def animation_allowed(animation: str, patterns: Iterable[str]) -> bool:
     return any(fnmatch.fnmatchcase(animation, pattern) for pattern in patterns)
 
 
-def refusal(name: str, spec: ActionSpec, postures: frozenset[str], animations: Iterable[str],
-            max_say: int | None = None) -> str:
+def refusal(
+    name: str, spec: ActionSpec, postures: frozenset[str], animations: Iterable[str], max_say: int | None = None
+) -> str:
     """Why the allow-lists refuse action ``name`` as ``spec`` has it, or "" if they do not."""
     if max_say is not None and len(spec.say) > max_say:
         return f"its line is {len(spec.say)} characters, more than max_say ({max_say})"
@@ -83,8 +84,9 @@ class InUse:
 class Catalogues:
     """What a bridge uses of each catalogue it gets; each refusal is logged once."""
 
-    def __init__(self, postures: Iterable[str], animations: Iterable[str], robot: str,
-                 max_say: int | None = None) -> None:
+    def __init__(
+        self, postures: Iterable[str], animations: Iterable[str], robot: str, max_say: int | None = None
+    ) -> None:
         self.postures = frozenset(postures)
         self.animations = tuple(animations)
         self.max_say = max_say
@@ -107,18 +109,27 @@ class Catalogues:
         for name, why in refused.items():
             if (name, why) not in self._reported:
                 self._reported.add((name, why))
-                self.log.warning("catalogue action refused by this robot's allow-lists: commands for it "
-                                 "will be rejected", action=name[:64], why=why,
-                                 catalogue=source.version if catalogue is not None else "shipped defaults")
+                self.log.warning(
+                    "catalogue action refused by this robot's allow-lists: commands for it will be rejected",
+                    action=name[:64],
+                    why=why,
+                    catalogue=source.version if catalogue is not None else "shipped defaults",
+                )
         vocabulary = list(source.vocabulary)
         meant = set(source.vocabulary.values())
         missing = [intent for intent in source.intents if intent not in meant]
-        return InUse(version=source.version if catalogue is not None else "", actions=actions, refused=refused,
-                     vocabulary=vocabulary, intents=list(source.intents), missing=missing)
+        return InUse(
+            version=source.version if catalogue is not None else "",
+            actions=actions,
+            refused=refused,
+            vocabulary=vocabulary,
+            intents=list(source.intents),
+            missing=missing,
+        )
 
 
 def verified(catalogue: Catalogue) -> str:
-    """"" if the catalogue's version is the hash of its content; what is wrong otherwise."""
+    """ "" if the catalogue's version is the hash of its content; what is wrong otherwise."""
     expected = catalogue_version(catalogue.vocabulary, catalogue.intents, catalogue.actions)
     if catalogue.version != expected:
         return f"its version {catalogue.version[:64]!r} is not the hash of its content ({expected})"

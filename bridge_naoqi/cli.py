@@ -43,14 +43,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--config", metavar="FILE", help="the bridge configuration (TOML); every setting has a default")
     parser.add_argument("--robot", help="the robot's id on the bus (default: pepper)")
-    parser.add_argument("--robot-url", metavar="URL",
-                        help="NAOqi address for in-process qi, e.g. tcp://HOST:9559 (NAOqi 2.5)")
-    parser.add_argument("--robot-user", metavar="USER",
-                        help="NAOqi 2.9 login (with --robot-url tcps://HOST:9503); the password comes from "
-                        "the PEPPER_ROBOT_PASSWORD environment variable")
-    parser.add_argument("--robot-side", metavar="HOST:PORT",
-                        help="use the robot side running elsewhere (python -m bridge_naoqi.robot --listen) "
-                        "over its line protocol instead of in-process qi")
+    parser.add_argument(
+        "--robot-url", metavar="URL", help="NAOqi address for in-process qi, e.g. tcp://HOST:9559 (NAOqi 2.5)"
+    )
+    parser.add_argument(
+        "--robot-user",
+        metavar="USER",
+        help="NAOqi 2.9 login (with --robot-url tcps://HOST:9503); the password comes from "
+        "the PEPPER_ROBOT_PASSWORD environment variable",
+    )
+    parser.add_argument(
+        "--robot-side",
+        metavar="HOST:PORT",
+        help="use the robot side running elsewhere (python -m bridge_naoqi.robot --listen) "
+        "over its line protocol instead of in-process qi",
+    )
     parser.add_argument("--log-format", choices=("auto", "console", "json"))
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     add_zenoh_arguments(parser)

@@ -76,7 +76,7 @@ __all__ = ["BridgeConfig", "load_bridge_config", "require_qi"]
 #: Settings the bridge no longer has, and where they live now.
 _MOVED = {
     "known_actions": "the dialogue service now provides the actions (its [actions] tables); to keep an "
-                     "action off this robot, leave its animation or posture out of animations/postures",
+    "action off this robot, leave its animation or posture out of animations/postures",
     "vocabulary": "the dialogue service now provides the vocabulary (its [observations.speech] vocabulary)",
 }
 
@@ -91,9 +91,7 @@ def require_qi(what: str) -> None:
     try:
         import qi  # noqa: F401
     except ImportError:
-        raise ConfigError(
-            f"{what} needs the qi package (libqi): pip install 'pepper-pomdp[robot]'"
-        ) from None
+        raise ConfigError(f"{what} needs the qi package (libqi): pip install 'pepper-pomdp[robot]'") from None
 
 
 def _animations() -> list[str]:
@@ -148,8 +146,9 @@ def _refuse_moved(raw: dict[str, Any], source: str) -> None:
         moved.append("robot_settings.vocabulary")
     if moved:
         name = moved[0]
-        raise ConfigError(f"{source}: {name}: no longer a bridge setting (remove it): "
-                          f"{_MOVED[name.rpartition('.')[2]]}")
+        raise ConfigError(
+            f"{source}: {name}: no longer a bridge setting (remove it): {_MOVED[name.rpartition('.')[2]]}"
+        )
 
 
 def load_bridge_config(path: str | os.PathLike[str] | None) -> BridgeConfig:

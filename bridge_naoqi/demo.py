@@ -59,21 +59,40 @@ def service_config(time_scale: float) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", default="paper", metavar="FILE|NAME",
-                        help="the scripted user (default: the paper's scenario)")
-    parser.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                        help="multiply the scenario's times and the robot's durations (0.5: twice as fast)")
-    parser.add_argument("--zenoh-port", type=int, default=int(DEFAULT_ENDPOINT.rsplit(":", 1)[1]),
-                        help="loopback port of the service's zenoh peer (default: the embedded default's)")
+    parser.add_argument(
+        "--scenario", default="paper", metavar="FILE|NAME", help="the scripted user (default: the paper's scenario)"
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="multiply the scenario's times and the robot's durations (0.5: twice as fast)",
+    )
+    parser.add_argument(
+        "--zenoh-port",
+        type=int,
+        default=int(DEFAULT_ENDPOINT.rsplit(":", 1)[1]),
+        help="loopback port of the service's zenoh peer (default: the embedded default's)",
+    )
     parser.add_argument("--timeout", type=float, default=90.0, metavar="SECONDS", help="give up after this long")
     parser.add_argument("--show-logs", action="store_true", help="print the service's and the bridge's logs at the end")
-    parser.add_argument("--view", default=VIEW, metavar="HOST:PORT|off",
-                        help=f"serve the live web view there while the scenario plays (default {VIEW}, or any free "
-                        "port if that one is taken; 'off': no view)")
-    parser.add_argument("--keep-view", action="store_true",
-                        help="keep the view (and the service) up after the scenario, until Ctrl-C")
-    parser.add_argument("--record", metavar="DIR", help="record the dialogue's bus traffic into MCAP files in DIR "
-                        "(the service's serve --record), e.g. for pepper-pomdp replay --check")
+    parser.add_argument(
+        "--view",
+        default=VIEW,
+        metavar="HOST:PORT|off",
+        help=f"serve the live web view there while the scenario plays (default {VIEW}, or any free "
+        "port if that one is taken; 'off': no view)",
+    )
+    parser.add_argument(
+        "--keep-view", action="store_true", help="keep the view (and the service) up after the scenario, until Ctrl-C"
+    )
+    parser.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the dialogue's bus traffic into MCAP files in DIR "
+        "(the service's serve --record), e.g. for pepper-pomdp replay --check",
+    )
 
 
 class _Printer:
@@ -99,7 +118,9 @@ class _Printer:
 
     def __call__(self, who: str, text: str, stamp: float | None = None) -> None:
         with self._lock:
-            heapq.heappush(self._lines, (time.time() if stamp is None else stamp, next(self._order), f"{who:<9} {text}"))
+            heapq.heappush(
+                self._lines, (time.time() if stamp is None else stamp, next(self._order), f"{who:<9} {text}")
+            )
 
     def _flush(self, before: float) -> None:
         with self._lock:
@@ -136,7 +157,11 @@ def _observed(modality: str, body: dict[str, Any]) -> str:
         scores = body.get("scores")
         if scores:
             top = max(scores, key=scores.get)
-            return f"face: {top} {scores[top]:.2f} (" + ", ".join(f"{k} {v:.2f}" for k, v in scores.items() if k != top) + ")"
+            return (
+                f"face: {top} {scores[top]:.2f} ("
+                + ", ".join(f"{k} {v:.2f}" for k, v in scores.items() if k != top)
+                + ")"
+            )
         return f"face: {body.get('label')}"
     if modality == "touch":
         return f"touch: {body.get('part')} ({body.get('sensor', '?')})"
@@ -173,13 +198,19 @@ def _pepper_line(call: Any) -> str | None:
 def _process(args: list[str], log: Path, ready: str, timeout: float) -> Iterator[subprocess.Popen[bytes]]:
     """A child process whose stderr goes to ``log``; waits until ``ready`` appears in it."""
     with log.open("wb") as sink:
-        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=sink,
-                                env={**os.environ, "QI_LOG_LEVEL": "error", "PYTHONUNBUFFERED": "1"})
+        proc = subprocess.Popen(
+            args,
+            stdout=subprocess.DEVNULL,
+            stderr=sink,
+            env={**os.environ, "QI_LOG_LEVEL": "error", "PYTHONUNBUFFERED": "1"},
+        )
     try:
         deadline = time.monotonic() + timeout
         while ready not in log.read_text(errors="replace"):
             if proc.poll() is not None:
-                raise ConfigError(f"{Path(args[2]).name if len(args) > 2 else args[0]} exited early:\n{log.read_text()[-2000:]}")
+                raise ConfigError(
+                    f"{Path(args[2]).name if len(args) > 2 else args[0]} exited early:\n{log.read_text()[-2000:]}"
+                )
             if time.monotonic() > deadline:
                 raise ConfigError(f"{' '.join(args[:4])}: not ready after {timeout:g} s:\n{log.read_text()[-2000:]}")
             time.sleep(0.05)
@@ -198,8 +229,10 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("QI_LOG_LEVEL", "error")  # before libqi loads
     port = args.zenoh_port
     if not _port_free(port):
-        raise ConfigError(f"127.0.0.1:{port} is in use (a service or zenoh router already running?); "
-                          "stop it or pick another port with --zenoh-port")
+        raise ConfigError(
+            f"127.0.0.1:{port} is in use (a service or zenoh router already running?); "
+            "stop it or pick another port with --zenoh-port"
+        )
     say = _Printer()
     try:
         return _play(args, say, port)
@@ -225,9 +258,11 @@ def _play(args: argparse.Namespace, say: _Printer, port: int) -> int:
         config = logs / "service.toml"
         config.write_text(service_config(args.time_scale), encoding="utf-8")
         print("pepper-pomdp demo: the dialogue service, the bridge and a virtual Pepper on this machine")
-        with VirtualPepper("tcp://127.0.0.1:0", scenario=args.scenario, autoplay="subscribe",
-                           time_scale=args.time_scale) as pepper:
+        with VirtualPepper(
+            "tcp://127.0.0.1:0", scenario=args.scenario, autoplay="subscribe", time_scale=args.time_scale
+        ) as pepper:
             print(f"  virtual Pepper: {pepper.url}   zenoh: {endpoint} (peer, loopback only)\n")
+
             def on_user(note: str) -> None:
                 say("user", note)
 
@@ -238,16 +273,40 @@ def _play(args: argparse.Namespace, say: _Printer, port: int) -> int:
 
             pepper.on_user_note(on_user)  # as the user acts: before Pepper observes it
             pepper.on_call(on_call)
-            with _process([sys.executable, "-m", "pepper_pomdp", "--log-format", "console", "serve",
-                           "--config", str(config), *zenoh_flags, *view_flags],
-                          logs / "service.log", "view ready" if view_flags else "service ready", 60):
+            with _process(
+                [
+                    sys.executable,
+                    "-m",
+                    "pepper_pomdp",
+                    "--log-format",
+                    "console",
+                    "serve",
+                    "--config",
+                    str(config),
+                    *zenoh_flags,
+                    *view_flags,
+                ],
+                logs / "service.log",
+                "view ready" if view_flags else "service ready",
+                60,
+            ):
                 view_url = _view_url(logs / "service.log") if view_flags else None
                 if view_url:
                     print(f"  live view: {view_url}  (open it in a browser)\n", flush=True)
                 with zenoh.open(_watch_config(endpoint)) as session:
                     subs = _watch(session, say, commands, end_seen)
-                    bridge_cmd = [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--log-format", "console",
-                                  "--robot", ROBOT, "--robot-url", pepper.url, *bridge_flags]
+                    bridge_cmd = [
+                        sys.executable,
+                        "-m",
+                        "pepper_pomdp.bridge_naoqi",
+                        "--log-format",
+                        "console",
+                        "--robot",
+                        ROBOT,
+                        "--robot-url",
+                        pepper.url,
+                        *bridge_flags,
+                    ]
                     with _process(bridge_cmd, logs / "bridge.log", "bridge ready", 30):
                         deadline = time.monotonic() + args.timeout
                         played: float | None = None
@@ -325,14 +384,18 @@ def _stamp_of(message: dict[str, Any]) -> float | None:
 def _watch_config(endpoint: str) -> zenoh.Config:
     config = zenoh.Config()
     for key, value in {
-        "mode": '"peer"', "scouting/multicast/enabled": "false",
-        "listen/endpoints": "[]", "connect/endpoints": json.dumps([endpoint]),
+        "mode": '"peer"',
+        "scouting/multicast/enabled": "false",
+        "listen/endpoints": "[]",
+        "connect/endpoints": json.dumps([endpoint]),
     }.items():
         config.insert_json5(key, value)
     return config
 
 
-def _watch(session: zenoh.Session, say: _Printer, commands: list[str], end_seen: threading.Event) -> list[zenoh.Subscriber]:
+def _watch(
+    session: zenoh.Session, say: _Printer, commands: list[str], end_seen: threading.Event
+) -> list[zenoh.Subscriber]:
     def on_obs(sample: zenoh.Sample) -> None:
         body = json.loads(sample.payload.to_bytes())
         say("observed", _observed(str(sample.key_expr).rsplit("/", 1)[1], body), _stamp_of(body))

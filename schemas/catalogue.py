@@ -67,16 +67,17 @@ class Catalogue(Message):
     actions: Annotated[dict[ActionName, ActionSpec], msgspec.Meta(max_length=MAX_ACTIONS)]
 
 
-def catalogue_version(
-    vocabulary: Mapping[str, str], intents: Iterable[str], actions: Mapping[str, ActionSpec]
-) -> str:
+def catalogue_version(vocabulary: Mapping[str, str], intents: Iterable[str], actions: Mapping[str, ActionSpec]) -> str:
     """A content hash (16 hex digits) of a catalogue's vocabulary, intents and actions.
 
     The order of the vocabulary's and the actions' entries does not count; the
     order of the intents does not either.
     """
-    content = {"vocabulary": dict(vocabulary), "intents": sorted(intents),
-               "actions": {name: msgspec.to_builtins(spec) for name, spec in actions.items()}}
+    content = {
+        "vocabulary": dict(vocabulary),
+        "intents": sorted(intents),
+        "actions": {name: msgspec.to_builtins(spec) for name, spec in actions.items()},
+    }
     return hashlib.blake2b(msgspec.json.encode(content, order="sorted"), digest_size=8).hexdigest()
 
 
@@ -85,8 +86,12 @@ def make_catalogue(
 ) -> Catalogue:
     """The catalogue of this content, its version computed."""
     intents = list(dict.fromkeys(intents))
-    return Catalogue(version=catalogue_version(vocabulary, intents, actions), vocabulary=dict(vocabulary),
-                     intents=intents, actions=dict(actions))
+    return Catalogue(
+        version=catalogue_version(vocabulary, intents, actions),
+        vocabulary=dict(vocabulary),
+        intents=intents,
+        actions=dict(actions),
+    )
 
 
 def default_actions() -> dict[str, ActionSpec]:
@@ -97,19 +102,43 @@ def default_actions() -> dict[str, ActionSpec]:
         "Speak to": ActionSpec(say="Let's talk with me.", animation="animations/Stand/Gestures/Explain_1"),
         "End": ActionSpec(say="Goodbye.", animation="animations/Stand/Gestures/BowShort_1", posture="Stand"),
         "Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
-        "Cheer": ActionSpec(say="You look so sad! I will encourage you!", animation="animations/Stand/Waiting/FunnyDancer_1"),
-        "Enjoy": ActionSpec(say="That is fun! Let's enjoy it together.", animation="animations/Stand/Emotions/Positive/Laugh_1"),
+        "Cheer": ActionSpec(
+            say="You look so sad! I will encourage you!", animation="animations/Stand/Waiting/FunnyDancer_1"
+        ),
+        "Enjoy": ActionSpec(
+            say="That is fun! Let's enjoy it together.", animation="animations/Stand/Emotions/Positive/Laugh_1"
+        ),
         "Shy": ActionSpec(say="I am shy", animation="animations/Stand/Emotions/Positive/Shy_1"),
-        "Get down": ActionSpec(say="I am sorry. I will calm down.", animation="animations/Stand/Emotions/Negative/Sad_1"),
+        "Get down": ActionSpec(
+            say="I am sorry. I will calm down.", animation="animations/Stand/Emotions/Negative/Sad_1"
+        ),
     }
 
 
 def default_vocabulary() -> dict[str, str]:
     """Phrases the speech recogniser listens for, and the intent each one means."""
     return {
-        "hello": "greet", "hi": "greet", "good morning": "greet", "good afternoon": "greet", "nice to meet you": "greet",
-        "thank you": "happy", "thanks": "happy", "i am happy": "happy", "great": "happy", "i love you": "happy",
-        "i am sad": "sad", "i feel sad": "sad", "sad": "sad", "i am tired": "sad",
-        "let's play": "fun", "play": "fun", "funny": "fun", "dance": "fun", "that's fun": "fun",
-        "i am angry": "unhappy", "go away": "unhappy", "stop": "unhappy", "i don't like it": "unhappy",
+        "hello": "greet",
+        "hi": "greet",
+        "good morning": "greet",
+        "good afternoon": "greet",
+        "nice to meet you": "greet",
+        "thank you": "happy",
+        "thanks": "happy",
+        "i am happy": "happy",
+        "great": "happy",
+        "i love you": "happy",
+        "i am sad": "sad",
+        "i feel sad": "sad",
+        "sad": "sad",
+        "i am tired": "sad",
+        "let's play": "fun",
+        "play": "fun",
+        "funny": "fun",
+        "dance": "fun",
+        "that's fun": "fun",
+        "i am angry": "unhappy",
+        "go away": "unhappy",
+        "stop": "unhappy",
+        "i don't like it": "unhappy",
     }

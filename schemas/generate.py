@@ -55,11 +55,7 @@ class MessageSpec(msgspec.Struct, frozen=True):
 
 def _exactly_one(*branches: tuple[str, Schema]) -> Schema:
     """``oneOf``: exactly one of the named fields is present and not null."""
-    return {
-        "oneOf": [
-            {"required": [field], "properties": {field: schema}} for field, schema in branches
-        ]
-    }
+    return {"oneOf": [{"required": [field], "properties": {field: schema}} for field, schema in branches]}
 
 
 def _distance_rules(schema: Schema) -> None:
@@ -137,7 +133,9 @@ MESSAGES: tuple[MessageSpec, ...] = (
             {
                 "robot": "pepper",
                 "turn": 3,
-                "strata": [{"name": "dialogue", "belief": {"Sad": 0.7, "Happy": 0.3}, "action": "Cheer", "value": 46.2}],
+                "strata": [
+                    {"name": "dialogue", "belief": {"Sad": 0.7, "Happy": 0.3}, "action": "Cheer", "value": 46.2}
+                ],
                 "action": "Cheer",
             },
         ),
@@ -148,8 +146,13 @@ MESSAGES: tuple[MessageSpec, ...] = (
         (keys.bridge_state("{robot}"),),
         (
             {"robot": "pepper", "asr": "listening", "words": 23, "catalogue": "5f0c2a1d9e8b7a61"},
-            {"robot": "pepper", "asr": "deaf", "reason": "empty vocabulary", "words": 0,
-             "missing_intents": ["greet", "happy"]},
+            {
+                "robot": "pepper",
+                "asr": "deaf",
+                "reason": "empty vocabulary",
+                "words": 0,
+                "missing_intents": ["greet", "happy"],
+            },
         ),
     ),
     MessageSpec(
@@ -157,8 +160,15 @@ MESSAGES: tuple[MessageSpec, ...] = (
         m.RobotHealth,
         (keys.health("{robot}"),),
         (
-            {"robot": "pepper", "dropped": {"late": 2, "invalid": 0}, "observations": 41, "commands": 9,
-             "lost": 0, "bridge_alive": True, "stamp": 1700000000.0},
+            {
+                "robot": "pepper",
+                "dropped": {"late": 2, "invalid": 0},
+                "observations": 41,
+                "commands": 9,
+                "lost": 0,
+                "bridge_alive": True,
+                "stamp": 1700000000.0,
+            },
         ),
     ),
     MessageSpec(
@@ -166,9 +176,18 @@ MESSAGES: tuple[MessageSpec, ...] = (
         m.ServiceHealth,
         (keys.service_health("{zid}"),),
         (
-            {"service": "4f1c9e0a", "served": 1000, "listed": 0, "bridged": 3, "cap": 1000, "waiting": 412,
-             "refused": {"invalid_key": 0, "robot_cap": 9310, "not_served": 0, "overflow": 0},
-             "evicted": 3, "expired": 0, "stamp": 1700000000.0},
+            {
+                "service": "4f1c9e0a",
+                "served": 1000,
+                "listed": 0,
+                "bridged": 3,
+                "cap": 1000,
+                "waiting": 412,
+                "refused": {"invalid_key": 0, "robot_cap": 9310, "not_served": 0, "overflow": 0},
+                "evicted": 3,
+                "expired": 0,
+                "stamp": 1700000000.0,
+            },
         ),
     ),
     MessageSpec(
@@ -180,8 +199,10 @@ MESSAGES: tuple[MessageSpec, ...] = (
                 "version": "5f0c2a1d9e8b7a61",
                 "vocabulary": {"hello": "greet", "thank you": "happy"},
                 "intents": ["greet", "happy"],
-                "actions": {"Greet": {"say": "Hello.", "animation": "animations/Stand/Gestures/Hey_1"},
-                            "None": {"send": False}},
+                "actions": {
+                    "Greet": {"say": "Hello.", "animation": "animations/Stand/Gestures/Hey_1"},
+                    "None": {"send": False},
+                },
             },
         ),
     ),
@@ -238,8 +259,7 @@ def check(directory: Path = SCHEMA_DIR) -> list[str]:
     out_of_date = [
         name
         for name, text in expected.items()
-        if not (directory / name).is_file()
-        or (directory / name).read_text(encoding="utf-8") != text
+        if not (directory / name).is_file() or (directory / name).read_text(encoding="utf-8") != text
     ]
     return out_of_date + [path.name for path in _stale(directory, expected)]
 
@@ -288,9 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(f"{len(MESSAGES)} schema files up to date\n")
         return 0
     changed = write(args.dir)
-    report = (
-        f"{'wrote' if (args.dir / name).exists() else 'removed'} {name}\n" for name in changed
-    )
+    report = (f"{'wrote' if (args.dir / name).exists() else 'removed'} {name}\n" for name in changed)
     sys.stdout.write("".join(report) or "up to date\n")
     return 0
 

@@ -61,9 +61,7 @@ def check_robot_id(text: str) -> str:
     """``text`` if it is a robot id; ValueError saying what a robot id is otherwise."""
     if not is_robot_id(text):
         shown = text if len(text) <= 80 else text[:77] + "..."
-        raise ValueError(
-            f"{shown!r} is not a robot id (1 to {MAX_ROBOT_ID} letters, digits, '_' or '-')"
-        )
+        raise ValueError(f"{shown!r} is not a robot id (1 to {MAX_ROBOT_ID} letters, digits, '_' or '-')")
     return text
 
 

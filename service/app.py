@@ -155,9 +155,16 @@ class DialogueService:
         self.catalogue = catalogue_of(config, model)
         self._catalogue_payload = encode(self.catalogue)
         self.clock = clock
-        self.fleet = Fleet(config, model, policy, robots=config.robots, clock=clock,
-                           new_id=new_id if new_id is not None else CommandIds(), limits=self.limits,
-                           share=config.fleet.share)
+        self.fleet = Fleet(
+            config,
+            model,
+            policy,
+            robots=config.robots,
+            clock=clock,
+            new_id=new_id if new_id is not None else CommandIds(),
+            limits=self.limits,
+            share=config.fleet.share,
+        )
         self.any_robot = self.fleet.any_robot
         self.listed = self.fleet.listed
         self.metrics_listen = metrics_listen
@@ -214,8 +221,9 @@ class DialogueService:
         metrics = self.metrics
         bus: Bus[Inbound]
         try:
-            async with Bus[Inbound](self.zenoh_config, capacity=self.config.turns.queue_size,
-                                    max_payload=max(caps, default=None)) as bus:
+            async with Bus[Inbound](
+                self.zenoh_config, capacity=self.config.turns.queue_size, max_payload=max(caps, default=None)
+            ) as bus:
                 self._bus = bus
                 self._loop = asyncio.get_running_loop()
                 assert bus.session is not None
@@ -235,11 +243,18 @@ class DialogueService:
                 if metrics is not None:
                     metrics.snapshot = self.snapshot
                 self._loop_thread = threading.get_ident()
-                bus.handoff.deliver_to(self._on_batch, inline=self._state if self.decide_in_callback else None,
-                                       idle_gap=INLINE_IDLE_GAP)
+                bus.handoff.deliver_to(
+                    self._on_batch, inline=self._state if self.decide_in_callback else None, idle_gap=INLINE_IDLE_GAP
+                )
                 self._housekeeping_handle = self._loop.call_later(HOUSEKEEPING_PERIOD, self._housekeeping, metrics)
-                log.info("service ready", robots=self.config.robots, model=self.model.source, policy=self.policy.method,
-                         token=self.token_key, metrics=self.metrics_listen)
+                log.info(
+                    "service ready",
+                    robots=self.config.robots,
+                    model=self.model.source,
+                    policy=self.policy.method,
+                    token=self.token_key,
+                    metrics=self.metrics_listen,
+                )
                 sdnotify.ready(status_line(len(self.robots), {}, {}))
                 task_status.started()
                 try:
@@ -280,8 +295,12 @@ class DialogueService:
         announced = [keys.catalogue(r) for r in sorted(self.listed)] + ([keys.catalogue("*")] if self.any_robot else [])
         for key in announced:
             bus.put(key, self._catalogue_payload, reliable=True)
-        log.info("catalogue served", version=self.catalogue.version, phrases=len(self.catalogue.vocabulary),
-                 actions=len(self.catalogue.actions))
+        log.info(
+            "catalogue served",
+            version=self.catalogue.version,
+            phrases=len(self.catalogue.vocabulary),
+            actions=len(self.catalogue.actions),
+        )
 
     def _catalogue_replies(self, key: str) -> list[tuple[str, bytes]]:
         """The replies to a catalogue query on ``key`` (the bus's answering thread: reads only what never changes).
@@ -299,8 +318,11 @@ class DialogueService:
             robots = [parts[1]] if parts[1] in self.listed or self.any_robot else []
         else:
             robots = sorted(self.listed)
-        return [(keys.catalogue(r), self._catalogue_payload) for r in robots
-                if asked.intersects(zenoh.KeyExpr(keys.catalogue(r)))]
+        return [
+            (keys.catalogue(r), self._catalogue_payload)
+            for r in robots
+            if asked.intersects(zenoh.KeyExpr(keys.catalogue(r)))
+        ]
 
     def _on_overflow(self, item: Inbound) -> None:
         """The hand-off dropped ``item`` (on a zenoh thread, under its lock): count it by robot."""
@@ -427,9 +449,14 @@ class DialogueService:
             ),
             refused=dict(fleet.refused),
             expired=fleet.expired,
-            fleet=CapSnapshot(served=len(fleet.robots), listed=len(fleet.listed), bridged=fleet.bridged,
-                              cap=self.limits.robots if fleet.any_robot else 0, waiting=fleet.waiting,
-                              evicted=fleet.evicted),
+            fleet=CapSnapshot(
+                served=len(fleet.robots),
+                listed=len(fleet.listed),
+                bridged=fleet.bridged,
+                cap=self.limits.robots if fleet.any_robot else 0,
+                waiting=fleet.waiting,
+                evicted=fleet.evicted,
+            ),
         )
 
 

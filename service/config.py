@@ -120,7 +120,9 @@ def parse_config(text: str | bytes, source: str) -> ServiceConfig:
     config.source = source
     bands = config.observations.distance.bands
     if not bands or bands[-1].below is not None or any(b.below is None for b in bands[:-1]):
-        raise ConfigError(f"{source}: observations.distance.bands: every band but the last needs 'below'; the last has none")
+        raise ConfigError(
+            f"{source}: observations.distance.bands: every band but the last needs 'below'; the last has none"
+        )
     limits = [b.below for b in bands[:-1] if b.below is not None]
     if limits != sorted(limits) or len(set(limits)) != len(limits):
         raise ConfigError(f"{source}: observations.distance.bands: 'below' must increase, got {limits}")

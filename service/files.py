@@ -82,8 +82,10 @@ def read_file(
         if not stat.S_ISREG(info.st_mode):
             raise error(f"{path}: cannot read the {what}: it is {_kind(info.st_mode)}, not a file")
         if info.st_size > cap:
-            raise error(f"{path}: the {what} is {_size(info.st_size)}, more than the {_size(cap)} allowed "
-                        f"(set {MAX_FILE_BYTES_ENV} to read larger files)")
+            raise error(
+                f"{path}: the {what} is {_size(info.st_size)}, more than the {_size(cap)} allowed "
+                f"(set {MAX_FILE_BYTES_ENV} to read larger files)"
+            )
         chunks: list[bytes] = []
         got = 0
         while got <= cap:  # up to one byte over the cap: a file that grew since fstat
@@ -98,8 +100,9 @@ def read_file(
     finally:
         os.close(fd)
     if len(data) > cap:
-        raise error(f"{path}: the {what} is more than the {_size(cap)} allowed (set {MAX_FILE_BYTES_ENV} "
-                    "to read larger files)")
+        raise error(
+            f"{path}: the {what} is more than the {_size(cap)} allowed (set {MAX_FILE_BYTES_ENV} to read larger files)"
+        )
     return data
 
 

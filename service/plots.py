@@ -28,7 +28,15 @@ import msgspec
 
 from pepper_pomdp.errors import ConfigError
 
-__all__ = ["FORMATS", "Turn", "belief_trajectories", "check_plot_path", "require_matplotlib", "solver_bounds", "turns_of"]
+__all__ = [
+    "FORMATS",
+    "Turn",
+    "belief_trajectories",
+    "check_plot_path",
+    "require_matplotlib",
+    "solver_bounds",
+    "turns_of",
+]
 
 FORMATS = (".png", ".svg")
 PALETTE = ["#2f6fd6", "#d9480f", "#2e9d57", "#9c36b5", "#d99a00", "#0c8599", "#c2255c", "#5c940d", "#495057"]
@@ -112,8 +120,15 @@ def belief_trajectories(snapshots: Sequence[Any], path: str | os.PathLike[str], 
         present = [(t.turn, s) for t in turns for s in t.strata if s.name == name]
         states = list(present[0][1].belief)
         for k, state in enumerate(states):
-            (line,) = ax.plot([n for n, _ in present], [s.belief.get(state, float("nan")) for _, s in present],
-                              marker="o", markersize=4, linewidth=1.8, color=PALETTE[k % len(PALETTE)], label=state)
+            (line,) = ax.plot(
+                [n for n, _ in present],
+                [s.belief.get(state, float("nan")) for _, s in present],
+                marker="o",
+                markersize=4,
+                linewidth=1.8,
+                color=PALETTE[k % len(PALETTE)],
+                label=state,
+            )
             line.set_gid(f"belief/{name}/{state}")
         ax.set_ylim(-0.02, 1.12)
         ax.set_ylabel(f"{name}\nbelief")
@@ -122,8 +137,15 @@ def belief_trajectories(snapshots: Sequence[Any], path: str | os.PathLike[str], 
         for t in turns:
             if t.action is not None and t.acting_stratum == name:
                 ax.axvline(t.turn, color="#adb5bd", linewidth=0.8, zorder=0)
-                label = ax.annotate(t.action, (t.turn, 1.06), ha="center", va="center", fontsize="small",
-                                    fontweight="bold", annotation_clip=False)
+                label = ax.annotate(
+                    t.action,
+                    (t.turn, 1.06),
+                    ha="center",
+                    va="center",
+                    fontsize="small",
+                    fontweight="bold",
+                    annotation_clip=False,
+                )
                 label.set_gid(f"action/{t.turn}")
     axes[-1].set_xlabel("turn")
     axes[-1].set_xlim(first - 0.5, last + 0.5)
@@ -135,8 +157,13 @@ def belief_trajectories(snapshots: Sequence[Any], path: str | os.PathLike[str], 
 Row = Sequence[float]
 
 
-def solver_bounds(rows: Sequence[Row] | Mapping[str, Sequence[Row]], path: str | os.PathLike[str], *,
-                  title: str | None = None, time_label: str = "time (s)") -> Path:
+def solver_bounds(
+    rows: Sequence[Row] | Mapping[str, Sequence[Row]],
+    path: str | os.PathLike[str],
+    *,
+    title: str | None = None,
+    time_label: str = "time (s)",
+) -> Path:
     """Lower and upper bounds over time from ``(time, lower, upper)`` rows (or such rows per name)."""
     require_matplotlib()
     from matplotlib.figure import Figure
@@ -150,7 +177,9 @@ def solver_bounds(rows: Sequence[Row] | Mapping[str, Sequence[Row]], path: str |
     for k, (name, run) in enumerate(runs.items()):
         for i, row in enumerate(run):
             if len(row) != 3:
-                raise ConfigError(f"{target}: row {i + 1} of {name or 'the bounds'} is not (time, lower, upper): {row!r}")
+                raise ConfigError(
+                    f"{target}: row {i + 1} of {name or 'the bounds'} is not (time, lower, upper): {row!r}"
+                )
         times = [float(r[0]) for r in run]
         lower = [float(r[1]) for r in run]
         upper = [float(r[2]) for r in run]
@@ -162,8 +191,15 @@ def solver_bounds(rows: Sequence[Row] | Mapping[str, Sequence[Row]], path: str |
         up.set_gid(f"upper/{name or 'bounds'}")
         ax.fill_between(times, lower, upper, color=colour, alpha=0.12, linewidth=0)
         if times:
-            ax.annotate(f"gap {upper[-1] - lower[-1]:.3g}", (times[-1], (upper[-1] + lower[-1]) / 2),
-                        xytext=(4, 0), textcoords="offset points", va="center", fontsize="small", color=colour)
+            ax.annotate(
+                f"gap {upper[-1] - lower[-1]:.3g}",
+                (times[-1], (upper[-1] + lower[-1]) / 2),
+                xytext=(4, 0),
+                textcoords="offset points",
+                va="center",
+                fontsize="small",
+                color=colour,
+            )
     ax.set_xlabel(time_label)
     ax.set_ylabel("value")
     ax.grid(True, alpha=0.3)

@@ -38,40 +38,83 @@ def build_parser(prog: str = "python -m pepper_pomdp.bridge_naoqi.virtual") -> a
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options, for a parser of one's own (e.g. a ``virtual-pepper`` subcommand); then ``run(args)``."""
-    parser.add_argument("--listen", default="tcp://127.0.0.1:9559", metavar="URL",
-                        help="where to listen (default %(default)s; port 0 picks a free port)")
-    parser.add_argument("--scenario", metavar="FILE|NAME",
-                        help="the scripted user: a TOML file or a built-in name ('paper')")
-    parser.add_argument("--start", choices=("subscribe", "now"), default="subscribe",
-                        help="start the scenario at the first ALMemory subscription (default) or now")
-    parser.add_argument("--from", dest="start_from", type=float, default=0.0, metavar="SECONDS",
-                        help="skip the scenario steps before this scenario time (the scene they set, "
-                             "who is there and their face, is set at once)")
-    parser.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                        help="multiply every duration and scenario time (0.1: ten times faster)")
-    parser.add_argument("--speech-rate", type=float, default=0.06, metavar="S",
-                        help="seconds per spoken character at time scale 1 (default %(default)s)")
-    parser.add_argument("--exit-after-scenario", action="store_true",
-                        help="exit once the scenario has played (plus --grace)")
-    parser.add_argument("--grace", type=float, default=2.0, metavar="SECONDS",
-                        help="with --exit-after-scenario: keep running this long after the last step")
-    parser.add_argument("--strict-sensors", action="store_true",
-                        help="drop the user's events while the extractor producing them has no subscriber")
-    parser.add_argument("--subscriber-fails", action="store_true",
-                        help="ALMemory.subscriber() raises 'Invalid signature', as qi 3 clients report "
-                             "against NAOqi 2.5 robots (clients must poll)")
-    parser.add_argument("--autonomous-dialog", action="store_true",
-                        help="Autonomous Life's dialogue runs, as on a Pepper as it comes: ALDialog holds "
-                             "ALSpeechRecognition until ALAutonomousLife.setState('disabled')")
-    parser.add_argument("--asr-fault", choices=("grammar", "subscribe"),
-                        help="ALSpeechRecognition fault: a grammar left behind (setVocabulary fails until "
-                             "unsubscribe/removeAllContext), or subscribe refused")
-    parser.add_argument("--lenient-asr", action="store_true",
-                        help="let setVocabulary succeed while the ASR runs (a robot refuses)")
+    parser.add_argument(
+        "--listen",
+        default="tcp://127.0.0.1:9559",
+        metavar="URL",
+        help="where to listen (default %(default)s; port 0 picks a free port)",
+    )
+    parser.add_argument(
+        "--scenario", metavar="FILE|NAME", help="the scripted user: a TOML file or a built-in name ('paper')"
+    )
+    parser.add_argument(
+        "--start",
+        choices=("subscribe", "now"),
+        default="subscribe",
+        help="start the scenario at the first ALMemory subscription (default) or now",
+    )
+    parser.add_argument(
+        "--from",
+        dest="start_from",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="skip the scenario steps before this scenario time (the scene they set, "
+        "who is there and their face, is set at once)",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="multiply every duration and scenario time (0.1: ten times faster)",
+    )
+    parser.add_argument(
+        "--speech-rate",
+        type=float,
+        default=0.06,
+        metavar="S",
+        help="seconds per spoken character at time scale 1 (default %(default)s)",
+    )
+    parser.add_argument(
+        "--exit-after-scenario", action="store_true", help="exit once the scenario has played (plus --grace)"
+    )
+    parser.add_argument(
+        "--grace",
+        type=float,
+        default=2.0,
+        metavar="SECONDS",
+        help="with --exit-after-scenario: keep running this long after the last step",
+    )
+    parser.add_argument(
+        "--strict-sensors",
+        action="store_true",
+        help="drop the user's events while the extractor producing them has no subscriber",
+    )
+    parser.add_argument(
+        "--subscriber-fails",
+        action="store_true",
+        help="ALMemory.subscriber() raises 'Invalid signature', as qi 3 clients report "
+        "against NAOqi 2.5 robots (clients must poll)",
+    )
+    parser.add_argument(
+        "--autonomous-dialog",
+        action="store_true",
+        help="Autonomous Life's dialogue runs, as on a Pepper as it comes: ALDialog holds "
+        "ALSpeechRecognition until ALAutonomousLife.setState('disabled')",
+    )
+    parser.add_argument(
+        "--asr-fault",
+        choices=("grammar", "subscribe"),
+        help="ALSpeechRecognition fault: a grammar left behind (setVocabulary fails until "
+        "unsubscribe/removeAllContext), or subscribe refused",
+    )
+    parser.add_argument(
+        "--lenient-asr", action="store_true", help="let setVocabulary succeed while the ASR runs (a robot refuses)"
+    )
     parser.add_argument("--verbose", action="store_true", help="also print getters, ping and version")
     parser.add_argument("--quiet", action="store_true", help="print only the ready and stopped lines")
-    parser.add_argument("--check", action="store_true",
-                        help="only validate --scenario and print its steps")
+    parser.add_argument("--check", action="store_true", help="only validate --scenario and print its steps")
     parser.add_argument("--list-scenarios", action="store_true", help="print the built-in scenarios")
 
 
@@ -84,8 +127,9 @@ class Printer:
     lines, lines are dropped (and counted); a closed stdout silences it.
     """
 
-    def __init__(self, stream: TextIO, origin: float, verbose: bool = False, quiet: bool = False,
-                 maxlines: int = 10000) -> None:
+    def __init__(
+        self, stream: TextIO, origin: float, verbose: bool = False, quiet: bool = False, maxlines: int = 10000
+    ) -> None:
         self.stream = stream
         self.origin = origin
         self.verbose = verbose
@@ -227,11 +271,19 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
 
     from .pepper import VirtualPepper, VirtualPepperError
 
-    pepper = VirtualPepper(args.listen, time_scale=args.time_scale, speech_rate=args.speech_rate,
-                           scenario=scenario, autoplay=args.start, start_from=args.start_from,
-                           strict_asr=not args.lenient_asr, strict_sensors=args.strict_sensors,
-                           subscriber_fails=args.subscriber_fails,
-                           autonomous_dialog=args.autonomous_dialog, asr_fault=args.asr_fault)
+    pepper = VirtualPepper(
+        args.listen,
+        time_scale=args.time_scale,
+        speech_rate=args.speech_rate,
+        scenario=scenario,
+        autoplay=args.start,
+        start_from=args.start_from,
+        strict_asr=not args.lenient_asr,
+        strict_sensors=args.strict_sensors,
+        subscriber_fails=args.subscriber_fails,
+        autonomous_dialog=args.autonomous_dialog,
+        asr_fault=args.asr_fault,
+    )
     printer = Printer(out, time.monotonic(), verbose=args.verbose, quiet=args.quiet)
     pepper.on_call(printer.call)
     pepper.on_done(printer.done)
@@ -254,8 +306,10 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
         printer.release(READY_PREFIX + pepper.url)  # first, whatever clients did meanwhile
         if scenario is not None:
             when = "now" if args.start == "now" else "at the first ALMemory subscription"
-            printer.line(f"{printer.stamp()} scenario {scenario.name!r}: {len(scenario.steps)} steps over "
-                         f"{scenario.duration * args.time_scale:g} s, starting {when}")
+            printer.line(
+                f"{printer.stamp()} scenario {scenario.name!r}: {len(scenario.steps)} steps over "
+                f"{scenario.duration * args.time_scale:g} s, starting {when}"
+            )
         _serve(pepper, printer, stop, args.exit_after_scenario, args.grace)
     finally:
         pepper.stop()

@@ -136,8 +136,9 @@ class Journal:
         with self._cond:
             start = max(0, since - self._first_seq)
             selected = self._calls[start:]
-        return [c for c in selected
-                if (service is None or c.service == service) and (method is None or c.method == method)]
+        return [
+            c for c in selected if (service is None or c.service == service) and (method is None or c.method == method)
+        ]
 
     def __len__(self) -> int:
         """The number of calls ever recorded (the next call's ``seq``)."""
@@ -166,8 +167,9 @@ class Journal:
         with self._cond:
             return self._first_done + len(self._done)
 
-    def wait_for(self, service: str | None = None, method: str | None = None,
-                 since: int = 0, timeout: float = 5.0) -> Call | None:
+    def wait_for(
+        self, service: str | None = None, method: str | None = None, since: int = 0, timeout: float = 5.0
+    ) -> Call | None:
         """The first call (``seq >= since``) of that service/method, waiting up to ``timeout``."""
         deadline = time.monotonic() + timeout
         with self._cond:
@@ -182,8 +184,9 @@ class Journal:
                     return None
                 self._cond.wait(remaining)
 
-    def wait_done(self, match: Callable[[Call], bool], mark: int, timeout: float,
-                  cancelled: threading.Event | None = None) -> Call | None:
+    def wait_done(
+        self, match: Callable[[Call], bool], mark: int, timeout: float, cancelled: threading.Event | None = None
+    ) -> Call | None:
         """The first call matching ``match`` that finished after ``mark`` (see ``done_mark``)."""
         deadline = time.monotonic() + timeout
         with self._cond:

@@ -63,8 +63,18 @@ class UserAction:
 
     __slots__ = ("delivered", "key", "kind", "note", "reason", "scenario", "step", "t", "value")
 
-    def __init__(self, t: float, step: int, kind: str, key: str, value: Any, note: str,
-                 scenario: str, delivered: bool = True, reason: str | None = None) -> None:
+    def __init__(
+        self,
+        t: float,
+        step: int,
+        kind: str,
+        key: str,
+        value: Any,
+        note: str,
+        scenario: str,
+        delivered: bool = True,
+        reason: str | None = None,
+    ) -> None:
         self.t = t
         self.step = step  # 1-based step number; 0 for VirtualPepperControl.raise / insert
         self.kind = kind  # "event", "data" or "user" (a User/* step: what the robot perceives follows)
@@ -86,8 +96,7 @@ class UserAction:
 class ScenarioRun:
     """A scenario being played on its own thread; ``stop()`` ends it early."""
 
-    def __init__(self, pepper: VirtualPepper, scenario: Scenario, time_scale: float,
-                 start_from: float = 0.0) -> None:
+    def __init__(self, pepper: VirtualPepper, scenario: Scenario, time_scale: float, start_from: float = 0.0) -> None:
         if time_scale <= 0:
             raise ValueError(f"time_scale = {time_scale!r} must be > 0")
         self.pepper = pepper
@@ -126,9 +135,17 @@ class ScenarioRun:
         return self._done.wait(timeout)
 
     def status(self) -> dict[str, Any]:
-        return {"name": self.scenario.name, "running": self.running, "stopped": self.stopped,
-                "played": self.played, "steps": len(self.scenario.steps), "timeScale": self.time_scale,
-                "started": self.started, "finished": self.finished, "timedOut": list(self.timed_out)}
+        return {
+            "name": self.scenario.name,
+            "running": self.running,
+            "stopped": self.stopped,
+            "played": self.played,
+            "steps": len(self.scenario.steps),
+            "timeScale": self.time_scale,
+            "started": self.started,
+            "finished": self.finished,
+            "timedOut": list(self.timed_out),
+        }
 
     def _run(self) -> None:
         try:
@@ -159,6 +176,7 @@ class ScenarioRun:
                 target = (last or self.started) + step.at * scale
             else:
                 wanted = step.waits_for()
+
                 def awaited(c: Call, w: Any = wanted) -> bool:
                     return (c.service, c.method) in w and c.error is None
 
@@ -212,13 +230,24 @@ class VirtualPepper:
     (five scores), ``User/Says`` ([phrase, confidence]), ``User/Leaves``.
     """
 
-    def __init__(self, listen: str = "tcp://127.0.0.1:0", *, time_scale: float = 1.0,
-                 speech_rate: float = 0.06, timing: Timing | None = None,
-                 scenario: str | Path | Scenario | None = None, autoplay: Autoplay = "now",
-                 start_from: float = 0.0, strict_asr: bool = True, strict_sensors: bool = False,
-                 subscriber_fails: bool = False, first_person_id: int | None = None,
-                 autonomous_dialog: bool = False, asr_fault: str | None = None,
-                 control: bool = True) -> None:
+    def __init__(
+        self,
+        listen: str = "tcp://127.0.0.1:0",
+        *,
+        time_scale: float = 1.0,
+        speech_rate: float = 0.06,
+        timing: Timing | None = None,
+        scenario: str | Path | Scenario | None = None,
+        autoplay: Autoplay = "now",
+        start_from: float = 0.0,
+        strict_asr: bool = True,
+        strict_sensors: bool = False,
+        subscriber_fails: bool = False,
+        first_person_id: int | None = None,
+        autonomous_dialog: bool = False,
+        asr_fault: str | None = None,
+        control: bool = True,
+    ) -> None:
         if autoplay not in ("now", "subscribe", "off"):
             raise ValueError(f"autoplay = {autoplay!r}: expected 'now', 'subscribe' or 'off'")
         self.listen = listen
@@ -227,10 +256,16 @@ class VirtualPepper:
         self.autoplay = autoplay
         self.start_from = float(start_from)
         self.journal = Journal()
-        self.robot = Robot(self.timing, strict_asr=strict_asr, strict_sensors=strict_sensors,
-                           journal=self.journal, subscriber_fails=subscriber_fails,
-                           first_person_id=first_person_id, autonomous_dialog=autonomous_dialog,
-                           asr_fault=asr_fault)
+        self.robot = Robot(
+            self.timing,
+            strict_asr=strict_asr,
+            strict_sensors=strict_sensors,
+            journal=self.journal,
+            subscriber_fails=subscriber_fails,
+            first_person_id=first_person_id,
+            autonomous_dialog=autonomous_dialog,
+            asr_fault=asr_fault,
+        )
         self.session: qi.Session | None = None
         self.user_log: list[UserAction] = []
         self.run: ScenarioRun | None = None
@@ -320,8 +355,9 @@ class VirtualPepper:
         """The calls clients made, in arrival order (optionally one service/method)."""
         return self.journal.calls(service, method, since)
 
-    def wait_for_call(self, service: str | None = None, method: str | None = None,
-                      since: int = 0, timeout: float = 5.0) -> Call | None:
+    def wait_for_call(
+        self, service: str | None = None, method: str | None = None, since: int = 0, timeout: float = 5.0
+    ) -> Call | None:
         return self.journal.wait_for(service, method, since, timeout)
 
     def on_call(self, listener: Callable[[Call], object]) -> None:
@@ -357,12 +393,12 @@ class VirtualPepper:
 
     # --- the scripted user -------------------------------------------------------------------
 
-    def play(self, scenario: str | Path | Scenario, time_scale: float | None = None,
-             start_from: float = 0.0) -> ScenarioRun:
+    def play(
+        self, scenario: str | Path | Scenario, time_scale: float | None = None, start_from: float = 0.0
+    ) -> ScenarioRun:
         """Play a scenario (stopping the one playing); ``time_scale`` defaults to the robot's."""
         scenario = load_scenario(scenario)
-        run = ScenarioRun(self, scenario, self.timing.time_scale if time_scale is None else time_scale,
-                          start_from)
+        run = ScenarioRun(self, scenario, self.timing.time_scale if time_scale is None else time_scale, start_from)
         with self._lock:
             if self._stopped:
                 raise VirtualPepperError("the virtual Pepper is stopped")
@@ -396,11 +432,11 @@ class VirtualPepper:
         if step.event.startswith(USER_PREFIX):
             return self.user_does(step.event, step.value, step.note, number, scenario)
         reason = self.robot.sensor_blocked(step.event)
-        return self._user(number, step.kind, step.event, expand(step.value), step.note, scenario,
-                          reason)
+        return self._user(number, step.kind, step.event, expand(step.value), step.note, scenario, reason)
 
-    def user_does(self, what: str, value: Any, note: str = "", number: int = 0,
-                  scenario: str = "control") -> UserAction:
+    def user_does(
+        self, what: str, value: Any, note: str = "", number: int = 0, scenario: str = "control"
+    ) -> UserAction:
         """The user acts (``User/Appears`` ...); the robot perceives it as NAOqi would."""
         people = self.robot.people
         reason: str | None = None
@@ -422,8 +458,9 @@ class VirtualPepper:
                 raise ValueError(f"unknown user action {what!r}")
         except (ValueError, TypeError, IndexError) as exc:
             reason = f"{what}: {exc}"  # e.g. a face with nobody there: recorded, not delivered
-        action = UserAction(time.monotonic(), number, "user", what, plain(value), note, scenario,
-                            reason is None, reason)
+        action = UserAction(
+            time.monotonic(), number, "user", what, plain(value), note, scenario, reason is None, reason
+        )
         with self._lock:
             self.user_log.append(action)
             listeners = list(self._user_listeners)
@@ -431,11 +468,11 @@ class VirtualPepper:
             listener(action)
         return action
 
-    def _user(self, number: int, kind: str, key: str, value: Any, note: str, scenario: str,
-              blocked: str | None = None) -> UserAction:
+    def _user(
+        self, number: int, kind: str, key: str, value: Any, note: str, scenario: str, blocked: str | None = None
+    ) -> UserAction:
         value = plain(value)
-        action = UserAction(time.monotonic(), number, kind, key, value, note, scenario,
-                            blocked is None, blocked)
+        action = UserAction(time.monotonic(), number, kind, key, value, note, scenario, blocked is None, blocked)
         with self._lock:
             self.user_log.append(action)
             listeners = list(self._user_listeners)
@@ -635,7 +672,7 @@ class VirtualPepperControl:
     def setAsrFault(self, fault: Any) -> None:
         value = str(fault) or None
         if value not in ASR_FAULTS:
-            raise NaoqiError(f"unknown ASR fault {value!r}; faults: grammar, subscribe (or \"\" for none)")
+            raise NaoqiError(f'unknown ASR fault {value!r}; faults: grammar, subscribe (or "" for none)')
         robot = self._pepper.robot
         with robot.lock:
             robot.asr_fault = value

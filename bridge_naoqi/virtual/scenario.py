@@ -139,8 +139,7 @@ def load_scenario(spec: str | Path | Scenario) -> Scenario:
     if not isinstance(spec, Path) and re.fullmatch(r"[A-Za-z0-9_-]+", text_spec):
         if text_spec in builtin_scenarios():
             resource = resources.files(__package__).joinpath(BUILTIN_DIR).joinpath(text_spec + ".toml")
-            return parse_scenario(resource.read_text(encoding="utf-8"), f"{text_spec}.toml",
-                                  default_name=text_spec)
+            return parse_scenario(resource.read_text(encoding="utf-8"), f"{text_spec}.toml", default_name=text_spec)
     path = Path(spec)
     if not path.is_file():
         names = ", ".join(builtin_scenarios()) or "none"
@@ -161,13 +160,15 @@ def parse_scenario(text: str, source: str = "<scenario>", default_name: str = ""
     unknown = sorted(set(document) - {"name", "description", "step"})
     if unknown:
         hint = " (steps are [[step]] tables)" if "steps" in unknown else ""
-        raise ScenarioError(f"{source}: unknown top-level field {unknown[0]!r}{hint}; "
-                            "expected name, description and [[step]] tables")
+        raise ScenarioError(
+            f"{source}: unknown top-level field {unknown[0]!r}{hint}; expected name, description and [[step]] tables"
+        )
     raw_steps = document.get("step")
     if not isinstance(raw_steps, list) or not raw_steps:
         raise ScenarioError(f"{source}: no steps; add [[step]] tables with at, event and value")
-    lines = [text.count("\n", 0, m.start()) + 1
-             for m in re.finditer(r"^[ \t]*\[\[[ \t]*step[ \t]*\]\]", text, re.MULTILINE)]
+    lines = [
+        text.count("\n", 0, m.start()) + 1 for m in re.finditer(r"^[ \t]*\[\[[ \t]*step[ \t]*\]\]", text, re.MULTILINE)
+    ]
     for key in ("name", "description"):
         if key in document and not isinstance(document[key], str):
             raise ScenarioError(f"{source}: {key} must be a string, got {document[key]!r}")
@@ -190,11 +191,11 @@ def parse_scenario(text: str, source: str = "<scenario>", default_name: str = ""
             if last_fixed is not None and step.at < last_fixed[1]:
                 raise ScenarioError(
                     f"{where}: at = {step.at:g} is earlier than step {last_fixed[0]} (at = {last_fixed[1]:g}); "
-                    "steps timed from the start must be in time order")
+                    "steps timed from the start must be in time order"
+                )
             last_fixed = (number, step.at)
         steps.append(step)
-    return Scenario(steps=steps, name=document.get("name") or default_name,
-                    description=document.get("description", ""))
+    return Scenario(steps=steps, name=document.get("name") or default_name, description=document.get("description", ""))
 
 
 def _validation_text(exc: msgspec.ValidationError) -> str:
@@ -204,12 +205,14 @@ def _validation_text(exc: msgspec.ValidationError) -> str:
     if text.startswith("Object missing required field"):
         return text.replace("Object missing required field", "missing field")
     if text.startswith("Object contains unknown field"):
-        return (text.replace("Object contains unknown field", "unknown field")
-                + " (a step has: at, event, value, kind, note, after, timeout)")
+        return (
+            text.replace("Object contains unknown field", "unknown field")
+            + " (a step has: at, event, value, kind, note, after, timeout)"
+        )
     text = text[0].lower() + text[1:]
     text = text.replace("`float | null`", "`float`")
     if path == "kind":
-        text += " (expected \"event\" or \"data\")"
+        text += ' (expected "event" or "data")'
     return f"{path}: {text}" if path else text
 
 
@@ -223,14 +226,18 @@ def _check_step(step: Step, where: str) -> Step:
     if not (math.isfinite(step.timeout) and step.timeout > 0):
         raise ScenarioError(f"{where}: timeout = {step.timeout!r} must be a number of seconds > 0")
     if step.after not in ("start", "previous", "say") and not re.fullmatch(r"AL[A-Za-z]+\.[A-Za-z]+", step.after):
-        raise ScenarioError(f"{where}: after = {step.after!r}: expected \"start\", \"previous\", \"say\" "
-                            "or \"Service.method\" (e.g. \"ALAnimationPlayer.run\")")
+        raise ScenarioError(
+            f'{where}: after = {step.after!r}: expected "start", "previous", "say" '
+            'or "Service.method" (e.g. "ALAnimationPlayer.run")'
+        )
     if not step.event or step.event != step.event.strip():
         raise ScenarioError(f"{where}: event = {step.event!r} must be an ALMemory key without spaces around it")
     bad = _not_plain(step.value)
     if bad is not None:
-        raise ScenarioError(f"{where}: {step.event}: value holds {bad!r}; only strings, numbers, "
-                            "booleans, arrays and tables can be sent")
+        raise ScenarioError(
+            f"{where}: {step.event}: value holds {bad!r}; only strings, numbers, "
+            "booleans, arrays and tables can be sent"
+        )
     for pattern, check in _CHECKS:
         if re.fullmatch(pattern, step.event):
             try:
@@ -294,21 +301,28 @@ def _word_recognized(value: Any) -> list[Any]:
 def _people_detected(value: Any) -> list[Any]:
     if value == []:
         return value
-    shape = "expected [timestamp, [[id, distance_m, pitch, yaw], ...], ...] (timestamp: \"$now\" or [s, us])"
+    shape = 'expected [timestamp, [[id, distance_m, pitch, yaw], ...], ...] (timestamp: "$now" or [s, us])'
     if not isinstance(value, list) or len(value) < 2 or not isinstance(value[1], list):
         raise ValueError(shape)
     stamp = value[0]
-    if stamp != "$now" and not (isinstance(stamp, list) and len(stamp) == 2
-                                and all(isinstance(x, int) and not isinstance(x, bool) for x in stamp)):
-        raise ValueError("the timestamp (item 1) must be \"$now\" or [seconds, microseconds]")
+    if stamp != "$now" and not (
+        isinstance(stamp, list)
+        and len(stamp) == 2
+        and all(isinstance(x, int) and not isinstance(x, bool) for x in stamp)
+    ):
+        raise ValueError('the timestamp (item 1) must be "$now" or [seconds, microseconds]')
     people = []
     for n, person in enumerate(value[1], 1):
         if not isinstance(person, list) or len(person) != 4:
             raise ValueError(f"person {n} must be [id, distance_m, pitch, yaw]")
-        people.append([_integer(person[0], f"person {n}: id"),
-                       _number(person[1], f"person {n}: distance", 0.0),
-                       _number(person[2], f"person {n}: pitch"),
-                       _number(person[3], f"person {n}: yaw")])
+        people.append(
+            [
+                _integer(person[0], f"person {n}: id"),
+                _number(person[1], f"person {n}: distance", 0.0),
+                _number(person[2], f"person {n}: pitch"),
+                _number(person[3], f"person {n}: yaw"),
+            ]
+        )
     return [stamp, people, *value[2:]]
 
 
@@ -325,10 +339,11 @@ def _metres(value: Any) -> float:
 
 def _touch_changed(value: Any) -> list[Any]:
     if not isinstance(value, list) or not value:
-        raise ValueError("expected [[\"Head/Touch/Front\", true], ...]")
+        raise ValueError('expected [["Head/Touch/Front", true], ...]')
     for n, entry in enumerate(value, 1):
-        if not (isinstance(entry, list) and len(entry) == 2 and isinstance(entry[0], str)
-                and isinstance(entry[1], bool)):
+        if not (
+            isinstance(entry, list) and len(entry) == 2 and isinstance(entry[0], str) and isinstance(entry[1], bool)
+        ):
             raise ValueError(f"entry {n} must be [sensor name, true|false]")
     return value
 
@@ -382,10 +397,16 @@ _CHECKS = [
     (r"PeoplePerception/Person/\d+/Distance", _metres),
     (r"Device/SubDeviceList/Platform/(Front|Back)/Sonar/Sensor/Value", _metres),
     (r"TouchChanged", _touch_changed),
-    (r"(Front|Middle|Rear)TactilTouched|Hand(Left|Right)(Back|Left|Right)Touched"
-     r"|(Left|Right|Back)BumperPressed", _pressed),
-    (r"EngagementZones/(PersonApproached|PersonMovedAway|PersonEnteredZone[123]|PersonLeftZone[123])"
-     r"|PeoplePerception/(JustArrived|JustLeft)", _person_id),
+    (
+        r"(Front|Middle|Rear)TactilTouched|Hand(Left|Right)(Back|Left|Right)Touched"
+        r"|(Left|Right|Back)BumperPressed",
+        _pressed,
+    ),
+    (
+        r"EngagementZones/(PersonApproached|PersonMovedAway|PersonEnteredZone[123]|PersonLeftZone[123])"
+        r"|PeoplePerception/(JustArrived|JustLeft)",
+        _person_id,
+    ),
     (r"PeoplePerception/(PeopleList|VisiblePeopleList|NonVisiblePeopleList)", _id_list),
 ]
 

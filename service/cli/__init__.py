@@ -24,14 +24,23 @@ Handler = Callable[[argparse.Namespace], int]
 #: imports, nor for the bridge's plugins); ``--help`` and unknown names import all.
 #: A unit test checks this table against what the modules add.
 COMMAND_MODULES = {
-    "trace": "offline", "simulate": "offline", "train": "offline",
-    "solve": "solver", "evaluate": "solver",
-    "serve": "bus", "inject": "bus", "watch": "bus",
+    "trace": "offline",
+    "simulate": "offline",
+    "train": "offline",
+    "solve": "solver",
+    "evaluate": "solver",
+    "serve": "bus",
+    "inject": "bus",
+    "watch": "bus",
     "bench": "bench",
-    "record": "data", "replay": "data", "learn": "data", "simulate-users": "data",
+    "record": "data",
+    "replay": "data",
+    "learn": "data",
+    "simulate-users": "data",
     "view": "view",
     "ros2": "ros2",
-    "router": "router", "init": "init",
+    "router": "router",
+    "init": "init",
 }
 _GLOBAL_OPTIONS_WITH_VALUES = ("--log-format", "--log-level")
 
@@ -74,11 +83,18 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
 
 def _add_log_flags(parser: argparse.ArgumentParser, *, default: str | None) -> None:
-    parser.add_argument("--log-format", choices=("auto", "console", "json"), default=default,
-                        help="log lines on stderr: console on a terminal, JSON otherwise (default auto)")
-    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
-                        default=None if default == "auto" else default,
-                        help="least severe log level shown (default info, or the configuration's)")
+    parser.add_argument(
+        "--log-format",
+        choices=("auto", "console", "json"),
+        default=default,
+        help="log lines on stderr: console on a terminal, JSON otherwise (default auto)",
+    )
+    parser.add_argument(
+        "--log-level",
+        choices=("debug", "info", "warning", "error"),
+        default=None if default == "auto" else default,
+        help="least severe log level shown (default info, or the configuration's)",
+    )
 
 
 def _add_plugins(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

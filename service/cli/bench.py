@@ -61,17 +61,32 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     p.add_argument("--samples", type=int, default=500, help="round trips of each kind for the latency (default 500)")
     p.add_argument("--pace", type=float, default=0.001, help="seconds between round trips (default 0.001)")
-    p.add_argument("--robots", type=int, nargs="+", default=list(DEFAULT_ROBOTS), metavar="N",
-                   help="robot counts to sweep (default 1 100 1000)")
-    p.add_argument("--rates", type=int, nargs="+", default=list(DEFAULT_RATES), metavar="OBS_PER_S",
-                   help="rates to try, rising (default 1000 2000 5000 10000 20000 50000)")
+    p.add_argument(
+        "--robots",
+        type=int,
+        nargs="+",
+        default=list(DEFAULT_ROBOTS),
+        metavar="N",
+        help="robot counts to sweep (default 1 100 1000)",
+    )
+    p.add_argument(
+        "--rates",
+        type=int,
+        nargs="+",
+        default=list(DEFAULT_RATES),
+        metavar="OBS_PER_S",
+        help="rates to try, rising (default 1000 2000 5000 10000 20000 50000)",
+    )
     p.add_argument("--duration", type=float, default=3.0, help="seconds per rate (default 3)")
     p.add_argument("--max-lag", type=float, default=0.1, help="p99 command lag a rate may have, seconds (default 0.1)")
     p.add_argument("--skip-throughput", action="store_true", help="latency and stages only")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.add_argument("--compare-with", metavar="DIR",
-                   help="also run the service found on PYTHONPATH=DIR (another version of pepper_pomdp) in the "
-                   "latency round trips, and both at light load over 250 robots, interleaved")
+    p.add_argument(
+        "--compare-with",
+        metavar="DIR",
+        help="also run the service found on PYTHONPATH=DIR (another version of pepper_pomdp) in the "
+        "latency round trips, and both at light load over 250 robots, interleaved",
+    )
     p.set_defaults(handler=bench_command)
 
 
@@ -107,7 +122,9 @@ for k, v in {"mode": '"peer"', "scouting/multicast/enabled": "false", "scouting/
     c.insert_json5(k, v)
 """
 
-LOAD_SENDER = LOAD_COMMON + """
+LOAD_SENDER = (
+    LOAD_COMMON
+    + """
 with zenoh.open(c) as s:
     pubs = [s.declare_publisher("pepper/%s%d/obs/distance" % (prefix, i), congestion_control=zenoh.CongestionControl.BLOCK)
             for i in range(robots)]
@@ -125,8 +142,11 @@ with zenoh.open(c) as s:
     print(json.dumps({"sent": total, "send_seconds": time.time() - start}), flush=True)
     time.sleep(0.5)
 """
+)
 
-LOAD_RECEIVER = LOAD_COMMON + """total = int(rate * duration)
+LOAD_RECEIVER = (
+    LOAD_COMMON
+    + """total = int(rate * duration)
 counts = [0] * robots
 lags = []
 early = [0]  # answers to the warm-up, counted for the commands the service made
@@ -171,24 +191,28 @@ with zenoh.open(c) as s:
     print(json.dumps({"received": len(ordered), "early": early[0], "p50": q(0.5), "p99": q(0.99),
                       "max": ordered[-1] if ordered else None}), flush=True)
 """
+)
 
 
-def _load(endpoint: str, robots: int, rate: float, duration: float, prefix: str = "b",
-          service_pid: int | None = None) -> dict[str, Any]:
+def _load(
+    endpoint: str, robots: int, rate: float, duration: float, prefix: str = "b", service_pid: int | None = None
+) -> dict[str, Any]:
     """Offer ``rate`` observations/s over ``robots`` robots for ``duration`` s; what came back.
 
     With ``service_pid``, also the service's CPU (in cores) while the load was offered.
     """
     start = time.time() + 2.5  # both processes connected and warmed up by then
     args = [endpoint, str(robots), str(rate), str(duration), prefix, repr(start)]
-    receiver = subprocess.Popen([sys.executable, "-c", LOAD_RECEIVER, *args], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+    receiver = subprocess.Popen(
+        [sys.executable, "-c", LOAD_RECEIVER, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     assert receiver.stdout is not None
     if receiver.stdout.readline().strip() != "ready":
         receiver.kill()
         raise RuntimeError(f"the load's receiver did not start: {receiver.communicate()[1].strip()[-500:]}")
-    sender = subprocess.Popen([sys.executable, "-c", LOAD_SENDER, *args], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    sender = subprocess.Popen(
+        [sys.executable, "-c", LOAD_SENDER, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     cpu = None
     if service_pid is not None:
         time.sleep(max(0.0, start - time.time()))
@@ -199,8 +223,11 @@ def _load(endpoint: str, robots: int, rate: float, duration: float, prefix: str 
     out, err = receiver.communicate(timeout=duration + 120)
     if sender.returncode != 0 or receiver.returncode != 0:
         raise RuntimeError(f"the load generator failed: {(sent_err + err).strip()[-500:]}")
-    return {**json.loads(sent_out.strip().splitlines()[-1]), **json.loads(out.strip().splitlines()[-1]),
-            "cpu_cores": cpu}
+    return {
+        **json.loads(sent_out.strip().splitlines()[-1]),
+        **json.loads(out.strip().splitlines()[-1]),
+        "cpu_cores": cpu,
+    }
 
 
 def _peer(connect: list[str]) -> Any:
@@ -257,7 +284,7 @@ def _counters(url: str, robots: int = 0, prefix: str = "b") -> tuple[dict[str, f
                 drops[cause] = drops.get(cause, 0.0) + float(value)
             elif line.startswith("pepper_pomdp_commands_total{"):
                 labels, value = line.rsplit(" ", 1)
-                if labels[len("pepper_pomdp_commands_total{"):-1] in load:
+                if labels[len("pepper_pomdp_commands_total{") : -1] in load:
                     commands += float(value)
     return drops, commands
 
@@ -324,6 +351,7 @@ def _stages(samples: int) -> dict[str, float]:
         handoff: Handoff[float] = Handoff(16)
         handoff.bind(loop)
         got = asyncio.Event()
+
         def take(items: list[float]) -> None:
             handoff_times.append(time.perf_counter() - items[0])
             got.set()
@@ -337,10 +365,12 @@ def _stages(samples: int) -> dict[str, float]:
 
     asyncio.run(hop())
     return {
-        "observation to command, in process (dispatch, decode, turn, belief update, policy, encodes)":
-            statistics.median(dispatch[50:]) * 1e6,
-        "hand-off from a zenoh thread to the loop (call_soon_threadsafe per batch)":
-            statistics.median(handoff_times) * 1e6,
+        "observation to command, in process (dispatch, decode, turn, belief update, policy, encodes)": statistics.median(
+            dispatch[50:]
+        )
+        * 1e6,
+        "hand-off from a zenoh thread to the loop (call_soon_threadsafe per batch)": statistics.median(handoff_times)
+        * 1e6,
     }
 
 
@@ -353,8 +383,14 @@ def _light_load(new_ep: str, new_pid: int, old_ep: str, old_pid: int, rounds: in
     for _ in range(rounds):
         for name, endpoint, pid, prefix in (("after", new_ep, new_pid, "b"), ("before", old_ep, old_pid, "o")):
             result = _load(endpoint, LIGHT_ROBOTS, 100, 3, prefix, service_pid=pid)
-            out[name].append({"cpu_cores": result["cpu_cores"], "p50": result["p50"], "p99": result["p99"],
-                              "lost": result["sent"] - result["received"]})
+            out[name].append(
+                {
+                    "cpu_cores": result["cpu_cores"],
+                    "p50": result["p50"],
+                    "p99": result["p99"],
+                    "lost": result["sent"] - result["received"],
+                }
+            )
     return out
 
 
@@ -367,16 +403,30 @@ def _throughput(args: argparse.Namespace, endpoint: str, service_pid: int, metri
             result = _load(endpoint, robots, rate, args.duration, service_pid=service_pid)
             rss = _proc_stats(service_pid)[1]
             after_drops, after_made = _settled(metrics_url, robots)
-            drops = {k: int(v - before_drops.get(k, 0.0)) for k, v in after_drops.items() if v - before_drops.get(k, 0.0)}
+            drops = {
+                k: int(v - before_drops.get(k, 0.0)) for k, v in after_drops.items() if v - before_drops.get(k, 0.0)
+            }
             lost = result["sent"] - result["received"]
             # Commands the service made that never reached the load: lost in zenoh, counted by nobody.
             unseen = int(after_made - before_made) - result["received"] - result["early"]
             ok = lost == 0 and result["p99"] is not None and result["p99"] <= args.max_lag
-            rows.append({
-                "robots": robots, "rate": rate, "sent": result["sent"], "received": result["received"],
-                "sustained": result["received"] / result["send_seconds"], "p50": result["p50"], "p99": result["p99"],
-                "lost": lost, "unseen": unseen, "drops": drops, "cpu_cores": result["cpu_cores"], "rss_mb": rss / 2**20, "pass": ok,
-            })
+            rows.append(
+                {
+                    "robots": robots,
+                    "rate": rate,
+                    "sent": result["sent"],
+                    "received": result["received"],
+                    "sustained": result["received"] / result["send_seconds"],
+                    "p50": result["p50"],
+                    "p99": result["p99"],
+                    "lost": lost,
+                    "unseen": unseen,
+                    "drops": drops,
+                    "cpu_cores": result["cpu_cores"],
+                    "rss_mb": rss / 2**20,
+                    "pass": ok,
+                }
+            )
             if not ok:
                 break
     return rows
@@ -389,36 +439,46 @@ def bench_command(args: argparse.Namespace) -> int:
     echo_ep = f"tcp/127.0.0.1:{_free_port()}"
     service_ep = f"tcp/127.0.0.1:{_free_port()}"
     metrics = f"127.0.0.1:{_free_port()}"
-    report: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0],
-                                          "load_average": os.getloadavg()}}
+    report: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "load_average": os.getloadavg()}
+    }
     loop_ep = f"tcp/127.0.0.1:{_free_port()}"
     robots = ["lat"] + [f"b{i}" for i in range(max(args.robots, default=1))]
     with tempfile.TemporaryDirectory() as tmp:
         config = Path(tmp) / "service.toml"
-        config.write_text(f'robots = {json.dumps(robots)}\n[zenoh]\nlisten = ["{service_ep}"]\n'
-                          '[log]\nformat = "json"\nlevel = "warning"\n')
+        config.write_text(
+            f'robots = {json.dumps(robots)}\n[zenoh]\nlisten = ["{service_ep}"]\n'
+            '[log]\nformat = "json"\nlevel = "warning"\n'
+        )
         loop_config = Path(tmp) / "service-loop.toml"
         loop_config.write_text(f'robots = ["latloop"]\n[zenoh]\nlisten = ["{loop_ep}"]\n[log]\nlevel = "warning"\n')
-        echo = subprocess.Popen([sys.executable, "-c", ECHO, echo_ep], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, text=True)
+        echo = subprocess.Popen(
+            [sys.executable, "-c", ECHO, echo_ep], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
         service = subprocess.Popen(
             [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config), "--metrics-listen", metrics],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PEPPER_POMDP_DECIDE_ON_LOOP": "0"},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env={**os.environ, "PEPPER_POMDP_DECIDE_ON_LOOP": "0"},
         )
         on_loop = subprocess.Popen(
             [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(loop_config)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PEPPER_POMDP_DECIDE_ON_LOOP": "1"},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env={**os.environ, "PEPPER_POMDP_DECIDE_ON_LOOP": "1"},
         )
         old = None
         old_ep = f"tcp/127.0.0.1:{_free_port()}"
         if args.compare_with:
             old_config = Path(tmp) / "service-old.toml"
             old_robots = ["latold"] + [f"o{i}" for i in range(LIGHT_ROBOTS)]
-            old_config.write_text(f'robots = {json.dumps(old_robots)}\n[zenoh]\nlisten = ["{old_ep}"]\n'
-                                  '[log]\nlevel = "warning"\n')
+            old_config.write_text(
+                f'robots = {json.dumps(old_robots)}\n[zenoh]\nlisten = ["{old_ep}"]\n[log]\nlevel = "warning"\n'
+            )
             old = subprocess.Popen(
                 [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(old_config)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
                 env={**os.environ, "PYTHONPATH": args.compare_with, "XDG_CACHE_HOME": tmp},
             )
         try:
@@ -443,7 +503,8 @@ def bench_command(args: argparse.Namespace) -> int:
             on_loop.terminate()
             raw = statistics.median(times["raw"])
             report["latency"] = {
-                "samples": args.samples, "pace_s": args.pace,
+                "samples": args.samples,
+                "pace_s": args.pace,
                 **{f"{k}_us": {"p50": statistics.median(v) * 1e6, "p99": _q(v, 0.99) * 1e6} for k, v in times.items()},
                 "ratio_p50": statistics.median(times["callback"]) / raw,
                 "ratio_p50_loop": statistics.median(times["loop"]) / raw,
@@ -475,20 +536,28 @@ def _q(values: list[float], q: float) -> float:
 
 def _text(report: dict[str, Any]) -> str:
     m = report["machine"]
-    lines = [f"pepper-pomdp bench: {m['cpus']} CPUs, Python {m['python']}, load average "
-             + " ".join(f"{x:.1f}" for x in m["load_average"])]
+    lines = [
+        f"pepper-pomdp bench: {m['cpus']} CPUs, Python {m['python']}, load average "
+        + " ".join(f"{x:.1f}" for x in m["load_average"])
+    ]
     lat = report["latency"]
-    lines.append(f"latency, observation -> command, {lat['samples']} round trips of each kind interleaved, "
-                 f"{lat['pace_s'] * 1000:g} ms apart:")
-    paths = [("raw", "raw zenoh echo (two hops)", None),
-             ("callback", "service, decides in callback", lat["ratio_p50"]),
-             ("loop", "service, decides on its loop", lat["ratio_p50_loop"])]
+    lines.append(
+        f"latency, observation -> command, {lat['samples']} round trips of each kind interleaved, "
+        f"{lat['pace_s'] * 1000:g} ms apart:"
+    )
+    paths = [
+        ("raw", "raw zenoh echo (two hops)", None),
+        ("callback", "service, decides in callback", lat["ratio_p50"]),
+        ("loop", "service, decides on its loop", lat["ratio_p50_loop"]),
+    ]
     if "before_us" in lat:
         paths.append(("before", "service, --compare-with", lat["ratio_p50_before"]))
     for key, name, ratio in paths:
         t = lat[f"{key}_us"]
-        lines.append(f"  {name:<30} p50 {t['p50']:7.0f} µs   p99 {t['p99']:7.0f} µs"
-                     + (f"   {ratio:.2f}x the raw median" if ratio is not None else ""))
+        lines.append(
+            f"  {name:<30} p50 {t['p50']:7.0f} µs   p99 {t['p99']:7.0f} µs"
+            + (f"   {ratio:.2f}x the raw median" if ratio is not None else "")
+        )
     lines.append("stages, medians in this process:")
     for name, us in report["stages_us"].items():
         lines.append(f"  {us:7.0f} µs  {name}")
@@ -497,18 +566,27 @@ def _text(report: dict[str, Any]) -> str:
         lines.append(f"light load, {light['rate']} obs/s over {light['robots']} robots, runs in turn:")
         for name in ("after", "before"):
             runs = light[name]
-            lines.append(f"  {name:<6} CPU " + ", ".join(f"{r['cpu_cores']:.2f}" for r in runs) + " cores   p50 lag "
-                         + ", ".join(f"{r['p50'] * 1000:.1f}" if r["p50"] is not None else "-" for r in runs) + " ms")
+            lines.append(
+                f"  {name:<6} CPU "
+                + ", ".join(f"{r['cpu_cores']:.2f}" for r in runs)
+                + " cores   p50 lag "
+                + ", ".join(f"{r['p50'] * 1000:.1f}" if r["p50"] is not None else "-" for r in runs)
+                + " ms"
+            )
     rows = report.get("throughput")
     if rows:
         lines.append("throughput (a rate passes with every command received and p99 lag within the limit):")
-        lines.append(f"  {'robots':>6} {'rate/s':>7} {'sustained/s':>11} {'p50 ms':>7} {'p99 ms':>7} {'lost':>6} "
-                     f"{'unseen':>6} {'CPU':>5} {'RSS MB':>6}  drops")
+        lines.append(
+            f"  {'robots':>6} {'rate/s':>7} {'sustained/s':>11} {'p50 ms':>7} {'p99 ms':>7} {'lost':>6} "
+            f"{'unseen':>6} {'CPU':>5} {'RSS MB':>6}  drops"
+        )
         for r in rows:
             p50 = f"{r['p50'] * 1000:7.1f}" if r["p50"] is not None else "      -"
             p99 = f"{r['p99'] * 1000:7.1f}" if r["p99"] is not None else "      -"
             drops = ", ".join(f"{k} {v}" for k, v in r["drops"].items()) or "none"
-            lines.append(f"  {r['robots']:>6} {r['rate']:>7} {r['sustained']:>11.0f} {p50} {p99} {r['lost']:>6} "
-                         f"{r['unseen']:>6} {r['cpu_cores']:>5.2f} {r['rss_mb']:>6.0f}  {drops}{'' if r['pass'] else '  <- fails'}")
+            lines.append(
+                f"  {r['robots']:>6} {r['rate']:>7} {r['sustained']:>11.0f} {p50} {p99} {r['lost']:>6} "
+                f"{r['unseen']:>6} {r['cpu_cores']:>5.2f} {r['rss_mb']:>6.0f}  {drops}{'' if r['pass'] else '  <- fails'}"
+            )
     lines.append(f"service RSS at the end: {report['service_rss_mb']:.0f} MB")
     return "\n".join(lines)

@@ -46,13 +46,23 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "tcp/127.0.0.1:7447 only. Stops cleanly on SIGINT/SIGTERM.",
     )
     p.add_argument("--config", metavar="FILE", help="the service configuration (TOML); every setting has a default")
-    p.add_argument("--record", metavar="DIR", help="also record every robot's bus traffic into MCAP files in DIR "
-                   "(as `pepper-pomdp record` does, a zenoh client of the service in this process)")
-    p.add_argument("--metrics-listen", metavar="HOST:PORT",
-                   help="serve Prometheus metrics (per-robot drop counters and more) on http://HOST:PORT/metrics")
-    p.add_argument("--metrics-credentials", metavar="FILE",
-                   help="user:password lines the metrics ask for (HTTP basic authentication, as a Prometheus "
-                   "basic_auth scrape sends them); needed beyond loopback, unless --allow-open")
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="also record every robot's bus traffic into MCAP files in DIR "
+        "(as `pepper-pomdp record` does, a zenoh client of the service in this process)",
+    )
+    p.add_argument(
+        "--metrics-listen",
+        metavar="HOST:PORT",
+        help="serve Prometheus metrics (per-robot drop counters and more) on http://HOST:PORT/metrics",
+    )
+    p.add_argument(
+        "--metrics-credentials",
+        metavar="FILE",
+        help="user:password lines the metrics ask for (HTTP basic authentication, as a Prometheus "
+        "basic_auth scrape sends them); needed beyond loopback, unless --allow-open",
+    )
     add_zenoh_arguments(p)
     add_view_arguments(p, default=None)
     p.set_defaults(handler=serve_command)
@@ -67,8 +77,13 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("robot")
     p.add_argument("modality", choices=MODALITIES)
     p.add_argument("json", help='the observation, e.g. \'{"band": "far"}\'')
-    p.add_argument("--wait", type=float, default=3.0, metavar="SECONDS",
-                   help="how long to wait for a subscriber before giving up (default 3)")
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=3.0,
+        metavar="SECONDS",
+        help="how long to wait for a subscriber before giving up (default 3)",
+    )
     add_zenoh_arguments(p)
     p.set_defaults(handler=inject_command)
 
@@ -137,7 +152,9 @@ def _metrics_endpoint(args: argparse.Namespace) -> MetricsEndpoint | None:
     return MetricsEndpoint(args.metrics_listen, credentials=users, allow_open=args.allow_open)
 
 
-async def _service_and_view(service: Callable[..., Coroutine[Any, Any, None]], view: Callable[..., Coroutine[Any, Any, None]]) -> None:
+async def _service_and_view(
+    service: Callable[..., Coroutine[Any, Any, None]], view: Callable[..., Coroutine[Any, Any, None]]
+) -> None:
     """The service, then the live view beside it once the service listens (it logs "view ready");
     the view on a thread and an event loop of its own (``View.run_in_thread``)."""
     async with anyio.create_task_group() as tg:
@@ -177,7 +194,9 @@ def inject_command(args: argparse.Namespace) -> int:
     key = keys.observation(args.robot, args.modality)
     with _open(args) as session:
         publisher = session.declare_publisher(
-            key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK,
+            key,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK,
         )
         matched = threading.Event()
 
@@ -214,8 +233,14 @@ def _format(key: str, payload: bytes) -> str:
         strata = "; ".join(
             f"{s.name}: " + " ".join(f"{state} {p:.2f}" for state, p in s.belief.items()) for s in snap.strata
         )
-        evidence = " ".join(f"{m}={v if isinstance(v, str) else max(v, key=v.__getitem__)}" for m, v in snap.evidence.items())
-        action = f"-> {snap.action} ({snap.value:.3f})" if snap.action is not None and snap.value is not None else "-> (no action)"
+        evidence = " ".join(
+            f"{m}={v if isinstance(v, str) else max(v, key=v.__getitem__)}" for m, v in snap.evidence.items()
+        )
+        action = (
+            f"-> {snap.action} ({snap.value:.3f})"
+            if snap.action is not None and snap.value is not None
+            else "-> (no action)"
+        )
         return f"[{robot}] turn {snap.turn}  {evidence:<32} {strata}  {action}"
     if what == ("cmd", "action"):
         cmd = decoder_for(ActionCommand).decode(payload)
@@ -250,7 +275,10 @@ def watch_command(args: argparse.Namespace) -> int:
             session.declare_subscriber(key, on_sample)
             for key in (keys.belief(args.robot), keys.command(args.robot), keys.result(args.robot))
         ]
-        print(f"watching {keys.PREFIX}/{args.robot}/{{state/belief,cmd/action,evt/action}} (Ctrl-C to stop)", file=sys.stderr)
+        print(
+            f"watching {keys.PREFIX}/{args.robot}/{{state/belief,cmd/action,evt/action}} (Ctrl-C to stop)",
+            file=sys.stderr,
+        )
         try:
             while not args.count or seen < args.count:
                 with cond:

@@ -51,7 +51,6 @@ DEFAULT_MAX_SIZE = 256  # MB per file
 DEFAULT_MAX_DURATION = 3600.0  # seconds per file
 
 
-
 def _robot(text: str) -> str:
     if text == "*":
         return text
@@ -62,26 +61,56 @@ def _robot(text: str) -> str:
 
 
 def add_rotation_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--max-size", type=positive_float, default=DEFAULT_MAX_SIZE, metavar="MB",
-                   help=f"start a new file when this one reaches this many megabytes (default {DEFAULT_MAX_SIZE})")
-    p.add_argument("--max-duration", type=positive_float, default=DEFAULT_MAX_DURATION, metavar="SECONDS",
-                   help=f"start a new file after this many seconds (default {DEFAULT_MAX_DURATION:g})")
-    p.add_argument("--flush", type=positive_float, default=1.0, metavar="SECONDS",
-                   help="write what was received to disk at least this often: the most a crash can lose (default 1)")
+    p.add_argument(
+        "--max-size",
+        type=positive_float,
+        default=DEFAULT_MAX_SIZE,
+        metavar="MB",
+        help=f"start a new file when this one reaches this many megabytes (default {DEFAULT_MAX_SIZE})",
+    )
+    p.add_argument(
+        "--max-duration",
+        type=positive_float,
+        default=DEFAULT_MAX_DURATION,
+        metavar="SECONDS",
+        help=f"start a new file after this many seconds (default {DEFAULT_MAX_DURATION:g})",
+    )
+    p.add_argument(
+        "--flush",
+        type=positive_float,
+        default=1.0,
+        metavar="SECONDS",
+        help="write what was received to disk at least this often: the most a crash can lose (default 1)",
+    )
 
 
 def _writer(directory: str, args: argparse.Namespace, prefix: str = "pepper") -> RecordingWriter:
-    return RecordingWriter(directory, prefix=prefix, max_bytes=int(args.max_size * MEGABYTE),
-                           max_seconds=args.max_duration, flush_every=args.flush)
+    return RecordingWriter(
+        directory,
+        prefix=prefix,
+        max_bytes=int(args.max_size * MEGABYTE),
+        max_seconds=args.max_duration,
+        flush_every=args.flush,
+    )
 
 
 def add_reading_arguments(p: argparse.ArgumentParser) -> None:
     """The bounds on what one recording file may hold (a made-up file must not keep a command busy)."""
-    p.add_argument("--max-robots", type=positive_int, default=MAX_ROBOTS, metavar="N",
-                   help=f"refuse a recording file of more robots than this (default {MAX_ROBOTS})")
-    p.add_argument("--max-messages", type=positive_int, default=None, metavar="N",
-                   help=f"refuse a recording file of more records than this (default {MIN_RECORDS}, or one "
-                   f"per {BYTES_PER_RECORD} bytes of a larger file)")
+    p.add_argument(
+        "--max-robots",
+        type=positive_int,
+        default=MAX_ROBOTS,
+        metavar="N",
+        help=f"refuse a recording file of more robots than this (default {MAX_ROBOTS})",
+    )
+    p.add_argument(
+        "--max-messages",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"refuse a recording file of more records than this (default {MIN_RECORDS}, or one "
+        f"per {BYTES_PER_RECORD} bytes of a larger file)",
+    )
 
 
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -96,9 +125,13 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "tcp/127.0.0.1:7447.",
     )
     p.add_argument("robot", nargs="?", default="*", type=_robot, help="robot id (default: every robot)")
-    p.add_argument("-o", "--output", default="recordings", metavar="DIR", help="directory of the files (default ./recordings)")
+    p.add_argument(
+        "-o", "--output", default="recordings", metavar="DIR", help="directory of the files (default ./recordings)"
+    )
     add_rotation_arguments(p)
-    p.add_argument("--duration", type=positive_float, metavar="SECONDS", help="stop after this long (default: until stopped)")
+    p.add_argument(
+        "--duration", type=positive_float, metavar="SECONDS", help="stop after this long (default: until stopped)"
+    )
     add_zenoh_arguments(p)
     p.set_defaults(handler=record_command)
 
@@ -114,16 +147,27 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     p.add_argument("files", nargs="+", metavar="FILE", help="MCAP files, or directories of them")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--check", action="store_true", help="compare with a fresh in-process service instead of publishing")
-    p.add_argument("--plot", metavar="FILE.png|FILE.svg",
-                   help="also draw each robot's recorded beliefs per stratum with the actions taken (one file per "
-                   "robot when there are several: FILE-ROBOT.svg; needs matplotlib: the plot extra)")
+    mode.add_argument(
+        "--check", action="store_true", help="compare with a fresh in-process service instead of publishing"
+    )
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png|FILE.svg",
+        help="also draw each robot's recorded beliefs per stratum with the actions taken (one file per "
+        "robot when there are several: FILE-ROBOT.svg; needs matplotlib: the plot extra)",
+    )
     mode.add_argument("--to-bus", action="store_true", help="publish every recorded message, not only observations")
     pace = p.add_mutually_exclusive_group()
-    pace.add_argument("--speed", type=positive_float, default=1.0, metavar="N", help="N times the recorded pace (default 1)")
+    pace.add_argument(
+        "--speed", type=positive_float, default=1.0, metavar="N", help="N times the recorded pace (default 1)"
+    )
     pace.add_argument("--fast", action="store_true", help="as fast as the service answers (into a service only)")
     p.add_argument("--robot", type=_robot, help="publish under this robot id instead of the recorded one")
-    p.add_argument("--config", metavar="FILE", help="--check: the service configuration (default: the one recorded with it by serve --record, else the defaults)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="--check: the service configuration (default: the one recorded with it by serve --record, else the defaults)",
+    )
     p.add_argument("--model", metavar="FILE", help="--check: the model (default: the configuration's)")
     p.add_argument("--policy", metavar="FILE", help="--check: the policy (default: the configuration's)")
     add_reading_arguments(p)
@@ -145,22 +189,40 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--model", default="paper", help="the hand-set model to start from (default: the paper's)")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="where to write the learned model (TOML)")
     p.add_argument("--labels", metavar="CSV", help="annotations: robot,turn,stratum,state (header line first)")
-    p.add_argument("--strength", type=float, default=10.0,
-                   help="weight of the hand-set model, in pseudo-counts per row (default 10)")
+    p.add_argument(
+        "--strength",
+        type=float,
+        default=10.0,
+        help="weight of the hand-set model, in pseudo-counts per row (default 10)",
+    )
     p.add_argument("--restarts", type=int, default=3, help="EM starts, the hand-set model first (default 3)")
-    p.add_argument("--held-out", type=float, default=0.2, metavar="FRACTION",
-                   help="episodes kept aside to stop EM and compare the models (default 0.2)")
+    p.add_argument(
+        "--held-out",
+        type=float,
+        default=0.2,
+        metavar="FRACTION",
+        help="episodes kept aside to stop EM and compare the models (default 0.2)",
+    )
     p.add_argument("--max-iterations", type=int, default=200, help="EM iterations per start at most (default 200)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--show", type=int, default=3, metavar="N", help="changes shown per table (default 3)")
-    p.add_argument("--turn-timing", metavar="FILE",
-                   help="also fit the turn timing (how long after an act its other modalities still join it, "
-                   "[turns.join]) to the users recorded, and write it to FILE for the service's configuration")
-    p.add_argument("--config", metavar="FILE",
-                   help="--turn-timing: the service configuration the recordings were made with (vocabulary, timing)")
-    p.add_argument("--keep-worse", action="store_true",
-                   help="write the learned tables of a stratum even when they fit the held-out episodes worse than "
-                   "the starting model's (default: keep the starting tables, with a warning)")
+    p.add_argument(
+        "--turn-timing",
+        metavar="FILE",
+        help="also fit the turn timing (how long after an act its other modalities still join it, "
+        "[turns.join]) to the users recorded, and write it to FILE for the service's configuration",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="--turn-timing: the service configuration the recordings were made with (vocabulary, timing)",
+    )
+    p.add_argument(
+        "--keep-worse",
+        action="store_true",
+        help="write the learned tables of a stratum even when they fit the held-out episodes worse than "
+        "the starting model's (default: keep the starting tables, with a warning)",
+    )
     add_reading_arguments(p)
     p.set_defaults(handler=learn_command)
 
@@ -210,8 +272,11 @@ def record_command(args: argparse.Namespace) -> int:
     files = ", ".join(str(f) for f in writer.files) or "no file (nothing heard)"
     print(f"recorded {writer.messages} messages: {files}")
     if recorder.error is not None:
-        print(f"pepper-pomdp record: error: writing failed ({recorder.error}); {recorder.lost} messages received "
-              "after it were not written", file=sys.stderr)
+        print(
+            f"pepper-pomdp record: error: writing failed ({recorder.error}); {recorder.lost} messages received "
+            "after it were not written",
+            file=sys.stderr,
+        )
     return 1 if recorder.error else 0
 
 
@@ -224,8 +289,9 @@ def _recorder_config(args: argparse.Namespace) -> zenoh.Config:
     return config
 
 
-def start_service_recorder(directory: str, service_config: zenoh.Config,
-                           settings: ServiceConfig | None = None) -> BackgroundRecorder:
+def start_service_recorder(
+    directory: str, service_config: zenoh.Config, settings: ServiceConfig | None = None
+) -> BackgroundRecorder:
     """``serve --record DIR``: a recorder of every robot in the service's process, a zenoh client of the service.
 
     With ``settings``, every file also keeps the service's configuration, which ``replay --check`` uses.
@@ -233,7 +299,10 @@ def start_service_recorder(directory: str, service_config: zenoh.Config,
     defaults = argparse.Namespace(max_size=DEFAULT_MAX_SIZE, max_duration=DEFAULT_MAX_DURATION, flush=1.0)
     writer = _writer(directory, defaults)
     if settings is not None:
-        writer.metadata[SERVICE_METADATA] = {"config": msgspec.json.encode(settings).decode(), "source": settings.source}
+        writer.metadata[SERVICE_METADATA] = {
+            "config": msgspec.json.encode(settings).decode(),
+            "source": settings.source,
+        }
     return BackgroundRecorder(service_recorder_config(service_config), writer)
 
 
@@ -271,7 +340,9 @@ def _recorded_settings(recordings: list[Recording]) -> ServiceConfig | None:
             try:
                 return msgspec.json.decode(meta["config"], type=ServiceConfig)
             except msgspec.ValidationError as exc:
-                raise ConfigError(f"{recording.path}: the service configuration recorded with it is not valid: {exc}") from None
+                raise ConfigError(
+                    f"{recording.path}: the service configuration recorded with it is not valid: {exc}"
+                ) from None
     return None
 
 
@@ -311,8 +382,10 @@ def replay_command(args: argparse.Namespace) -> int:
         if len(recorded) > 1:
             # Several dialogues played as one robot would interleave into a dialogue nobody had.
             shown = ", ".join(recorded[:5]) + (f" and {len(recorded) - 5} more" if len(recorded) > 5 else "")
-            raise ConfigError(f"--robot plays one recorded robot as another, but the recording holds {len(recorded)} "
-                              f"({shown}): record one robot (record ROBOT), or replay without --robot")
+            raise ConfigError(
+                f"--robot plays one recorded robot as another, but the recording holds {len(recorded)} "
+                f"({shown}): record one robot (record ROBOT), or replay without --robot"
+            )
     session = _session(args)
     try:
         from pepper_pomdp.runtime.replayer import (
@@ -329,19 +402,33 @@ def replay_command(args: argparse.Namespace) -> int:
             print(f"published {report.published} messages of {', '.join(sorted(report.robots)) or 'no robot'}")
         else:
             if not service_on_bus(session, NOTICE_AFTER):
-                raise NoAnswer(f"no service on the bus: no {SERVICE_KEY} liveliness token within {NOTICE_AFTER:g} s "
-                               "(is `pepper-pomdp serve` running, and reachable with these zenoh settings?)")
-            report = play_into_service(session, entries, speed=None if args.fast else args.speed, robot=args.robot,
-                                       notice=lambda text: print(f"note: {text}", file=sys.stderr, flush=True))
+                raise NoAnswer(
+                    f"no service on the bus: no {SERVICE_KEY} liveliness token within {NOTICE_AFTER:g} s "
+                    "(is `pepper-pomdp serve` running, and reachable with these zenoh settings?)"
+                )
+            report = play_into_service(
+                session,
+                entries,
+                speed=None if args.fast else args.speed,
+                robot=args.robot,
+                notice=lambda text: print(f"note: {text}", file=sys.stderr, flush=True),
+            )
             late = f"; {report.timeouts} sent without waiting for an answer" if report.timeouts else ""
-            unmatched = (f"; {report.unmatched} results not passed on (the service sent no command in their place)"
-                         if report.unmatched else "")
-            print(f"published {report.published} observations and {report.results} results of "
-                  f"{', '.join(sorted(report.robots)) or 'no robot'}; "
-                  f"the service answered with {report.answered} belief snapshots{late}{unmatched}")
+            unmatched = (
+                f"; {report.unmatched} results not passed on (the service sent no command in their place)"
+                if report.unmatched
+                else ""
+            )
+            print(
+                f"published {report.published} observations and {report.results} results of "
+                f"{', '.join(sorted(report.robots)) or 'no robot'}; "
+                f"the service answered with {report.answered} belief snapshots{late}{unmatched}"
+            )
             if report.published and not report.answered:
-                raise NoAnswer(f"the service never answered: no belief snapshot of "
-                               f"{', '.join(sorted(report.robots))} for {report.published} observations")
+                raise NoAnswer(
+                    f"the service never answered: no belief snapshot of "
+                    f"{', '.join(sorted(report.robots))} for {report.published} observations"
+                )
     except KeyboardInterrupt:
         return 130
     finally:
@@ -375,17 +462,24 @@ def _check(args: argparse.Namespace, recordings: list[Recording], recorded: Serv
     cut = [f"{r.path}: {r.problem} ({len(r.entries)} messages)" for r in recordings if r.problem]
     if not turns:
         # A check that compared nothing is no regression test: said, and a failure.
-        what = ("no message" if not entries else
-                f"{len(entries)} messages but no turn of a robot (no belief snapshot nor command recorded)")
-        raise RecordingError(f"checked no turn: {_files(recordings)} held {what}" + (f"; {'; '.join(cut)}" if cut else ""))
+        what = (
+            "no message"
+            if not entries
+            else f"{len(entries)} messages but no turn of a robot (no belief snapshot nor command recorded)"
+        )
+        raise RecordingError(
+            f"checked no turn: {_files(recordings)} held {what}" + (f"; {'; '.join(cut)}" if cut else "")
+        )
     for note in cut:
         print(f"note: {note}", file=sys.stderr)
     for difference in report.differences:
         print(difference.describe())
     robots = len(report.turns)
     verdict = "no difference" if not report.differences else f"{len(report.differences)} differing turns"
-    print(f"checked {turns} turns of {robots} robot{'s' if robots != 1 else ''} against the recorded "
-          f"{report.compared}: {verdict}")
+    print(
+        f"checked {turns} turns of {robots} robot{'s' if robots != 1 else ''} against the recorded "
+        f"{report.compared}: {verdict}"
+    )
     if report.skipped:
         print(f"note: {report.skipped} recorded messages were not valid and were skipped", file=sys.stderr)
     return 1 if report.differences else 0
@@ -428,42 +522,74 @@ def learn_command(args: argparse.Namespace) -> int:
     method: Literal["labelled", "unlabelled"] = "labelled" if labels is not None else "unlabelled"
     starts = len(model.strata) * (1 if method == "labelled" else args.restarts)
     with Progress("learn", starts, "starts" if method == "unlabelled" else "strata") as bar:
+
         def progress(stratum: str, start: int, iteration: int) -> None:
             if iteration == 0:  # a start (or, with labels, a stratum) is done
                 bar.update(1)
             else:
                 bar.update(0, f"stratum {stratum}, start {start + 1}/{args.restarts}, EM iteration {iteration}")
 
-        learned = learn(model, episodes, method=method, strength=args.strength, held_out=args.held_out,
-                        restarts=args.restarts, max_iterations=args.max_iterations, seed=args.seed,
-                        progress=progress)
-    how = (f"counts with a Dirichlet prior of strength {args.strength:g}" if method == "labelled" else
-           f"EM (Baum-Welch), {args.restarts} starts, prior strength {args.strength:g}")
-    notes = {r.stratum: f"T and Z learned from {r.steps} steps in {r.episodes} episodes; R and b0 as in {model.source}."
-             for r in learned.strata}
+        learned = learn(
+            model,
+            episodes,
+            method=method,
+            strength=args.strength,
+            held_out=args.held_out,
+            restarts=args.restarts,
+            max_iterations=args.max_iterations,
+            seed=args.seed,
+            progress=progress,
+        )
+    how = (
+        f"counts with a Dirichlet prior of strength {args.strength:g}"
+        if method == "labelled"
+        else f"EM (Baum-Welch), {args.restarts} starts, prior strength {args.strength:g}"
+    )
+    notes = {
+        r.stratum: f"T and Z learned from {r.steps} steps in {r.episodes} episodes; R and b0 as in {model.source}."
+        for r in learned.strata
+    }
     worse = _worse_on_held_out(learned, args.keep_worse)
     written = learned.model
     if worse and not args.keep_worse:
-        written = Model(strata=tuple(model.stratum(s.name) if s.name in worse else s for s in learned.model.strata),
-                        source=learned.model.source)
-        notes |= dict.fromkeys(worse, f"T and Z as in {model.source}: the learned ones fit the held-out episodes worse.")
-    write_model(args.output, written, notes=notes,
-                description=f"{model.source} with T and Z learned from {len(recordings)} recordings",
-                comment=f"Learned by pepper-pomdp learn ({how}) from {len(recordings)} recordings,\n"
-                        f"starting from {model.source}.")
+        written = Model(
+            strata=tuple(model.stratum(s.name) if s.name in worse else s for s in learned.model.strata),
+            source=learned.model.source,
+        )
+        notes |= dict.fromkeys(
+            worse, f"T and Z as in {model.source}: the learned ones fit the held-out episodes worse."
+        )
+    write_model(
+        args.output,
+        written,
+        notes=notes,
+        description=f"{model.source} with T and Z learned from {len(recordings)} recordings",
+        comment=f"Learned by pepper-pomdp learn ({how}) from {len(recordings)} recordings,\n"
+        f"starting from {model.source}.",
+    )
     print(f"wrote {args.output}: {model.source} with T and Z learned {'with' if labels else 'without'} labels ({how})")
     for r in learned.strata:
-        print(f"\nstratum {r.stratum}: {r.steps} steps in {r.episodes} episodes"
-              + (f", EM stopped after {r.iterations} iterations (start {r.restart + 1} won)" if method == "unlabelled" and r.steps else ""))
+        print(
+            f"\nstratum {r.stratum}: {r.steps} steps in {r.episodes} episodes"
+            + (
+                f", EM stopped after {r.iterations} iterations (start {r.restart + 1} won)"
+                if method == "unlabelled" and r.steps
+                else ""
+            )
+        )
         if not r.steps:
             print("  no data: kept as it was")
             continue
         if r.held_out_episodes:
-            print(f"  held-out log-likelihood ({r.held_out_episodes} episodes): hand-set {r.held_out_before:.2f}, "
-                  f"learned {r.held_out_after:.2f} ({r.held_out_after - r.held_out_before:+.2f})")
+            print(
+                f"  held-out log-likelihood ({r.held_out_episodes} episodes): hand-set {r.held_out_before:.2f}, "
+                f"learned {r.held_out_after:.2f} ({r.held_out_after - r.held_out_before:+.2f})"
+            )
         if r.stratum in worse:
-            print("  the learned tables fit the held-out episodes worse: "
-                  + ("written anyway (--keep-worse)" if args.keep_worse else "the hand-set tables were written"))
+            print(
+                "  the learned tables fit the held-out episodes worse: "
+                + ("written anyway (--keep-worse)" if args.keep_worse else "the hand-set tables were written")
+            )
         for table in sorted({c.table for c in r.changes}, key=lambda t: (t != "T", t)):
             shown = [c for c in r.changes if c.table == table][: args.show]
             for c in shown:
@@ -482,8 +608,15 @@ def _fit_turn_timing(args: argparse.Namespace, messages: list[tuple[float, str, 
     from pepper_pomdp.dialogue.turns import TurnAligner
 
     config = load_config(args.config)
-    fit = fit_turn_timing(acts_of(messages, config, model), TurnAligner(
-        config.observations.kinds(), window=config.turns.window, respond=config.turns.respond, join=config.turns.join))
+    fit = fit_turn_timing(
+        acts_of(messages, config, model),
+        TurnAligner(
+            config.observations.kinds(),
+            window=config.turns.window,
+            respond=config.turns.respond,
+            join=config.turns.join,
+        ),
+    )
     Path(args.turn_timing).write_text(fit.toml(config.turns.join), encoding="utf-8")
     print(f"\nturn timing from {fit.acts} acts, written to {args.turn_timing} ([turns.join]):")
     for p in fit.pairs:
@@ -496,11 +629,17 @@ def _worse_on_held_out(learned: Learned, keep: bool) -> set[str]:
     for r in learned.strata:
         if r.steps and r.held_out_episodes and r.held_out_after < r.held_out_before:
             worse.add(r.stratum)
-            kept = ("writing them anyway (--keep-worse)" if keep else
-                    "keeping the starting tables (--keep-worse writes the learned ones)")
-            print(f"warning: stratum {r.stratum}: the learned T and Z fit the {r.held_out_episodes} held-out episodes "
-                  f"worse than the starting model's (log-likelihood {r.held_out_after:.2f} < {r.held_out_before:.2f}); "
-                  f"{kept}", file=sys.stderr)
+            kept = (
+                "writing them anyway (--keep-worse)"
+                if keep
+                else "keeping the starting tables (--keep-worse writes the learned ones)"
+            )
+            print(
+                f"warning: stratum {r.stratum}: the learned T and Z fit the {r.held_out_episodes} held-out episodes "
+                f"worse than the starting model's (log-likelihood {r.held_out_after:.2f} < {r.held_out_before:.2f}); "
+                f"{kept}",
+                file=sys.stderr,
+            )
     return worse
 
 
@@ -523,15 +662,19 @@ def simulate_users_command(args: argparse.Namespace) -> int:
     if (out / "labels.csv").exists() or any(out.glob("*.mcap")):
         # Another run's robots are numbered and timed the same: mixed in one folder, learn would
         # take its turns for this run's and pair them with this run's labels.
-        raise ConfigError(f"{out}: already holds simulated users (labels.csv, recordings); "
-                          "write to another folder, or remove these first")
+        raise ConfigError(
+            f"{out}: already holds simulated users (labels.csv, recordings); "
+            "write to another folder, or remove these first"
+        )
     model, policy = load_brain(config)
     clock = [0.0]  # the sessions' simulated time, so flushing follows it
     writer = RecordingWriter(out, prefix="synthetic", flush_every=5.0, clock=lambda: clock[0])
     rows: list[tuple[str, int, str, str]] = []
     turns = mismatched = 0
     with writer, Progress("simulate-users", args.sessions, "sessions") as shown:
-        for session in simulate(config, model, policy, sessions=args.sessions, seed=args.seed, max_turns=args.max_turns):
+        for session in simulate(
+            config, model, policy, sessions=args.sessions, seed=args.seed, max_turns=args.max_turns
+        ):
             shown.update(1)
             for when, key, payload in session.messages:
                 clock[0] = when
@@ -540,9 +683,10 @@ def simulate_users_command(args: argparse.Namespace) -> int:
             turns += session.turns
             mismatched += session.mismatches
     write_labels(out / "labels.csv", rows)
-    print(f"wrote {args.sessions} sessions ({turns} user turns) to {', '.join(str(f) for f in writer.files)} "
-          f"and their true states to {out / 'labels.csv'}")
+    print(
+        f"wrote {args.sessions} sessions ({turns} user turns) to {', '.join(str(f) for f in writer.files)} "
+        f"and their true states to {out / 'labels.csv'}"
+    )
     if mismatched:
         print(f"note: {mismatched} user turns did not make exactly one service turn", file=sys.stderr)
     return 0
-

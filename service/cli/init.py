@@ -38,6 +38,7 @@ ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]+$")
 
 # --- the command line ---------------------------------------------------------------------------
 
+
 def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "init",
@@ -51,54 +52,89 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     kinds = p.add_subparsers(dest="kind", required=True, metavar="KIND")
 
     def common(q: argparse.ArgumentParser, default: str) -> None:
-        q.add_argument("-o", "--output", default=default, metavar="FILE",
-                       help=f"where to write it (default {default}; - for stdout)")
+        q.add_argument(
+            "-o",
+            "--output",
+            default=default,
+            metavar="FILE",
+            help=f"where to write it (default {default}; - for stdout)",
+        )
         q.add_argument("--force", action="store_true", help="overwrite an existing file")
         q.set_defaults(handler=init_command)
 
-    q = kinds.add_parser("service", help="the dialogue service's configuration (pepper-pomdp serve --config)",
-                         description="A commented service.toml: robots served, model and policy, what the "
-                         "robots hear and do, zenoh and logs. One machine (a zenoh peer on "
-                         "tcp/127.0.0.1:7447) unless --router names a router.")
+    q = kinds.add_parser(
+        "service",
+        help="the dialogue service's configuration (pepper-pomdp serve --config)",
+        description="A commented service.toml: robots served, model and policy, what the "
+        "robots hear and do, zenoh and logs. One machine (a zenoh peer on "
+        "tcp/127.0.0.1:7447) unless --router names a router.",
+    )
     common(q, "service.toml")
     q.add_argument("--router", metavar="HOST[:PORT]", help="be a zenoh client of the router there")
 
-    q = kinds.add_parser("bridge", help="the NAOqi bridge's configuration (pepper-bridge --config)",
-                         description="A commented bridge.toml: the robot, what commands may make it do, "
-                         "zenoh and logs. One machine (connects to the service's peer on tcp/127.0.0.1:7447) "
-                         "unless --router names a router.")
+    q = kinds.add_parser(
+        "bridge",
+        help="the NAOqi bridge's configuration (pepper-bridge --config)",
+        description="A commented bridge.toml: the robot, what commands may make it do, "
+        "zenoh and logs. One machine (connects to the service's peer on tcp/127.0.0.1:7447) "
+        "unless --router names a router.",
+    )
     common(q, "bridge.toml")
     q.add_argument("--router", metavar="HOST[:PORT]", help="be a zenoh client of the router there")
     q.add_argument("--robot", default="r1", help="the robot's id on the bus (default r1)")
-    q.add_argument("--robot-url", default="tcp://127.0.0.1:9559",
-                   help="NAOqi's address (default tcp://127.0.0.1:9559, where virtual-pepper listens)")
+    q.add_argument(
+        "--robot-url",
+        default="tcp://127.0.0.1:9559",
+        help="NAOqi's address (default tcp://127.0.0.1:9559, where virtual-pepper listens)",
+    )
 
-    q = kinds.add_parser("robot", help="the robot side's settings (python -m bridge_naoqi.robot --config)",
-                         description="The robot side's settings as JSON (which has no comments: the "
-                         "settings are described by python -m bridge_naoqi.robot --help, and each "
-                         "written here is one that is commonly changed).")
+    q = kinds.add_parser(
+        "robot",
+        help="the robot side's settings (python -m bridge_naoqi.robot --config)",
+        description="The robot side's settings as JSON (which has no comments: the "
+        "settings are described by python -m bridge_naoqi.robot --help, and each "
+        "written here is one that is commonly changed).",
+    )
     common(q, "robot.json")
     q.add_argument("--url", default="tcp://127.0.0.1:9559", help="NAOqi's address, as seen from the robot")
 
     q = kinds.add_parser(
-        "secured", help="a router with passwords or mutual TLS, and the service's, bridges' and a watcher's files",
+        "secured",
+        help="a router with passwords or mutual TLS, and the service's, bridges' and a watcher's files",
         description="A secured topology in DIR: router.json5 (access control; passwords or mutual TLS), "
         "service.toml and service-zenoh.json5, bridge-ROBOT.toml and bridge-ROBOT-zenoh.json5 per robot, "
         "watch-zenoh.json5, and credentials.txt (random passwords) or tls/ (a test CA and certificates, "
         "made with openssl). On one machine by default (the router on loopback); with --router-host the "
-        "router listens on every interface and the clients connect to that host.")
+        "router listens on every interface and the clients connect to that host.",
+    )
     q.add_argument("dir", metavar="DIR", help="the folder to write into (made if missing)")
-    q.add_argument("--auth", choices=("acl", "mtls"), default="acl",
-                   help="user names and passwords (acl, default) or client certificates (mtls)")
-    q.add_argument("--router-host", default="127.0.0.1", metavar="HOST",
-                   help="the router's address or host name as the clients reach it (default 127.0.0.1: "
-                   "everything on this machine)")
+    q.add_argument(
+        "--auth",
+        choices=("acl", "mtls"),
+        default="acl",
+        help="user names and passwords (acl, default) or client certificates (mtls)",
+    )
+    q.add_argument(
+        "--router-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="the router's address or host name as the clients reach it (default 127.0.0.1: "
+        "everything on this machine)",
+    )
     q.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"the router's port (default {DEFAULT_PORT})")
-    q.add_argument("--robots", nargs="+", default=["r1"], metavar="ID",
-                   help="robot ids, one bridge each, each allowed its own keys only (default r1)")
-    q.add_argument("--prefix", metavar="PATH",
-                   help="where DIR's files will be on the hosts, for the paths written into them "
-                   "(default: DIR as given here, made absolute)")
+    q.add_argument(
+        "--robots",
+        nargs="+",
+        default=["r1"],
+        metavar="ID",
+        help="robot ids, one bridge each, each allowed its own keys only (default r1)",
+    )
+    q.add_argument(
+        "--prefix",
+        metavar="PATH",
+        help="where DIR's files will be on the hosts, for the paths written into them "
+        "(default: DIR as given here, made absolute)",
+    )
     q.add_argument("--force", action="store_true", help="overwrite existing files")
     q.set_defaults(handler=init_command)
 
@@ -126,6 +162,7 @@ def init_command(args: argparse.Namespace) -> int:
 
 # --- single files -------------------------------------------------------------------------------
 
+
 def _host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if sep and port.isdigit() and host and not host.endswith(":"):
@@ -140,28 +177,34 @@ def _host(host: str) -> str:
 def _zenoh_table(router: str | None, role: str) -> str:
     if router is None:
         if role == "service":
-            return ('[zenoh]\n'
-                    '# One machine: a zenoh peer listening on tcp/127.0.0.1:7447 only (the embedded default);\n'
-                    '# the bridge and the other programs connect there. To go through a router instead:\n'
-                    '#   mode = "client"\n#   connect = ["tcp/ROUTER:7447"]\n#   listen = []\n'
-                    '# or name a zenoh JSON5 file (deploy/zenoh/*.json5, pepper-pomdp init secured):\n'
-                    '#   config = "service-zenoh.json5"   # read beside this file\n'
-                    'config = ""\n')
-        return ('[zenoh]\n'
-                '# One machine: a zenoh peer that connects to the service on tcp/127.0.0.1:7447 (the\n'
-                '# embedded default) and listens on a loopback port of its own. Through a router:\n'
+            return (
+                "[zenoh]\n"
+                "# One machine: a zenoh peer listening on tcp/127.0.0.1:7447 only (the embedded default);\n"
+                "# the bridge and the other programs connect there. To go through a router instead:\n"
                 '#   mode = "client"\n#   connect = ["tcp/ROUTER:7447"]\n#   listen = []\n'
-                '# or name a zenoh JSON5 file (read beside this file when relative):\n'
-                '#   config = "bridge-r1-zenoh.json5"\n'
-                'config = ""\n')
+                "# or name a zenoh JSON5 file (deploy/zenoh/*.json5, pepper-pomdp init secured):\n"
+                '#   config = "service-zenoh.json5"   # read beside this file\n'
+                'config = ""\n'
+            )
+        return (
+            "[zenoh]\n"
+            "# One machine: a zenoh peer that connects to the service on tcp/127.0.0.1:7447 (the\n"
+            "# embedded default) and listens on a loopback port of its own. Through a router:\n"
+            '#   mode = "client"\n#   connect = ["tcp/ROUTER:7447"]\n#   listen = []\n'
+            "# or name a zenoh JSON5 file (read beside this file when relative):\n"
+            '#   config = "bridge-r1-zenoh.json5"\n'
+            'config = ""\n'
+        )
     host, port = _host_port(router)
-    return ('[zenoh]\n'
-            '# A zenoh client of the router: it listens on nothing and opens one connection there.\n'
-            '# If the router cannot be reached at start, the program exits (systemd starts it again);\n'
-            '# once connected, a lost router is reconnected to in the background.\n'
-            'mode = "client"\n'
-            f'connect = ["tcp/{_host(host)}:{port}"]\n'
-            'listen = []\n')
+    return (
+        "[zenoh]\n"
+        "# A zenoh client of the router: it listens on nothing and opens one connection there.\n"
+        "# If the router cannot be reached at start, the program exits (systemd starts it again);\n"
+        "# once connected, a lost router is reconnected to in the background.\n"
+        'mode = "client"\n'
+        f'connect = ["tcp/{_host(host)}:{port}"]\n'
+        "listen = []\n"
+    )
 
 
 def service_toml(zenoh_table: str, *, robots: Iterable[str] = ("*",)) -> str:
@@ -196,8 +239,11 @@ level = "info"
 
 
 def bridge_toml(robot: str, robot_url: str, zenoh_table: str, *, robot_side: str = "") -> str:
-    side = (f'robot_side = "{robot_side}"\n' if robot_side else
-            '# robot_side = "127.0.0.1:9600"   # talk to the robot side on the robot\'s Python 2.7 instead\n')
+    side = (
+        f'robot_side = "{robot_side}"\n'
+        if robot_side
+        else '# robot_side = "127.0.0.1:9600"   # talk to the robot side on the robot\'s Python 2.7 instead\n'
+    )
     return f"""\
 # The NAOqi bridge's settings: pepper-bridge --config THIS-FILE
 # (written by pepper-pomdp init). Every key is optional; the full list is in
@@ -275,6 +321,7 @@ def _check_loads(path: Path) -> None:
 
 # --- a secured topology -------------------------------------------------------------------------
 
+
 def _check_robot(robot: str) -> None:
     if not ROBOT_ID.match(robot):
         raise ConfigError(f"robot id {robot!r}: letters, digits, - and _ only")
@@ -336,10 +383,16 @@ def _secured(args: argparse.Namespace) -> int:
 
     files: dict[str, str] = {}
     secret: set[str] = set()
-    roles = {"service": "pepper-service", "watch": "pepper-watch",
-             **{f"bridge-{r}": f"pepper-bridge-{r}" for r in robots}}
-    where = ("on this machine only (loopback)" if local else
-             f"on EVERY INTERFACE of its host, reached by the clients as {host}")
+    roles = {
+        "service": "pepper-service",
+        "watch": "pepper-watch",
+        **{f"bridge-{r}": f"pepper-bridge-{r}" for r in robots},
+    }
+    where = (
+        "on this machine only (loopback)"
+        if local
+        else f"on EVERY INTERFACE of its host, reached by the clients as {host}"
+    )
     if args.auth == "acl":
         passwords = {user: secrets.token_hex(24) for user in roles.values()}
         files["credentials.txt"] = "".join(f"{user}:{pw}\n" for user, pw in passwords.items())
@@ -358,10 +411,13 @@ def _secured(args: argparse.Namespace) -> int:
             body = _body(_template(shipped)).replace('"tcp/zenoh-router:7447"', json.dumps(connect))
             body = re.sub(r'user: "[^"]*"', f"user: {json.dumps(user)}", body)
             body = re.sub(r'password: "[^"]*"', f"password: {json.dumps(passwords[user])}", body)
-            files[f"{role}-zenoh.json5"] = _header(
-                f"{_what(role)} as a zenoh client of router.json5, user {user} (written by pepper-pomdp init",
-                f"from {shipped}). It holds a password: keep it readable by its program only.",
-            ) + body
+            files[f"{role}-zenoh.json5"] = (
+                _header(
+                    f"{_what(role)} as a zenoh client of router.json5, user {user} (written by pepper-pomdp init",
+                    f"from {shipped}). It holds a password: keep it readable by its program only.",
+                )
+                + body
+            )
             secret.add(f"{role}-zenoh.json5")
     else:
         tls = prefix / "tls"
@@ -380,18 +436,24 @@ def _secured(args: argparse.Namespace) -> int:
             body = body.replace("/etc/pepper-pomdp/tls/", f"{tls}/")
             body = re.sub(r"/run/credentials/[^/\"]+/", f"{tls}/", body)
             body = re.sub(r"pepper-(service|bridge-r1)\b", cn, body)
-            files[f"{role}-zenoh.json5"] = _header(
-                f"{_what(role)} as a zenoh client of router.json5, certificate CN {cn} (written by",
-                f"pepper-pomdp init from {shipped}); the key is {tls / (cn + '.key')}.",
-            ) + body
+            files[f"{role}-zenoh.json5"] = (
+                _header(
+                    f"{_what(role)} as a zenoh client of router.json5, certificate CN {cn} (written by",
+                    f"pepper-pomdp init from {shipped}); the key is {tls / (cn + '.key')}.",
+                )
+                + body
+            )
     files["service.toml"] = service_toml(
-        '[zenoh]\n# The zenoh client file beside this one (its router, and this service\'s credentials).\n'
-        'config = "service-zenoh.json5"\n')
+        "[zenoh]\n# The zenoh client file beside this one (its router, and this service's credentials).\n"
+        'config = "service-zenoh.json5"\n'
+    )
     for robot in robots:
         files[f"bridge-{robot}.toml"] = bridge_toml(
-            robot, "tcp://127.0.0.1:9559",
-            f'[zenoh]\n# The zenoh client file beside this one (its router, and this bridge\'s credentials).\n'
-            f'config = "bridge-{robot}-zenoh.json5"\n')
+            robot,
+            "tcp://127.0.0.1:9559",
+            f"[zenoh]\n# The zenoh client file beside this one (its router, and this bridge's credentials).\n"
+            f'config = "bridge-{robot}-zenoh.json5"\n',
+        )
 
     paths = [folder / name for name in files]
     _check_free(paths, args.force)
@@ -417,8 +479,9 @@ def _make_certificates(tls: Path, robots: list[str], host: str, force: bool) -> 
     from pepper_pomdp.deploy import DEPLOY
 
     if shutil.which("openssl") is None:
-        raise ConfigError("openssl is not installed, and it makes the test certificates "
-                          "(apt-get install openssl); or use --auth acl")
+        raise ConfigError(
+            "openssl is not installed, and it makes the test certificates (apt-get install openssl); or use --auth acl"
+        )
     if shutil.which("bash") is None:
         raise ConfigError("bash is not installed, and it runs make-test-ca.sh, which makes the test certificates")
     if (tls / "ca.key").exists() and not force:
@@ -434,8 +497,13 @@ def _make_certificates(tls: Path, robots: list[str], host: str, force: bool) -> 
     except ValueError:
         san = f"DNS:{host}"
     env = {**os.environ, "ROUTER_SANS": "" if _is_loopback(host) else san}
-    made = subprocess.run(["bash", str(DEPLOY / "make-test-ca.sh"), str(tls), *robots],
-                          capture_output=True, text=True, env=env, timeout=120)
+    made = subprocess.run(
+        ["bash", str(DEPLOY / "make-test-ca.sh"), str(tls), *robots],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     if made.returncode != 0:
         reason = (made.stderr.strip().splitlines() or ["no reason given"])[-1]
         raise ConfigError(f"make-test-ca.sh could not make the test certificates: {reason}")

@@ -72,7 +72,6 @@ def load_model_args(args: argparse.Namespace) -> Model:
     return model
 
 
-
 class OutputError(PepperPomdpError):
     """Raised when a command's output file cannot be written."""
 
@@ -96,7 +95,9 @@ def model_strata(model: Model, name: str | None) -> list[Stratum]:
     try:
         return [model.stratum(name)]
     except KeyError:
-        raise ModelError(f"{model.source}: no stratum {name!r} (strata: {', '.join(s.name for s in model.strata)})") from None
+        raise ModelError(
+            f"{model.source}: no stratum {name!r} (strata: {', '.join(s.name for s in model.strata)})"
+        ) from None
 
 
 def _fmt_belief(states: Sequence[str], belief: FloatArray) -> str:
@@ -119,7 +120,9 @@ def _single_stratum(model: Model, name: str | None) -> Stratum:
         try:
             return model.stratum(name)
         except KeyError:
-            raise ModelError(f"{model.source}: no stratum {name!r} (strata: {', '.join(s.name for s in model.strata)})") from None
+            raise ModelError(
+                f"{model.source}: no stratum {name!r} (strata: {', '.join(s.name for s in model.strata)})"
+            ) from None
     if len(model.strata) != 1:
         raise ModelError(
             f"{model.source} has {len(model.strata)} strata ({', '.join(s.name for s in model.strata)}); "
@@ -173,11 +176,15 @@ def trace(args: argparse.Namespace) -> int:
         result = update(stratum, belief, action, evidence)
         belief = result.belief
         if args.json:
-            _dump({
-                "step": i, "action": action, "observation": observation,
-                "belief": dict(zip(stratum.states, belief.tolist(), strict=True)),
-                **({"impossible": True} if result.impossible else {}),
-            })
+            _dump(
+                {
+                    "step": i,
+                    "action": action,
+                    "observation": observation,
+                    "belief": dict(zip(stratum.states, belief.tolist(), strict=True)),
+                    **({"impossible": True} if result.impossible else {}),
+                }
+            )
         else:
             row = _fmt_belief(stratum.states, belief) if wide else "  ".join(f"{p:8.3f}" for p in belief)
             flag = "  (impossible under the model: kept the predicted belief)" if result.impossible else ""
@@ -189,7 +196,9 @@ def trace(args: argparse.Namespace) -> int:
 
 
 def _policy(args: argparse.Namespace, model: Model) -> Policy:
-    return load_policy(args.policy, model, max_numbers=model_limits(args).table) if args.policy else default_policy(model)
+    return (
+        load_policy(args.policy, model, max_numbers=model_limits(args).table) if args.policy else default_policy(model)
+    )
 
 
 def outcome_json(text: str, outcome: TurnOutcome) -> dict[str, object]:
@@ -198,8 +207,12 @@ def outcome_json(text: str, outcome: TurnOutcome) -> dict[str, object]:
         "observation": text,
         "strata": [
             {
-                "name": r.stratum, "updated": r.updated, "belief": r.belief_dict(),
-                "action": r.action, "value": r.value, **({"impossible": True} if r.impossible else {}),
+                "name": r.stratum,
+                "updated": r.updated,
+                "belief": r.belief_dict(),
+                "action": r.action,
+                "value": r.value,
+                **({"impossible": True} if r.impossible else {}),
             }
             for r in outcome.reports
         ],
@@ -216,7 +229,9 @@ def _check_turn(model: Model, number: int, text: str, evidence: dict[str, Eviden
         owners = [s for s in model.strata if modality in s.modalities]
         if not owners:
             known = sorted({m for s in model.strata for m in s.modalities})
-            raise EvidenceError(f"turn {number} {text!r}: no stratum has modality {modality!r} (modalities: {', '.join(known)})")
+            raise EvidenceError(
+                f"turn {number} {text!r}: no stratum has modality {modality!r} (modalities: {', '.join(known)})"
+            )
         for stratum in owners:
             try:
                 resolve_evidence(stratum, {modality: value})
@@ -270,7 +285,11 @@ def simulate(args: argparse.Namespace) -> int:
 
 def train_command(args: argparse.Namespace) -> int:
     # Settings and the output path are checked before the model is even read.
-    learner = QLearning(args.episodes, args.steps, args.alpha, args.epsilon, args.seed) if args.method == "qlearning" else None
+    learner = (
+        QLearning(args.episodes, args.steps, args.alpha, args.epsilon, args.seed)
+        if args.method == "qlearning"
+        else None
+    )
     check_output_path(args.output)
     model = load_model_args(args)
     with stop_on_signals() as stop:
@@ -292,11 +311,15 @@ def train_command(args: argparse.Namespace) -> int:
         save_policy(policy, args.output)  # stopped, its settings say by what
     if stop():
         after = f" after {done[0]} of {total} episodes" if learner is not None else ""
-        print(f"stopped by {stop.name}{after}: wrote the best policy found so far to {args.output} ({args.method})",
-              file=sys.stderr)
+        print(
+            f"stopped by {stop.name}{after}: wrote the best policy found so far to {args.output} ({args.method})",
+            file=sys.stderr,
+        )
         return stop.exit_status
-    print(f"wrote {args.output}: {args.method} policy for {model.source} "
-          f"({', '.join(s.name for s in model.strata)}; model {policy.model_hash[:19]}…)")
+    print(
+        f"wrote {args.output}: {args.method} policy for {model.source} "
+        f"({', '.join(s.name for s in model.strata)}; model {policy.model_hash[:19]}…)"
+    )
     return 0
 
 
@@ -329,9 +352,12 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--model", help="model file (default: the paper's model shipped with the package)")
     p.add_argument("--policy", help="policy file (default: Q-learning on the spot with a fixed seed)")
     p.add_argument("--json", action="store_true", help="one JSON object per turn")
-    p.add_argument("--plot", metavar="FILE.png|FILE.svg",
-                   help="also draw each stratum's belief over the turns, with the actions taken "
-                   "(needs: pip install 'pepper-pomdp[plot]')")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png|FILE.svg",
+        help="also draw each stratum's belief over the turns, with the actions taken "
+        "(needs: pip install 'pepper-pomdp[plot]')",
+    )
     p.set_defaults(handler=simulate)
 
     p = sub.add_parser(
@@ -350,5 +376,3 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     add_model_loading(p)
     p.add_argument("-o", "--output", required=True, metavar="POLICY", help="where to write the policy")
     p.set_defaults(handler=train_command)
-
-

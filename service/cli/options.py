@@ -53,20 +53,39 @@ def add_model_loading(parser: argparse.ArgumentParser) -> None:
     """--normalise and the caps on what a model (or policy) file may declare: how a command reads them."""
     from pepper_pomdp.pomdp.io.limits import MAX_TABLE_NUMBERS, MAX_VALUES
 
-    parser.add_argument("--normalise", action="store_true",
-                        help="rescale probability rows of a .pomdp file that do not sum to 1")
-    parser.add_argument("--max-states", type=positive_int, default=None, metavar="N",
-                        help="refuse models with more states than this (default 5000 dense, 50000 POMDPX)")
-    parser.add_argument("--max-values", type=positive_int, default=MAX_VALUES, metavar="N",
-                        help=f"refuse a model variable (actions, observations) with more values (default {MAX_VALUES})")
-    parser.add_argument("--max-table-size", type=positive_int, default=MAX_TABLE_NUMBERS, metavar="N",
-                        help="refuse a model table, or a policy's alpha vectors x states, of more numbers "
-                        f"(default {MAX_TABLE_NUMBERS}: 512 MiB)")
+    parser.add_argument(
+        "--normalise", action="store_true", help="rescale probability rows of a .pomdp file that do not sum to 1"
+    )
+    parser.add_argument(
+        "--max-states",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="refuse models with more states than this (default 5000 dense, 50000 POMDPX)",
+    )
+    parser.add_argument(
+        "--max-values",
+        type=positive_int,
+        default=MAX_VALUES,
+        metavar="N",
+        help=f"refuse a model variable (actions, observations) with more values (default {MAX_VALUES})",
+    )
+    parser.add_argument(
+        "--max-table-size",
+        type=positive_int,
+        default=MAX_TABLE_NUMBERS,
+        metavar="N",
+        help="refuse a model table, or a policy's alpha vectors x states, of more numbers "
+        f"(default {MAX_TABLE_NUMBERS}: 512 MiB)",
+    )
 
 
 def model_limits(args: argparse.Namespace) -> Limits:
     """The caps a command's flags set (the defaults for a command without them)."""
     from pepper_pomdp.pomdp.io.limits import MAX_TABLE_NUMBERS, MAX_VALUES, Limits
 
-    return Limits(getattr(args, "max_states", None), getattr(args, "max_values", MAX_VALUES),
-                  getattr(args, "max_table_size", MAX_TABLE_NUMBERS))
+    return Limits(
+        getattr(args, "max_states", None),
+        getattr(args, "max_values", MAX_VALUES),
+        getattr(args, "max_table_size", MAX_TABLE_NUMBERS),
+    )

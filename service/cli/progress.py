@@ -34,8 +34,9 @@ def _interval() -> float:
 class Progress:
     """``with Progress("learn", total=10, unit="start") as p: ... p.update(1, "stratum S")``."""
 
-    def __init__(self, desc: str, total: float | None, unit: str, *, quiet: bool = False,
-                 stream: TextIO | None = None) -> None:
+    def __init__(
+        self, desc: str, total: float | None, unit: str, *, quiet: bool = False, stream: TextIO | None = None
+    ) -> None:
         self.desc, self.total, self.unit = desc, total, unit
         self.done = 0.0
         self.status = ""
@@ -59,8 +60,7 @@ class Progress:
             self._ticker.start()
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         if self._bar is not None:
             self._bar.close()
         if self._ticker is not None:

@@ -28,22 +28,43 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "are published as ROS 2 messages. By default it connects to tcp/127.0.0.1:7447, where rmw_zenoh's "
         "router (or the service) listens. Stops cleanly on SIGINT/SIGTERM.",
     )
-    p.add_argument("--config", metavar="FILE", help="the topic mapping (TOML); default: ROS4HRI and naoqi_driver2's "
-                   "topics (see --print-config)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="the topic mapping (TOML); default: ROS4HRI and naoqi_driver2's topics (see --print-config)",
+    )
     p.add_argument("--robot", help="the service's robot id these topics are about (overrides the configuration)")
-    p.add_argument("--domain", type=non_negative_int, metavar="ID",
-                   help="the ROS domain id (default: the configuration's, else $ROS_DOMAIN_ID, else 0)")
+    p.add_argument(
+        "--domain",
+        type=non_negative_int,
+        metavar="ID",
+        help="the ROS domain id (default: the configuration's, else $ROS_DOMAIN_ID, else 0)",
+    )
     p.add_argument("--namespace", help="the node's ROS namespace, e.g. /pepper1 (overrides the configuration)")
-    p.add_argument("--record", metavar="DIR", help="also record every ROS 2 message sent and received into a new "
-                   "rosbag2 folder DIR (MCAP storage: ros2msg schemas, CDR messages)")
-    p.add_argument("--export", nargs="+", metavar="RECORDING", help="no bus: write the commands, results and beliefs "
-                   "of the service's recordings (MCAP files, or folders of them) into the --record folder, as the "
-                   "adapter would have published them, and exit")
-    p.add_argument("--duration", type=positive_float, metavar="SECONDS", help="stop after this long (default: run "
-                   "until SIGINT/SIGTERM)")
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="also record every ROS 2 message sent and received into a new "
+        "rosbag2 folder DIR (MCAP storage: ros2msg schemas, CDR messages)",
+    )
+    p.add_argument(
+        "--export",
+        nargs="+",
+        metavar="RECORDING",
+        help="no bus: write the commands, results and beliefs "
+        "of the service's recordings (MCAP files, or folders of them) into the --record folder, as the "
+        "adapter would have published them, and exit",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="SECONDS",
+        help="stop after this long (default: run until SIGINT/SIGTERM)",
+    )
     p.add_argument("--print-config", action="store_true", help="print the default mapping (TOML) and exit")
-    p.add_argument("--types", action="store_true", help="print each ROS 2 type the adapter uses with its type hash "
-                   "and exit")
+    p.add_argument(
+        "--types", action="store_true", help="print each ROS 2 type the adapter uses with its type hash and exit"
+    )
     add_zenoh_arguments(p)
     p.set_defaults(handler=ros2_command)
 
@@ -89,8 +110,9 @@ def ros2_command(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with Adapter(config, zenoh_config("connect", None, args), domain=domain_id(config, args.domain),
-                     bag=bag) as adapter:
+        with Adapter(
+            config, zenoh_config("connect", None, args), domain=domain_id(config, args.domain), bag=bag
+        ) as adapter:
             stop.wait(args.duration)
         refused = {cause: n for cause, n in adapter.counts.items() if n}
         from pepper_pomdp.ros2.adapter import log
@@ -114,6 +136,8 @@ def _export(args: argparse.Namespace, config: Ros2Config) -> int:
     files = recording_files(args.export)
     with BagWriter(args.record) as bag:
         counts = export_recordings(files, bag, config)
-    print(f"{args.record}: {counts.messages} ROS 2 messages for {len(counts.robots)} robot(s) from {len(files)} "
-          f"file(s); {counts.skipped} other messages left out" + (f", {counts.invalid} invalid" if counts.invalid else ""))
+    print(
+        f"{args.record}: {counts.messages} ROS 2 messages for {len(counts.robots)} robot(s) from {len(files)} "
+        f"file(s); {counts.skipped} other messages left out" + (f", {counts.invalid} invalid" if counts.invalid else "")
+    )
     return 0

@@ -57,21 +57,43 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         f"files from pepper-pomdp init). Without --config: a router on {LOOPBACK_ROUTER} only, no "
         "authentication. Prints where it listens once it does; stops cleanly on SIGINT/SIGTERM.",
     )
-    p.add_argument("--version", action="version",
-                   version=f"pepper-pomdp router {__version__} (eclipse-zenoh {_zenoh_version()})")
-    config = p.add_argument("-c", "--config", metavar="NAME|FILE",
-                            help=f"a shipped router configuration ({', '.join(ROUTER_CONFIGS)}) or a zenoh JSON5 file")
+    p.add_argument(
+        "--version", action="version", version=f"pepper-pomdp router {__version__} (eclipse-zenoh {_zenoh_version()})"
+    )
+    config = p.add_argument(
+        "-c",
+        "--config",
+        metavar="NAME|FILE",
+        help=f"a shipped router configuration ({', '.join(ROUTER_CONFIGS)}) or a zenoh JSON5 file",
+    )
     config.completer = _complete_config  # type: ignore[attr-defined]  # read by argcomplete
     p.add_argument("--list", action="store_true", help="print the shipped router configurations' paths and exit")
     group = p.add_argument_group("zenoh", "the usual flags of zenoh programs (override the configuration)")
-    group.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                       help="endpoint to listen on instead of the configuration's (repeatable), "
-                       "e.g. tcp/127.0.0.1:7447; port 0 picks a free one")
-    group.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                       help="another router to connect to (repeatable), e.g. tcp/192.0.2.10:7447")
-    group.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
-                       help="set one zenoh configuration key to a JSON5 value, e.g. "
-                       'transport/auth/usrpwd/dictionary_file:"/etc/zenoh/credentials.txt"')
+    group.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on instead of the configuration's (repeatable), "
+        "e.g. tcp/127.0.0.1:7447; port 0 picks a free one",
+    )
+    group.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="another router to connect to (repeatable), e.g. tcp/192.0.2.10:7447",
+    )
+    group.add_argument(
+        "--cfg",
+        action="append",
+        default=[],
+        metavar="KEY:VALUE",
+        help="set one zenoh configuration key to a JSON5 value, e.g. "
+        'transport/auth/usrpwd/dictionary_file:"/etc/zenoh/credentials.txt"',
+    )
     p.set_defaults(handler=router_command)
 
 
@@ -96,8 +118,9 @@ def resolve_config(name: str) -> Path:
         return shipped
     if path.exists():
         raise ConfigError(f"--config {name}: not a file")
-    raise ConfigError(f"--config {name}: no such file, nor a shipped router configuration "
-                      f"(those are: {', '.join(ROUTER_CONFIGS)})")
+    raise ConfigError(
+        f"--config {name}: no such file, nor a shipped router configuration (those are: {', '.join(ROUTER_CONFIGS)})"
+    )
 
 
 def _free_port(host: str) -> int:
@@ -143,8 +166,10 @@ def build_router_config(args: argparse.Namespace) -> tuple[Any, str]:
         source = "the default (loopback only)"
     mode = _get(config, "mode")
     if mode != "router":
-        raise ConfigError(f"{source}: a zenoh {mode or 'peer'} configuration, not a router's "
-                          "(mode: \"router\"); pepper-pomdp router runs routers only")
+        raise ConfigError(
+            f"{source}: a zenoh {mode or 'peer'} configuration, not a router's "
+            '(mode: "router"); pepper-pomdp router runs routers only'
+        )
     if args.listen:
         _set(config, "listen/endpoints", json.dumps(list(args.listen)), "--listen")
     if args.connect:
@@ -223,8 +248,7 @@ def router_command(args: argparse.Namespace) -> int:
             zid = str(session.zid())
             where = ", ".join(listen) or "nothing"
             beyond = [e for e in listen if not _is_loopback(e)]
-            log.info("router ready", zid=zid, listen=listen, connect=connect, config=source,
-                     clients=_secured(config))
+            log.info("router ready", zid=zid, listen=listen, connect=connect, config=source, clients=_secured(config))
             if beyond:
                 log.warning("the router listens beyond loopback", endpoints=beyond, clients=_secured(config))
             print(f"zenoh router {zid} listening on {where} ({_secured(config)}; {source})", flush=True)

@@ -47,11 +47,16 @@ def solve_command(args: argparse.Namespace) -> int:
         save_policy(policy, args.output)
     solved = policy.strata
     if stop():
-        print(f"stopped by {stop.name}: wrote the best policy found so far to {args.output} "
-              f"({solver.name}, {', '.join(solved)})", file=sys.stderr)
+        print(
+            f"stopped by {stop.name}: wrote the best policy found so far to {args.output} "
+            f"({solver.name}, {', '.join(solved)})",
+            file=sys.stderr,
+        )
         return stop.exit_status
-    print(f"wrote {args.output}: {solver.name} policy for {model.source} "
-          f"({', '.join(solved)}; model {policy.model_hash[:19]}…)")
+    print(
+        f"wrote {args.output}: {solver.name} policy for {model.source} "
+        f"({', '.join(solved)}; model {policy.model_hash[:19]}…)"
+    )
     if args.plot:
         from pepper_pomdp.plots import solver_bounds
 
@@ -78,9 +83,14 @@ class _Display:
     def show(self, p: Progress) -> None:
         self.bounds.setdefault(p.stratum, []).append((p.elapsed, p.lower, p.upper))
         if self._bar is None:
-            self._bar = tqdm(total=round(p.time_limit, 1), unit="s", desc=p.stratum, file=sys.stderr,
-                             disable=True if self.quiet else None,
-                             bar_format="{desc}: {n:.1f}/{total:.1f} s |{bar:20}| {postfix}")
+            self._bar = tqdm(
+                total=round(p.time_limit, 1),
+                unit="s",
+                desc=p.stratum,
+                file=sys.stderr,
+                disable=True if self.quiet else None,
+                bar_format="{desc}: {n:.1f}/{total:.1f} s |{bar:20}| {postfix}",
+            )
         bar = self._bar
         bar.n = min(round(p.elapsed, 1), bar.total)
         bar.set_postfix_str(f"lower {p.lower:.5g}  upper {p.upper:.5g}  gap {p.gap:.3g}  vectors {p.vectors}")
@@ -113,14 +123,19 @@ def evaluate_command(args: argparse.Namespace) -> int:
             raise PolicyError(f"{args.policy}: no policy for stratum {stratum.name!r}")
         acting = None if policy is None else policy[stratum.name]
         with Progress(f"evaluate {stratum.name}", args.episodes, "episodes") as shown:
-            result = evaluate(stratum, acting, episodes=args.episodes, horizon=args.horizon, seed=args.seed,
-                              progress=shown.update)
+            result = evaluate(
+                stratum, acting, episodes=args.episodes, horizon=args.horizon, seed=args.seed, progress=shown.update
+            )
         if args.plot:
-            episodes[stratum.name] = trace_episode(stratum, acting, horizon=min(args.horizon, PLOTTED_STEPS), seed=args.seed)
+            episodes[stratum.name] = trace_episode(
+                stratum, acting, horizon=min(args.horizon, PLOTTED_STEPS), seed=args.seed
+            )
         results.append({"stratum": stratum.name, **result.as_dict()})
         if not args.json:
-            print(f"{stratum.name}: mean discounted return {result.mean:.4f} ± {result.ci95:.4f} "
-                  f"(95% CI, {result.episodes} episodes of {result.horizon} steps, seed {result.seed})")
+            print(
+                f"{stratum.name}: mean discounted return {result.mean:.4f} ± {result.ci95:.4f} "
+                f"(95% CI, {result.episodes} episodes of {result.horizon} steps, seed {result.seed})"
+            )
     if args.json:
         sys.stdout.write(msgspec.json.encode({"policy": args.policy, "strata": results}).decode() + "\n")
     if args.plot:
@@ -150,17 +165,35 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     p.add_argument("model", help="model file (.toml, .pomdp, .pomdpx), or 'paper'")
     p.add_argument("-o", "--output", required=True, metavar="POLICY", help="where to write the policy (XML)")
-    p.add_argument("--time-limit", type=positive_float, default=60.0, metavar="S",
-                   help="seconds for the whole model, shared among its strata (default 60)")
-    p.add_argument("--precision", type=positive_float, default=1e-3, metavar="E",
-                   help="stop when the gap at b0 is at most this (default 0.001)")
-    p.add_argument("--max-trials", type=non_negative_int, default=0, metavar="N",
-                   help="stop after N search trials per stratum, for runs that repeat exactly (default: no limit)")
+    p.add_argument(
+        "--time-limit",
+        type=positive_float,
+        default=60.0,
+        metavar="S",
+        help="seconds for the whole model, shared among its strata (default 60)",
+    )
+    p.add_argument(
+        "--precision",
+        type=positive_float,
+        default=1e-3,
+        metavar="E",
+        help="stop when the gap at b0 is at most this (default 0.001)",
+    )
+    p.add_argument(
+        "--max-trials",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="stop after N search trials per stratum, for runs that repeat exactly (default: no limit)",
+    )
     p.add_argument("--stratum", help="solve this stratum only (default: every stratum)")
     add_model_loading(p)
     p.add_argument("--quiet", action="store_true", help="no progress display")
-    p.add_argument("--plot", metavar="FILE.png|FILE.svg",
-                   help="also draw each stratum's lower and upper bounds over time (needs matplotlib: the plot extra)")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png|FILE.svg",
+        help="also draw each stratum's lower and upper bounds over time (needs matplotlib: the plot extra)",
+    )
     p.set_defaults(handler=solve_command)
 
     p = sub.add_parser(
@@ -172,21 +205,20 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "return and its 95% confidence interval.",
     )
     p.add_argument("model", help="model file (.toml, .pomdp, .pomdpx), or 'paper'")
-    p.add_argument("policy", help="policy file, 'random' for a uniformly random action each step, or 'qmdp' "
-                   "for QMDP computed on the spot")
+    p.add_argument(
+        "policy",
+        help="policy file, 'random' for a uniformly random action each step, or 'qmdp' for QMDP computed on the spot",
+    )
     p.add_argument("--episodes", type=positive_int, default=2000, help="simulated episodes (default 2000)")
     p.add_argument("--horizon", type=positive_int, default=100, help="steps per episode (default 100)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--stratum", help="evaluate this stratum only (default: every stratum)")
     add_model_loading(p)
     p.add_argument("--json", action="store_true", help="one JSON object with every stratum's result")
-    p.add_argument("--plot", metavar="FILE.png|FILE.svg",
-                   help=f"also draw the first episode's beliefs and actions (at most {PLOTTED_STEPS} steps; one file "
-                   "per stratum when there are several: FILE-STRATUM.svg; needs matplotlib: the plot extra)")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png|FILE.svg",
+        help=f"also draw the first episode's beliefs and actions (at most {PLOTTED_STEPS} steps; one file "
+        "per stratum when there are several: FILE-STRATUM.svg; needs matplotlib: the plot extra)",
+    )
     p.set_defaults(handler=evaluate_command)
-
-
-
-
-
-

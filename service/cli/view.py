@@ -26,28 +26,63 @@ DEFAULT_LISTEN = "127.0.0.1:8470"  # pepper_pomdp.view.DEFAULT_PORT, without imp
 
 def add_view_arguments(parser: argparse.ArgumentParser, *, default: str | None) -> None:
     """The view's flags, shared by ``view`` and ``serve`` (where the view is off by default)."""
-    group = parser.add_argument_group("live view", "the web page of every robot (needs: pip install 'pepper-pomdp[view]')")
-    group.add_argument("--view-listen", default=default, metavar="HOST:PORT",
-                       help=f"where to serve the page (default: {default or 'no view'}; "
-                       f"e.g. {DEFAULT_LISTEN}; port 0 picks a free one)")
-    group.add_argument("--view-history", type=int, default=50, metavar="N",
-                       help="turns shown in the page's charts and turn log (default 50)")
-    group.add_argument("--view-credentials", metavar="FILE",
-                       help="user:password lines (the format of zenoh's usrpwd dictionary file); the page then "
-                       "asks for them (HTTP basic authentication: use TLS with it beyond a trusted network)")
-    group.add_argument("--view-certificate", metavar="PEM", help="serve the page over HTTPS with this certificate "
-                       "(and its chain), e.g. the router's from deploy/make-test-ca.sh")
+    group = parser.add_argument_group(
+        "live view", "the web page of every robot (needs: pip install 'pepper-pomdp[view]')"
+    )
+    group.add_argument(
+        "--view-listen",
+        default=default,
+        metavar="HOST:PORT",
+        help=f"where to serve the page (default: {default or 'no view'}; "
+        f"e.g. {DEFAULT_LISTEN}; port 0 picks a free one)",
+    )
+    group.add_argument(
+        "--view-history",
+        type=int,
+        default=50,
+        metavar="N",
+        help="turns shown in the page's charts and turn log (default 50)",
+    )
+    group.add_argument(
+        "--view-credentials",
+        metavar="FILE",
+        help="user:password lines (the format of zenoh's usrpwd dictionary file); the page then "
+        "asks for them (HTTP basic authentication: use TLS with it beyond a trusted network)",
+    )
+    group.add_argument(
+        "--view-certificate",
+        metavar="PEM",
+        help="serve the page over HTTPS with this certificate "
+        "(and its chain), e.g. the router's from deploy/make-test-ca.sh",
+    )
     group.add_argument("--view-private-key", metavar="PEM", help="the private key of --view-certificate")
-    group.add_argument("--view-max-payload", type=int, default=64 * 1024, metavar="BYTES",
-                       help="a bus message larger than this is refused unread and counted (default 65536)")
-    group.add_argument("--view-max-robots", type=int, default=1024, metavar="N",
-                       help="robots the view follows at most; more are counted and left out (default 1024)")
-    group.add_argument("--view-max-memory", type=int, default=128, metavar="MIB",
-                       help="what every robot's event log may hold together, in MiB of JSON (default 128; "
-                       "one robot's is at most 4 MiB, and its share of this)")
-    group.add_argument("--allow-open", action="store_true",
-                       help="serve the page (and in serve, the metrics) beyond loopback without credentials, "
-                       "to whoever reaches them")
+    group.add_argument(
+        "--view-max-payload",
+        type=int,
+        default=64 * 1024,
+        metavar="BYTES",
+        help="a bus message larger than this is refused unread and counted (default 65536)",
+    )
+    group.add_argument(
+        "--view-max-robots",
+        type=int,
+        default=1024,
+        metavar="N",
+        help="robots the view follows at most; more are counted and left out (default 1024)",
+    )
+    group.add_argument(
+        "--view-max-memory",
+        type=int,
+        default=128,
+        metavar="MIB",
+        help="what every robot's event log may hold together, in MiB of JSON (default 128; "
+        "one robot's is at most 4 MiB, and its share of this)",
+    )
+    group.add_argument(
+        "--allow-open",
+        action="store_true",
+        help="serve the page (and in serve, the metrics) beyond loopback without credentials, to whoever reaches them",
+    )
 
 
 def make_view(zconf: zenoh.Config, args: argparse.Namespace) -> View:
@@ -57,29 +92,52 @@ def make_view(zconf: zenoh.Config, args: argparse.Namespace) -> View:
 
     require_aiohttp()
     host, port = parse_listen(args.view_listen)
-    for flag, value in (("--view-history", args.view_history), ("--view-max-robots", args.view_max_robots),
-                        ("--view-max-memory", args.view_max_memory)):
+    for flag, value in (
+        ("--view-history", args.view_history),
+        ("--view-max-robots", args.view_max_robots),
+        ("--view-max-memory", args.view_max_memory),
+    ):
         if value < 1:
             raise ConfigError(f"{flag} {value}: must be at least 1")
     if args.view_max_payload < 1024:
-        raise ConfigError(f"--view-max-payload {args.view_max_payload}: must be at least 1024 (a belief snapshot "
-                          "of the paper's model is about 1 KB)")
+        raise ConfigError(
+            f"--view-max-payload {args.view_max_payload}: must be at least 1024 (a belief snapshot "
+            "of the paper's model is about 1 KB)"
+        )
     if (args.view_certificate is None) != (args.view_private_key is None):
         raise ConfigError("--view-certificate and --view-private-key go together")
     tls = tls_context(args.view_certificate, args.view_private_key) if args.view_certificate else None
     users = load_credentials(args.view_credentials) if args.view_credentials else None
-    check_exposure("--view-listen", args.view_listen, host, credentials=users, credentials_flag="--view-credentials",
-                   allow_open=args.allow_open)
+    check_exposure(
+        "--view-listen",
+        args.view_listen,
+        host,
+        credentials=users,
+        credentials_flag="--view-credentials",
+        allow_open=args.allow_open,
+    )
     if not is_loopback(host):
         if users is None:
-            log.warning("the view listens beyond loopback without credentials (--allow-open): whoever reaches it "
-                        "sees every robot", listen=args.view_listen)
+            log.warning(
+                "the view listens beyond loopback without credentials (--allow-open): whoever reaches it "
+                "sees every robot",
+                listen=args.view_listen,
+            )
         elif tls is None:
-            log.warning("the view asks for credentials without TLS: they cross the network in clear",
-                        listen=args.view_listen)
-    return View(zconf, host, port, history=args.view_history, credentials=users, tls=tls,
-                max_payload=args.view_max_payload, max_robots=args.view_max_robots,
-                max_bytes=args.view_max_memory * 1024 * 1024)
+            log.warning(
+                "the view asks for credentials without TLS: they cross the network in clear", listen=args.view_listen
+            )
+    return View(
+        zconf,
+        host,
+        port,
+        history=args.view_history,
+        credentials=users,
+        tls=tls,
+        max_payload=args.view_max_payload,
+        max_robots=args.view_max_robots,
+        max_bytes=args.view_max_memory * 1024 * 1024,
+    )
 
 
 def run_unwrapped(main: Callable[[], Awaitable[None]]) -> None:

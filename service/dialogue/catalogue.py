@@ -31,8 +31,9 @@ def speech_intents(settings: DialogueSettings, model: Model) -> list[str]:
 def catalogue_of(settings: DialogueSettings, model: Model) -> Catalogue:
     """The catalogue of these settings for this model; ConfigError when it is over a bound of ``Catalogue``
     (phrases, actions), naming the configuration."""
-    catalogue = make_catalogue(settings.observations.speech.vocabulary, speech_intents(settings, model),
-                               settings.actions)
+    catalogue = make_catalogue(
+        settings.observations.speech.vocabulary, speech_intents(settings, model), settings.actions
+    )
     try:  # what the bridges' decoder will check, refused here at start rather than there
         msgspec.convert(msgspec.to_builtins(catalogue), Catalogue)
     except msgspec.ValidationError as exc:

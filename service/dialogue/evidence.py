@@ -221,8 +221,12 @@ def check_against_model(config: DialogueSettings, model: Model) -> None:
         shipped = default_vocabulary() if key == "vocabulary" else {}
         for entry, target in targets.items():
             if target not in values[modality]:
-                hint = ("; it is a default phrase: set observations.speech.replace_vocabulary = true "
-                        "to give the whole vocabulary" if shipped.get(entry) == target else "")
+                hint = (
+                    "; it is a default phrase: set observations.speech.replace_vocabulary = true "
+                    "to give the whole vocabulary"
+                    if shipped.get(entry) == target
+                    else ""
+                )
                 raise ConfigError(
                     f"{where}: observations.{section}.{key}: {entry!r} maps to {target!r}, which modality "
                     f"{modality!r} does not have (values: {', '.join(values[modality])}){hint}"
@@ -234,7 +238,7 @@ def check_against_model(config: DialogueSettings, model: Model) -> None:
         for name in names:
             if name not in known:
                 raise ConfigError(
-                    f"{where}: turns.{setting}: {name!r} is neither \"default\" nor a modality of the model "
+                    f'{where}: turns.{setting}: {name!r} is neither "default" nor a modality of the model '
                     f"(modalities: {', '.join(sorted(values))})"
                 )
 
@@ -264,7 +268,9 @@ def check_against_model(config: DialogueSettings, model: Model) -> None:
                 f"(actions: {', '.join(sorted(model_actions))})"
             )
 
-    need("distance", obs.distance.modality, "bands", {f"band {i + 1}": b.value for i, b in enumerate(obs.distance.bands)})
+    need(
+        "distance", obs.distance.modality, "bands", {f"band {i + 1}": b.value for i, b in enumerate(obs.distance.bands)}
+    )
     need("speech", obs.speech.modality, "vocabulary", obs.speech.vocabulary)
     need("emotion", obs.emotion.modality, "labels", obs.emotion.labels)
     need("touch", obs.touch.modality, "parts", obs.touch.parts)

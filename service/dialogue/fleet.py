@@ -171,9 +171,7 @@ class Fleet:
         #: Inputs no robot took, by reason.
         self.refused: dict[str, int] = dict.fromkeys(REFUSALS, 0)
         self._result_cap = self.limits.payload_cap("result")
-        self._last_input: dict[
-            str, float
-        ] = {}  # robots served on the fly → time of their last input
+        self._last_input: dict[str, float] = {}  # robots served on the fly → time of their last input
         self._bridges: dict[str, None] = {}  # robots not served whose bridge is up, oldest first
         self._waiting: dict[str, float] = {}  # robots refused for want of room → when last heard
         self._deadlines: list[tuple[float, int, str]] = []
@@ -183,9 +181,7 @@ class Fleet:
         #: Keys already taken apart, of robots served (a key is parsed once, not per sample).
         self._parsed: dict[str, keys.BusKey] = {}
         self._parsed_of: dict[str, list[str]] = defaultdict(list)  # robot → its keys in ``_parsed``
-        self._parsed_cap = (
-            8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
-        )
+        self._parsed_cap = 8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
         self._refusal_logged: dict[str, float] = {}
         self._overflow_since = 0
         self._overflow_robots: set[str] = set()
@@ -303,9 +299,7 @@ class Fleet:
 
     # -- admission -----------------------------------------------------------------
 
-    def _robot(
-        self, robot_id: str, now: float, out: list[Action], bridged: bool = False
-    ) -> RobotDialogue | None:
+    def _robot(self, robot_id: str, now: float, out: list[Action], bridged: bool = False) -> RobotDialogue | None:
         """The robot's dialogue, made on its input if it may be served; None if not."""
         robot = self.robots.get(robot_id)
         if robot is not None:
@@ -318,9 +312,7 @@ class Fleet:
         if robot_id in self.listed:
             return self._serve(robot_id, now, out)
         if not self.any_robot:
-            self.refused["not_served"] += (
-                1  # another service's robot on a shared wildcard: not ours
-            )
+            self.refused["not_served"] += 1  # another service's robot on a shared wildcard: not ours
             return None
         bridged = bridged or robot_id in self._bridges
         if len(self._last_input) >= self.limits.robots and not (bridged and self._evict(now, out)):
@@ -375,9 +367,7 @@ class Fleet:
         )
         return True
 
-    def _on_liveliness(
-        self, key: keys.BusKey, alive: bool, now: float, out: list[Action]
-    ) -> RobotDialogue | None:
+    def _on_liveliness(self, key: keys.BusKey, alive: bool, now: float, out: list[Action]) -> RobotDialogue | None:
         """A bridge's token came or went: for a robot not served, that may admit it (or it waits)."""
         robot_id = key.robot
         robot = self.robots.get(robot_id)
@@ -437,9 +427,7 @@ class Fleet:
         for robot_id in idle:
             self._forget(robot_id, out)
             self.expired += 1
-            self._say(
-                "robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry
-            )
+            self._say("robot forgotten after idling", robot=robot_id, idle_expiry=self.limits.idle_expiry)
 
     def _forget_waiting(self, now: float) -> None:
         limit = now - WAITING_MEMORY
@@ -566,9 +554,7 @@ class Fleet:
         robots = self.robots
         for robot_id, items in observations.items():
             robot = robots.get(robot_id)
-            if (
-                robot is None
-            ):  # let go for a robot with a bridge later in this batch: refused as it waits
+            if robot is None:  # let go for a robot with a bridge later in this batch: refused as it waits
                 self.refused["robot_cap"] += len(items)
                 continue
             try:
@@ -624,9 +610,15 @@ class Fleet:
             if self.owns(robot_id):
                 self._serve(robot_id, now, out)
         self._admit_bridged(now, out)
-        log.info("services sharing the robots changed", service=member, alive=alive,
-                 services=len(self.members), let_go=len(gone), taken=len(self.robots) - served,
-                 served=len(self.robots))
+        log.info(
+            "services sharing the robots changed",
+            service=member,
+            alive=alive,
+            services=len(self.members),
+            let_go=len(gone),
+            taken=len(self.robots) - served,
+            served=len(self.robots),
+        )
 
     def _keep_snapshot(self, robot_id: str, item: Input) -> None:
         """The robot's latest belief snapshot, kept for the service that may take it over."""
@@ -647,8 +639,7 @@ class Fleet:
             snapshot = decoder_for(BeliefSnapshot).decode(payload)
             robot.controller.restore(snapshot)
         except (msgspec.DecodeError, msgspec.ValidationError, PepperPomdpError) as exc:
-            log.warning("belief snapshot not usable: the dialogue starts from b0", robot=robot.robot,
-                        error=str(exc))
+            log.warning("belief snapshot not usable: the dialogue starts from b0", robot=robot.robot, error=str(exc))
             return
         self.restored += 1
         self._say("dialogue continued from its last belief snapshot", robot=robot.robot, turn=snapshot.turn)

@@ -58,7 +58,11 @@ class Decision:
         if self.command is None:
             return what + ", nothing sent"
         say, animation, posture = self.command
-        parts = [f"say {say!r}"] + ([f"play {animation}"] if animation else []) + ([f"posture {posture}"] if posture else [])
+        parts = (
+            [f"say {say!r}"]
+            + ([f"play {animation}"] if animation else [])
+            + ([f"posture {posture}"] if posture else [])
+        )
         return f"{what}: " + ", ".join(parts)
 
     def same(self, other: Decision) -> bool:
@@ -129,8 +133,16 @@ def check(
     # Every robot of the recording served, none forgotten: the recorded service's own cap
     # and expiry are not what is checked.
     limits = LimitSpec(robots=len(ordered) + 1, idle_expiry=0.0)
-    fleet = Fleet(config, model, policy, robots=["*"], clock=lambda: sim.now, new_id=CommandIds("replay"),
-                  limits=limits, quiet=True)
+    fleet = Fleet(
+        config,
+        model,
+        policy,
+        robots=["*"],
+        clock=lambda: sim.now,
+        new_id=CommandIds("replay"),
+        limits=limits,
+        quiet=True,
+    )
 
     def take(action: Action) -> None:
         """What the replayed fleet publishes, and the results that waited for its commands."""

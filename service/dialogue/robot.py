@@ -130,7 +130,9 @@ class RobotDialogue:
         top = set(model.top.modalities)
         self.aligner = TurnAligner(
             obs.kinds(),
-            window=config.turns.window, respond=config.turns.respond, join=config.turns.join,
+            window=config.turns.window,
+            respond=config.turns.respond,
+            join=config.turns.join,
             max_age={s.modality: s.max_age for s in obs.specs()},
             holdable={m for s in model.strata[1:] for m in s.modalities} - top,
             duplicate_memory=config.turns.duplicate_memory,
@@ -141,8 +143,16 @@ class RobotDialogue:
         self.bridge_alive = False
         #: Written into each command: the id of the service sending it, when services share the robots.
         self.service: str | None = None
-        self.counts = {"observations": 0, "invalid": 0, "unmapped": 0, "future": 0, "commands": 0, "lost": 0,
-                       "results": 0, "interrupted": 0}
+        self.counts = {
+            "observations": 0,
+            "invalid": 0,
+            "unmapped": 0,
+            "future": 0,
+            "commands": 0,
+            "lost": 0,
+            "results": 0,
+            "interrupted": 0,
+        }
         self.log = log.bind(robot=robot)
 
     # -- input -----------------------------------------------------------------
@@ -165,8 +175,11 @@ class RobotDialogue:
                 self.log.debug("observation gives no evidence", key=d.key, reason=mapped.reason)
                 continue
             reading = Reading(mapped.modality, mapped.value, mapped.label, d.stamp, d.identity)
-            hold = (self.pending is not None and self.config.turns.hold_while_busy
-                    and not self._interrupts(mapped.modality, now))
+            hold = (
+                self.pending is not None
+                and self.config.turns.hold_while_busy
+                and not self._interrupts(mapped.modality, now)
+            )
             outcome = self.aligner.offer(reading, now, hold=hold)
             if outcome == "duplicate" or outcome == "late":
                 self.drop(outcome, now, key=d.key, stamp=d.stamp)
@@ -185,8 +198,13 @@ class RobotDialogue:
         """Count ``n`` dropped inputs; log the first at once, then a line per ``log_interval``."""
         since = self.drops.note(cause, now, n)
         if since is not None:
-            self.log.warning(f"input dropped: {cause.replace('_', ' ')}", cause=cause, dropped=since,
-                             total=self.drops.counts[cause], **why)
+            self.log.warning(
+                f"input dropped: {cause.replace('_', ' ')}",
+                cause=cause,
+                dropped=since,
+                total=self.drops.counts[cause],
+                **why,
+            )
 
     def _decode(self, modality: str, item: Sample, now: float) -> _Decoded | None:
         key = keys.observation(self.robot, modality)
@@ -207,8 +225,12 @@ class RobotDialogue:
             self.drop("invalid", now, key=key, error=str(exc)[:200], payload=payload[:80].decode("utf-8", "replace"))
             return None
         if isinstance(obs, SpeechObservation) and len(obs.text) > self.limits.text_chars:
-            self.drop("over_cap", now, key=key, error=f"text of {len(obs.text)} characters, over the cap of "
-                      f"{self.limits.text_chars}")
+            self.drop(
+                "over_cap",
+                now,
+                key=key,
+                error=f"text of {len(obs.text)} characters, over the cap of {self.limits.text_chars}",
+            )
             return None
         self.counts["observations"] += 1
         stamp = obs.stamp if obs.stamp is not None else item.bus_stamp if item.bus_stamp is not None else item.arrival
@@ -217,8 +239,12 @@ class RobotDialogue:
             # reading look late: trust the arrival time instead.
             self.counts["future"] += 1
             if self.counts["future"] == 1:
-                self.log.warning("observation stamped in the future; using its arrival time", key=key,
-                                 stamp=stamp, arrival=item.arrival)
+                self.log.warning(
+                    "observation stamped in the future; using its arrival time",
+                    key=key,
+                    stamp=stamp,
+                    arrival=item.arrival,
+                )
             stamp = item.arrival
         # A small, fixed-size key: the memory of recent readings never holds payloads.
         # A sequence number goes with the sender's own stamp, so a sender that numbers
@@ -245,7 +271,9 @@ class RobotDialogue:
             self.log.debug("command started", id=result.id)
             return []
         level = "info" if result.status == "done" else "warning"
-        getattr(self.log, level)(f"command {result.status}", id=result.id, action=pending.command.action, reason=result.reason)
+        getattr(self.log, level)(
+            f"command {result.status}", id=result.id, action=pending.command.action, reason=result.reason
+        )
         return self._free(now)
 
     def on_bridge(self, alive: bool, now: float) -> list[Publish]:
@@ -273,8 +301,12 @@ class RobotDialogue:
     def _interrupts(self, modality: str, now: float) -> bool:
         """Whether an act of ``modality`` now takes the floor from Pepper's answer (``turns.barge_in``)."""
         after = self.config.turns.barge_in.get(modality)
-        return (after is not None and self.pending is not None and not self.aligner.held
-                and now >= self.pending.sent + after)
+        return (
+            after is not None
+            and self.pending is not None
+            and not self.aligner.held
+            and now >= self.pending.sent + after
+        )
 
     def _interrupt_at(self) -> float | None:
         """When the acts waiting for Pepper's answer to end interrupt it instead, if one of them may."""
@@ -290,15 +322,21 @@ class RobotDialogue:
         if self.pending is not None and now >= self.pending.deadline:
             self.counts["lost"] += 1
             command = self.pending.command
-            self.log.warning("command lost: no result in time", id=command.id, action=command.action,
-                             timeout=self.config.turns.command_timeout, started=self.pending.started)
+            self.log.warning(
+                "command lost: no result in time",
+                id=command.id,
+                action=command.action,
+                timeout=self.config.turns.command_timeout,
+                started=self.pending.started,
+            )
             out += self._free(now)
         interrupt = self._interrupt_at()
         if interrupt is not None and now >= interrupt:
             assert self.pending is not None
             self.counts["interrupted"] += 1
-            self.log.info("answer interrupted by the person's act", id=self.pending.command.id,
-                          action=self.pending.command.action)
+            self.log.info(
+                "answer interrupted by the person's act", id=self.pending.command.id, action=self.pending.command.action
+            )
             out += self._free(now)
         while (event := self.aligner.next_event(now, self._expected())) is not None:
             kind, turn = event
@@ -336,17 +374,27 @@ class RobotDialogue:
             if dropped:
                 self.log.info("held observations dropped: their stratum was left", count=dropped)
         if outcome.impossible:
-            self.log.warning("evidence impossible under the model; kept the predicted belief", turn=outcome.turn,
-                             evidence=_evidence_json(evidence))
+            self.log.warning(
+                "evidence impossible under the model; kept the predicted belief",
+                turn=outcome.turn,
+                evidence=_evidence_json(evidence),
+            )
         out: list[Publish] = []
         command = self._command(outcome, now)
         if command is not None:
             out.append(Publish(self._command_key, encode(command), urgent=True))
         self._deciding = (turn, outcome, evidence, command)
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
-            self.log.debug("turn", turn=outcome.turn, cause=turn.cause, evidence=_evidence_json(evidence),
-                           action=outcome.action, stratum=outcome.stratum, value=outcome.value,
-                           command=command.id if command else None)
+            self.log.debug(
+                "turn",
+                turn=outcome.turn,
+                cause=turn.cause,
+                evidence=_evidence_json(evidence),
+                action=outcome.action,
+                stratum=outcome.stratum,
+                value=outcome.value,
+                command=command.id if command else None,
+            )
         return out
 
     def _commit(self, turn: Turn) -> list[Publish]:
@@ -375,9 +423,17 @@ class RobotDialogue:
             return None
         timeout = self.config.turns.command_timeout
         command = ActionCommand(
-            id=self.new_id(), robot=self.robot, turn=outcome.turn, stratum=outcome.stratum,
-            action=outcome.action, say=spec.say, animation=spec.animation, posture=spec.posture,
-            timeout=timeout, stamp=self.clock(), service=self.service,
+            id=self.new_id(),
+            robot=self.robot,
+            turn=outcome.turn,
+            stratum=outcome.stratum,
+            action=outcome.action,
+            say=spec.say,
+            animation=spec.animation,
+            posture=spec.posture,
+            timeout=timeout,
+            stamp=self.clock(),
+            service=self.service,
         )
         self.counts["commands"] += 1
         if self.pending is not None:
@@ -386,14 +442,23 @@ class RobotDialogue:
         self.pending = _Pending(command, now + timeout, now) if self.bridge_alive else None
         return command
 
-    def _snapshot(self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None) -> BeliefSnapshot:
+    def _snapshot(
+        self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None
+    ) -> BeliefSnapshot:
         return BeliefSnapshot(
             robot=self.robot,
             turn=outcome.turn,
             strata=[
-                StratumBelief(name=r.stratum, belief=r.belief_dict(), updated=r.updated,
-                              action=r.action, value=r.value, impossible=r.impossible,
-                              runner_up=r.runner_up, runner_up_value=r.runner_up_value)
+                StratumBelief(
+                    name=r.stratum,
+                    belief=r.belief_dict(),
+                    updated=r.updated,
+                    action=r.action,
+                    value=r.value,
+                    impossible=r.impossible,
+                    runner_up=r.runner_up,
+                    runner_up_value=r.runner_up_value,
+                )
                 for r in outcome.reports
             ],
             action=outcome.action,

@@ -27,7 +27,9 @@ Labels = Mapping[tuple[str, int], Mapping[str, str]]
 LABEL_COLUMNS = ("robot", "turn", "stratum", "state")
 
 
-def turns_by_robot(messages: Iterable[tuple[float, str, bytes]], source: str, labels: Labels | None = None) -> dict[str, list[TurnRecord]]:
+def turns_by_robot(
+    messages: Iterable[tuple[float, str, bytes]], source: str, labels: Labels | None = None
+) -> dict[str, list[TurnRecord]]:
     """Each robot's turns, from the belief snapshots among ``messages`` (bus time, key, payload)."""
     out: dict[str, list[TurnRecord]] = defaultdict(list)
     decoder = decoder_for(BeliefSnapshot)
@@ -44,15 +46,22 @@ def turns_by_robot(messages: Iterable[tuple[float, str, bytes]], source: str, la
             raise ModelError(f"{source}: an undecodable belief snapshot on {key}: {exc}") from None
         robot = parsed.robot
         states = (labels or {}).get((robot, snapshot.turn), {})
-        out[robot].append(TurnRecord(
-            turn=snapshot.turn, evidence=dict(snapshot.evidence),
-            updated=frozenset(s.name for s in snapshot.strata if s.updated),
-            acting=snapshot.acting_stratum, action=snapshot.action, states=states,
-        ))
+        out[robot].append(
+            TurnRecord(
+                turn=snapshot.turn,
+                evidence=dict(snapshot.evidence),
+                updated=frozenset(s.name for s in snapshot.strata if s.updated),
+                acting=snapshot.acting_stratum,
+                action=snapshot.action,
+                states=states,
+            )
+        )
     return dict(out)
 
 
-def episodes_of(model: Model, messages: Iterable[tuple[float, str, bytes]], source: str, labels: Labels | None = None) -> list[Episode]:
+def episodes_of(
+    model: Model, messages: Iterable[tuple[float, str, bytes]], source: str, labels: Labels | None = None
+) -> list[Episode]:
     episodes: list[Episode] = []
     for robot, turns in turns_by_robot(messages, source, labels).items():
         episodes += episodes_from_turns(model, turns, f"{source} ({robot})")

@@ -155,8 +155,7 @@ class SpeechSpec(_Spec):
     #: From the recogniser's confidence to the probability that the intent is right:
     #: [confidence, probability] points, confidences increasing, joined by straight
     #: lines (flat beyond the ends). An empty list takes the confidence as the probability.
-    calibration: list[tuple[Probability, Probability]] = msgspec.field(
-        default_factory=_word_spotting_calibration)
+    calibration: list[tuple[Probability, Probability]] = msgspec.field(default_factory=_word_spotting_calibration)
     #: Phrase → the model's intent. A configuration's table adds to the default
     #: phrases (a phrase mapped to "" takes a default out) unless ``replace_vocabulary``.
     vocabulary: dict[str, str] = msgspec.field(default_factory=default_vocabulary)

@@ -36,9 +36,7 @@ class Arrival(msgspec.Struct, frozen=True):
     size: int = 0
 
 
-def observation(
-    robot: str, modality: str, payload: bytes, stamp: float, arrival: float | None = None
-) -> Arrival:
+def observation(robot: str, modality: str, payload: bytes, stamp: float, arrival: float | None = None) -> Arrival:
     return Arrival(
         "obs",
         keys.observation(robot, modality),
@@ -104,9 +102,7 @@ class Simulation:
         """Until nothing is scheduled and nothing is due."""
         while True:
             deadline = self.fleet.next_deadline()
-            times = [
-                t for t in (self._events[0][0] if self._events else None, deadline) if t is not None
-            ]
+            times = [t for t in (self._events[0][0] if self._events else None, deadline) if t is not None]
             if not times:
                 return
             self.advance(min(times))

@@ -77,8 +77,9 @@ class TimingFit:
         """The ``[turns.join]`` section of a service configuration, with what it rests on."""
         lines = [f"# Fitted by pepper-pomdp learn from {self.acts} acts of the users recorded.", "[turns.join]"]
         for row, columns in self.join_table(current).items():
-            lines.append(f"{_toml_key(row)} = {{ " + ", ".join(f"{_toml_key(c)} = {w:g}" for c, w in columns.items())
-                         + " }")
+            lines.append(
+                f"{_toml_key(row)} = {{ " + ", ".join(f"{_toml_key(c)} = {w:g}" for c, w in columns.items()) + " }"
+            )
         return "\n".join(lines) + "\n"
 
 
@@ -86,7 +87,9 @@ def _toml_key(name: str) -> str:
     return name if name.replace("_", "").replace("-", "").isalnum() else f'"{name}"'
 
 
-def acts_of(messages: Iterable[tuple[float, str, bytes]], config: DialogueSettings, model: Model) -> dict[str, list[Act]]:
+def acts_of(
+    messages: Iterable[tuple[float, str, bytes]], config: DialogueSettings, model: Model
+) -> dict[str, list[Act]]:
     """Each robot's acts, in stamp order, from the recorded observations (bus time, key, payload)."""
     readings: dict[str, list[tuple[float, str, Mapped]]] = defaultdict(list)
     mappers: dict[str, EvidenceMapper] = {}
@@ -131,7 +134,7 @@ def _gaps(acts_by_robot: Mapping[str, list[Act]], horizon: float) -> dict[tuple[
     for acts in acts_by_robot.values():
         for i, a in enumerate(acts):
             seen: set[str] = set()
-            for b in acts[i + 1:]:
+            for b in acts[i + 1 :]:
                 if b.stamp - a.stamp > horizon or b.modality == a.modality:
                     break  # too far, or A's next act: later readings follow that one
                 if b.modality not in seen:
@@ -157,8 +160,15 @@ def _split(gaps: np.ndarray) -> int | None:
     return best_k
 
 
-def fit_turn_timing(acts_by_robot: Mapping[str, list[Act]], aligner: TurnAligner, *, horizon: float = 3.0,
-                    min_samples: int = 10, min_gap: float = 0.2, margin: float = 0.1) -> TimingFit:
+def fit_turn_timing(
+    acts_by_robot: Mapping[str, list[Act]],
+    aligner: TurnAligner,
+    *,
+    horizon: float = 3.0,
+    min_samples: int = 10,
+    min_gap: float = 0.2,
+    margin: float = 0.1,
+) -> TimingFit:
     """Fit the pair windows of ``aligner`` (its current ones are the starting point) to the acts recorded."""
     pairs = []
     for (opener, joiner), values in sorted(_gaps(acts_by_robot, horizon).items()):

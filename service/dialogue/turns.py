@@ -198,8 +198,10 @@ class TurnAligner:
         if reading.stamp < horizon:
             outcome: Outcome = "late"
             self.counts["late"] += 1
-        elif hold and reading.modality in self.holdable and not (
-            open_turn is not None and open_turn.decided is not None and self._joinable(open_turn, reading)
+        elif (
+            hold
+            and reading.modality in self.holdable
+            and not (open_turn is not None and open_turn.decided is not None and self._joinable(open_turn, reading))
         ):
             outcome = "held"
             self._held.append(reading)
@@ -264,8 +266,13 @@ class TurnAligner:
         return "opened"
 
     def _start(self, reading: Reading, now: float) -> None:
-        self._open = Turn(opened=reading.stamp, opened_at=now, cause=reading.modality,
-                          readings={reading.modality: reading}, respond=self.respond_of(reading.modality))
+        self._open = Turn(
+            opened=reading.stamp,
+            opened_at=now,
+            cause=reading.modality,
+            readings={reading.modality: reading},
+            respond=self.respond_of(reading.modality),
+        )
         self._horizon = max(self._horizon, reading.stamp)
 
     def _join(self, turn: Turn, reading: Reading) -> None:
@@ -337,8 +344,7 @@ class TurnAligner:
             if self._open is not None:
                 self._finish()
             first = min(readings.values(), key=lambda r: r.stamp)
-            self._open = Turn(opened=first.stamp, opened_at=now, cause=first.modality, readings=readings,
-                              respond=0.0)
+            self._open = Turn(opened=first.stamp, opened_at=now, cause=first.modality, readings=readings, respond=0.0)
             self._horizon = max(self._horizon, first.stamp)
         return len(held)
 
@@ -358,8 +364,9 @@ class TurnAligner:
             act = acts[-1] if acts else None
             if act is not None:
                 first = min(act.values(), key=lambda r: r.stamp)
-                if (reading.modality not in act
-                        and reading.stamp - first.stamp <= self.join_of(first.modality, reading.modality)):
+                if reading.modality not in act and reading.stamp - first.stamp <= self.join_of(
+                    first.modality, reading.modality
+                ):
                     act[reading.modality] = reading
                     continue
                 if kind in _STATES and all(self.kinds.get(m, "event") in _STATES for m in act):

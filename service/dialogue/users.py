@@ -78,9 +78,15 @@ class _Vocabulary:
 
     def __init__(self, config: DialogueSettings, model: Model) -> None:
         obs = config.observations
-        self.kind = {obs.distance.modality: "distance", obs.speech.modality: "speech",
-                     obs.emotion.modality: "emotion", obs.touch.modality: "touch"}
-        self.event = {spec.modality for spec in (obs.distance, obs.speech, obs.emotion, obs.touch) if spec.kind == "event"}
+        self.kind = {
+            obs.distance.modality: "distance",
+            obs.speech.modality: "speech",
+            obs.emotion.modality: "emotion",
+            obs.touch.modality: "touch",
+        }
+        self.event = {
+            spec.modality for spec in (obs.distance, obs.speech, obs.emotion, obs.touch) if spec.kind == "event"
+        }
         self.phrases: dict[str, list[str]] = {}
         for phrase, intent in obs.speech.vocabulary.items():
             self.phrases.setdefault(intent, []).append(phrase)
@@ -181,16 +187,32 @@ def simulate(
 
 
 class _Session:
-    def __init__(self, config: DialogueSettings, model: Model, policy: Policy, vocabulary: _Vocabulary,
-                 timing: Timing, rng: np.random.Generator, robot: str, start: float, max_turns: int) -> None:
+    def __init__(
+        self,
+        config: DialogueSettings,
+        model: Model,
+        policy: Policy,
+        vocabulary: _Vocabulary,
+        timing: Timing,
+        rng: np.random.Generator,
+        robot: str,
+        start: float,
+        max_turns: int,
+    ) -> None:
         self.model = model
         self.vocabulary = vocabulary
         self.timing = timing
         self.rng = rng
         self.robot = robot
         self.max_turns = max_turns
-        self.fleet = Fleet(config, model, policy, robots=[robot], clock=lambda: self.sim.now,
-                           new_id=CommandIds(_session_prefix(robot, start)))
+        self.fleet = Fleet(
+            config,
+            model,
+            policy,
+            robots=[robot],
+            clock=lambda: self.sim.now,
+            new_id=CommandIds(_session_prefix(robot, start)),
+        )
         self.sim = Simulation(self.fleet, start=start, on_action=self._publish, on_input=self._handle)
         self.fleet.start(start)
         self.dialogue = self.fleet.robots[robot]
@@ -233,8 +255,9 @@ class _Session:
         channel = keys.parse(p.key).channel
         if channel == "cmd":
             command = json.loads(p.payload)
-            length = (self.timing.speech_rate * len(command.get("say", "")) +
-                      (self.timing.animation if command.get("animation") else 0.0))
+            length = self.timing.speech_rate * len(command.get("say", "")) + (
+                self.timing.animation if command.get("animation") else 0.0
+            )
             done = self.now + max(length, 0.3) * float(self.rng.uniform(0.9, 1.2))
             self._commands[command["id"]] = done
             self._at(self.now + self.timing.started, ActionResult(id=command["id"], status="started"))

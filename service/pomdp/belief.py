@@ -61,7 +61,9 @@ def _soft_vector(values: tuple[str, ...], evidence: EvidenceValue, where: str) -
     else:
         q = np.asarray(evidence, dtype=np.float64)
         if q.shape != (len(values),):
-            raise EvidenceError(f"{where}: soft evidence needs {len(values)} numbers ({', '.join(values)}), got shape {q.shape}")
+            raise EvidenceError(
+                f"{where}: soft evidence needs {len(values)} numbers ({', '.join(values)}), got shape {q.shape}"
+            )
     if not np.isfinite(q).all() or (q < 0).any():
         raise EvidenceError(f"{where}: soft evidence must be finite and non-negative, got {q.tolist()}")
     if q.sum() <= 0:
@@ -86,7 +88,9 @@ def resolve_evidence(stratum: Stratum, evidence: Mapping[str, EvidenceValue]) ->
             try:
                 out.append((name, modality.value_index(value)))
             except KeyError:
-                raise EvidenceError(f"{where}: unknown value {value!r} (values: {', '.join(modality.values)})") from None
+                raise EvidenceError(
+                    f"{where}: unknown value {value!r} (values: {', '.join(modality.values)})"
+                ) from None
         elif isinstance(value, int | np.integer) and not isinstance(value, bool):
             if not 0 <= int(value) < len(modality.values):
                 raise EvidenceError(f"{where}: value index {value} out of range 0..{len(modality.values) - 1}")
@@ -111,9 +115,7 @@ def likelihood(stratum: Stratum, action: int, evidence: Resolved) -> FloatArray 
     return result
 
 
-def update_resolved(
-    stratum: Stratum, belief: FloatArray, action: int, evidence: Resolved
-) -> BeliefUpdate:
+def update_resolved(stratum: Stratum, belief: FloatArray, action: int, evidence: Resolved) -> BeliefUpdate:
     """Equation (1) for evidence already checked by ``resolve_evidence`` (the fast path)."""
     predicted = predict(stratum, belief, action)
     lik = likelihood(stratum, action, evidence)

@@ -97,14 +97,18 @@ def episodes_from_turns(model: Model, turns: Sequence[TurnRecord], source: str =
                 raise ModelError(f"{source}: turn {record.turn}: {exc}") from None
             label = record.states.get(name)
             if label is not None and label not in stratum.states:
-                raise ModelError(f"{source}: turn {record.turn}: stratum {name!r} has no state {label!r} "
-                                 f"(states: {', '.join(stratum.states)})")
+                raise ModelError(
+                    f"{source}: turn {record.turn}: stratum {name!r} has no state {label!r} "
+                    f"(states: {', '.join(stratum.states)})"
+                )
             state = stratum.state_index(label) if label is not None else None
             current.setdefault(name, []).append(Step(last_action.get(name, 0), resolved, state))
         if record.acting is not None and record.action is not None:
             stratum = model.stratum(record.acting)
             if record.action not in stratum.actions:
-                raise ModelError(f"{source}: turn {record.turn}: stratum {stratum.name!r} has no action {record.action!r}")
+                raise ModelError(
+                    f"{source}: turn {record.turn}: stratum {stratum.name!r} has no action {record.action!r}"
+                )
             for child in model.children(stratum.name):
                 if record.action in (child.enter, child.exit):
                     close_below(child.name)

@@ -244,7 +244,8 @@ def _perturbed(stratum: Stratum, rng: np.random.Generator, concentration: float)
         return np.broadcast_to(out, table.shape).copy() if tied else out
 
     return replace(
-        stratum, T=draw(dense(stratum.T)),
+        stratum,
+        T=draw(dense(stratum.T)),
         modalities={m: Modality(m, mod.values, draw(mod.Z)) for m, mod in stratum.modalities.items()},
         notes=(),
     )
@@ -284,7 +285,9 @@ class Learned:
     strata: tuple[StratumResult, ...]
 
 
-def split_held_out(episodes: Sequence[Episode], fraction: float, rng: np.random.Generator) -> tuple[list[Episode], list[Episode]]:
+def split_held_out(
+    episodes: Sequence[Episode], fraction: float, rng: np.random.Generator
+) -> tuple[list[Episode], list[Episode]]:
     """A random ``fraction`` of the episodes held out (at least one when there are two or more)."""
     n = len(episodes)
     k = int(round(n * fraction))
@@ -299,16 +302,23 @@ def split_held_out(episodes: Sequence[Episode], fraction: float, rng: np.random.
 def _changes(before: Stratum, after: Stratum, counts: _Counts) -> tuple[Change, ...]:
     out: list[Change] = []
 
-    def table(name: str, old: FloatArray, new: FloatArray, n: FloatArray, rows: tuple[str, ...], cols: tuple[str, ...]) -> None:
+    def table(
+        name: str, old: FloatArray, new: FloatArray, n: FloatArray, rows: tuple[str, ...], cols: tuple[str, ...]
+    ) -> None:
         tied = _tied(old) and _tied(new)
-        actions: list[tuple[str | None, int]] = [(None, 0)] if tied else list(zip(before.actions, range(len(before.actions)), strict=True))
+        actions: list[tuple[str | None, int]] = (
+            [(None, 0)] if tied else list(zip(before.actions, range(len(before.actions)), strict=True))
+        )
         pooled = n.sum(axis=0)
         for action, a in actions:
             row_counts = pooled if action is None else n[a]
             for r, row in enumerate(rows):
                 for c, col in enumerate(cols):
-                    out.append(Change(name, action, row, col, float(old[a, r, c]), float(new[a, r, c]),
-                                      float(row_counts[r].sum())))
+                    out.append(
+                        Change(
+                            name, action, row, col, float(old[a, r, c]), float(new[a, r, c]), float(row_counts[r].sum())
+                        )
+                    )
 
     table("T", dense(before.T), dense(after.T), counts.T, before.states, before.states)
     for m, mod in before.modalities.items():
@@ -368,13 +378,22 @@ def learn(
                 progress(prior.name, 0, 0)
         else:
             learned, counts, iterations, restart = _learn_em(
-                prior, train, held, strength, restarts, max_iterations, tolerance, patience, rng, progress)
+                prior, train, held, strength, restarts, max_iterations, tolerance, patience, rng, progress
+            )
             compared = learned
-        results.append(StratumResult(
-            prior.name, sum(len(e.steps) for e in mine), len(mine), len(held),
-            log_likelihood(prior, held), log_likelihood(compared, held),
-            iterations, restart, _changes(prior, learned, counts),
-        ))
+        results.append(
+            StratumResult(
+                prior.name,
+                sum(len(e.steps) for e in mine),
+                len(mine),
+                len(held),
+                log_likelihood(prior, held),
+                log_likelihood(compared, held),
+                iterations,
+                restart,
+                _changes(prior, learned, counts),
+            )
+        )
         strata.append(learned)
     out = Model(strata=tuple(strata), source=model.source)
     return Learned(out, method, strength, tuple(results))
@@ -389,8 +408,15 @@ def _fit_labelled(prior: Stratum, episodes: Sequence[Episode], strength: float) 
 
 
 def _learn_em(
-    prior: Stratum, train: Sequence[Episode], held: Sequence[Episode], strength: float, restarts: int,
-    max_iterations: int, tolerance: float, patience: int, rng: np.random.Generator,
+    prior: Stratum,
+    train: Sequence[Episode],
+    held: Sequence[Episode],
+    strength: float,
+    restarts: int,
+    max_iterations: int,
+    tolerance: float,
+    patience: int,
+    rng: np.random.Generator,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> tuple[Stratum, _Counts, int, int]:
     data = _arrays(prior, train)

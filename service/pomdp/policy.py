@@ -141,8 +141,9 @@ class AlphaVectorPolicy:
             new_index = np.empty(len(a), dtype=np.int64)
             new_index[a] = np.arange(len(a))  # old action index -> the model's
             acts = new_index[acts]
-        return AlphaVectorPolicy(self.stratum, stratum.states, stratum.actions, np.ascontiguousarray(vectors),
-                                 acts, self.lower, self.upper)
+        return AlphaVectorPolicy(
+            self.stratum, stratum.states, stratum.actions, np.ascontiguousarray(vectors), acts, self.lower, self.upper
+        )
 
 
 StratumPolicy = QTablePolicy | AlphaVectorPolicy
@@ -165,4 +166,3 @@ class Policy:
 
     def __getitem__(self, stratum: str) -> StratumPolicy:
         return self.strata[stratum]
-

@@ -35,8 +35,13 @@ class Evaluation:
     seed: int
 
     def as_dict(self) -> dict[str, float | int]:
-        return {"mean": self.mean, "ci95": self.ci95, "episodes": self.episodes, "horizon": self.horizon,
-                "seed": self.seed}
+        return {
+            "mean": self.mean,
+            "ci95": self.ci95,
+            "episodes": self.episodes,
+            "horizon": self.horizon,
+            "seed": self.seed,
+        }
 
 
 def _draw(rows: FloatArray, u: FloatArray) -> npt.NDArray[np.intp]:
@@ -51,7 +56,12 @@ BATCH_NUMBERS = 2_000_000
 
 
 def evaluate(
-    stratum: Stratum, policy: StratumPolicy | None, *, episodes: int = 2000, horizon: int = 100, seed: int = 0,
+    stratum: Stratum,
+    policy: StratumPolicy | None,
+    *,
+    episodes: int = 2000,
+    horizon: int = 100,
+    seed: int = 0,
     progress: Callable[[int], None] | None = None,
 ) -> Evaluation:
     """Simulate ``policy`` (None: a uniformly random action each step) on ``stratum``.
@@ -86,8 +96,11 @@ def _episodes(
         else:
             # Beliefs of large models live on few states: act on those columns only.
             used = np.flatnonzero(beliefs.any(axis=0))
-            actions = policy.choose_many(beliefs[:, used], used) if len(used) < pomdp.n_states // 2 \
+            actions = (
+                policy.choose_many(beliefs[:, used], used)
+                if len(used) < pomdp.n_states // 2
                 else policy.choose_many(beliefs)
+            )
         returns += weight * pomdp.R[states, actions]
         weight *= pomdp.discount
         states = sample_next(pomdp.T, actions, states, rng.random(episodes))
@@ -124,11 +137,17 @@ def trace_episode(
             action, value = int(rng.integers(0, pomdp.n_actions)), None
         else:
             action, value = policy.choose(belief)
-        steps.append({
-            "turn": turn,
-            "strata": [{"name": stratum.name, "belief": dict(zip(stratum.states, map(float, belief), strict=True))}],
-            "action": stratum.actions[action], "acting_stratum": stratum.name, "value": value,
-        })
+        steps.append(
+            {
+                "turn": turn,
+                "strata": [
+                    {"name": stratum.name, "belief": dict(zip(stratum.states, map(float, belief), strict=True))}
+                ],
+                "action": stratum.actions[action],
+                "acting_stratum": stratum.name,
+                "value": value,
+            }
+        )
         state = int(sample_next(pomdp.T, np.array([action]), np.array([state]), rng.random(1))[0])
         observation = int(_draw(pomdp.Z[action, state][None], rng.random(1))[0])
         predicted = belief @ (pomdp.T[action] if isinstance(pomdp.T, np.ndarray) else pomdp.T[action].toarray())

@@ -133,8 +133,9 @@ class StrataController:
     (``pomdp.updaters``).
     """
 
-    def __init__(self, model: Model, policy: Policy, *,
-                 updater: Callable[[Stratum, StratumPolicy], Updater[Any]] = updater_for) -> None:
+    def __init__(
+        self, model: Model, policy: Policy, *, updater: Callable[[Stratum, StratumPolicy], Updater[Any]] = updater_for
+    ) -> None:
         missing = [s.name for s in model.strata if s.name not in policy.strata]
         if missing:
             raise PolicyError(f"the policy has nothing for stratum {missing[0]!r} (solve or train every stratum)")
@@ -298,11 +299,19 @@ class StrataController:
                 second = _runner_up(values, best)
                 any_impossible = any_impossible or impossible
             child = node.active_child
-            reports.append(StratumReport(
-                stratum.name, node.belief, stratum.states, bool(ev),
-                stratum.actions[chosen[0]] if chosen else None, chosen[1] if chosen else None, impossible,
-                stratum.actions[second[0]] if second else None, second[1] if second else None,
-            ))
+            reports.append(
+                StratumReport(
+                    stratum.name,
+                    node.belief,
+                    stratum.states,
+                    bool(ev),
+                    stratum.actions[chosen[0]] if chosen else None,
+                    chosen[1] if chosen else None,
+                    impossible,
+                    stratum.actions[second[0]] if second else None,
+                    second[1] if second else None,
+                )
+            )
             if child is not None:
                 if chosen is not None and stratum.actions[chosen[0]] == child.stratum.exit:
                     self._leave(child)
@@ -391,11 +400,14 @@ class StrataController:
             return msgspec.structs.replace(outcome, ignored=(*outcome.ignored, *ignored))
         reports = tuple(
             msgspec.structs.replace(r, belief=amended[r.stratum][0], impossible=r.impossible or amended[r.stratum][1])
-            if r.stratum in amended else r
+            if r.stratum in amended
+            else r
             for r in outcome.reports
         )
         return msgspec.structs.replace(
-            outcome, reports=reports, ignored=(*outcome.ignored, *ignored),
+            outcome,
+            reports=reports,
+            ignored=(*outcome.ignored, *ignored),
             impossible=outcome.impossible or any(i for _b, i in amended.values()),
         )
 

@@ -127,10 +127,14 @@ class PlainUpdater:
         #: _columns[a][s'] = [T[a, s, s'] for s]: the prediction of s' is one dot product.
         self._columns = [[T[a, :, j].tolist() for j in range(n)] for a in range(stratum.n_actions)]
         #: _z[m][a][o] = [Z[a, s', o] for s']: a hard observation's likelihood, ready.
-        self._z = {m: [[mod.Z[a, :, o].tolist() for o in range(len(mod.values))] for a in range(stratum.n_actions)]
-                   for m, mod in stratum.modalities.items()}
+        self._z = {
+            m: [[mod.Z[a, :, o].tolist() for o in range(len(mod.values))] for a in range(stratum.n_actions)]
+            for m, mod in stratum.modalities.items()
+        }
         #: _z_rows[m][a][s'] = [Z[a, s', o] for o]: soft evidence is one dot product per state.
-        self._z_rows = {m: [mod.Z[a].tolist() for a in range(stratum.n_actions)] for m, mod in stratum.modalities.items()}
+        self._z_rows = {
+            m: [mod.Z[a].tolist() for a in range(stratum.n_actions)] for m, mod in stratum.modalities.items()
+        }
         #: _q[a] = [Q[s, a] for s]
         self._q = [policy.Q[:, a].tolist() for a in range(policy.Q.shape[1])]
 
@@ -174,7 +178,11 @@ class PlainUpdater:
 @functools.lru_cache(maxsize=64)
 def updater_for(stratum: Stratum, policy: StratumPolicy) -> NumpyUpdater | PlainUpdater:
     """The shared updater of ``stratum`` under ``policy``: plain floats where they are faster, numpy otherwise."""
-    if (isinstance(policy, QTablePolicy) and isinstance(stratum.T, np.ndarray)
-            and stratum.n_states <= MAX_STATES and stratum.n_actions <= MAX_ACTIONS):
+    if (
+        isinstance(policy, QTablePolicy)
+        and isinstance(stratum.T, np.ndarray)
+        and stratum.n_states <= MAX_STATES
+        and stratum.n_actions <= MAX_ACTIONS
+    ):
         return PlainUpdater(stratum, policy)
     return NumpyUpdater(stratum, policy)

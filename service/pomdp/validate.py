@@ -69,8 +69,10 @@ def _stochastic(
             f"{where}{row_text}: sums to {float(sums[index]):.6g}, expected 1 (within {tolerance:g}); "
             f"fix the numbers, or {remedy.format(table=table)} to have them rescaled"
         )
-    notes.append(f"{where}: rescaled {int(off.sum())} probability row(s) to sum to 1 "
-                 f"(the first{row_text.removeprefix(',')} summed to {float(sums[index]):.6g})")
+    notes.append(
+        f"{where}: rescaled {int(off.sum())} probability row(s) to sum to 1 "
+        f"(the first{row_text.removeprefix(',')} summed to {float(sums[index]):.6g})"
+    )
     return array / sums[..., None]
 
 
@@ -93,15 +95,19 @@ def _sparse_stochastic(
     sums = T.row_sums()
     if (sums == 0).any():
         a, s = (int(i) for i in np.argwhere(sums == 0)[0])
-        raise ModelError(f"{where}, row [{labels[0][a]!r}, {labels[1][s]!r}]: all zeros; a probability row needs some mass")
+        raise ModelError(
+            f"{where}, row [{labels[0][a]!r}, {labels[1][s]!r}]: all zeros; a probability row needs some mass"
+        )
     off = np.abs(sums - 1.0) > tolerance
     if not off.any():
         return T
     a, s = (int(i) for i in np.argwhere(off)[0])
     if not normalise:
-        raise ModelError(f"{where}, row [{labels[0][a]!r}, {labels[1][s]!r}]: sums to {float(sums[a, s]):.6g}, "
-                         f"expected 1 (within {tolerance:g}); fix the numbers, or {remedy.format(table='T')} "
-                         "to have them rescaled")
+        raise ModelError(
+            f"{where}, row [{labels[0][a]!r}, {labels[1][s]!r}]: sums to {float(sums[a, s]):.6g}, "
+            f"expected 1 (within {tolerance:g}); fix the numbers, or {remedy.format(table='T')} "
+            "to have them rescaled"
+        )
     notes.append(f"{where}: rescaled {int(off.sum())} probability row(s) to sum to 1")
     return T.scaled_rows(1.0 / sums)
 
@@ -134,28 +140,45 @@ def validate_stratum(
 
     def shape(array: FloatArray, expected: tuple[int, ...], table: str) -> None:
         if array.shape != expected:
-            raise ModelError(
-                f"{_where(source, name, table)}: shape {array.shape}, expected {expected}"
-            )
+            raise ModelError(f"{_where(source, name, table)}: shape {array.shape}, expected {expected}")
 
     if isinstance(stratum.T, SparseTransitions):
         T: FloatArray | SparseTransitions = _sparse_stochastic(
-            stratum.T, _where(source, name, "T"), (A, S, S), (actions, states), "T" in normalise, tolerance, notes,
-            remedy)
+            stratum.T,
+            _where(source, name, "T"),
+            (A, S, S),
+            (actions, states),
+            "T" in normalise,
+            tolerance,
+            notes,
+            remedy,
+        )
     else:
         shape(stratum.T, (A, S, S), "T")
-        T = _stochastic(stratum.T, _where(source, name, "T"), (actions, states, states), "T" in normalise, "T", name,
-                        tolerance, notes, remedy)
+        T = _stochastic(
+            stratum.T,
+            _where(source, name, "T"),
+            (actions, states, states),
+            "T" in normalise,
+            "T",
+            name,
+            tolerance,
+            notes,
+            remedy,
+        )
     shape(stratum.R, (S, A), "R")
     if not np.isfinite(stratum.R).all():
         s, a = (int(i) for i in np.argwhere(~np.isfinite(stratum.R))[0])
-        raise ModelError(f"{_where(source, name, 'R')}, entry [{states[s]!r}, {actions[a]!r}]: {float(stratum.R[s, a])!r} is not a finite number")
+        raise ModelError(
+            f"{_where(source, name, 'R')}, entry [{states[s]!r}, {actions[a]!r}]: {float(stratum.R[s, a])!r} is not a finite number"
+        )
     shape(stratum.b0, (S,), "b0")
     _check_finite_nonnegative(stratum.b0, _where(source, name, "b0"), (states,))
     if stratum.b0.sum() == 0:
         raise ModelError(f"{_where(source, name, 'b0')}: all zeros; the initial belief needs some mass")
-    b0 = _stochastic(stratum.b0, _where(source, name, "b0"), (states,), "b0" in normalise, "b0", name, tolerance, notes,
-                     remedy)
+    b0 = _stochastic(
+        stratum.b0, _where(source, name, "b0"), (states,), "b0" in normalise, "b0", name, tolerance, notes, remedy
+    )
     if not 0.0 <= stratum.discount <= 1.0:
         raise ModelError(f"{source}: stratum {name!r}: discount {stratum.discount!r} is outside [0, 1]")
 
@@ -163,11 +186,20 @@ def validate_stratum(
     for m in stratum.modalities.values():
         table = f"Z.{m.name}"
         if len(set(m.values)) != len(m.values) or not m.values:
-            raise ModelError(f"{_where(source, name, table)}: values must be non-empty and distinct, got {list(m.values)}")
+            raise ModelError(
+                f"{_where(source, name, table)}: values must be non-empty and distinct, got {list(m.values)}"
+            )
         shape(m.Z, (A, S, len(m.values)), table)
         Z = _stochastic(
-            m.Z, _where(source, name, table), (actions, states, m.values),
-            "Z" in normalise or table in normalise, table, name, tolerance, notes, remedy,
+            m.Z,
+            _where(source, name, table),
+            (actions, states, m.values),
+            "Z" in normalise or table in normalise,
+            table,
+            name,
+            tolerance,
+            notes,
+            remedy,
         )
         modalities[m.name] = replace(m, Z=Z) if Z is not m.Z else m
     return replace(stratum, T=T, b0=b0, modalities=modalities, notes=(*stratum.notes, *notes))
@@ -185,7 +217,9 @@ def validate_model(model: Model) -> None:
             raise ModelError(f"{model.source}: stratum {s.name!r} is declared twice")
         if s.parent is None:
             if seen:
-                raise ModelError(f"{model.source}: stratum {s.name!r} has no parent; only the first stratum may be the top")
+                raise ModelError(
+                    f"{model.source}: stratum {s.name!r} has no parent; only the first stratum may be the top"
+                )
             if s.enter is not None or s.exit is not None:
                 raise ModelError(f"{model.source}: stratum {s.name!r}: 'enter'/'exit' need a 'parent'")
         else:
@@ -199,7 +233,9 @@ def validate_model(model: Model) -> None:
             for role in ("enter", "exit"):
                 action = getattr(s, role)
                 if action is None:
-                    raise ModelError(f"{model.source}: stratum {s.name!r}: nesting needs '{role}', an action of {parent.name!r}")
+                    raise ModelError(
+                        f"{model.source}: stratum {s.name!r}: nesting needs '{role}', an action of {parent.name!r}"
+                    )
                 if action not in parent.actions:
                     raise ModelError(
                         f"{model.source}: stratum {s.name!r}: '{role}' names action {action!r}, "

@@ -51,8 +51,16 @@ log = structlog.get_logger("pepper_pomdp.ros2")
 #: of a type (or type definition) the adapter does not read; not the CDR of its type; CDR of its
 #: type that makes no observation (a confidence of 2); more concrete topics than ``max_topics``;
 #: the queue was full; the service's JSON was not its message.
-CAUSES = ("over_cap", "attachment", "unknown_type", "malformed", "invalid", "too_many_topics", "overflow",
-          "service_invalid")
+CAUSES = (
+    "over_cap",
+    "attachment",
+    "unknown_type",
+    "malformed",
+    "invalid",
+    "too_many_topics",
+    "overflow",
+    "service_invalid",
+)
 #: Items the queue holds; beyond, the oldest is dropped (an observation is worth most when new).
 QUEUE = 4096
 LOG_INTERVAL = 60.0
@@ -95,8 +103,15 @@ class _Output:
 class Adapter:
     """Declares the node and its entities on entering, and takes them all down on leaving."""
 
-    def __init__(self, config: Ros2Config, zconf: zenoh.Config, *, domain: int = 0,
-                 bag: BagWriter | None = None, clock: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self,
+        config: Ros2Config,
+        zconf: zenoh.Config,
+        *,
+        domain: int = 0,
+        bag: BagWriter | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
         self.config = config
         self.zconf = zconf
         self.domain = domain
@@ -184,12 +199,14 @@ class Adapter:
             topic = rmw.qualify(topic, ns)
             type_name = OUTPUT_TYPES[name]
             token = rmw.endpoint_token(self.domain, self.zid, 0, self._next_id(), "MP", ns, cfg.node, topic, type_name)
-            publisher = session.declare_publisher(rmw.topic_key(self.domain, topic, type_name),
-                                                  congestion_control=zenoh.CongestionControl.BLOCK)
+            publisher = session.declare_publisher(
+                rmw.topic_key(self.domain, topic, type_name), congestion_control=zenoh.CongestionControl.BLOCK
+            )
             self._declared.append(publisher)
             self._token(token)
             self._outputs.setdefault(SOURCES[name][0], []).append(
-                _Output(name, topic, type_name, publisher, rmw.gid(token)))
+                _Output(name, topic, type_name, publisher, rmw.gid(token))
+            )
         for channel in self._outputs:
             key = {"cmd": keys.command, "evt": keys.result, "state": keys.belief}[channel](self.robot)
             self._declared.append(session.declare_subscriber(key, self._pusher("out", channel)))
@@ -203,19 +220,41 @@ class Adapter:
             if "*" not in pattern:
                 self._subscription_token(entry, pattern)
         if any("*" in entry.pattern for entry in self._inputs):
-            self._declared.append(session.liveliness().declare_subscriber(
-                f"{rmw.ADMIN_SPACE}/{self.domain}/**", self._pusher("graph", None), history=True))
+            self._declared.append(
+                session.liveliness().declare_subscriber(
+                    f"{rmw.ADMIN_SPACE}/{self.domain}/**", self._pusher("graph", None), history=True
+                )
+            )
         info = session.info
         if not list(info.routers_zid()) and not list(info.peers_zid()):
-            log.warning("ros2 adapter reaches no zenoh router or peer yet: is rmw_zenoh's router (or the "
-                        "service) running where --connect says? zenoh keeps trying")
-        log.info("ros2 adapter ready", robot=self.robot, domain=self.domain, node=f"{ns}/{cfg.node}",
-                 inputs=[e.pattern for e in self._inputs], outputs=[o.topic for outs in self._outputs.values() for o in outs])
+            log.warning(
+                "ros2 adapter reaches no zenoh router or peer yet: is rmw_zenoh's router (or the "
+                "service) running where --connect says? zenoh keeps trying"
+            )
+        log.info(
+            "ros2 adapter ready",
+            robot=self.robot,
+            domain=self.domain,
+            node=f"{ns}/{cfg.node}",
+            inputs=[e.pattern for e in self._inputs],
+            outputs=[o.topic for outs in self._outputs.values() for o in outs],
+        )
 
     def _subscription_token(self, entry: _Input, topic: str) -> None:
         item = entry.converter.item
-        self._token(rmw.endpoint_token(self.domain, self.zid, 0, self._next_id(), "MS",
-                                       rmw.check_namespace(self.config.namespace), self.config.node, topic, item.type))
+        self._token(
+            rmw.endpoint_token(
+                self.domain,
+                self.zid,
+                0,
+                self._next_id(),
+                "MS",
+                rmw.check_namespace(self.config.namespace),
+                self.config.node,
+                topic,
+                item.type,
+            )
+        )
 
     # --- the hand-off: zenoh's threads append, the worker takes ------------------------------------
 
@@ -282,8 +321,12 @@ class Adapter:
         parts = key.split("/")
         topic = "/" + "/".join(parts[1:-2])
         if parts[-2] != entry.dds_type or parts[-1] != entry.type_hash:
-            self.refuse("unknown_type", key, f"{parts[-2]} ({parts[-1][:20]}…) on {topic}: this input reads "
-                        f"{entry.converter.item.type} ({entry.type_hash})")
+            self.refuse(
+                "unknown_type",
+                key,
+                f"{parts[-2]} ({parts[-1][:20]}…) on {topic}: this input reads "
+                f"{entry.converter.item.type} ({entry.type_hash})",
+            )
             return
         try:
             attachment = rmw.Attachment.decode(None if sample.attachment is None else sample.attachment.to_bytes())
@@ -317,8 +360,10 @@ class Adapter:
         publisher = self._obs_publishers.get(modality)
         if publisher is None:
             publisher = self._obs_publishers[modality] = session.declare_publisher(
-                keys.observation(self.robot, modality), encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.BLOCK)
+                keys.observation(self.robot, modality),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
             self._declared.append(publisher)
         publisher.put(encode(observation), timestamp=session.new_timestamp())
         self.sent[modality] = self.sent.get(modality, 0) + 1
@@ -329,15 +374,22 @@ class Adapter:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         for entry in self._inputs:
-            if "*" not in entry.pattern or token.dds_type != entry.dds_type or token.type_hash != entry.type_hash \
-                    or not _matches(entry.pattern, token.topic):
+            if (
+                "*" not in entry.pattern
+                or token.dds_type != entry.dds_type
+                or token.type_hash != entry.type_hash
+                or not _matches(entry.pattern, token.topic)
+            ):
                 continue
             seen = entry.publishers.get(token.topic)
             if alive:
                 if seen is None:
                     if self._topic_count >= self.config.max_topics:
-                        self.refuse("too_many_topics", token.topic,
-                                    f"more than max_topics = {self.config.max_topics} topics followed")
+                        self.refuse(
+                            "too_many_topics",
+                            token.topic,
+                            f"more than max_topics = {self.config.max_topics} topics followed",
+                        )
                         continue
                     self._topic_count += 1
                     seen = entry.publishers[token.topic] = set()

@@ -49,7 +49,8 @@ class BagWriter:
         connection = self._connections.get((topic, type_name))
         if connection is None:
             connection = self._connections[(topic, type_name)] = self._writer.add_connection(
-                topic, type_name, msgdef=types.msgdef(type_name), rihs01=types.type_hash(type_name))
+                topic, type_name, msgdef=types.msgdef(type_name), rihs01=types.type_hash(type_name)
+            )
         self._writer.write(connection, time_ns, cdr)
         self.messages += 1
 

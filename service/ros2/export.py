@@ -32,8 +32,9 @@ class ExportCounts(msgspec.Struct):
     robots: list[str] = msgspec.field(default_factory=list)
 
 
-def export_recordings(files: Iterable[Path], bag: BagWriter, config: Ros2Config,
-                      limits: ReadLimits | None = None) -> ExportCounts:
+def export_recordings(
+    files: Iterable[Path], bag: BagWriter, config: Ros2Config, limits: ReadLimits | None = None
+) -> ExportCounts:
     counts = ExportCounts()
     outputs = {name: topic for name, topic in msgspec.structs.asdict(config.outputs).items() if topic}
 

@@ -125,13 +125,16 @@ class Ros2Config(Table):
     def __post_init__(self) -> None:
         for item in self.inputs:
             if item.type not in CONVERTERS:
-                raise ValueError(f"input {item.topic}: type {item.type!r} is not one the adapter reads "
-                                 f"({', '.join(CONVERTERS)})")
+                raise ValueError(
+                    f"input {item.topic}: type {item.type!r} is not one the adapter reads ({', '.join(CONVERTERS)})"
+                )
         levels = {"UNKNOWN", "DISENGAGED", "ENGAGING", "ENGAGED", "DISENGAGING"}
         for level in self.engagement:
             if level not in levels:
-                raise ValueError(f"engagement: {level!r} is not a level of hri_msgs/msg/EngagementLevel "
-                                 f"({', '.join(sorted(levels))})")
+                raise ValueError(
+                    f"engagement: {level!r} is not a level of hri_msgs/msg/EngagementLevel "
+                    f"({', '.join(sorted(levels))})"
+                )
 
 
 DEFAULT_CONFIG = """\
@@ -228,8 +231,14 @@ class Skip(Exception):
 
 _ENGAGEMENT = {0: "UNKNOWN", 1: "DISENGAGED", 2: "ENGAGING", 3: "ENGAGED", 4: "DISENGAGING"}
 _HEAD = {0: "front", 1: "middle", 2: "rear", 3: "rear"}  # naoqi_driver2 numbers its keys from 0
-_HANDS = {0: ("right_hand", "back"), 1: ("right_hand", "left"), 2: ("right_hand", "right"),
-          3: ("left_hand", "back"), 4: ("left_hand", "left"), 5: ("left_hand", "right")}
+_HANDS = {
+    0: ("right_hand", "back"),
+    1: ("right_hand", "left"),
+    2: ("right_hand", "right"),
+    3: ("left_hand", "back"),
+    4: ("left_hand", "left"),
+    5: ("left_hand", "right"),
+}
 
 
 def _probability(value: float, what: str) -> float:
@@ -276,13 +285,16 @@ def convert(type_name: str, msg: Any, config: Ros2Config, item: Input | None = N
         if not label:
             raise Skip
         confidence = _probability(msg.confidence, "confidence") if msg.confidence else 1.0
-        return EmotionObservation(label=config.labels.get(label, label), confidence=confidence, stamp=_stamp(msg.header))
+        return EmotionObservation(
+            label=config.labels.get(label, label), confidence=confidence, stamp=_stamp(msg.header)
+        )
     if type_name == "hri_msgs/msg/LiveSpeech":
         text = msg.final.strip()
         if not text:
             raise Skip  # an incremental result: the final one follows
-        return SpeechObservation(text=text, confidence=_probability(msg.confidence, "confidence"),
-                                 stamp=_stamp(msg.header))
+        return SpeechObservation(
+            text=text, confidence=_probability(msg.confidence, "confidence"), stamp=_stamp(msg.header)
+        )
     if type_name == "hri_msgs/msg/EngagementLevel":
         level = _ENGAGEMENT.get(msg.level)
         if level is None:
@@ -334,33 +346,66 @@ def to_ros(output: str, message: msgspec.Struct, now: float) -> Any:
 
     if output == "commands" and isinstance(message, ActionCommand):
         return types.message(
-            OUTPUT_TYPES[output], header=_header(message.stamp, now), id=message.id, robot=message.robot,
-            turn=min(message.turn, 2**32 - 1), stratum=message.stratum, action=message.action, say=message.say,
-            animation=message.animation or "", posture=message.posture or "", timeout=message.timeout or 0.0)
+            OUTPUT_TYPES[output],
+            header=_header(message.stamp, now),
+            id=message.id,
+            robot=message.robot,
+            turn=min(message.turn, 2**32 - 1),
+            stratum=message.stratum,
+            action=message.action,
+            say=message.say,
+            animation=message.animation or "",
+            posture=message.posture or "",
+            timeout=message.timeout or 0.0,
+        )
     if output == "decisions" and isinstance(message, ActionCommand):
         return types.message(OUTPUT_TYPES[output], data=message.action)
     if output == "results" and isinstance(message, ActionResult):
-        return types.message(OUTPUT_TYPES[output], header=_header(message.stamp, now), id=message.id,
-                             status=message.status, reason=message.reason, action=message.action or "")
+        return types.message(
+            OUTPUT_TYPES[output],
+            header=_header(message.stamp, now),
+            id=message.id,
+            status=message.status,
+            reason=message.reason,
+            action=message.action or "",
+        )
     if output == "beliefs" and isinstance(message, BeliefSnapshot):
         strata = [
             types.message(
-                "pepper_pomdp_msgs/msg/StratumBelief", name=s.name, states=list(s.belief),
-                probabilities=np.array(list(s.belief.values()), dtype=np.float64), active=s.active,
-                updated=s.updated, action=s.action or "", value=_nan(s.value), impossible=s.impossible,
-                runner_up=s.runner_up or "", runner_up_value=_nan(s.runner_up_value))
+                "pepper_pomdp_msgs/msg/StratumBelief",
+                name=s.name,
+                states=list(s.belief),
+                probabilities=np.array(list(s.belief.values()), dtype=np.float64),
+                active=s.active,
+                updated=s.updated,
+                action=s.action or "",
+                value=_nan(s.value),
+                impossible=s.impossible,
+                runner_up=s.runner_up or "",
+                runner_up_value=_nan(s.runner_up_value),
+            )
             for s in message.strata
         ]
         evidence = [
-            types.message("diagnostic_msgs/msg/KeyValue", key=modality,
-                          value=value if isinstance(value, str) else msgspec.json.encode(value).decode())
+            types.message(
+                "diagnostic_msgs/msg/KeyValue",
+                key=modality,
+                value=value if isinstance(value, str) else msgspec.json.encode(value).decode(),
+            )
             for modality, value in message.evidence.items()
         ]
         return types.message(
-            OUTPUT_TYPES[output], header=_header(message.stamp, now), robot=message.robot,
-            turn=min(message.turn, 2**32 - 1), strata=strata, action=message.action or "",
-            acting_stratum=message.acting_stratum or "", value=_nan(message.value),
-            command_id=message.command_id or "", evidence=evidence)
+            OUTPUT_TYPES[output],
+            header=_header(message.stamp, now),
+            robot=message.robot,
+            turn=min(message.turn, 2**32 - 1),
+            strata=strata,
+            action=message.action or "",
+            acting_stratum=message.acting_stratum or "",
+            value=_nan(message.value),
+            command_id=message.command_id or "",
+            evidence=evidence,
+        )
     raise TypeError(f"no {output} message from a {type(message).__name__}")
 
 

@@ -74,8 +74,10 @@ class QoS:
         def part(value: int, default: int) -> str:
             return "" if value == default else str(value)
 
-        return (f"{part(self.reliability, base.reliability)}:{part(self.durability, base.durability)}:"
-                f"{part(self.history, base.history)},{part(self.depth, base.depth)}:,:,:,,")
+        return (
+            f"{part(self.reliability, base.reliability)}:{part(self.durability, base.durability)}:"
+            f"{part(self.history, base.history)},{part(self.depth, base.depth)}:,:,:,,"
+        )
 
 
 #: A publisher's or subscription's QoS here: rclcpp's default profile (reliable, volatile, depth 10).
@@ -96,8 +98,10 @@ def qualify(name: str, namespace: str = "") -> str:
     full = name if name.startswith("/") else f"{namespace.rstrip('/')}/{name}"
     check = "/".join("x" if chunk == "*" else chunk for chunk in full.split("/"))
     if _NAME.fullmatch(check) is None:
-        raise ValueError(f"{name!r} is not a ROS 2 topic name (chunks of letters, digits and '_', "
-                         "none starting with a digit; '*' for one chunk in an input pattern)")
+        raise ValueError(
+            f"{name!r} is not a ROS 2 topic name (chunks of letters, digits and '_', "
+            "none starting with a digit; '*' for one chunk in an input pattern)"
+        )
     return full
 
 
@@ -138,13 +142,24 @@ def node_token(domain: int, zid: str, node_id: int, namespace: str, node: str, e
 
 
 def endpoint_token(
-    domain: int, zid: str, node_id: int, entity_id: int, kind: EntityKind, namespace: str, node: str,
-    topic: str, type_name: str, qos: QoS = DEFAULT_QOS, enclave: str = "",
+    domain: int,
+    zid: str,
+    node_id: int,
+    entity_id: int,
+    kind: EntityKind,
+    namespace: str,
+    node: str,
+    topic: str,
+    type_name: str,
+    qos: QoS = DEFAULT_QOS,
+    enclave: str = "",
 ) -> str:
     """``@ros2_lv/<domain_id>/<session_id>/<node_id>/<entity_id>/<kind>/<enclave>/<namespace>/<node_name>/
     <topic>/<type_name>/<type_hash>/<qos>`` for a publisher (MP) or subscription (MS)."""
-    return (f"{ADMIN_SPACE}/{domain}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/{mangle(namespace)}/"
-            f"{node}/{mangle(topic)}/{dds_type_name(type_name)}/{type_hash(type_name)}/{qos.keyexpr()}")
+    return (
+        f"{ADMIN_SPACE}/{domain}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/{mangle(namespace)}/"
+        f"{node}/{mangle(topic)}/{dds_type_name(type_name)}/{type_hash(type_name)}/{qos.keyexpr()}"
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,8 +186,9 @@ def parse_endpoint_token(key: str) -> EndpointToken | None:
     except ValueError:
         return None
     unmangle = lambda s: "" if s == "%" else s.replace("%", "/")  # noqa: E731
-    return EndpointToken(domain, parts[2], parts[5], unmangle(parts[7]), parts[8], unmangle(parts[9]),
-                         parts[10], parts[11])
+    return EndpointToken(
+        domain, parts[2], parts[5], unmangle(parts[7]), parts[8], unmangle(parts[9]), parts[10], parts[11]
+    )
 
 
 def gid(token: str) -> bytes:

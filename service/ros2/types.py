@@ -78,8 +78,9 @@ def typestore() -> Any:
 
 def _known(name: str) -> None:
     if name not in typestore().fielddefs:
-        raise UnknownTypeError(f"{name!r} is not a ROS 2 message type known here (the standard ones and "
-                               f"{', '.join(SHIPPED)})")
+        raise UnknownTypeError(
+            f"{name!r} is not a ROS 2 message type known here (the standard ones and {', '.join(SHIPPED)})"
+        )
 
 
 @functools.cache

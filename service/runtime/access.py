@@ -66,8 +66,9 @@ def load_credentials(path: str) -> dict[str, str]:
     return users
 
 
-def check_exposure(flag: str, listen: str, host: str, *, credentials: object, credentials_flag: str,
-                   allow_open: bool) -> None:
+def check_exposure(
+    flag: str, listen: str, host: str, *, credentials: object, credentials_flag: str, allow_open: bool
+) -> None:
     """ConfigError when ``host`` is beyond loopback with no credentials and no ``--allow-open``."""
     if is_loopback(host) or credentials is not None or allow_open:
         return
@@ -87,9 +88,17 @@ class _Client:
 class Gate:
     """Basic-authentication checks against a set of credentials, with wrong attempts rate-limited."""
 
-    def __init__(self, credentials: dict[str, str], *, allowed: int = 5, first_delay: float = 1.0,
-                 max_delay: float = 300.0, forget: float = 600.0, max_clients: int = 4096,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        credentials: dict[str, str],
+        *,
+        allowed: int = 5,
+        first_delay: float = 1.0,
+        max_delay: float = 300.0,
+        forget: float = 600.0,
+        max_clients: int = 4096,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.credentials = {user: password.encode() for user, password in credentials.items()}
         self.allowed, self.first_delay, self.max_delay, self.forget = allowed, first_delay, max_delay, forget
         self.max_clients = max_clients

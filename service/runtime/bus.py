@@ -105,7 +105,11 @@ class Handoff(Generic[T]):
         self._loop = loop
 
     def deliver_to(
-        self, callback: Callable[[list[T]], object], *, inline: threading.Lock | None = None, idle_gap: float = 0.0,
+        self,
+        callback: Callable[[list[T]], object],
+        *,
+        inline: threading.Lock | None = None,
+        idle_gap: float = 0.0,
     ) -> None:
         """From now on, call ``callback(items)`` on the loop for every batch (call it on the loop).
 
@@ -136,8 +140,11 @@ class Handoff(Generic[T]):
     def push(self, item: T, *, droppable: bool = False) -> None:
         """Called on any thread: never waits for the loop, never touches loop objects directly."""
         inline = self._inline
-        if inline is not None and time.perf_counter() >= self._inline_ended + self._idle_gap \
-                and inline.acquire(blocking=False):
+        if (
+            inline is not None
+            and time.perf_counter() >= self._inline_ended + self._idle_gap
+            and inline.acquire(blocking=False)
+        ):
             try:
                 with self._lock:
                     idle = not (self._wake_due or self._control or self._data)
@@ -325,8 +332,9 @@ class Bus(Generic[T]):
             return
         subscriber = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(DRAIN_CHANNEL))
         self._declared.append(subscriber)
-        thread = threading.Thread(target=self._drain, args=(subscriber.handler, inbound),
-                                  name=f"drain {key_expr}", daemon=True)
+        thread = threading.Thread(
+            target=self._drain, args=(subscriber.handler, inbound), name=f"drain {key_expr}", daemon=True
+        )
         thread.start()
         self._drainers.append(thread)
 

@@ -57,8 +57,14 @@ class MetricsEndpoint:
 
     def __init__(self, listen: str, *, credentials: dict[str, str] | None = None, allow_open: bool = False) -> None:
         self.host, self.port = parse_listen(listen)
-        check_exposure("--metrics-listen", listen, self.host, credentials=credentials,
-                       credentials_flag="--metrics-credentials", allow_open=allow_open)
+        check_exposure(
+            "--metrics-listen",
+            listen,
+            self.host,
+            credentials=credentials,
+            credentials_flag="--metrics-credentials",
+            allow_open=allow_open,
+        )
         self.gate = Gate(credentials) if credentials else None
         self.snapshot = Snapshot()
         self._server: Any = None
@@ -82,7 +88,9 @@ class MetricsEndpoint:
         try:
             self._server = make_server(self.host, self.port, app, Server, handler_class=_SilentHandler)
         except OSError as exc:
-            raise ConfigError(f"--metrics-listen {self.host}:{self.port}: cannot listen: {exc.strerror or exc}") from None
+            raise ConfigError(
+                f"--metrics-listen {self.host}:{self.port}: cannot listen: {exc.strerror or exc}"
+            ) from None
         threading.Thread(target=self._server.serve_forever, name="metrics", daemon=True).start()
         if self.port == 0:
             self.port = self._server.server_address[1]
@@ -97,8 +105,9 @@ class MetricsEndpoint:
         from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 
         snap = self.snapshot  # one reference read: the loop replaces it whole
-        dropped = CounterMetricFamily("pepper_pomdp_dropped", "Inputs a robot's dialogue did not use, by cause",
-                                      labels=["robot", "cause"])
+        dropped = CounterMetricFamily(
+            "pepper_pomdp_dropped", "Inputs a robot's dialogue did not use, by cause", labels=["robot", "cause"]
+        )
         observations = CounterMetricFamily("pepper_pomdp_observations", "Observations decoded", labels=["robot"])
         commands = CounterMetricFamily("pepper_pomdp_commands", "Commands published", labels=["robot"])
         lost = CounterMetricFamily("pepper_pomdp_commands_lost", "Commands with no result in time", labels=["robot"])
@@ -115,13 +124,16 @@ class MetricsEndpoint:
         yield GaugeMetricFamily("pepper_pomdp_robots", "Robots being served", value=len(snap.robots))
         yield CounterMetricFamily("pepper_pomdp_robots_expired", "Robots forgotten after idling", value=snap.expired)
         cap = snap.fleet
-        yield GaugeMetricFamily("pepper_pomdp_robots_cap", "Robots served at once beyond those listed, at most",
-                                value=cap.cap)
-        yield GaugeMetricFamily("pepper_pomdp_robots_waiting", "Robots heard and not served for want of room",
-                                value=cap.waiting)
+        yield GaugeMetricFamily(
+            "pepper_pomdp_robots_cap", "Robots served at once beyond those listed, at most", value=cap.cap
+        )
+        yield GaugeMetricFamily(
+            "pepper_pomdp_robots_waiting", "Robots heard and not served for want of room", value=cap.waiting
+        )
         yield GaugeMetricFamily("pepper_pomdp_robots_bridged", "Robots served whose bridge is up", value=cap.bridged)
-        yield CounterMetricFamily("pepper_pomdp_robots_evicted", "Robots with no bridge let go for one with a bridge",
-                                  value=cap.evicted)
+        yield CounterMetricFamily(
+            "pepper_pomdp_robots_evicted", "Robots with no bridge let go for one with a bridge", value=cap.evicted
+        )
 
 
 WSGIApp = Callable[[dict[str, Any], Callable[..., Any]], Iterable[bytes]]
@@ -135,11 +147,14 @@ def _guarded(app: WSGIApp, gate: Gate) -> WSGIApp:
         if verdict == "ok":
             return app(environ, start_response)
         if verdict == "too_many":
-            start_response("429 Too Many Requests", [("Content-Type", "text/plain"),
-                                                     ("Retry-After", str(math.ceil(wait)))])
+            start_response(
+                "429 Too Many Requests", [("Content-Type", "text/plain"), ("Retry-After", str(math.ceil(wait)))]
+            )
             return [b"too many wrong credentials from this address: wait and try again\n"]
-        start_response("401 Unauthorized", [("Content-Type", "text/plain"),
-                                            ("WWW-Authenticate", 'Basic realm="pepper-pomdp metrics"')])
+        start_response(
+            "401 Unauthorized",
+            [("Content-Type", "text/plain"), ("WWW-Authenticate", 'Basic realm="pepper-pomdp metrics"')],
+        )
         return [b"credentials needed\n"]
 
     return guarded

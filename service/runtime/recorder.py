@@ -84,8 +84,16 @@ def _entry(sample: zenoh.Sample, now: float) -> Entry:
 class Recorder:
     """Subscribes on ``session`` to ``pepper/{robot}/**`` and the liveliness tokens, and writes them."""
 
-    def __init__(self, session: zenoh.Session, writer: RecordingWriter, *, robot: str = "*", capacity: int = 100_000,
-                 batch_every: float = 0.05, owns_session: bool = False) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        writer: RecordingWriter,
+        *,
+        robot: str = "*",
+        capacity: int = 100_000,
+        batch_every: float = 0.05,
+        owns_session: bool = False,
+    ) -> None:
         if robot != "*":
             keys.check_robot_id(robot)
         self.session = session
@@ -116,10 +124,12 @@ class Recorder:
             alive_changes.append(Entry(now, now, str(sample.key_expr), alive))
 
         self._samples = self.session.declare_subscriber(
-            f"{keys.PREFIX}/{self.robot}/**", zenoh.handlers.RingChannel(self.capacity))
+            f"{keys.PREFIX}/{self.robot}/**", zenoh.handlers.RingChannel(self.capacity)
+        )
         self._declared.append(self._samples)
-        self._declared.append(self.session.liveliness().declare_subscriber(
-            keys.alive(self.robot, "*"), on_alive, history=True))
+        self._declared.append(
+            self.session.liveliness().declare_subscriber(keys.alive(self.robot, "*"), on_alive, history=True)
+        )
         self._thread.start()
         log.info("recording", robot=self.robot, directory=str(self.writer.directory))
 
@@ -160,9 +170,13 @@ class Recorder:
 
     def health(self, *, recording: bool | None = None) -> RecorderHealth:
         return RecorderHealth(
-            recording=self.error is None if recording is None else recording, written=self.writer.messages,
-            lost=self.lost, error=None if self.error is None else str(self.error),
-            files=[str(p) for p in self.writer.files], stamp=time.time())
+            recording=self.error is None if recording is None else recording,
+            written=self.writer.messages,
+            lost=self.lost,
+            error=None if self.error is None else str(self.error),
+            files=[str(p) for p in self.writer.files],
+            stamp=time.time(),
+        )
 
     def _report(self, *, final: bool = False) -> None:
         """Put the health on the recorder's key when it changed (at most once a second), or ``final``ly."""
@@ -172,8 +186,9 @@ class Recorder:
             return
         self._reported, self._reported_at = state, now
         try:
-            self.session.put(f"{HEALTH_PREFIX}/{self.session.zid()}",
-                             msgspec.json.encode(self.health(recording=state[2])))
+            self.session.put(
+                f"{HEALTH_PREFIX}/{self.session.zid()}", msgspec.json.encode(self.health(recording=state[2]))
+            )
         except Exception:  # the session is closing: the log line says it all
             pass
 
@@ -201,8 +216,13 @@ class Recorder:
                 self.session.close()
         files = [str(p) for p in self.writer.files]
         if self.error is not None:
-            log.error("recording stopped after a failed write", messages=self.writer.messages, lost=self.lost,
-                      error=str(self.error), files=files)
+            log.error(
+                "recording stopped after a failed write",
+                messages=self.writer.messages,
+                lost=self.lost,
+                error=str(self.error),
+                files=files,
+            )
         else:
             log.info("recording stopped", messages=self.writer.messages, lost=self.lost, files=files)
 
@@ -217,8 +237,10 @@ class Recorder:
             raise
         except Exception as exc:
             writer.close()
-            raise ConfigError(f"cannot open the recorder's zenoh session: {exc} "
-                              "(is the service, or the router, running and reachable with these zenoh settings?)") from None
+            raise ConfigError(
+                f"cannot open the recorder's zenoh session: {exc} "
+                "(is the service, or the router, running and reachable with these zenoh settings?)"
+            ) from None
         recorder = cls(session, writer, robot=robot, owns_session=True)
         recorder.start()
         return recorder
@@ -277,8 +299,10 @@ def service_recorder_config(service: zenoh.Config) -> zenoh.Config:
     if mode == "client" or not targets:
         targets = _endpoints(service, "connect/endpoints", mode)
     if not targets:
-        raise ConfigError("serve --record: the service neither listens on a known port nor connects anywhere, "
-                          "so a recorder cannot reach it; give --listen or --connect")
+        raise ConfigError(
+            "serve --record: the service neither listens on a known port nor connects anywhere, "
+            "so a recorder cannot reach it; give --listen or --connect"
+        )
     config = zenoh.Config()
     for key, value in {**_WAITING_CLIENT, "connect/endpoints": json.dumps(targets)}.items():
         config.insert_json5(key, value)

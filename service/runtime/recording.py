@@ -199,8 +199,9 @@ class RecordingWriter:
 
 
 class _OpenFile:
-    def __init__(self, path: Path, stream: IO[bytes], chunk_size: int, now: float,
-                 metadata: dict[str, dict[str, str]]) -> None:
+    def __init__(
+        self, path: Path, stream: IO[bytes], chunk_size: int, now: float, metadata: dict[str, dict[str, str]]
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = path
@@ -233,8 +234,9 @@ class _OpenFile:
         # through the record and leave the chunk, and the messages in it, unreadable.
         log_time = _ns(entry.log_time) or 0
         publish_time = _ns(entry.publish_time)
-        self.writer.add_message(channel, log_time, entry.payload, log_time if publish_time is None else publish_time,
-                                self.sequence)
+        self.writer.add_message(
+            channel, log_time, entry.payload, log_time if publish_time is None else publish_time, self.sequence
+        )
 
     def flush(self, now: float) -> None:
         self.writer.flush()
@@ -298,7 +300,9 @@ class ReadLimits:
         from pepper_pomdp.files import max_file_bytes
 
         records = self.records if self.records is not None else max(MIN_RECORDS, size // BYTES_PER_RECORD)
-        unpacked = self.unpacked_bytes if self.unpacked_bytes is not None else max(max_file_bytes(), MAX_EXPANSION * size)
+        unpacked = (
+            self.unpacked_bytes if self.unpacked_bytes is not None else max(max_file_bytes(), MAX_EXPANSION * size)
+        )
         return records, unpacked
 
 
@@ -324,13 +328,15 @@ class _Reading:
     def count(self) -> None:
         self.records += 1
         if self.records > self.max_records:
-            raise self.over(f"more than {self.max_records} records for a file of its size",
-                            "--max-messages lifts it")
+            raise self.over(f"more than {self.max_records} records for a file of its size", "--max-messages lifts it")
 
     def channel(self, channel_id: int, topic: str) -> None:
         if channel_id not in self.topics and len(self.topics) >= self.limits.robots * CHANNELS_PER_ROBOT:
-            raise self.over(f"more than {self.limits.robots * CHANNELS_PER_ROBOT} channels "
-                            f"({CHANNELS_PER_ROBOT} per robot allowed)", "--max-robots lifts it")
+            raise self.over(
+                f"more than {self.limits.robots * CHANNELS_PER_ROBOT} channels "
+                f"({CHANNELS_PER_ROBOT} per robot allowed)",
+                "--max-robots lifts it",
+            )
         parts = topic.split("/")
         if len(parts) > 2 and parts[1] not in self.robots:
             if len(self.robots) >= self.limits.robots:
@@ -346,8 +352,10 @@ class _Reading:
     def chunk(self, compression: str, data: bytes, size: int) -> None:
         """A chunk's records: its declared size checked against what is left before it is unpacked."""
         if size > self.max_unpacked - self.unpacked:
-            raise self.over(f"unpacks to more than {self.max_unpacked} bytes ({MAX_EXPANSION} times its size, "
-                            "or the cap on files)", "set PEPPER_POMDP_MAX_FILE_BYTES to allow more")
+            raise self.over(
+                f"unpacks to more than {self.max_unpacked} bytes ({MAX_EXPANSION} times its size, or the cap on files)",
+                "set PEPPER_POMDP_MAX_FILE_BYTES to allow more",
+            )
         self.unpacked += size
         if compression == "zstd":
             import zstandard
@@ -433,7 +441,9 @@ def read_recording(path: str | os.PathLike[str], limits: ReadLimits | None = Non
             except InvalidMagic as exc:
                 raise RecordingError(f"{path}: not an MCAP file ({exc})") from None
             except EndOfFile:
-                out.problem = "the file ends without its summary (its recorder did not close it); read to the last flush"
+                out.problem = (
+                    "the file ends without its summary (its recorder did not close it); read to the last flush"
+                )
             except RecordingError:
                 raise
             except (McapError, Exception) as exc:  # a record cut in the middle fails in struct or the decompressor

@@ -36,8 +36,15 @@ import zenoh
 from pepper_pomdp.runtime.recording import Entry, RecordingError
 from pepper_pomdp.schemas import keys
 
-__all__ = ["NOTICE_AFTER", "SERVICE_KEY", "SILENT_OBSERVATIONS", "PlayReport", "play_into_service", "play_to_bus",
-           "service_on_bus"]
+__all__ = [
+    "NOTICE_AFTER",
+    "SERVICE_KEY",
+    "SILENT_OBSERVATIONS",
+    "PlayReport",
+    "play_into_service",
+    "play_to_bus",
+    "service_on_bus",
+]
 
 #: The liveliness token every running service holds (``pepper/@service/{zenoh id}``).
 SERVICE_KEY = "pepper/@service/*"
@@ -222,7 +229,8 @@ def play_into_service(
         publisher = publishers.get(key)
         if publisher is None:
             publisher = publishers[key] = session.declare_publisher(
-                key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+                key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK
+            )
         publisher.put(payload, timestamp=timestamp)
 
     observed = False  # observations published since the last result or liveliness change
@@ -231,8 +239,11 @@ def play_into_service(
 
     def tell_silence() -> None:
         if report.answered == 0 and notice is not None:
-            notice(f"nothing has answered the {report.published} observations published in the last "
-                   f"{NOTICE_AFTER:g} s (no belief snapshot of {', '.join(sorted(targets))})")
+            notice(
+                f"nothing has answered the {report.published} observations published in the last "
+                f"{NOTICE_AFTER:g} s (no belief snapshot of {', '.join(sorted(targets))})"
+            )
+
     try:
         for step in steps:
             entry = step.entry
@@ -252,12 +263,19 @@ def play_into_service(
                                 raise NoAnswer(
                                     f"no answer from the service: {silent} observations of "
                                     f"{', '.join(sorted(targets))} in a row got no belief snapshot within "
-                                    f"{answer_timeout:g} s each (does the service serve these robots?)")
+                                    f"{answer_timeout:g} s each (does the service serve these robots?)"
+                                )
                         else:
                             silent = 0
-                    payload, timestamp = _shift_stamp(entry.payload, shift), _timestamp(entry.log_time + shift, stamp_id)
+                    payload, timestamp = (
+                        _shift_stamp(entry.payload, shift),
+                        _timestamp(entry.log_time + shift, stamp_id),
+                    )
                 else:
-                    payload, timestamp = _restamp(entry.payload, start + (entry.log_time - t0) / speed), session.new_timestamp()
+                    payload, timestamp = (
+                        _restamp(entry.payload, start + (entry.log_time - t0) / speed),
+                        session.new_timestamp(),
+                    )
                 publish(_rename(entry.key, robot), payload, timestamp)
                 report.published += 1
                 if silence is None and notice is not None:
@@ -307,7 +325,9 @@ def play_into_service(
     return report
 
 
-def play_to_bus(session: zenoh.Session, entries: Sequence[Entry], *, speed: float = 1.0, robot: str | None = None) -> PlayReport:
+def play_to_bus(
+    session: zenoh.Session, entries: Sequence[Entry], *, speed: float = 1.0, robot: str | None = None
+) -> PlayReport:
     """Publish every recorded message as it was, at the recorded pace (``speed`` times faster)."""
     report = PlayReport()
     ordered = sorted(entries, key=lambda e: e.log_time)
@@ -333,7 +353,8 @@ def play_to_bus(session: zenoh.Session, entries: Sequence[Entry], *, speed: floa
                 publisher = publishers.get(key)
                 if publisher is None:
                     publisher = publishers[key] = session.declare_publisher(
-                        key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK)
+                        key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=zenoh.CongestionControl.BLOCK
+                    )
                 publisher.put(entry.payload)
             report.published += 1
     finally:

@@ -34,14 +34,23 @@ from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.files import Table
 
 __all__ = [
-    "CREDENTIAL_FILES", "DEFAULT_ENDPOINT", "TX_QUEUE_BATCHES", "Role", "ZenohSpec", "add_zenoh_arguments",
-    "check_credential_files", "open_session", "zenoh_config", "zenoh_reason",
+    "CREDENTIAL_FILES",
+    "DEFAULT_ENDPOINT",
+    "TX_QUEUE_BATCHES",
+    "Role",
+    "ZenohSpec",
+    "add_zenoh_arguments",
+    "check_credential_files",
+    "open_session",
+    "zenoh_config",
+    "zenoh_reason",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 #: Whether a program listens on the default endpoint (the service) or connects to it.
 Role = Literal["listen", "connect"]
+
 
 class ZenohSpec(Table):
     config: str = ""
@@ -74,14 +83,31 @@ _EMBEDDED = {
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("zenoh", "the usual flags of zenoh programs (override the configuration)")
     group.add_argument("-m", "--mode", choices=("peer", "client", "router"), help="zenoh session mode")
-    group.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                       help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    group.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                       help="endpoint to listen on (repeatable); the default listens on loopback only")
+    group.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable); the default listens on loopback only",
+    )
     group.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 configuration file")
     group.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
-    group.add_argument("--cfg", action="append", default=[], metavar="KEY:VALUE",
-                       help="set one zenoh configuration key to a JSON5 value, e.g. transport/link/tx/lease:1000")
+    group.add_argument(
+        "--cfg",
+        action="append",
+        default=[],
+        metavar="KEY:VALUE",
+        help="set one zenoh configuration key to a JSON5 value, e.g. transport/link/tx/lease:1000",
+    )
 
 
 #: zenoh appends where in its Rust source an error was made: " at /…/orchestrator.rs:447."
@@ -102,7 +128,8 @@ def zenoh_reason(exc: BaseException) -> str:
         position = _JSON5_POSITION.search(text)
         last = [line.strip(" =|") for line in text.splitlines() if line.strip().startswith("=")]
         text = (last[-1] if last else " ".join(text.split())) + (
-            f" (line {position[1]}, column {position[2]})" if position else "")
+            f" (line {position[1]}, column {position[2]})" if position else ""
+        )
     return " ".join(text.split()) or type(exc).__name__
 
 
@@ -263,9 +290,11 @@ def _probe(endpoint: str) -> str:
         return f"no answer within {_PROBE_TIMEOUT:g} s"
     except OSError as exc:
         return exc.strerror or str(exc)
-    return ("something listens there but refused the zenoh session: wrong user name or password, a "
-            "certificate it does not accept, or not a zenoh router of this kind (RUST_LOG=zenoh=info "
-            "shows zenoh's reason)")
+    return (
+        "something listens there but refused the zenoh session: wrong user name or password, a "
+        "certificate it does not accept, or not a zenoh router of this kind (RUST_LOG=zenoh=info "
+        "shows zenoh's reason)"
+    )
 
 
 def describe_open_failure(config: zenoh.Config, exc: BaseException) -> str:
@@ -284,7 +313,15 @@ def describe_open_failure(config: zenoh.Config, exc: BaseException) -> str:
     if "listener" in cause or "bind" in cause:
         os_error = _OS_ERROR.search(cause)
         reason = os_error[1] if os_error else cause
-        return f"cannot open the zenoh session ({mode}): cannot listen on {', '.join(listen) or 'its endpoints'}: {reason}"
-    where = "; ".join(part for part in (
-        f"connect {', '.join(connect)}" if connect else "", f"listen {', '.join(listen)}" if listen else "") if part)
+        return (
+            f"cannot open the zenoh session ({mode}): cannot listen on {', '.join(listen) or 'its endpoints'}: {reason}"
+        )
+    where = "; ".join(
+        part
+        for part in (
+            f"connect {', '.join(connect)}" if connect else "",
+            f"listen {', '.join(listen)}" if listen else "",
+        )
+        if part
+    )
     return f"cannot open the zenoh session ({mode}{', ' + where if where else ''}): {cause}"

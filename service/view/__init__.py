@@ -17,5 +17,15 @@ from pepper_pomdp.view.server import (
     tls_context,
 )
 
-__all__ = ["DEFAULT_PORT", "Fleet", "RobotView", "View", "beside", "health_counters", "load_credentials",
-           "parse_listen", "require_aiohttp", "tls_context"]
+__all__ = [
+    "DEFAULT_PORT",
+    "Fleet",
+    "RobotView",
+    "View",
+    "beside",
+    "health_counters",
+    "load_credentials",
+    "parse_listen",
+    "require_aiohttp",
+    "tls_context",
+]

@@ -215,8 +215,14 @@ class RobotView:
 
     def summary(self, now: float) -> dict[str, Any]:
         return {
-            "robot": self.robot, "status": self.status(now), "service": self.service, "bridge": self.bridge,
-            "turn": self.turn, "action": self.action, "last_status": self.last_status, "drops": self.drops(),
+            "robot": self.robot,
+            "status": self.status(now),
+            "service": self.service,
+            "bridge": self.bridge,
+            "turn": self.turn,
+            "action": self.action,
+            "last_status": self.last_status,
+            "drops": self.drops(),
         }
 
     def summary_json(self, now: float) -> bytes:
@@ -227,23 +233,42 @@ class RobotView:
         return cached[1]
 
     def detail(self) -> dict[str, Any]:
-        return {"robot": self.robot, "service": self.service, "bridge": self.bridge, "health": self.health,
-                "health_at": self.health_at, "hearing": self.hearing}
+        return {
+            "robot": self.robot,
+            "service": self.service,
+            "bridge": self.bridge,
+            "health": self.health,
+            "health_at": self.health_at,
+            "hearing": self.hearing,
+        }
 
 
 class Fleet:
     """Every robot seen on the bus, and the view's own counters."""
 
-    def __init__(self, *, max_events: int = 400, max_robots: int = 1024, max_payload: int = MAX_PAYLOAD,
-                 robot_bytes: int = ROBOT_BYTES, max_bytes: int = MAX_BYTES) -> None:
+    def __init__(
+        self,
+        *,
+        max_events: int = 400,
+        max_robots: int = 1024,
+        max_payload: int = MAX_PAYLOAD,
+        robot_bytes: int = ROBOT_BYTES,
+        max_bytes: int = MAX_BYTES,
+    ) -> None:
         self.max_events = max_events
         self.max_robots = max_robots
         self.max_payload = max_payload
         self.robot_bytes = robot_bytes
         self.max_bytes = max_bytes
         self.robots: dict[str, RobotView] = {}
-        self.counters = {"messages": 0, "undecodable": 0, "unexpected_keys": 0, "robots_refused": 0, "dropped": 0,
-                         "oversized": 0}
+        self.counters = {
+            "messages": 0,
+            "undecodable": 0,
+            "unexpected_keys": 0,
+            "robots_refused": 0,
+            "dropped": 0,
+            "oversized": 0,
+        }
         self.last_error: str | None = None
         #: The key and size of the last message refused as too large.
         self.last_oversized: tuple[str, int] | None = None
@@ -371,8 +396,15 @@ class Fleet:
             view.commands[snap.command_id] = _Command(snap.command_id, snap.action, snap.turn, now, DEFAULT_TIMEOUT)
             self._forget_finished(view)
         view.add(
-            "turn", now, turn=snap.turn, stamp=snap.stamp, action=snap.action, stratum=snap.acting_stratum,
-            value=snap.value, command=snap.command_id, evidence=snap.evidence,
+            "turn",
+            now,
+            turn=snap.turn,
+            stamp=snap.stamp,
+            action=snap.action,
+            stratum=snap.acting_stratum,
+            value=snap.value,
+            command=snap.command_id,
+            evidence=snap.evidence,
             strata=[msgspec.to_builtins(s) for s in snap.strata if s.active],
         )
 
@@ -382,11 +414,18 @@ class Fleet:
             return
         if known is None:
             # Sent by the service at its stamp; the view's clock decides when it is lost.
-            view.commands[cmd.id] = _Command(cmd.id, cmd.action, cmd.turn, now, cmd.timeout or DEFAULT_TIMEOUT, shown=True)
+            view.commands[cmd.id] = _Command(
+                cmd.id, cmd.action, cmd.turn, now, cmd.timeout or DEFAULT_TIMEOUT, shown=True
+            )
         else:
             # Its snapshot or a result got here first (zenoh hands each key expression to a
             # thread of its own): the command is still shown, with its status so far.
-            known.action, known.turn, known.timeout, known.shown = cmd.action, cmd.turn, cmd.timeout or DEFAULT_TIMEOUT, True
+            known.action, known.turn, known.timeout, known.shown = (
+                cmd.action,
+                cmd.turn,
+                cmd.timeout or DEFAULT_TIMEOUT,
+                True,
+            )
         view.add("command", now, id=cmd.id, action=cmd.action, turn=cmd.turn, stratum=cmd.stratum, say=cmd.say)
         self._forget_finished(view)
 

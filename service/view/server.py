@@ -67,8 +67,16 @@ try:
 except ImportError:  # pragma: no cover - the message says what to install
     web = None  # type: ignore[assignment]
 
-__all__ = ["DEFAULT_PORT", "FLEET_INTERVAL", "View", "is_loopback", "load_credentials", "parse_listen",
-           "require_aiohttp", "tls_context"]
+__all__ = [
+    "DEFAULT_PORT",
+    "FLEET_INTERVAL",
+    "View",
+    "is_loopback",
+    "load_credentials",
+    "parse_listen",
+    "require_aiohttp",
+    "tls_context",
+]
 
 log = structlog.get_logger("pepper_pomdp.view")
 
@@ -170,8 +178,13 @@ class _ServerLog(logging.LoggerAdapter):
     def exception(self, msg: object, *args: object, exc_info: Any = True, **kwargs: Any) -> None:
         if isinstance(exc_info, HttpProcessingError) and exc_info.code < 500:
             self.counters["bad_requests"] += 1
-            self.throttled("bad_request", "the view refused a malformed HTTP request", status=exc_info.code,
-                           reason=str(exc_info.message)[:120], bad_requests=self.counters["bad_requests"])
+            self.throttled(
+                "bad_request",
+                "the view refused a malformed HTTP request",
+                status=exc_info.code,
+                reason=str(exc_info.message)[:120],
+                bad_requests=self.counters["bad_requests"],
+            )
             return
         super().exception(msg, *args, exc_info=exc_info, **kwargs)
 
@@ -194,10 +207,21 @@ class _Page:
 class View:
     """The live view of every robot on the bus, served over HTTP on ``host:port``."""
 
-    def __init__(self, zenoh_config: zenoh.Config, host: str = "127.0.0.1", port: int = DEFAULT_PORT, *,
-                 history: int = 50, credentials: dict[str, str] | None = None, max_events: int = 400,
-                 tls: ssl.SSLContext | None = None, max_payload: int = MAX_PAYLOAD, max_robots: int = 1024,
-                 max_bytes: int = MAX_BYTES, max_pages: int = MAX_PAGES) -> None:
+    def __init__(
+        self,
+        zenoh_config: zenoh.Config,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        *,
+        history: int = 50,
+        credentials: dict[str, str] | None = None,
+        max_events: int = 400,
+        tls: ssl.SSLContext | None = None,
+        max_payload: int = MAX_PAYLOAD,
+        max_robots: int = 1024,
+        max_bytes: int = MAX_BYTES,
+        max_pages: int = MAX_PAGES,
+    ) -> None:
         require_aiohttp()
         self.zenoh_config = zenoh_config
         self.host, self.port = host, port
@@ -205,8 +229,9 @@ class View:
         self.credentials = credentials
         self.gate = Gate(credentials) if credentials else None
         self.tls = tls
-        self.fleet = Fleet(max_events=max(max_events, 4 * history), max_robots=max_robots, max_payload=max_payload,
-                           max_bytes=max_bytes)
+        self.fleet = Fleet(
+            max_events=max(max_events, 4 * history), max_robots=max_robots, max_payload=max_payload, max_bytes=max_bytes
+        )
         self.max_pages = max_pages
         #: The view's own refusals: malformed HTTP requests, wrong page messages, pages cut off or turned away.
         self.refused = {"bad_requests": 0, "page_errors": 0, "pages_cut_off": 0, "pages_refused": 0}
@@ -230,15 +255,18 @@ class View:
             bus.subscribe(keys.command("*"), "cmd", droppable=True)
             bus.subscribe(keys.result("*"), "result", droppable=True)
             bus.watch_liveliness(keys.alive("*", "*"))
-            runner = web.AppRunner(self._app(), access_log=None, handle_signals=False,
-                                   logger=_ServerLog(self._throttled, self.refused))
+            runner = web.AppRunner(
+                self._app(), access_log=None, handle_signals=False, logger=_ServerLog(self._throttled, self.refused)
+            )
             await runner.setup()
             try:
                 site = web.TCPSite(runner, self.host, self.port, ssl_context=self.tls)
                 try:
                     await site.start()
                 except OSError as exc:
-                    raise ConfigError(f"the view cannot listen on {self.host}:{self.port}: {exc.strerror or exc}") from None
+                    raise ConfigError(
+                        f"the view cannot listen on {self.host}:{self.port}: {exc.strerror or exc}"
+                    ) from None
                 port = runner.addresses[0][1]
                 shown = f"[{self.host}]" if ":" in self.host else self.host
                 self.url = f"{'https' if self.tls else 'http'}://{shown}:{port}/"
@@ -300,9 +328,15 @@ class View:
         if count != self._oversized_logged and self.fleet.last_oversized is not None:
             self._oversized_logged = count
             key, size = self.fleet.last_oversized
-            self._throttled("oversized", "the view refused a message over its payload cap, unread",
-                            key=key[:200], size=size, cap=self.fleet.max_payload, oversized=count,
-                            hint="--view-max-payload BYTES lifts the cap")
+            self._throttled(
+                "oversized",
+                "the view refused a message over its payload cap, unread",
+                key=key[:200],
+                size=size,
+                cap=self.fleet.max_payload,
+                oversized=count,
+                hint="--view-max-payload BYTES lifts the cap",
+            )
 
     async def _ticker(self) -> None:
         while True:
@@ -342,8 +376,13 @@ class View:
 
     async def _fleet_json(self, request: web.Request) -> web.StreamResponse:
         now = time.time()
-        body = (b'{"robots":' + self.fleet.summaries_json(sorted(self.fleet.robots), now)
-                + b',"counters":' + _encoder.encode(self.counters()) + b"}")
+        body = (
+            b'{"robots":'
+            + self.fleet.summaries_json(sorted(self.fleet.robots), now)
+            + b',"counters":'
+            + _encoder.encode(self.counters())
+            + b"}"
+        )
         return web.Response(body=body, content_type="application/json")
 
     def counters(self) -> dict[str, int]:
@@ -401,8 +440,13 @@ class View:
     def _page_error(self, page: _Page, what: str) -> bytes:
         page.errors += 1
         self.refused["page_errors"] += 1
-        self._throttled("page_error", "a page sent something the view does not understand", error=what[:200],
-                        client=page.request.remote, page_errors=self.refused["page_errors"])
+        self._throttled(
+            "page_error",
+            "a page sent something the view does not understand",
+            error=what[:200],
+            client=page.request.remote,
+            page_errors=self.refused["page_errors"],
+        )
         return _encoder.encode({"type": "error", "error": what})
 
     async def _send_loop(self, page: _Page) -> None:
@@ -421,15 +465,24 @@ class View:
                     else:
                         changed, page.changed = page.changed, set()
                         page.fleet_sent = loop.time()
-                        await self._send(page, b'{"type":"fleet","robots":'
-                                         + self.fleet.summaries_json(sorted(changed), time.time())
-                                         + b',"counters":' + _encoder.encode(self.counters()) + b"}")
+                        await self._send(
+                            page,
+                            b'{"type":"fleet","robots":'
+                            + self.fleet.summaries_json(sorted(changed), time.time())
+                            + b',"counters":'
+                            + _encoder.encode(self.counters())
+                            + b"}",
+                        )
         except (ConnectionError, RuntimeError):  # the page went away mid-send
             pass
         except TimeoutError:
             self.refused["pages_cut_off"] += 1
-            self._throttled("slow_page", "the view cut off a page that took too long over a message",
-                            client=page.request.remote, timeout=SEND_TIMEOUT)
+            self._throttled(
+                "slow_page",
+                "the view cut off a page that took too long over a message",
+                client=page.request.remote,
+                timeout=SEND_TIMEOUT,
+            )
             transport = page.request.transport
             if transport is not None:
                 transport.abort()  # what it had not taken goes with it
@@ -453,9 +506,19 @@ class View:
                 last += 1
             chunk = events[first:last]
             final = last >= len(events)
-            message = b"".join((b'{"type":"detail","robot":', robot, b',"reset":', b"true" if reset else b"false",
-                                b',"events":[', b",".join(e for _, e in chunk), b'],"state":',
-                                state if final else b"null", b"}"))
+            message = b"".join(
+                (
+                    b'{"type":"detail","robot":',
+                    robot,
+                    b',"reset":',
+                    b"true" if reset else b"false",
+                    b',"events":[',
+                    b",".join(e for _, e in chunk),
+                    b'],"state":',
+                    state if final else b"null",
+                    b"}",
+                )
+            )
             async with self._sending:  # bounded: bytes on their way to pages, over all pages
                 await self._send(page, message)
             if page.robot != view.robot:  # the page chose another robot meanwhile: that one is due now
@@ -485,10 +548,14 @@ def _basic_auth(gate: Gate) -> Any:
         if verdict == "ok":
             return await handler(request)
         if verdict == "too_many":
-            return web.Response(status=429, text="too many wrong credentials from this address: wait and try again\n",
-                                headers={"Retry-After": str(math.ceil(wait))})
-        return web.Response(status=401, text="credentials needed\n",
-                            headers={"WWW-Authenticate": 'Basic realm="pepper-pomdp view"'})
+            return web.Response(
+                status=429,
+                text="too many wrong credentials from this address: wait and try again\n",
+                headers={"Retry-After": str(math.ceil(wait))},
+            )
+        return web.Response(
+            status=401, text="credentials needed\n", headers={"WWW-Authenticate": 'Basic realm="pepper-pomdp view"'}
+        )
 
     return check
 

@@ -16,8 +16,13 @@ import pytest
 
 #: What Chromium needs as root in a container, and no calls home.
 CHROMIUM_FLAGS = [
-    "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
 ]
 
 
@@ -35,7 +40,10 @@ def chromium_page(profile: Path, width: int = 1400, height: int = 1100) -> Itera
     playwright_api = pytest.importorskip("playwright.sync_api", reason="needs playwright (the test extra)")
     with playwright_api.sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
-            str(profile), executable_path=executable, headless=True, args=CHROMIUM_FLAGS,
+            str(profile),
+            executable_path=executable,
+            headless=True,
+            args=CHROMIUM_FLAGS,
             viewport={"width": width, "height": height},
         )
         try:

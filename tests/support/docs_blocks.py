@@ -50,9 +50,7 @@ _FENCE = re.compile(
     r"^(?P<indent> *)```(?P<lang>[\w-]*)[^\n]*\n(?P<body>.*?)^(?P=indent)```[ \t]*$",
     re.MULTILINE | re.DOTALL,
 )
-_MARKER = re.compile(
-    r"<!--\s*docs-test:(?P<options>(?:(?!-->).)*)-->[ \t]*\n(?:[ \t]*\n)?[ \t]*\Z", re.DOTALL
-)
+_MARKER = re.compile(r"<!--\s*docs-test:(?P<options>(?:(?!-->).)*)-->[ \t]*\n(?:[ \t]*\n)?[ \t]*\Z", re.DOTALL)
 
 
 class MarkerError(ValueError):
@@ -80,9 +78,7 @@ class Block:
             lines = [line[2:] for line in self.text.splitlines() if line.startswith("$ ")]
         else:
             lines = self.text.replace("\\\n", " ").splitlines()
-        return [
-            line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")
-        ]
+        return [line.strip() for line in lines if line.strip() and not line.lstrip().startswith("#")]
 
     def script(self) -> str:
         """What bash runs: the block as written (a console block's ``$ `` lines); in a background block each
@@ -109,9 +105,7 @@ def parse_marker(text: str) -> dict[str, str]:
     if "skip" in options and not options.get("reason"):
         raise MarkerError(f"a skipped block says why (reason=...): {text.strip()!r}")
     if "background" in options and not options.get("ready"):
-        raise MarkerError(
-            f"a background block says what it prints when ready (ready=...): {text.strip()!r}"
-        )
+        raise MarkerError(f"a background block says what it prints when ready (ready=...): {text.strip()!r}")
     if "expect" in options and ("background" not in options or not options["expect"]):
         raise MarkerError(f"expect=... is for what a background block prints: {text.strip()!r}")
     if "after" in options and options["after"] != "previous":
@@ -147,9 +141,7 @@ def groups(blocks: list[Block]) -> list[list[Block]]:
     for block in blocks:
         if "after" in block.options:
             if not out or out[-1][-1].page != block.page:
-                raise MarkerError(
-                    f"{block.name}: after=previous, but no block comes before it on the page"
-                )
+                raise MarkerError(f"{block.name}: after=previous, but no block comes before it on the page")
             out[-1].append(block)
         else:
             out.append([block])
@@ -183,6 +175,4 @@ def check_deferral(block: Block, test_file: str) -> None:
         return
     bare = [re.sub(r"(?<![\w/])\.venv/bin/", "", line) for line in block.commands()]
     missing = [line for line in bare if line not in source and not _as_arguments(line, source)]
-    assert not missing, (
-        f"{block.name}: {test_file} neither reads {block.page} nor holds these lines: {missing}"
-    )
+    assert not missing, f"{block.name}: {test_file} neither reads {block.page} nor holds these lines: {missing}"

@@ -37,8 +37,14 @@ async def forge(args: argparse.Namespace) -> None:
         with anyio.move_on_after(args.seconds):
             while True:
                 sent += 1
-                command = ActionCommand(id=f"forged-{sent}", robot=args.robot, turn=sent, stratum="dialogue",
-                                        action="Greet", say=f"{FORGED} {sent}")
+                command = ActionCommand(
+                    id=f"forged-{sent}",
+                    robot=args.robot,
+                    turn=sent,
+                    stratum="dialogue",
+                    action="Greet",
+                    say=f"{FORGED} {sent}",
+                )
                 bus.put(keys.command(args.robot), encode(command), reliable=True)
                 await anyio.sleep(0.1)
         sys.stdout.write(f"sent {sent}\n")

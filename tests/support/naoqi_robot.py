@@ -185,8 +185,7 @@ def make_services(journal, grammar_left_behind=False, subscriber_fails=False):
             note("ALSpeechRecognition.setVocabulary", list(words), spotting)
             if self.grammar_left_behind:
                 raise RuntimeError(
-                    "ALSpeechRecognition::setVocabulary: "
-                    'a grammar named "modifiable_grammar" already exists.'
+                    'ALSpeechRecognition::setVocabulary: a grammar named "modifiable_grammar" already exists.'
                 )
 
         def subscribe(self, name):
@@ -297,11 +296,7 @@ class Recorder:
         return [r[1] for r in list(self.results) if r[0] == command_id]
 
     def result(self, command_id, status):
-        return wait_for(
-            lambda: next(
-                (r for r in list(self.results) if r[0] == command_id and r[1] == status), None
-            )
-        )
+        return wait_for(lambda: next((r for r in list(self.results) if r[0] == command_id and r[1] == status), None))
 
 
 def start_link(url, **settings):
@@ -339,7 +334,6 @@ def serve_minimal(url):
     sys.stdout.flush()
     while True:
         time.sleep(1)
-
 
 
 if __name__ == "__main__":

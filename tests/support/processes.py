@@ -21,13 +21,13 @@ SCALE = 0.5  # the paper's scenario twice as fast
 class Process:
     """A child process whose output lines are collected as they come."""
 
-    def __init__(self, args: list[str], *, ready: str, stream: str = "stderr", timeout: float = 60,
-                 cwd: str | Path | None = None) -> None:
+    def __init__(
+        self, args: list[str], *, ready: str, stream: str = "stderr", timeout: float = 60, cwd: str | Path | None = None
+    ) -> None:
         self.args = args
         self.lines: list[str] = []
         self._cond = threading.Condition()
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
-                                     cwd=cwd)
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=cwd)
         for pipe in (self.proc.stdout, self.proc.stderr):
             threading.Thread(target=self._read, args=(pipe,), daemon=True).start()
         self.wait_line(lambda line: ready in line, timeout, what=f"{ready!r} from {args[2]}")
@@ -80,9 +80,24 @@ def said(pepper: Process) -> list[str]:
 
 def virtual_pepper(port: int, *, start_from: float = 0.0, subscriber_fails: bool = False) -> Process:
     extra = ["--subscriber-fails"] if subscriber_fails else []
-    return Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", f"tcp://127.0.0.1:{port}",
-                    "--scenario", "paper", "--time-scale", str(SCALE), "--from", str(start_from), *extra],
-                   ready="ready tcp://", timeout=30)
+    return Process(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp.bridge_naoqi.virtual",
+            "--listen",
+            f"tcp://127.0.0.1:{port}",
+            "--scenario",
+            "paper",
+            "--time-scale",
+            str(SCALE),
+            "--from",
+            str(start_from),
+            *extra,
+        ],
+        ready="ready tcp://",
+        timeout=30,
+    )
 
 
 def service_config(path: Path) -> Path:

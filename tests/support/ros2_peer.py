@@ -56,16 +56,16 @@ class RosPeer:
         self.zid = str(self.session.zid())
         self.domain = domain
         self.node = node
-        self._tokens = [self.session.liveliness().declare_token(
-            f"@ros2_lv/{domain}/{self.zid}/0/0/NN/%/%/{node}")]
+        self._tokens = [self.session.liveliness().declare_token(f"@ros2_lv/{domain}/{self.zid}/0/0/NN/%/%/{node}")]
         self._publishers: dict[str, tuple[Any, int]] = {}
         self._seq: dict[str, int] = defaultdict(int)
         self.received: dict[str, list[tuple[Any, bytes | None, str]]] = defaultdict(list)
         self._cond = threading.Condition()
         self._subs: list[Any] = []
         self.graph: set[str] = set()
-        self._subs.append(self.session.liveliness().declare_subscriber(
-            f"@ros2_lv/{domain}/**", self._on_token, history=True))
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(f"@ros2_lv/{domain}/**", self._on_token, history=True)
+        )
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         with self._cond:
@@ -78,9 +78,12 @@ class RosPeer:
     def advertise(self, topic: str, name: str) -> None:
         entity = len(self._publishers) + 10
         mangled = topic.replace("/", "%")
-        self._tokens.append(self.session.liveliness().declare_token(
-            f"@ros2_lv/{self.domain}/{self.zid}/0/{entity}/MP/%/%/{self.node}/{mangled}/{dds(name)}/"
-            f"{STORE.hash_rihs01(name)}/::,10:,:,:,,"))
+        self._tokens.append(
+            self.session.liveliness().declare_token(
+                f"@ros2_lv/{self.domain}/{self.zid}/0/{entity}/MP/%/%/{self.node}/{mangled}/{dds(name)}/"
+                f"{STORE.hash_rihs01(name)}/::,10:,:,:,,"
+            )
+        )
         publisher = self.session.declare_publisher(key(self.domain, topic, name))
         self._publishers[topic] = (publisher, entity)
 
@@ -123,4 +126,5 @@ class RosPeer:
 def header(store: Any = STORE) -> Any:
     now = time.time()
     return store.types["std_msgs/msg/Header"](
-        stamp=store.types["builtin_interfaces/msg/Time"](sec=int(now), nanosec=int((now % 1) * 1e9)), frame_id="")
+        stamp=store.types["builtin_interfaces/msg/Time"](sec=int(now), nanosec=int((now % 1) * 1e9)), frame_id=""
+    )

@@ -30,8 +30,15 @@ def rss(pid: int) -> int:
 def big_snapshot(robot: str, turn: int, size: int) -> bytes:
     """A valid snapshot of about ``size`` bytes: one stratum with that many states' worth of belief."""
     states = max(1, size // 24)
-    return encode(BeliefSnapshot(robot=robot, turn=turn, action="Call", stamp=time.time(), strata=[StratumBelief(
-        name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})]))
+    return encode(
+        BeliefSnapshot(
+            robot=robot,
+            turn=turn,
+            action="Call",
+            stamp=time.time(),
+            strata=[StratumBelief(name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})],
+        )
+    )
 
 
 def publish_snapshots(session: zenoh.Session, robot: str, count: int, size: int, *, pause: float = 0.0) -> None:
@@ -57,8 +64,13 @@ class Pages:
 
 
 @contextlib.asynccontextmanager
-async def open_pages(url: str, count: int, *, loader: str | None = None, headers: dict[str, str] | None = None,
-                     ) -> AsyncIterator[Pages]:
+async def open_pages(
+    url: str,
+    count: int,
+    *,
+    loader: str | None = None,
+    headers: dict[str, str] | None = None,
+) -> AsyncIterator[Pages]:
     """``count`` pages on the fleet list; with ``loader``, one more that selects that robot again
     and again (each time it is sent the robot's whole log)."""
     import aiohttp
@@ -114,8 +126,13 @@ async def _load(ws: Any, robot: str, pages: Pages) -> None:
                     break
 
 
-def round_trips(session: zenoh.Session, robot: str, samples: int, pace: float, stop: threading.Event | None = None,
-                ) -> list[float]:
+def round_trips(
+    session: zenoh.Session,
+    robot: str,
+    samples: int,
+    pace: float,
+    stop: threading.Event | None = None,
+) -> list[float]:
     """Observation → command round trips through the service (distance far/none, alternating:
     each one a turn and a command), ``pace`` apart; seconds each."""
     arrived = threading.Event()

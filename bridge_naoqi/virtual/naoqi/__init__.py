@@ -39,7 +39,18 @@ __all__ = [
 ]
 
 SERVICE_CLASSES: tuple[type[Service], ...] = (
-    ALMemory, ALTextToSpeech, ALAnimatedSpeech, ALAnimationPlayer, ALRobotPosture, ALMotion,
-    ALSpeechRecognition, ALSonar, ALFaceCharacteristics, ALPeoplePerception,
-    ALAutonomousLife, ALBasicAwareness, ALDialog, ALLeds,
+    ALMemory,
+    ALTextToSpeech,
+    ALAnimatedSpeech,
+    ALAnimationPlayer,
+    ALRobotPosture,
+    ALMotion,
+    ALSpeechRecognition,
+    ALSonar,
+    ALFaceCharacteristics,
+    ALPeoplePerception,
+    ALAutonomousLife,
+    ALBasicAwareness,
+    ALDialog,
+    ALLeds,
 )

@@ -201,7 +201,6 @@ def as_flag(value: Any, what: str) -> bool:
     raise NaoqiError(f"{what} must be a boolean, got {value!r}")
 
 
-
 class Service:
     """Base of every service: the ALModule methods every NAOqi module has."""
 
@@ -217,7 +216,6 @@ class Service:
     @naoqi("s")
     def version(self) -> str:
         return NAOQI_VERSION
-
 
 
 class Extractor(Service):
@@ -249,4 +247,3 @@ class Extractor(Service):
         with self._robot.lock:
             periods = [p for p, _q in self._robot.extractors[self._service].values()]
         return int(min(periods, default=0))
-

@@ -42,10 +42,22 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "EarLeds": ("LeftEarLeds", "RightEarLeds"),
     "AllLeds": ("LeftFaceLeds", "RightFaceLeds", "LeftEarLeds", "RightEarLeds", "ChestLeds"),
 }
-DEFAULT_COLOURS = {"LeftFaceLeds": 0xFFFFFF, "RightFaceLeds": 0xFFFFFF, "LeftEarLeds": 0x0000FF,
-                   "RightEarLeds": 0x0000FF, "ChestLeds": 0xFFFFFF}
-COLOUR_NAMES = {"white": 0xFFFFFF, "red": 0xFF0000, "green": 0x00FF00, "blue": 0x0000FF,
-                "yellow": 0xFFFF00, "magenta": 0xFF00FF, "cyan": 0x00FFFF}
+DEFAULT_COLOURS = {
+    "LeftFaceLeds": 0xFFFFFF,
+    "RightFaceLeds": 0xFFFFFF,
+    "LeftEarLeds": 0x0000FF,
+    "RightEarLeds": 0x0000FF,
+    "ChestLeds": 0xFFFFFF,
+}
+COLOUR_NAMES = {
+    "white": 0xFFFFFF,
+    "red": 0xFF0000,
+    "green": 0x00FF00,
+    "blue": 0x0000FF,
+    "yellow": 0xFFFF00,
+    "magenta": 0xFF00FF,
+    "cyan": 0x00FFFF,
+}
 
 
 def _leaves(name: Any) -> tuple[str, ...]:

@@ -149,7 +149,6 @@ class MemoryStore:
             self._legacy.clear()
 
 
-
 @qi.multiThreaded()
 class ALMemory(Service):
     _service = "ALMemory"
@@ -248,4 +247,3 @@ class ALMemory(Service):
         name, module = as_text(name, "event"), as_text(module, "module")
         if not self._robot.memory.unsubscribe_legacy(name, module):
             raise NaoqiError(f'Module "{module}" is not subscribed to event "{name}"')
-

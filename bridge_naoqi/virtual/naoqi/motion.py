@@ -158,5 +158,3 @@ class ALMotion(Service):
     @naoqi("v")
     def stopMove(self) -> None:
         stop_moves(self._robot)
-
-

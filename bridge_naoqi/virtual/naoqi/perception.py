@@ -85,8 +85,7 @@ class People:
     ``PeopleDetected`` and refreshes the stored keys.
     """
 
-    def __init__(self, robot: Robot, first_id: int | None = None, period: float = 0.2,
-                 face_range: float = 1.5) -> None:
+    def __init__(self, robot: Robot, first_id: int | None = None, period: float = 0.2, face_range: float = 1.5) -> None:
         self._robot = robot
         self._lock = threading.RLock()
         self._next_id = first_id if first_id is not None else random.randint(10000, 60000)
@@ -197,11 +196,17 @@ class People:
                 memory.put(person_key(person.id, "Distance"), person.distance, False)
             stamp = time.time()
             seconds = int(stamp)
-            memory.put(PEOPLE + "PeopleDetected", [
-                [seconds, int((stamp - seconds) * 1e6)],
-                [[p.id, p.distance, p.pitch, p.yaw] for p in seen],
-                list(CAMERA_POSE), list(CAMERA_POSE), 0,
-            ], True)
+            memory.put(
+                PEOPLE + "PeopleDetected",
+                [
+                    [seconds, int((stamp - seconds) * 1e6)],
+                    [[p.id, p.distance, p.pitch, p.yaw] for p in seen],
+                    list(CAMERA_POSE),
+                    list(CAMERA_POSE),
+                    0,
+                ],
+                True,
+            )
         if faces:
             for person_id, scores in faces:
                 memory.put(person_key(person_id, "ExpressionProperties"), scores, False)
@@ -219,6 +224,7 @@ class People:
             if self._timer is not None:
                 self._timer.cancel()
                 self._timer = None
+
 
 @qi.multiThreaded()
 class ALSonar(Extractor):
@@ -289,5 +295,3 @@ class ALPeoplePerception(Extractor):
     @naoqi("f")
     def getMaximumDetectionRange(self) -> float:
         return self._robot.people_range
-
-

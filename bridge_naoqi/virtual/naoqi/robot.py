@@ -35,16 +35,21 @@ SENSOR_OWNERS = [
     (r"WordRecognized|SpeechDetected|ALSpeechRecognition/.*", "ALSpeechRecognition"),
     (r"PeoplePerception/Person/\d+/ExpressionProperties", "ALFaceCharacteristics"),
     (r"PeoplePerception/.*|EngagementZones/.*", "ALPeoplePerception"),
-    (r"Device/SubDeviceList/Platform/(Front|Back)/Sonar/.*|Sonar(Left|Right)(Detected|NothingDetected)",
-     "ALSonar"),
+    (r"Device/SubDeviceList/Platform/(Front|Back)/Sonar/.*|Sonar(Left|Right)(Detected|NothingDetected)", "ALSonar"),
 ]
 
 
 class Timing:
     """How long the robot's actions take, in scenario seconds (multiplied by ``time_scale``)."""
 
-    def __init__(self, speech_rate: float = 0.06, animation: float = 2.0, posture: float = 1.0,
-                 motion: float = 1.5, time_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        speech_rate: float = 0.06,
+        animation: float = 2.0,
+        posture: float = 1.0,
+        motion: float = 1.5,
+        time_scale: float = 1.0,
+    ) -> None:
         self.speech_rate = float(speech_rate)  # seconds per spoken character
         self.animation = float(animation)  # one ALAnimationPlayer.run / runTag / ^run
         self.posture = float(posture)  # goToPosture at speed 1.0 (slower speeds take longer)
@@ -69,10 +74,17 @@ DEFAULT_TIMING = Timing()
 class Robot:
     """Everything the services share: journal, clock, memory, voice and the robot's state."""
 
-    def __init__(self, timing: Timing | None = None, strict_asr: bool = True,
-                 strict_sensors: bool = False, journal: Journal | None = None,
-                 subscriber_fails: bool = False, first_person_id: int | None = None,
-                 autonomous_dialog: bool = False, asr_fault: str | None = None) -> None:
+    def __init__(
+        self,
+        timing: Timing | None = None,
+        strict_asr: bool = True,
+        strict_sensors: bool = False,
+        journal: Journal | None = None,
+        subscriber_fails: bool = False,
+        first_person_id: int | None = None,
+        autonomous_dialog: bool = False,
+        asr_fault: str | None = None,
+    ) -> None:
         if asr_fault not in ASR_FAULTS:
             raise ValueError(f"asr_fault = {asr_fault!r}: expected one of {', '.join(map(repr, ASR_FAULTS))}")
         self.timing = timing or Timing()
@@ -109,8 +121,8 @@ class Robot:
             self.asr_audio_expression = True
             self.asr_visual_expression = True
             self.extractors: dict[str, dict[str, list[float]]] = {
-                name: {} for name in ("ALSpeechRecognition", "ALSonar", "ALPeoplePerception",
-                                      "ALFaceCharacteristics")}
+                name: {} for name in ("ALSpeechRecognition", "ALSonar", "ALPeoplePerception", "ALFaceCharacteristics")
+            }
             self.life_state = "solitary"
             self.leds: dict[str, int] = dict(DEFAULT_COLOURS)
             self.dialog_subscribers: set[str] = set()
@@ -233,24 +245,31 @@ class Robot:
                 "posture": self.posture,
                 "moving": bool(self.postures_moving),
                 "animations": sorted(self.animations.values()),
-                "tts": {"language": self.tts_language, "volume": self.tts_volume,
-                        "parameters": dict(self.tts_parameters), "speaking": self.voice.speaking,
-                        "queued": self.voice.pending},
+                "tts": {
+                    "language": self.tts_language,
+                    "volume": self.tts_volume,
+                    "parameters": dict(self.tts_parameters),
+                    "speaking": self.voice.speaking,
+                    "queued": self.voice.pending,
+                },
                 "animatedSpeech": {"bodyLanguageMode": self.body_language_mode},
-                "asr": {"language": self.asr_language, "vocabulary": list(self.asr_vocabulary),
-                        "wordSpotting": self.asr_word_spotting, "paused": self.asr_paused,
-                        "running": bool(self.extractors["ALSpeechRecognition"]) and not self.asr_paused,
-                        "subscribers": sorted(self.extractors["ALSpeechRecognition"])},
+                "asr": {
+                    "language": self.asr_language,
+                    "vocabulary": list(self.asr_vocabulary),
+                    "wordSpotting": self.asr_word_spotting,
+                    "paused": self.asr_paused,
+                    "running": bool(self.extractors["ALSpeechRecognition"]) and not self.asr_paused,
+                    "subscribers": sorted(self.extractors["ALSpeechRecognition"]),
+                },
                 "extractors": {name: sorted(subs) for name, subs in self.extractors.items()},
                 "autonomousLife": self.life_state,
-                "dialog": {"subscribers": sorted(self.dialog_subscribers),
-                           "holdsAsr": bool(self.dialog_subscribers)},
+                "dialog": {"subscribers": sorted(self.dialog_subscribers), "holdsAsr": bool(self.dialog_subscribers)},
                 "asrFault": self.asr_fault,
                 "leds": dict(self.leds),
                 "basicAwareness": self.awareness,
                 "memorySubscribers": self.memory.subscriber_count(),
                 "legacySubscriptions": self.memory.legacy_subscriptions(),
-                "people": people, "visiblePeople": visible,
+                "people": people,
+                "visiblePeople": visible,
                 "subscriberFails": self.subscriber_fails,
             }
-

@@ -161,7 +161,8 @@ class Voice:
         memory.put("ALTextToSpeech/TextStarted", 1, True)
         memory.put("ALTextToSpeech/Status", [utterance.id, "started"], True)
         utterance.action.timer = self._robot.clock.call_later(
-            self._robot.timing.real(utterance.duration), functools.partial(self._finished, utterance))
+            self._robot.timing.real(utterance.duration), functools.partial(self._finished, utterance)
+        )
 
     def _finished(self, utterance: _Utterance) -> None:
         with self._lock:
@@ -183,7 +184,6 @@ class Voice:
             self._queue.clear()
         for utterance in stopped:
             utterance.action.fail("ALTextToSpeech::say\n\tthe virtual Pepper stopped")
-
 
 
 class Languages:
@@ -210,7 +210,6 @@ class Languages:
     @naoqi("[s]")
     def getAvailableLanguages(self) -> list[str]:
         return list(LANGUAGES)
-
 
 
 @qi.multiThreaded()
@@ -305,7 +304,6 @@ class ALAnimatedSpeech(Service):
         return self._robot.body_language_mode
 
 
-
 GRAMMAR_EXISTS = 'NuanceContext::addContext\n\tA grammar named "modifiable_grammar" already exists.'
 ENGINE_RESERVED = "the speech recognition engine is reserved by another module"
 
@@ -383,8 +381,6 @@ class ALSpeechRecognition(Languages, Extractor):
             self._robot.extractors[self._service].pop(as_text(name, "name"), None)
             if self._robot.asr_fault == "grammar":
                 self._robot.asr_fault = None
-
-
 
 
 def _words(text: str) -> str:

@@ -113,7 +113,10 @@ class _Reward:
 
 
 def load_cassandra(
-    path: str | os.PathLike[str], *, normalise: bool = False, max_states: int | None = None,
+    path: str | os.PathLike[str],
+    *,
+    normalise: bool = False,
+    max_states: int | None = None,
     limits: Limits | None = None,
 ) -> Model:
     """Read a Cassandra ``.pomdp`` file into a one-stratum model.
@@ -132,8 +135,9 @@ def load_cassandra(
     return parse_cassandra(text, str(path), normalise=normalise, max_states=max_states, limits=limits)
 
 
-def parse_cassandra(text: str, source: str, *, normalise: bool = False, max_states: int | None = None,
-                    limits: Limits | None = None) -> Model:
+def parse_cassandra(
+    text: str, source: str, *, normalise: bool = False, max_states: int | None = None, limits: Limits | None = None
+) -> Model:
     """Parse the text of a Cassandra ``.pomdp`` file; ``source`` names it in messages."""
     if not text.strip() or not _tokenize(text)[0]:
         raise ModelError(f"{source}: the POMDP file is empty (no declarations, only blanks or comments)")
@@ -242,10 +246,7 @@ class _Parser:
         if (heads[0][0] if heads else n) > 0 and n > 0:
             raise self.unexpected(0, "a keyword such as 'discount:' or 'states:'")
         ends = [k for k, _, _ in heads[1:]] + [n]
-        return [
-            _Statement(word, self.lines[k], start, end)
-            for (k, word, start), end in zip(heads, ends, strict=True)
-        ]
+        return [_Statement(word, self.lines[k], start, end) for (k, word, start), end in zip(heads, ends, strict=True)]
 
     def parse(self) -> None:
         handlers = {
@@ -311,8 +312,9 @@ class _Parser:
         """T (A x S x S) and Z (A x S x O) within the table cap, counting what is not declared yet as 1."""
         S, A, O = (len(self.names.get(k, ())) or 1 for k in ("states", "actions", "observations"))
         for table, numbers in (("T", A * S * S), ("O", A * S * O)):
-            message = over_table_cap(numbers, f"the {table} table of {S} states, {A} actions and {O} observations",
-                                     self.limits)
+            message = over_table_cap(
+                numbers, f"the {table} table of {S} states, {A} actions and {O} observations", self.limits
+            )
             if message:
                 raise self.fail(line, message)
 
@@ -321,8 +323,7 @@ class _Parser:
         self.numbers_written += numbers
         budget = TABLES_READ * self.limits.table
         if self.numbers_written > budget:
-            message = over_table_cap(self.numbers_written, f"the entries up to {what}, together,",
-                                     Limits(table=budget))
+            message = over_table_cap(self.numbers_written, f"the entries up to {what}, together,", Limits(table=budget))
             raise self.fail(line, str(message))
 
     def cells(self, index: Sequence[Index], shape: tuple[int, ...]) -> int:
@@ -389,8 +390,11 @@ class _Parser:
     def check_count(self, count: int, st: _Statement) -> None:
         """A declared count within its cap, before its names are made."""
         if st.keyword == "states" and count > self.max_states:
-            raise self.fail(st.line, f"{count} states, over the cap of {self.max_states} "
-                            "(--max-states lifts it, if the machine has the memory)")
+            raise self.fail(
+                st.line,
+                f"{count} states, over the cap of {self.max_states} "
+                "(--max-states lifts it, if the machine has the memory)",
+            )
         message = None if st.keyword == "states" else over_values_cap(count, st.keyword, self.limits)
         if message is None:
             # The tables it implies, with what is declared so far, before the names are made.
@@ -398,8 +402,9 @@ class _Parser:
             known[st.keyword] = count
             S, A, O = (known.get(k, 1) for k in ("states", "actions", "observations"))
             numbers = max(A * S * S, A * S * O)
-            message = over_table_cap(numbers, f"the tables of {S} states, {A} actions and {O} observations",
-                                     self.limits)
+            message = over_table_cap(
+                numbers, f"the tables of {S} states, {A} actions and {O} observations", self.limits
+            )
         if message:
             raise self.fail(st.line, message)
 
@@ -468,9 +473,7 @@ class _Parser:
             )
         if _NUMBER.fullmatch(token):
             raise self.fail(self.lines[i], f"expected {_a(kind)} name, index or '*' in {where}, found '{token}'")
-        raise self.fail(
-            self.lines[i], f"unknown {kind} '{token}' in {where} ({_names_hint(names, kind)})"
-        )
+        raise self.fail(self.lines[i], f"unknown {kind} '{token}' in {where} ({_names_hint(names, kind)})")
 
     def numbers(self, start: int, end: int, what: str) -> FloatArray:
         tokens = self.tokens[start:end]
@@ -507,8 +510,7 @@ class _Parser:
             if len(found) == len(kinds):
                 raise self.fail(
                     self.lines[i],
-                    f"too many ':' fields in {where} (at most {len(kinds)}: "
-                    f"{' : '.join(k[:-1] for k in kinds)})",
+                    f"too many ':' fields in {where} (at most {len(kinds)}: {' : '.join(k[:-1] for k in kinds)})",
                 )
             if i + 1 >= st.end:
                 raise self.unexpected(i + 1, f"{_a(kinds[len(found)][:-1])} after ':' in {where}")
@@ -524,9 +526,7 @@ class _Parser:
         if tokens and tokens[0] in _SPECIALS:
             if tokens[0] not in specials:
                 allowed = f"here only {' or '.join(specials)}" if specials else "no keyword here"
-                raise self.fail(
-                    self.lines[start], f"'{tokens[0]}' is not allowed in {what} ({allowed}; or numbers)"
-                )
+                raise self.fail(self.lines[start], f"'{tokens[0]}' is not allowed in {what} ({allowed}; or numbers)")
             if len(tokens) > 1:
                 raise self.unexpected(start + 1, f"the end of {what} after '{tokens[0]}'")
             return tokens[0]
@@ -633,8 +633,11 @@ def _reward_work(rewards: Sequence[_Reward], A: int, S: int, O: int) -> int:
             key = (e.action.start, e.action.stop, e.action.step)
             if key not in by_range:
                 mine = level[e.action]
-                by_range[key] = (int(np.count_nonzero(mine == 0)), int(np.count_nonzero(mine == 1)),
-                                 int(np.count_nonzero(mine == 2)))
+                by_range[key] = (
+                    int(np.count_nonzero(mine == 0)),
+                    int(np.count_nonzero(mine == 1)),
+                    int(np.count_nonzero(mine == 2)),
+                )
             n0, n1, n2 = by_range[key]
         else:
             n0, n1, n2 = (int(level[e.action] == k) for k in range(3))

@@ -52,5 +52,7 @@ def over_table_cap(numbers: int, what: str, limits: Limits) -> str | None:
     """The message for a table of ``numbers`` numbers over the cap, or None when within it."""
     if numbers <= limits.table:
         return None
-    return (f"{what} would hold {numbers} numbers ({numbers * 8 / 2**30:.1f} GiB), over the cap of "
-            f"{limits.table} (--max-table-size lifts it, if the machine has the memory)")
+    return (
+        f"{what} would hold {numbers} numbers ({numbers * 8 / 2**30:.1f} GiB), over the cap of "
+        f"{limits.table} (--max-table-size lifts it, if the machine has the memory)"
+    )

@@ -90,14 +90,14 @@ class ModelSpec(_Spec):
     description: str = ""
 
 
-def _matrix(rows: Matrix, n_rows: int, n_cols: int, where: str, row_names: list[str], col_names: list[str]) -> FloatArray:
+def _matrix(
+    rows: Matrix, n_rows: int, n_cols: int, where: str, row_names: list[str], col_names: list[str]
+) -> FloatArray:
     if len(rows) != n_rows:
         raise ModelError(f"{where}: {len(rows)} rows, expected {n_rows} (one per {', '.join(row_names)})")
     for name, row in zip(row_names, rows, strict=True):
         if len(row) != n_cols:
-            raise ModelError(
-                f"{where}, row {name!r}: {len(row)} numbers, expected {n_cols} ({', '.join(col_names)})"
-            )
+            raise ModelError(f"{where}, row {name!r}: {len(row)} numbers, expected {n_cols} ({', '.join(col_names)})")
     return np.array(rows, dtype=np.float64).reshape(n_rows, n_cols)
 
 
@@ -147,7 +147,9 @@ def _compact_z(spec: ModalitySpec, states: list[str], where: str) -> FloatArray:
     by_state: dict[str, str] = {}
     for value, state in indicates.items():
         if state in by_state:
-            raise ModelError(f"{where}, indicates: values {by_state[state]!r} and {value!r} both indicate state {state!r}")
+            raise ModelError(
+                f"{where}, indicates: values {by_state[state]!r} and {value!r} both indicate state {state!r}"
+            )
         by_state[state] = value
     n = len(values)
     if n == 1:
@@ -176,8 +178,10 @@ def _check_sizes(spec: StratumSpec, where: str, limits: Limits) -> None:
         raise ModelError(f"{where}: {S} states, over the cap of {limits.states} (--max-states lifts it)")
     checks = [over_values_cap(A, "actions", limits), over_table_cap(A * S * S, "table T", limits)]
     for mname, mspec in spec.modalities.items():
-        checks += [over_values_cap(len(mspec.values), f"values of Z.{mname}", limits),
-                   over_table_cap(A * S * len(mspec.values), f"table Z.{mname}", limits)]
+        checks += [
+            over_values_cap(len(mspec.values), f"values of Z.{mname}", limits),
+            over_table_cap(A * S * len(mspec.values), f"table Z.{mname}", limits),
+        ]
     for message in checks:
         if message:
             raise ModelError(f"{where}: {message}")
@@ -235,17 +239,30 @@ def _stratum(name: str, spec: StratumSpec, source: str, limits: Limits | None = 
             raise ModelError(f"{where}, normalise: unknown table {table!r} (one of: {', '.join(sorted(allowed))})")
 
     if spec.first_step not in (FIRST_OBSERVE, FIRST_BY_POLICY, *actions):
-        raise ModelError(f"{where}, first_step: {spec.first_step!r} is not {FIRST_OBSERVE!r}, "
-                         f"{FIRST_BY_POLICY!r} or an action ({', '.join(actions)})")
+        raise ModelError(
+            f"{where}, first_step: {spec.first_step!r} is not {FIRST_OBSERVE!r}, "
+            f"{FIRST_BY_POLICY!r} or an action ({', '.join(actions)})"
+        )
     if spec.first_step == FIRST_OBSERVE:
         for m in modalities.values():
             if not (m.Z == m.Z[:1]).all():
-                raise ModelError(f"{where}, first_step: 'observe' takes the first evidence without an action, "
-                                 f"but Z.{m.name} depends on the action; name the action to start with instead")
+                raise ModelError(
+                    f"{where}, first_step: 'observe' takes the first evidence without an action, "
+                    f"but Z.{m.name} depends on the action; name the action to start with instead"
+                )
     stratum = Stratum(
-        name=name, states=tuple(states), actions=tuple(actions), modalities=modalities,
-        T=T, R=R, b0=b0, discount=spec.discount,
-        parent=spec.parent, enter=spec.enter, exit=spec.exit, first_step=spec.first_step,
+        name=name,
+        states=tuple(states),
+        actions=tuple(actions),
+        modalities=modalities,
+        T=T,
+        R=R,
+        b0=b0,
+        discount=spec.discount,
+        parent=spec.parent,
+        enter=spec.enter,
+        exit=spec.exit,
+        first_step=spec.first_step,
     )
     return validate_stratum(stratum, source, normalise=set(spec.normalise))
 
@@ -265,7 +282,10 @@ def load_model_file(path: str | os.PathLike[str], *, limits: Limits | None = Non
 
 
 def load_model(
-    path: str | os.PathLike[str] | None = None, *, normalise: bool = False, max_states: int | None = None,
+    path: str | os.PathLike[str] | None = None,
+    *,
+    normalise: bool = False,
+    max_states: int | None = None,
     limits: Limits | None = None,
 ) -> Model:
     """Load a model: a shipped model by name (``"paper"``, the default, or ``"asking"``),

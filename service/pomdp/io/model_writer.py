@@ -85,7 +85,9 @@ def _stratum(stratum: Stratum, note: str) -> str:
     text = "\n".join(out) + "\n"
     text += _per_action("T", dense(stratum.T), stratum, header)
     text += f"\n[{header}.R]\n"
-    text += "".join(f"{_key(s)} = [{', '.join(_number(float(v)) for v in stratum.R[i])}]\n" for i, s in enumerate(stratum.states))
+    text += "".join(
+        f"{_key(s)} = [{', '.join(_number(float(v)) for v in stratum.R[i])}]\n" for i, s in enumerate(stratum.states)
+    )
     for name, modality in stratum.modalities.items():
         mheader = f"{header}.modalities.{_key(name)}"
         text += f"\n[{mheader}]\nvalues = {_strings(modality.values)}\n"
@@ -102,8 +104,14 @@ def dump_model(model: Model, *, description: str = "", notes: dict[str, str] | N
     return head + "".join("\n" + _stratum(s, (notes or {}).get(s.name, "")) for s in model.strata)
 
 
-def write_model(path: str | os.PathLike[str], model: Model, *, description: str = "",
-                notes: dict[str, str] | None = None, comment: str = "") -> None:
+def write_model(
+    path: str | os.PathLike[str],
+    model: Model,
+    *,
+    description: str = "",
+    notes: dict[str, str] | None = None,
+    comment: str = "",
+) -> None:
     """Write ``dump_model(model, ...)`` to ``path``."""
     text = dump_model(model, description=description, notes=notes, comment=comment)
     try:

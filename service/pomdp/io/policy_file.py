@@ -95,23 +95,50 @@ def _json_bytes(policy: Policy) -> bytes:
     strata = []
     for p in policy.strata.values():
         assert isinstance(p, QTablePolicy)
-        strata.append(_StratumFile(stratum=p.stratum, states=list(p.states), actions=list(p.actions),
-                                  Q=msgspec.Raw(msgspec.json.encode(p.Q.tolist()))))
-    doc = _PolicyFile(format=POLICY_FORMAT, model_hash=policy.model_hash, method=policy.method,
-                      settings=policy.settings, strata=strata)
+        strata.append(
+            _StratumFile(
+                stratum=p.stratum,
+                states=list(p.states),
+                actions=list(p.actions),
+                Q=msgspec.Raw(msgspec.json.encode(p.Q.tolist())),
+            )
+        )
+    doc = _PolicyFile(
+        format=POLICY_FORMAT,
+        model_hash=policy.model_hash,
+        method=policy.method,
+        settings=policy.settings,
+        strata=strata,
+    )
     return msgspec.json.format(msgspec.json.encode(doc)) + b"\n"
 
 
 def _policy_element(policy: Policy, p: AlphaVectorPolicy, source: str) -> ET.Element:
-    root = ET.Element("Policy", {
-        "version": "0.1", "type": "value", "model": source, "modelHash": policy.model_hash,
-        "stratum": p.stratum, "states": json.dumps(list(p.states)), "actions": json.dumps(list(p.actions)),
-        "solver": policy.method, "settings": json.dumps(policy.settings),
-        "lowerBound": repr(float(p.lower)), "upperBound": repr(float(p.upper)),  # np.float64 would write its repr
-    })
-    vectors = ET.SubElement(root, "AlphaVector", {
-        "vectorLength": str(len(p.states)), "numObsValue": "1", "numVectors": str(len(p.vectors)),
-    })
+    root = ET.Element(
+        "Policy",
+        {
+            "version": "0.1",
+            "type": "value",
+            "model": source,
+            "modelHash": policy.model_hash,
+            "stratum": p.stratum,
+            "states": json.dumps(list(p.states)),
+            "actions": json.dumps(list(p.actions)),
+            "solver": policy.method,
+            "settings": json.dumps(policy.settings),
+            "lowerBound": repr(float(p.lower)),
+            "upperBound": repr(float(p.upper)),  # np.float64 would write its repr
+        },
+    )
+    vectors = ET.SubElement(
+        root,
+        "AlphaVector",
+        {
+            "vectorLength": str(len(p.states)),
+            "numObsValue": "1",
+            "numVectors": str(len(p.vectors)),
+        },
+    )
     for action, row in zip(p.vector_actions.tolist(), p.vectors, strict=True):
         element = ET.SubElement(vectors, "Vector", {"action": str(action), "obsValue": "0"})
         element.text = " ".join(repr(float(x)) for x in row)
@@ -119,9 +146,16 @@ def _policy_element(policy: Policy, p: AlphaVectorPolicy, source: str) -> ET.Ele
 
 
 def _xml_bytes(policy: Policy) -> bytes:
-    elements = [_policy_element(policy, p, policy.model_source) for p in policy.strata.values() if isinstance(p, AlphaVectorPolicy)]
-    bounds = "; ".join(f"{p.stratum}: value at b0 in [{p.lower:.6g}, {p.upper:.6g}]"
-                       for p in policy.strata.values() if isinstance(p, AlphaVectorPolicy))
+    elements = [
+        _policy_element(policy, p, policy.model_source)
+        for p in policy.strata.values()
+        if isinstance(p, AlphaVectorPolicy)
+    ]
+    bounds = "; ".join(
+        f"{p.stratum}: value at b0 in [{p.lower:.6g}, {p.upper:.6g}]"
+        for p in policy.strata.values()
+        if isinstance(p, AlphaVectorPolicy)
+    )
     if len(elements) == 1:
         root = elements[0]
     else:
@@ -130,15 +164,21 @@ def _xml_bytes(policy: Policy) -> bytes:
     ET.indent(root, space="")
     body = ET.tostring(root, encoding="unicode")
     comment = f"{policy.method} policy; {bounds}".replace("--", "- -")  # "--" may not appear in a comment
-    return (f'<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- {comment} -->\n'
-            f"{body}\n").encode("latin-1", errors="xmlcharrefreplace")
+    return (f'<?xml version="1.0" encoding="ISO-8859-1"?>\n<!-- {comment} -->\n{body}\n').encode(
+        "latin-1", errors="xmlcharrefreplace"
+    )
 
 
 # --- reading ------------------------------------------------------------------
 
 
-def load_policy(path: str | os.PathLike[str], model: Model, *, max_bytes: int = MAX_POLICY_BYTES,
-                max_numbers: int = MAX_TABLE_NUMBERS) -> Policy:
+def load_policy(
+    path: str | os.PathLike[str],
+    model: Model,
+    *,
+    max_bytes: int = MAX_POLICY_BYTES,
+    max_numbers: int = MAX_TABLE_NUMBERS,
+) -> Policy:
     """Read a policy file (JSON or SARSOP XML) and match it to ``model`` by names and content hash.
 
     A policy of more than ``max_numbers`` numbers (alpha vectors x states, or a Q table's
@@ -162,8 +202,10 @@ def load_policy(path: str | os.PathLike[str], model: Model, *, max_bytes: int = 
 
 
 def _over(numbers: int, what: str, where: str, cap: int) -> PolicyError:
-    return PolicyError(f"{where}: {what} would hold {numbers} numbers, over the cap of {cap} "
-                       "(--max-table-size lifts it, if the machine has the memory)")
+    return PolicyError(
+        f"{where}: {what} would hold {numbers} numbers, over the cap of {cap} "
+        "(--max-table-size lifts it, if the machine has the memory)"
+    )
 
 
 def _check_hash(found: str, model: Model, where: str) -> None:
@@ -204,8 +246,10 @@ def _read_json(data: bytes, where: str, model: Model, max_numbers: int = MAX_TAB
         if numbers > max_numbers:
             raise _over(numbers, f"stratum {entry.stratum!r}'s Q table", where, max_numbers)
         if len(entry.Q) > _BYTES_PER_NUMBER * numbers + 1024:
-            raise PolicyError(f"{where}: stratum {entry.stratum!r}: Q must be finite, {len(entry.states)} rows of "
-                              f"{len(entry.actions)} numbers")
+            raise PolicyError(
+                f"{where}: stratum {entry.stratum!r}: Q must be finite, {len(entry.states)} rows of "
+                f"{len(entry.actions)} numbers"
+            )
     if doc.format != POLICY_FORMAT:
         raise PolicyError(f"{where}: format {doc.format!r}, expected {POLICY_FORMAT!r}")
     _check_hash(doc.model_hash, model, where)
@@ -291,7 +335,9 @@ def _read_xml(f: BinaryIO, where: str, model: Model, max_numbers: int = MAX_TABL
         name = element.get("stratum")
         if name is None:
             if len(model.strata) != 1 or len(elements) != 1:
-                raise PolicyError(f"{where}: a <Policy> without a stratum name, for a model of {len(model.strata)} strata")
+                raise PolicyError(
+                    f"{where}: a <Policy> without a stratum name, for a model of {len(model.strata)} strata"
+                )
             name = model.top.name
         stratum = _stratum_of(model, name, where)
         here = f"{where}: stratum {name!r}"
@@ -303,10 +349,18 @@ def _read_xml(f: BinaryIO, where: str, model: Model, max_numbers: int = MAX_TABL
         if policy.vectors.shape[1] != len(states):
             raise PolicyError(f"{here}: vectors of length {policy.vectors.shape[1]}, for {len(states)} states")
         if policy.vector_actions.max(initial=0) >= len(actions):
-            raise PolicyError(f"{here}: a vector's action {int(policy.vector_actions.max())} is out of range "
-                              f"0..{len(actions) - 1}")
-        policy = AlphaVectorPolicy(name, states, actions, policy.vectors, policy.vector_actions,
-                                   _float(element.get("lowerBound")), _float(element.get("upperBound")))
+            raise PolicyError(
+                f"{here}: a vector's action {int(policy.vector_actions.max())} is out of range 0..{len(actions) - 1}"
+            )
+        policy = AlphaVectorPolicy(
+            name,
+            states,
+            actions,
+            policy.vectors,
+            policy.vector_actions,
+            _float(element.get("lowerBound")),
+            _float(element.get("upperBound")),
+        )
         strata[name] = policy.matched(stratum, here)
         try:
             settings = json.loads(element.get("settings") or "{}")
@@ -338,8 +392,9 @@ class _Vectors:
             policy.problem = "<AlphaVector> needs an integer vectorLength"
             return
         if attrib.get("numObsValue", "1") != "1":
-            policy.problem = (f"numObsValue {attrib.get('numObsValue')} (factored, fully observed "
-                              "variables) is not supported; only 1")
+            policy.problem = (
+                f"numObsValue {attrib.get('numObsValue')} (factored, fully observed variables) is not supported; only 1"
+            )
             return
         try:
             declared = int(attrib.get("numVectors", "0"))
@@ -353,8 +408,9 @@ class _Vectors:
             return
         k = len(self.rows)
         if (k + 1) * max(self.length, 1) > self.cap:
-            raise _over((k + 1) * self.length, f"more than {k} alpha vectors of {self.length} states", self.where,
-                        self.cap)
+            raise _over(
+                (k + 1) * self.length, f"more than {k} alpha vectors of {self.length} states", self.where, self.cap
+            )
         try:
             action = int(vector.get("action", ""))
             values = np.array((vector.text or "").split(), dtype=np.float64)
@@ -373,4 +429,6 @@ class _Vectors:
         if not self.rows:
             self.policy.problem = "no <Vector> in <AlphaVector>"
             return
-        self.policy.vectors = AlphaVectorPolicy("", (), (), np.vstack(self.rows), np.array(self.actions, dtype=np.int64))
+        self.policy.vectors = AlphaVectorPolicy(
+            "", (), (), np.vstack(self.rows), np.array(self.actions, dtype=np.int64)
+        )

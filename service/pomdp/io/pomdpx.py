@@ -59,7 +59,6 @@ DENSE_LIMIT = 8_000_000
 MAX_NONZEROS = 64_000_000
 
 
-
 @dataclass(frozen=True)
 class _Var:
     name: str  # the name tables use (vnamePrev / vnameCurr / vname)
@@ -77,16 +76,28 @@ class _StateVar:
     fully_observed: bool
 
 
-def load_pomdpx(path: str | os.PathLike[str], *, normalise: bool = False, max_states: int | None = None,
-                limits: Limits | None = None) -> Model:
+def load_pomdpx(
+    path: str | os.PathLike[str],
+    *,
+    normalise: bool = False,
+    max_states: int | None = None,
+    limits: Limits | None = None,
+) -> Model:
     """Read a POMDPX file into a one-stratum model (refusing more than ``max_states`` flat states,
     and counts and tables over ``limits``, before allocating them)."""
-    return parse_pomdpx(read_file(path, "POMDPX file", ModelError), str(path), normalise=normalise,
-                        max_states=max_states, limits=limits)
+    return parse_pomdpx(
+        read_file(path, "POMDPX file", ModelError), str(path), normalise=normalise, max_states=max_states, limits=limits
+    )
 
 
-def parse_pomdpx(data: bytes | str, source: str, *, normalise: bool = False, max_states: int | None = None,
-                 limits: Limits | None = None) -> Model:
+def parse_pomdpx(
+    data: bytes | str,
+    source: str,
+    *,
+    normalise: bool = False,
+    max_states: int | None = None,
+    limits: Limits | None = None,
+) -> Model:
     if not (data.strip() if isinstance(data, str) else data.strip()):
         raise ModelError(f"{source}: the POMDPX file is empty")
     try:
@@ -122,10 +133,12 @@ class _Reader:
             values = self.values(element, "s", curr)
             fully = element.get("fullyObs", "false").strip().lower() == "true"
             self.states.append(_StateVar(_Var(prev, values), _Var(curr, values), fully))
-        self.observations = [_Var(e.get("vname", ""), self.values(e, "o", e.get("vname", "")))
-                             for e in variables.findall("ObsVar")]
-        actions = [_Var(e.get("vname", ""), self.values(e, "a", e.get("vname", "")))
-                   for e in variables.findall("ActionVar")]
+        self.observations = [
+            _Var(e.get("vname", ""), self.values(e, "o", e.get("vname", ""))) for e in variables.findall("ObsVar")
+        ]
+        actions = [
+            _Var(e.get("vname", ""), self.values(e, "a", e.get("vname", ""))) for e in variables.findall("ActionVar")
+        ]
         if not self.states:
             raise self.fail("no <StateVar>")
         if len(actions) != 1:
@@ -135,8 +148,10 @@ class _Reader:
         self.shape = tuple(v.curr.size for v in self.states)
         self.n_states = math.prod(self.shape)  # Python ints: no overflow
         if self.n_states > max_states:
-            raise self.fail(f"{self.n_states} states ({' x '.join(map(str, self.shape))}), over the cap of "
-                            f"{max_states} (--max-states lifts it, if the machine has the memory)")
+            raise self.fail(
+                f"{self.n_states} states ({' x '.join(map(str, self.shape))}), over the cap of "
+                f"{max_states} (--max-states lifts it, if the machine has the memory)"
+            )
         self.by_name: dict[str, _Var] = {self.action.name: self.action}
         for v in self.states:
             self.by_name[v.prev.name] = v.prev
@@ -181,11 +196,14 @@ class _Reader:
         """``n`` values of the variable within its cap, before their names are made."""
         if prefix == "s":
             if n > self.max_states:
-                raise self.fail(f"state variable {name!r}: {n} values, over the cap of {self.max_states} states "
-                                "(--max-states lifts it, if the machine has the memory)")
+                raise self.fail(
+                    f"state variable {name!r}: {n} values, over the cap of {self.max_states} states "
+                    "(--max-states lifts it, if the machine has the memory)"
+                )
             return
-        message = over_values_cap(n, f"values of {'action' if prefix == 'a' else 'observation'} variable {name!r}",
-                                  self.limits)
+        message = over_values_cap(
+            n, f"values of {'action' if prefix == 'a' else 'observation'} variable {name!r}", self.limits
+        )
         if message:
             raise self.fail(message)
 
@@ -214,8 +232,9 @@ class _Reader:
         # a thousand tables each within the cap would take minutes).
         self.numbers_read += size
         if message is None and self.numbers_read > TABLES_READ * self.limits.table:
-            message = over_table_cap(self.numbers_read, f"the tables up to {where}, together,",
-                                     Limits(table=TABLES_READ * self.limits.table))
+            message = over_table_cap(
+                self.numbers_read, f"the tables up to {where}, together,", Limits(table=TABLES_READ * self.limits.table)
+            )
         if message:
             raise self.fail(message)
         numbers = np.zeros(shape)
@@ -228,12 +247,15 @@ class _Reader:
             self.entry(entry, dims, numbers, f"{where}, entry {k}", kind == "reward", len(var_names))
         return dims, numbers, where
 
-    def entry(self, entry: ET.Element, dims: list[_Var], numbers: FloatArray, where: str, reward: bool,
-              n_vars: int) -> None:
+    def entry(
+        self, entry: ET.Element, dims: list[_Var], numbers: FloatArray, where: str, reward: bool, n_vars: int
+    ) -> None:
         tokens = _text(entry.find("Instance")).split()
         if len(tokens) != len(dims):
-            raise self.fail(f"{where}: the instance has {len(tokens)} values, expected {len(dims)} "
-                            f"({' '.join(d.name for d in dims)})")
+            raise self.fail(
+                f"{where}: the instance has {len(tokens)} values, expected {len(dims)} "
+                f"({' '.join(d.name for d in dims)})"
+            )
         index: list[int | slice] = []
         listed: list[int] = []  # dims marked '-'
         for i, (token, dim) in enumerate(zip(tokens, dims, strict=True)):
@@ -244,8 +266,10 @@ class _Reader:
             elif token in dim.values:
                 index.append(dim.values.index(token))
             else:
-                raise self.fail(f"{where}: {token!r} is not a value of {dim.name!r} ({', '.join(dim.values[:8])}"
-                                f"{', ...' if dim.size > 8 else ''})")
+                raise self.fail(
+                    f"{where}: {token!r} is not a value of {dim.name!r} ({', '.join(dim.values[:8])}"
+                    f"{', ...' if dim.size > 8 else ''})"
+                )
         body = entry.find("ValueTable" if reward else "ProbTable")
         if body is None:
             raise self.fail(f"{where}: no <{'ValueTable' if reward else 'ProbTable'}>")
@@ -257,7 +281,7 @@ class _Reader:
                 raise self.fail(f"{where}: 'identity' needs two '-' of the same size")
             values = np.eye(listed_shape[0])
         elif text == ["uniform"]:
-            tail = int(np.prod([d.size for d in dims[len(dims) - n_vars:]]))
+            tail = int(np.prod([d.size for d in dims[len(dims) - n_vars :]]))
             values = np.full(listed_shape, 1.0 / tail)
         else:
             try:
@@ -360,19 +384,25 @@ class _Reader:
         modalities: dict[str, Modality] = {}
         obs_section = self.section("ObsFunction") if self.observations else None
         for o in self.observations:
-            conds = [c for c in obs_section.findall("CondProb") if _text(c.find("Var")) == o.name] if obs_section else []
+            conds = (
+                [c for c in obs_section.findall("CondProb") if _text(c.find("Var")) == o.name] if obs_section else []
+            )
             if len(conds) != 1:
                 raise self.fail(f"<ObsFunction> needs one table for {o.name!r}, found {len(conds)}")
             dims, numbers, where = self.table(conds[0], "observation")
             zorder = [self.action, *curr, o]
-            Z = np.broadcast_to(self.expand(dims, numbers, zorder, where), [d.size for d in zorder]).reshape(A, S, o.size)
+            Z = np.broadcast_to(self.expand(dims, numbers, zorder, where), [d.size for d in zorder]).reshape(
+                A, S, o.size
+            )
             modalities[o.name] = Modality(o.name, o.values, Z)
         for i, v in enumerate(self.states):
             if v.fully_observed:
                 seen = np.zeros((S, v.curr.size))
                 seen[np.arange(S), np.unravel_index(np.arange(S), self.shape)[i]] = 1.0
                 # The same for every action: a read-only view, not A copies.
-                modalities[v.curr.name] = Modality(v.curr.name, v.curr.values, np.broadcast_to(seen, (A, S, v.curr.size)))
+                modalities[v.curr.name] = Modality(
+                    v.curr.name, v.curr.values, np.broadcast_to(seen, (A, S, v.curr.size))
+                )
         if not modalities:
             raise self.fail("no observation variable and nothing fully observed")
         if len(modalities) == 1 and len(self.observations) == 1:
@@ -382,7 +412,9 @@ class _Reader:
         R = np.zeros((A, S))
         for func in self.section("RewardFunction").findall("Func"):
             dims, numbers, where = self.table(func, "reward")
-            R = R + np.broadcast_to(self.expand(dims, numbers, [self.action, *prev], where), [A, *self.shape]).reshape(A, S)
+            R = R + np.broadcast_to(self.expand(dims, numbers, [self.action, *prev], where), [A, *self.shape]).reshape(
+                A, S
+            )
 
         if len(self.states) == 1:
             names = self.states[0].curr.values
@@ -394,12 +426,23 @@ class _Reader:
         except ValueError:
             raise self.fail(f"<Discount> {discount!r} is not a number") from None
         stratum = Stratum(
-            name=PurePath(self.source).stem or self.source, states=names, actions=self.action.values,
-            modalities=modalities, T=T, R=np.ascontiguousarray(R.T), b0=b0.reshape(S),
-            discount=gamma, first_step=FIRST_BY_POLICY,
+            name=PurePath(self.source).stem or self.source,
+            states=names,
+            actions=self.action.values,
+            modalities=modalities,
+            T=T,
+            R=np.ascontiguousarray(R.T),
+            b0=b0.reshape(S),
+            discount=gamma,
+            first_step=FIRST_BY_POLICY,
         )
-        stratum = validate_stratum(stratum, self.source, normalise={"T", "Z", "b0"} if normalise else (),
-                                   tolerance=ROW_TOLERANCE, remedy=FLAG_REMEDY)
+        stratum = validate_stratum(
+            stratum,
+            self.source,
+            normalise={"T", "Z", "b0"} if normalise else (),
+            tolerance=ROW_TOLERANCE,
+            remedy=FLAG_REMEDY,
+        )
         return Model(strata=(stratum,), source=self.source)
 
 

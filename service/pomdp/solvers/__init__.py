@@ -28,8 +28,17 @@ from pepper_pomdp.pomdp.solvers.qlearning import QLearning
 from pepper_pomdp.pomdp.solvers.qmdp import QMDP
 
 __all__ = [
-    "QMDP", "Method", "PointBased", "Progress", "ProgressCallback", "QLearning", "Solver", "Stop",
-    "default_policy", "solve_model", "train",
+    "QMDP",
+    "Method",
+    "PointBased",
+    "Progress",
+    "ProgressCallback",
+    "QLearning",
+    "Solver",
+    "Stop",
+    "default_policy",
+    "solve_model",
+    "train",
 ]
 
 Method = Literal["qlearning", "qmdp"]
@@ -61,13 +70,15 @@ def solve_model(
         share = None
         if time_limit is not None:
             share = max(0.0, time_limit - (time.monotonic() - start)) / (len(chosen) - i)
-        solved[stratum.name] = solver.solve(stratum, time_limit=share, progress=progress, stop=stop,
-                                            index=position[stratum.name])
+        solved[stratum.name] = solver.solve(
+            stratum, time_limit=share, progress=progress, stop=stop, index=position[stratum.name]
+        )
     settings = solver.settings()
     if stop is not None and stop():
         settings = settings | {"stopped_by": getattr(stop, "name", "") or "stop"}
-    return Policy(model_hash=model.content_hash(), method=solver.name, strata=solved, settings=settings,
-                  model_source=model.source)
+    return Policy(
+        model_hash=model.content_hash(), method=solver.name, strata=solved, settings=settings, model_source=model.source
+    )
 
 
 def default_policy(model: Model) -> Policy:

@@ -55,6 +55,10 @@ def flatten(stratum: Stratum) -> FlatPomdp:
         Z = (Z[:, :, :, None] * modality.Z[:, :, None, :]).reshape(A, S, -1)
         names = [f"{n}+{modality.name}={v}" if n else f"{modality.name}={v}" for n in names for v in modality.values]
     return FlatPomdp(
-        T=stratum.T, Z=Z, R=np.asarray(stratum.R, dtype=np.float64),
-        b0=np.asarray(stratum.b0, dtype=np.float64), discount=float(stratum.discount), observations=tuple(names),
+        T=stratum.T,
+        Z=Z,
+        R=np.asarray(stratum.R, dtype=np.float64),
+        b0=np.asarray(stratum.b0, dtype=np.float64),
+        discount=float(stratum.discount),
+        observations=tuple(names),
     )

@@ -71,8 +71,15 @@ class Solver(Protocol):
 
     def settings(self) -> dict[str, float | int | str]: ...
 
-    def solve(self, stratum: Stratum, *, time_limit: float | None = None, progress: ProgressCallback | None = None,
-              stop: Stop | None = None, index: int = 0) -> StratumPolicy: ...
+    def solve(
+        self,
+        stratum: Stratum,
+        *,
+        time_limit: float | None = None,
+        progress: ProgressCallback | None = None,
+        stop: Stop | None = None,
+        index: int = 0,
+    ) -> StratumPolicy: ...
 
 
 def halting(stop: Stop | None, time_limit: float | None, start: float) -> Stop | None:

@@ -263,38 +263,70 @@ class PointBased:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, *, time_limit: float | None = None, progress: ProgressCallback | None = None,
-              stop: Stop | None = None, index: int = 0) -> AlphaVectorPolicy:
+    def solve(
+        self,
+        stratum: Stratum,
+        *,
+        time_limit: float | None = None,
+        progress: ProgressCallback | None = None,
+        stop: Stop | None = None,
+        index: int = 0,
+    ) -> AlphaVectorPolicy:
         """The lower bound's alpha vectors; ``stop()`` true ends the search early (with what it has).
         A report every half second or so, with both bounds at b0."""
         state, bounds = self.search(stratum, progress, stop=stop, time_limit=time_limit)
         return AlphaVectorPolicy(
-            stratum=stratum.name, states=stratum.states, actions=stratum.actions,
-            vectors=state.lower.G.copy(), vector_actions=state.lower.actions.copy(),
-            lower=bounds.lower, upper=bounds.upper,
+            stratum=stratum.name,
+            states=stratum.states,
+            actions=stratum.actions,
+            vectors=state.lower.G.copy(),
+            vector_actions=state.lower.actions.copy(),
+            lower=bounds.lower,
+            upper=bounds.upper,
         )
 
     # -- the search ----------------------------------------------------------
 
     def search(
-        self, stratum: Stratum, progress: ProgressCallback | None = None, *,
-        stop: Stop | None = None, time_limit: float | None = None,
+        self,
+        stratum: Stratum,
+        progress: ProgressCallback | None = None,
+        *,
+        stop: Stop | None = None,
+        time_limit: float | None = None,
     ) -> tuple[SearchState, Bounds]:
         """Both bounds as the search left them, and why it stopped (``solve``'s options)."""
         if not 0.0 <= stratum.discount < 1.0:
             # Both bounds start from sums over an infinite horizon: R / (1 - γ) has no value at γ = 1.
-            raise ModelError(f"stratum {stratum.name!r}: the point-based solver needs a discount in [0, 1), "
-                             f"not {stratum.discount:g} (Q-learning and QMDP take any)")
+            raise ModelError(
+                f"stratum {stratum.name!r}: the point-based solver needs a discount in [0, 1), "
+                f"not {stratum.discount:g} (Q-learning and QMDP take any)"
+            )
         start = time.monotonic()
         limit = self.time_limit if time_limit is None else min(self.time_limit, time_limit)
         deadline = start + limit
         pomdp = flatten(stratum)
-        state = SearchState(pomdp, _blind_lower_bound(pomdp), _UpperBound(_fib_corners(pomdp, self.fib_share * limit, stop)))
+        state = SearchState(
+            pomdp, _blind_lower_bound(pomdp), _UpperBound(_fib_corners(pomdp, self.fib_share * limit, stop))
+        )
 
         def report(now: float, lower: float, upper: float, final: bool = False) -> None:
             assert progress is not None
-            progress(Progress(stratum.name, now - start, limit, state.trials, self.max_trials, final, lower, upper,
-                              state.lower.size, state.upper.size, state.backups))
+            progress(
+                Progress(
+                    stratum.name,
+                    now - start,
+                    limit,
+                    state.trials,
+                    self.max_trials,
+                    final,
+                    lower,
+                    upper,
+                    state.lower.size,
+                    state.upper.size,
+                    state.backups,
+                )
+            )
 
         b0 = pomdp.b0
         last_report = -1.0

@@ -87,7 +87,9 @@ class QLearning:
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.steps < 1:
-            raise PolicyError(f"Q-learning needs at least 1 episode of 1 step (episodes {self.episodes}, steps {self.steps})")
+            raise PolicyError(
+                f"Q-learning needs at least 1 episode of 1 step (episodes {self.episodes}, steps {self.steps})"
+            )
         if not 0 < self.alpha <= 1:
             raise PolicyError(f"the learning rate alpha must be in (0, 1], got {self.alpha}")
         if not 0 <= self.epsilon <= 1:
@@ -96,8 +98,15 @@ class QLearning:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, *, time_limit: float | None = None, progress: ProgressCallback | None = None,
-              stop: Stop | None = None, index: int = 0) -> QTablePolicy:
+    def solve(
+        self,
+        stratum: Stratum,
+        *,
+        time_limit: float | None = None,
+        progress: ProgressCallback | None = None,
+        stop: Stop | None = None,
+        index: int = 0,
+    ) -> QTablePolicy:
         """Q-learning on ``stratum`` with seed ``seed + index``; a report after each episode.
 
         Stopped or out of time, it ends between episodes with the Q learnt so far."""
@@ -111,8 +120,16 @@ class QLearning:
             if progress is not None and done < self.episodes:  # the last one is the final report
                 progress(Progress(stratum.name, time.monotonic() - start, limit, done, self.episodes))
 
-        Q = q_learning(stratum, episodes=self.episodes, steps=self.steps, alpha=self.alpha, epsilon=self.epsilon,
-                       seed=self.seed + index, progress=each, stop=halting(stop, time_limit, start))
+        Q = q_learning(
+            stratum,
+            episodes=self.episodes,
+            steps=self.steps,
+            alpha=self.alpha,
+            epsilon=self.epsilon,
+            seed=self.seed + index,
+            progress=each,
+            stop=halting(stop, time_limit, start),
+        )
         if progress is not None:
             progress(Progress(stratum.name, time.monotonic() - start, limit, done, self.episodes, final=True))
         return QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)

@@ -24,7 +24,12 @@ __all__ = ["QMDP", "qmdp", "value_iteration"]
 
 
 def value_iteration(
-    T: TransitionTable, R: FloatArray, discount: float, *, tolerance: float = 1e-10, max_iterations: int = 100_000,
+    T: TransitionTable,
+    R: FloatArray,
+    discount: float,
+    *,
+    tolerance: float = 1e-10,
+    max_iterations: int = 100_000,
     stop: Stop | None = None,
 ) -> FloatArray:
     """Q[s, a] of the MDP with T[a, s, s'] and R[s, a]; ``stop()`` true (asked every sweep) ends it early."""
@@ -41,11 +46,13 @@ def value_iteration(
     return Q
 
 
-def qmdp(stratum: Stratum, *, tolerance: float = 1e-10, max_iterations: int = 100_000,
-         stop: Stop | None = None) -> FloatArray:
+def qmdp(
+    stratum: Stratum, *, tolerance: float = 1e-10, max_iterations: int = 100_000, stop: Stop | None = None
+) -> FloatArray:
     """Q[s, a] of value iteration on the stratum's underlying MDP."""
-    return value_iteration(stratum.T, stratum.R, stratum.discount, tolerance=tolerance, max_iterations=max_iterations,
-                           stop=stop)
+    return value_iteration(
+        stratum.T, stratum.R, stratum.discount, tolerance=tolerance, max_iterations=max_iterations, stop=stop
+    )
 
 
 @dataclass(frozen=True)
@@ -60,13 +67,29 @@ class QMDP:
     def settings(self) -> dict[str, float | int | str]:
         return settings_of(self)
 
-    def solve(self, stratum: Stratum, *, time_limit: float | None = None, progress: ProgressCallback | None = None,
-              stop: Stop | None = None, index: int = 0) -> QTablePolicy:
+    def solve(
+        self,
+        stratum: Stratum,
+        *,
+        time_limit: float | None = None,
+        progress: ProgressCallback | None = None,
+        stop: Stop | None = None,
+        index: int = 0,
+    ) -> QTablePolicy:
         """Value iteration to the tolerance (in seconds, usually), or until stopped; one final report."""
         start = time.monotonic()
-        Q = qmdp(stratum, tolerance=self.tolerance, max_iterations=self.max_iterations,
-                 stop=halting(stop, time_limit, start))
+        Q = qmdp(
+            stratum, tolerance=self.tolerance, max_iterations=self.max_iterations, stop=halting(stop, time_limit, start)
+        )
         if progress is not None:
-            progress(Progress(stratum.name, time.monotonic() - start, math.inf if time_limit is None else time_limit,
-                              done=1, total=1, final=True))
+            progress(
+                Progress(
+                    stratum.name,
+                    time.monotonic() - start,
+                    math.inf if time_limit is None else time_limit,
+                    done=1,
+                    total=1,
+                    final=True,
+                )
+            )
         return QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)

@@ -48,8 +48,13 @@ class RecordingLink(RobotLink):
         self.commands: list[dict[str, Any]] = []
         self.on_asr: Callable[[dict[str, Any]], None] | None = None
 
-    def start(self, on_observation: Any, on_result: Any = None, on_state: Any = None,
-              on_asr: Callable[[dict[str, Any]], None] | None = None) -> RobotLink:
+    def start(
+        self,
+        on_observation: Any,
+        on_result: Any = None,
+        on_state: Any = None,
+        on_asr: Callable[[dict[str, Any]], None] | None = None,
+    ) -> RobotLink:
         self.on_asr = on_asr
         self._report()
         return self
@@ -61,8 +66,13 @@ class RecordingLink(RobotLink):
     def _report(self) -> None:
         if self.on_asr is not None and self.vocabularies:
             words = self.vocabularies[-1]
-            self.on_asr({"state": "listening" if words else "deaf", "reason": "" if words else "empty vocabulary",
-                         "words": len(words)})
+            self.on_asr(
+                {
+                    "state": "listening" if words else "deaf",
+                    "reason": "" if words else "empty vocabulary",
+                    "words": len(words),
+                }
+            )
 
     def execute(self, command: dict[str, Any]) -> None:
         self.commands.append(command)
@@ -82,8 +92,9 @@ class RecordingLink(RobotLink):
 
 
 @contextlib.asynccontextmanager
-async def serving(robots: str, endpoint: str, where: str = "listen", extra: str = "",
-                  vocabulary: str = '"howdy" = "greet"') -> AsyncIterator[DialogueService]:
+async def serving(
+    robots: str, endpoint: str, where: str = "listen", extra: str = "", vocabulary: str = '"howdy" = "greet"'
+) -> AsyncIterator[DialogueService]:
     text = CONFIG.format(robots=robots, where=where, endpoint=endpoint, vocabulary=vocabulary) + extra
     config = parse_config(text, "service.toml")
     zenoh = zenoh_config("listen", config.zenoh) if where == "listen" else zenoh_config("connect", config.zenoh)
@@ -119,8 +130,9 @@ async def until(check: Callable[[], bool], timeout: float, what: str) -> None:
 
 
 def ask(probe: Probe, key: str) -> list[tuple[str, bytes]]:
-    return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in probe.session.get(key, timeout=2.0)
-            if r.ok is not None]
+    return [
+        (str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in probe.session.get(key, timeout=2.0) if r.ok is not None
+    ]
 
 
 @pytest.mark.parametrize("robots", ['["r1", "r2"]', '["*"]'])
@@ -144,7 +156,9 @@ async def test_the_service_answers_the_catalogue_of_the_robots_it_serves(robots:
             others = await asyncio.to_thread(ask, probe, keys.catalogue("r9"))
             assert len(others) == (1 if robots == '["*"]' else 0)
             every = await asyncio.to_thread(ask, probe, keys.catalogue("*"))
-            assert sorted(k for k, _ in every) == ([] if robots == '["*"]' else [keys.catalogue("r1"), keys.catalogue("r2")])
+            assert sorted(k for k, _ in every) == (
+                [] if robots == '["*"]' else [keys.catalogue("r1"), keys.catalogue("r2")]
+            )
         finally:
             probe.close()
 
@@ -158,7 +172,9 @@ async def test_a_bridge_up_before_the_service_takes_its_catalogue_when_it_comes(
         assert bridge.in_use.version == "" and "Greet" in bridge.known
         await asyncio.sleep(0.5)  # its first query found no service
         async with serving(robots, endpoint, where="connect") as service:
-            await until(lambda: bridge.in_use.version == service.catalogue.version, 15, "the service's catalogue in use")
+            await until(
+                lambda: bridge.in_use.version == service.catalogue.version, 15, "the service's catalogue in use"
+            )
             await until(lambda: "howdy" in link.vocabularies[-1], 5, "the new phrase given to the robot")
             assert bridge.in_use.actions["Greet"].say == "Hi there."
             assert bridge.health().asr == "listening" and bridge.health().catalogue == service.catalogue.version
@@ -175,8 +191,11 @@ async def test_a_service_restarted_with_another_catalogue_gives_it_to_the_bridge
             await until(lambda: bridge.in_use.version == second.catalogue.version, 15, "the second catalogue in use")
             assert bridge.in_use.actions["Cheer"].say == "Cheer up!"
             assert bridge.in_use.actions["Cheer"].animation == "animations/Stand/Waiting/FunnyDancer_1"
-            await until(lambda: "yo" in link.vocabularies[-1] and "howdy" not in link.vocabularies[-1], 5,
-                        "the second vocabulary given to the robot")
+            await until(
+                lambda: "yo" in link.vocabularies[-1] and "howdy" not in link.vocabularies[-1],
+                5,
+                "the second vocabulary given to the robot",
+            )
 
 
 async def test_the_bridge_reports_its_hearing_and_the_refused_actions_on_its_health_key() -> None:
@@ -193,8 +212,11 @@ async def test_the_bridge_reports_its_hearing_and_the_refused_actions_on_its_hea
                     got = probe.messages.get(key)
                     return msgspec.convert(got[-1], BridgeHealth) if got else None
 
-                await until(lambda: (h := latest()) is not None and h.catalogue == service.catalogue.version, 10,
-                            "a health message with the catalogue")
+                await until(
+                    lambda: (h := latest()) is not None and h.catalogue == service.catalogue.version,
+                    10,
+                    "a health message with the catalogue",
+                )
                 health = latest()
                 assert health is not None
                 # Cheer dances (animations/Stand/Waiting/...), which this robot does not allow.
@@ -203,8 +225,10 @@ async def test_the_bridge_reports_its_hearing_and_the_refused_actions_on_its_hea
                 assert health.asr == "listening" and health.words == len(bridge.in_use.vocabulary)
                 assert health.missing_intents == []
                 probe.service_token("r1")
-                probe.session.put(keys.command("r1"), json.dumps(
-                    {"id": "c1", "robot": "r1", "turn": 1, "stratum": "dialogue", "action": "Cheer"}))
+                probe.session.put(
+                    keys.command("r1"),
+                    json.dumps({"id": "c1", "robot": "r1", "turn": 1, "stratum": "dialogue", "action": "Cheer"}),
+                )
                 await until(lambda: any(r["id"] == "c1" for r in probe.of("r1", "result")), 10, "the result")
                 (result,) = [r for r in probe.of("r1", "result") if r["id"] == "c1"]
                 assert result["status"] == "rejected" and "refused by this robot's allow-lists" in result["reason"]

@@ -67,9 +67,10 @@ def test_sensing_turns_events_into_ordered_observations(robot):
         wait_for(lambda: len(rec.observations) >= 6)
         time.sleep(0.1)
 
-        assert [
-            {k: v for k, v in p.items() if k not in ("stamp", "seq")} for p in rec.of("distance")
-        ] == [{"metres": 1.3, "sensor": "people"}, {"band": "none", "sensor": "people"}]
+        assert [{k: v for k, v in p.items() if k not in ("stamp", "seq")} for p in rec.of("distance")] == [
+            {"metres": 1.3, "sensor": "people"},
+            {"band": "none", "sensor": "people"},
+        ]
         (emotion,) = rec.of("emotion")  # read several times, reported once
         assert emotion["person"] == 17 and emotion["scores"]["happy"] == 0.7
         assert link.sensing.watched_people == ()  # nobody seen: nobody read
@@ -138,9 +139,7 @@ def test_actions_report_started_done_and_make_the_calls(robot):
         )
         assert rec.result("c2", "done")
         assert robot.calls("ALRobotPosture.goToPosture") == [("Stand", 0.5)]
-        assert robot.calls("ALAnimatedSpeech.say") == [
-            ("Hi ^start(animations/Stand/Gestures/Hey_1) you",)
-        ]
+        assert robot.calls("ALAnimatedSpeech.say") == [("Hi ^start(animations/Stand/Gestures/Hey_1) you",)]
         assert robot.calls("ALAnimationPlayer.run") == [("animations/Stand/Gestures/Hey_1",)]
 
         link.execute(command("c3", action="wake_up"))
@@ -156,10 +155,7 @@ def test_actions_report_started_done_and_make_the_calls(robot):
         assert "speech engine broken" in rec.result("c5", "failed")[2]
 
         link.execute(command("c6", posture="Moonwalk"))
-        assert (
-            rec.result("c6", "failed")[2]
-            == 'ALRobotPosture.goToPosture("Moonwalk", 0.5) returned false'
-        )
+        assert rec.result("c6", "failed")[2] == 'ALRobotPosture.goToPosture("Moonwalk", 0.5) returned false'
 
         link.execute({"say": "no id"})
         assert rec.result("", "rejected")
@@ -268,11 +264,16 @@ def shown(payload):
 def test_paper_scenario_on_the_virtual_pepper(qi_module, subscriber_fails, caplog):
     VirtualPepper = virtual_pepper_class()
     caplog.set_level("INFO", logger="bridge_naoqi.robot.sensing")
-    with VirtualPepper(time_scale=0.1, autoplay="off", strict_sensors=True, first_person_id=17361,
-                       subscriber_fails=subscriber_fails) as pepper:
+    with VirtualPepper(
+        time_scale=0.1, autoplay="off", strict_sensors=True, first_person_id=17361, subscriber_fails=subscriber_fails
+    ) as pepper:
         link, rec = start_link(
-            pepper.url, vocabulary=["hello", "thank you", "goodbye"], sonar=True, sonar_poll_s=0.05,
-            memory_poll_s=0.02, expression_poll_s=0.05,
+            pepper.url,
+            vocabulary=["hello", "thank you", "goodbye"],
+            sonar=True,
+            sonar_poll_s=0.05,
+            memory_poll_s=0.02,
+            expression_poll_s=0.05,
         )
         try:
             pepper.play("paper")
@@ -306,9 +307,7 @@ def test_paper_scenario_on_the_virtual_pepper(qi_module, subscriber_fails, caplo
 
             link.execute(command("v1", say="Hello!"))
             assert rec.result("v1", "done")
-            link.execute(
-                command("v2", say="Hi ^start(animations/Stand/Gestures/Hey_1)", animation="a/b")
-            )
+            link.execute(command("v2", say="Hi ^start(animations/Stand/Gestures/Hey_1)", animation="a/b"))
             assert rec.result("v2", "done")
             assert [c.args for c in pepper.calls("ALTextToSpeech", "say")] == [["Hello!"]]
             assert [c.args for c in pepper.calls("ALAnimationPlayer", "run")] == [["a/b"]]
@@ -320,9 +319,7 @@ def test_paper_scenario_on_the_virtual_pepper(qi_module, subscriber_fails, caplo
             assert wait_for(lambda: pepper.calls("ALTextToSpeech", "stopAll"))
         finally:
             link.close()
-        assert [c.args for c in pepper.calls("ALSpeechRecognition", "unsubscribe")] == [
-            ["PepperPomdpBridge"]
-        ]
+        assert [c.args for c in pepper.calls("ALSpeechRecognition", "unsubscribe")] == [["PepperPomdpBridge"]]
 
 
 # --- Python 2.7 compatibility -------------------------------------------------------

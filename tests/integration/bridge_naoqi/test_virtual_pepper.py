@@ -30,8 +30,16 @@ PERSON = 17361
 SONAR = "Device/SubDeviceList/Platform/Front/Sonar/Sensor/Value"
 EXPRESSION = f"PeoplePerception/Person/{PERSON}/ExpressionProperties"
 DISTANCE = f"PeoplePerception/Person/{PERSON}/Distance"
-KEYS = ["PeoplePerception/PeopleDetected", "PeoplePerception/JustArrived", "PeoplePerception/JustLeft",
-        "PeoplePerception/PeopleList", EXPRESSION, "WordRecognized", "FrontTactilTouched", "TouchChanged"]
+KEYS = [
+    "PeoplePerception/PeopleDetected",
+    "PeoplePerception/JustArrived",
+    "PeoplePerception/JustLeft",
+    "PeoplePerception/PeopleList",
+    EXPRESSION,
+    "WordRecognized",
+    "FrontTactilTouched",
+    "TouchChanged",
+]
 
 
 def free_port() -> int:
@@ -72,6 +80,7 @@ class Recorder:
         def on_value(value: Any) -> None:
             with self.lock:
                 self.events.append((time.monotonic(), key, value))
+
         return on_value
 
     def values(self, key: str) -> list[Any]:
@@ -170,8 +179,9 @@ def test_people_get_a_new_id_per_appearance_and_per_run() -> None:
     assert ids[0] != ids[1]
 
 
-def test_a_face_is_analysed_only_near_and_while_face_characteristics_is_subscribed(pepper: VirtualPepper,
-                                                                                    client: Any) -> None:
+def test_a_face_is_analysed_only_near_and_while_face_characteristics_is_subscribed(
+    pepper: VirtualPepper, client: Any
+) -> None:
     memory = client.service("ALMemory")
     pepper.user_does("User/Appears", 1.0)
     pepper.user_does("User/Face", [0.0, 0.9, 0.0, 0.0, 0.1])
@@ -252,7 +262,9 @@ def wait_until(predicate: Any, timeout: float) -> Any:
 def test_a_step_can_wait_for_the_robots_say(pepper: VirtualPepper, client: Any) -> None:
     scenario = parse_scenario(
         '[[step]]\nat = 0\nevent = "WordRecognized"\nvalue = ["hello", 0.9]\n\n'
-        '[[step]]\nafter = "say"\nat = 1.0\nevent = "FrontTactilTouched"\nvalue = 1\n', "after.toml")
+        '[[step]]\nafter = "say"\nat = 1.0\nevent = "FrontTactilTouched"\nvalue = 1\n',
+        "after.toml",
+    )
     memory, tts = client.service("ALMemory"), client.service("ALTextToSpeech")
     recorder = Recorder(memory, ["FrontTactilTouched"])
     replied = []
@@ -271,13 +283,16 @@ def test_a_step_can_follow_the_step_before_it_whenever_that_came(pepper: Virtual
     scenario = parse_scenario(
         '[[step]]\nat = 0\nevent = "WordRecognized"\nvalue = ["hello", 0.9]\n\n'
         '[[step]]\nafter = "say"\nat = 0.5\nevent = "WordRecognized"\nvalue = ["thank you", 0.6]\n\n'
-        '[[step]]\nafter = "previous"\nat = 0.4\nevent = "FrontTactilTouched"\nvalue = 1\n', "previous.toml")
+        '[[step]]\nafter = "previous"\nat = 0.4\nevent = "FrontTactilTouched"\nvalue = 1\n',
+        "previous.toml",
+    )
     memory, tts = client.service("ALMemory"), client.service("ALTextToSpeech")
     recorder = Recorder(memory, ["WordRecognized", "FrontTactilTouched"])
     words = memory.subscriber("WordRecognized")
     replies = []
-    words.signal.connect(lambda value: replies.append(tts.say("Hi! " + "a" * 36, _async=True))
-                         if value[0] == "hello" else None)
+    words.signal.connect(
+        lambda value: replies.append(tts.say("Hi! " + "a" * 36, _async=True)) if value[0] == "hello" else None
+    )
     pepper.play(scenario)
     recorder.wait(3)
     thanked = recorder.first("WordRecognized", ["thank you", 0.6])
@@ -289,8 +304,7 @@ def test_a_step_can_follow_the_step_before_it_whenever_that_came(pepper: Virtual
 # --- services: timing, concurrency, NAOqi behaviour --------------------------------------
 
 
-def test_say_takes_time_in_proportion_to_the_text_and_never_blocks_memory(pepper: VirtualPepper,
-                                                                           client: Any) -> None:
+def test_say_takes_time_in_proportion_to_the_text_and_never_blocks_memory(pepper: VirtualPepper, client: Any) -> None:
     tts, memory = client.service("ALTextToSpeech"), client.service("ALMemory")
     durations = {}
     for n in (20, 80):
@@ -423,9 +437,11 @@ def test_control_service_reads_the_journal_and_drives_the_user(pepper: VirtualPe
     start = control.journalSize()
     client.service("ALTextToSpeech").say("Hi.")
     rows = control.journal(start)
-    assert [r[1:] for r in rows] == [["ALMemory", "subscriber", ["WordRecognized"]],
-                                     ["ALMemory", "subscriber", ["TouchChanged"]],
-                                     ["ALTextToSpeech", "say", ["Hi."]]][-len(rows):]
+    assert [r[1:] for r in rows] == [
+        ["ALMemory", "subscriber", ["WordRecognized"]],
+        ["ALMemory", "subscriber", ["TouchChanged"]],
+        ["ALTextToSpeech", "say", ["Hi."]],
+    ][-len(rows) :]
     assert abs(rows[-1][0] - time.monotonic()) < 5  # the same monotonic clock, another process or not
     assert control.calls("ALTextToSpeech", "") == [control.journal()[-1]]
     # waitForCall answers when the call comes, without holding the caller
@@ -444,8 +460,10 @@ def test_control_service_reads_the_journal_and_drives_the_user(pepper: VirtualPe
     assert recorder.values("WordRecognized") == [["hello", 0.7]]
     log = control.userLog()
     assert [(a["step"], a["key"], a["note"]) for a in log] == [
-        (0, "TouchChanged", "VirtualPepperControl.raise"), (0, "Bridge/Mood", "VirtualPepperControl.insert"),
-        (1, "WordRecognized", "hi")]
+        (0, "TouchChanged", "VirtualPepperControl.raise"),
+        (0, "Bridge/Mood", "VirtualPepperControl.insert"),
+        (1, "WordRecognized", "hi"),
+    ]
     assert control.scenarioStatus()["played"] == 1 and control.state()["awake"] is True
     assert control.userDoes("User/Appears", 2.0) is True
     assert control.state()["visiblePeople"] == [pepper.robot.people.user]
@@ -460,22 +478,36 @@ def test_control_service_reads_the_journal_and_drives_the_user(pepper: VirtualPe
 # --- scenario validation ---------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ('[[step]]\nat = 1\nevent = "X"\nvalue = 1\n[[step]]\nat = "soon"\nevent = "X"\nvalue = 1\n',
-     r"s\.toml: step 2 \(line 5\): at: expected `float`, got `str`"),
-    ('[[step]]\nat = 2\nevent = "X"\nvalue = 1\n[[step]]\nat = 1\nevent = "X"\nvalue = 1\n',
-     r"step 2 \(line 5\): at = 1 is earlier than step 1 \(at = 2\)"),
-    ('[[step]]\nat = 1\nevent = "WordRecognized"\nvalue = ["hello"]\n',
-     r"step 1 \(line 1\): WordRecognized: expected \[phrase, confidence"),
-    ('[[step]]\nat = 1\nevent = "PeoplePerception/PeopleDetected"\nvalue = ["$now", [[1, 3.0]]]\n',
-     r"step 1 \(line 1\): PeoplePerception/PeopleDetected: person 1 must be \[id, distance_m, pitch, yaw\]"),
-    ('[[step]]\nat = 1\nevent = "X"\nvalue = 1\nkind = "dat"\n', r"step 1 \(line 1\): kind: invalid enum value 'dat'"),
-    ('[[step]]\nevent = "X"\nvalue = 1\n', r"step 1 \(line 1\): missing field `at`"),
-    ('[[step]]\nat = 1\nevent = "X"\n', r"step 1 \(line 1\): missing field `value`"),
-    ('[[step]]\nat = 1\nevent = "X"\nvalue = 1\nafter = "speech"\n', r"step 1 \(line 1\): after = 'speech'"),
-    ('[[step]\nat = 1\n', r"s\.toml: not valid TOML: .*line 1"),
-    ('name = "empty"\n', r"s\.toml: no steps"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            '[[step]]\nat = 1\nevent = "X"\nvalue = 1\n[[step]]\nat = "soon"\nevent = "X"\nvalue = 1\n',
+            r"s\.toml: step 2 \(line 5\): at: expected `float`, got `str`",
+        ),
+        (
+            '[[step]]\nat = 2\nevent = "X"\nvalue = 1\n[[step]]\nat = 1\nevent = "X"\nvalue = 1\n',
+            r"step 2 \(line 5\): at = 1 is earlier than step 1 \(at = 2\)",
+        ),
+        (
+            '[[step]]\nat = 1\nevent = "WordRecognized"\nvalue = ["hello"]\n',
+            r"step 1 \(line 1\): WordRecognized: expected \[phrase, confidence",
+        ),
+        (
+            '[[step]]\nat = 1\nevent = "PeoplePerception/PeopleDetected"\nvalue = ["$now", [[1, 3.0]]]\n',
+            r"step 1 \(line 1\): PeoplePerception/PeopleDetected: person 1 must be \[id, distance_m, pitch, yaw\]",
+        ),
+        (
+            '[[step]]\nat = 1\nevent = "X"\nvalue = 1\nkind = "dat"\n',
+            r"step 1 \(line 1\): kind: invalid enum value 'dat'",
+        ),
+        ('[[step]]\nevent = "X"\nvalue = 1\n', r"step 1 \(line 1\): missing field `at`"),
+        ('[[step]]\nat = 1\nevent = "X"\n', r"step 1 \(line 1\): missing field `value`"),
+        ('[[step]]\nat = 1\nevent = "X"\nvalue = 1\nafter = "speech"\n', r"step 1 \(line 1\): after = 'speech'"),
+        ("[[step]\nat = 1\n", r"s\.toml: not valid TOML: .*line 1"),
+        ('name = "empty"\n', r"s\.toml: no steps"),
+    ],
+)
 def test_scenario_errors_name_the_file_the_step_and_the_problem(text: str, message: str) -> None:
     with pytest.raises(ScenarioError, match=message):
         parse_scenario(text, "s.toml")
@@ -487,7 +519,13 @@ def test_the_shipped_scenario_is_the_papers() -> None:
     words = [s.value for s in scenario.steps if s.event == "User/Says"]
     assert words == [["Hello.", 0.5], ["Thank you.", 0.55]]  # word spotting's confidences
     assert [s.event for s in scenario.steps if s.event.startswith("User/")] == [
-        "User/Appears", "User/Moves", "User/Says", "User/Face", "User/Says", "User/Leaves"]
+        "User/Appears",
+        "User/Moves",
+        "User/Says",
+        "User/Face",
+        "User/Says",
+        "User/Leaves",
+    ]
     thanks = next(s.at for s in scenario.steps if s.value == ["Thank you.", 0.55])
     pat = next(s.at for s in scenario.steps if s.event == "FrontTactilTouched")
     assert thanks is not None and pat is not None and 0.5 <= pat - thanks <= 1.5
@@ -500,8 +538,14 @@ def test_the_shipped_scenario_is_the_papers() -> None:
 
 def start_process(url: str, *extra: str) -> tuple[subprocess.Popen[str], str]:
     env = dict(os.environ, QI_LOG_LEVEL="error", PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", url, *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=REPO, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", url, *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=REPO,
+        env=env,
+    )
     assert proc.stdout is not None
     line = proc.stdout.readline()
     if not line.startswith("ready "):
@@ -593,13 +637,40 @@ def test_exit_after_scenario_and_a_busy_port(pepper: VirtualPepper) -> None:
     with pytest.raises(VirtualPepperError, match="cannot listen on tcp://127.0.0.1:.*Address already in use"):
         VirtualPepper(f"tcp://127.0.0.1:{port}").start()
     env = dict(os.environ, QI_LOG_LEVEL="error", PYTHONPATH=str(REPO))
-    busy = subprocess.run([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", pepper.url],
-                          capture_output=True, text=True, timeout=20, cwd=REPO, env=env, check=False)
+    busy = subprocess.run(
+        [sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", pepper.url],
+        capture_output=True,
+        text=True,
+        timeout=20,
+        cwd=REPO,
+        env=env,
+        check=False,
+    )
     assert busy.returncode == 1 and "Address already in use" in busy.stderr
-    done = subprocess.run([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", "tcp://127.0.0.1:0",
-                           "--scenario", "paper", "--start", "now", "--time-scale", "0.02",
-                           "--exit-after-scenario", "--grace", "0.1"],
-                          capture_output=True, text=True, timeout=20, cwd=REPO, env=env, check=False)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp.bridge_naoqi.virtual",
+            "--listen",
+            "tcp://127.0.0.1:0",
+            "--scenario",
+            "paper",
+            "--start",
+            "now",
+            "--time-scale",
+            "0.02",
+            "--exit-after-scenario",
+            "--grace",
+            "0.1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=20,
+        cwd=REPO,
+        env=env,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0].startswith("ready tcp://127.0.0.1:") and lines[-1] == "stopped"

@@ -26,8 +26,10 @@ def test_the_named_command_skips_global_options() -> None:
 
 
 def test_serve_does_not_import_the_offline_tools_nor_the_bridge() -> None:
-    code = ("import sys; from pepper_pomdp.cli import build_parser; build_parser(['serve', '--help'][:1]); "
-            "print(sorted(m for m in sys.modules if m.startswith(('pepper_pomdp.cli.', 'pepper_pomdp.bridge_naoqi', 'tqdm'))))")
+    code = (
+        "import sys; from pepper_pomdp.cli import build_parser; build_parser(['serve', '--help'][:1]); "
+        "print(sorted(m for m in sys.modules if m.startswith(('pepper_pomdp.cli.', 'pepper_pomdp.bridge_naoqi', 'tqdm'))))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     # serve's own module, and the view's flags it offers (--view-listen): nothing else.
     assert out.strip() == "['pepper_pomdp.cli.bus', 'pepper_pomdp.cli.view']"

@@ -45,7 +45,9 @@ def test_an_unusable_cached_policy_is_trained_again(tmp_path: Path, monkeypatch:
     assert "not a policy" not in app.policy_cache_path(model).read_text()
 
 
-def test_a_cache_that_cannot_be_written_does_not_stop_the_service(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_cache_that_cannot_be_written_does_not_stop_the_service(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Something in the cache's way: the policy is trained and served, only not kept."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     model, _ = app.load_brain(ServiceConfig())
@@ -67,8 +69,13 @@ resource.setrlimit(resource.RLIMIT_FSIZE, (1000, resource.RLIM_INFINITY))
 model, policy = app.load_brain(ServiceConfig())
 print(policy.method, app.policy_cache_path(model).exists())
 """
-    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "XDG_CACHE_HOME": str(tmp_path)})
+    done = subprocess.run(
+        [sys.executable, "-c", child],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "XDG_CACHE_HOME": str(tmp_path)},
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split()[-2:] == ["qlearning", "False"]
     assert "policy not cached" in done.stdout  # said, in the service's log

@@ -36,11 +36,16 @@ command_timeout = 5.0
 """
 PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 T = {  # the types the peer publishes and subscribes to
-    "expression": "hri_msgs/msg/Expression", "speech": "hri_msgs/msg/LiveSpeech",
-    "engagement": "hri_msgs/msg/EngagementLevel", "tracked": "hri_msgs/msg/IdsList",
-    "range": "sensor_msgs/msg/Range", "head": "naoqi_bridge_msgs/msg/HeadTouch",
-    "command": "pepper_pomdp_msgs/msg/ActionCommand", "result": "pepper_pomdp_msgs/msg/ActionResult",
-    "belief": "pepper_pomdp_msgs/msg/BeliefSnapshot", "decision": "std_msgs/msg/String",
+    "expression": "hri_msgs/msg/Expression",
+    "speech": "hri_msgs/msg/LiveSpeech",
+    "engagement": "hri_msgs/msg/EngagementLevel",
+    "tracked": "hri_msgs/msg/IdsList",
+    "range": "sensor_msgs/msg/Range",
+    "head": "naoqi_bridge_msgs/msg/HeadTouch",
+    "command": "pepper_pomdp_msgs/msg/ActionCommand",
+    "result": "pepper_pomdp_msgs/msg/ActionResult",
+    "belief": "pepper_pomdp_msgs/msg/BeliefSnapshot",
+    "decision": "std_msgs/msg/String",
 }
 
 
@@ -73,8 +78,12 @@ async def system(bag: BagWriter | None = None) -> AsyncIterator[tuple[Adapter, R
         probe.bridge("r1", answer="done")
         with adapter(endpoint, bag) as a:
             peer = RosPeer(endpoint)
-            for name, topic in (("command", "/pepper/action"), ("result", "/pepper/action_result"),
-                                ("belief", "/pepper/belief"), ("decision", "/pepper/decision")):
+            for name, topic in (
+                ("command", "/pepper/action"),
+                ("result", "/pepper/action_result"),
+                ("belief", "/pepper/belief"),
+                ("decision", "/pepper/decision"),
+            ):
                 peer.subscribe(topic, T[name])
             await asyncio.sleep(0.3)
             yield a, peer, probe
@@ -92,17 +101,29 @@ async def play_paper_through_ros(peer: RosPeer, pause: float = 0.45) -> None:
     peer.publish("/humans/persons/tracked", T["tracked"], msg("tracked", ids=["p1"]))  # somebody is there
     peer.publish("/humans/persons/p1/engagement_status", T["engagement"], msg("engagement", level=1))  # far
     await asyncio.sleep(pause)
-    peer.publish("/sonar/front", T["range"], msg("range", radiation_type=0, field_of_view=0.5, min_range=0.25,
-                                                 max_range=2.55, range=0.8, variance=0.0))  # near
+    peer.publish(
+        "/sonar/front",
+        T["range"],
+        msg("range", radiation_type=0, field_of_view=0.5, min_range=0.25, max_range=2.55, range=0.8, variance=0.0),
+    )  # near
     await asyncio.sleep(pause)
-    peer.publish("/humans/voices/v1/speech", T["speech"], msg("speech", incremental="", final="Hello.",
-                                                              confidence=0.9, language="en-GB"))
+    peer.publish(
+        "/humans/voices/v1/speech",
+        T["speech"],
+        msg("speech", incremental="", final="Hello.", confidence=0.9, language="en-GB"),
+    )
     await asyncio.sleep(pause)
-    peer.publish("/humans/faces/f1/expression", T["expression"], msg("expression", expression="sad", valence=-0.5,
-                                                                     arousal=0.0, confidence=0.8))
+    peer.publish(
+        "/humans/faces/f1/expression",
+        T["expression"],
+        msg("expression", expression="sad", valence=-0.5, arousal=0.0, confidence=0.8),
+    )
     await asyncio.sleep(pause)
-    peer.publish("/humans/voices/v1/speech", T["speech"], msg("speech", incremental="", final="thank you",
-                                                              confidence=1.0, language="en-GB"))
+    peer.publish(
+        "/humans/voices/v1/speech",
+        T["speech"],
+        msg("speech", incremental="", final="thank you", confidence=1.0, language="en-GB"),
+    )
     await asyncio.sleep(0.1)
     peer.publish("/head_touch", T["head"], msg("head", button=1, state=1))
     await asyncio.sleep(pause)
@@ -128,8 +149,10 @@ async def test_the_papers_scenario_through_ros_topics_gives_the_six_actions_as_r
         assert sum(a.counts.values()) == 0
         # Each sample: rmw_zenoh's key and attachment (seq from 1, a recent timestamp, one GID per publisher).
         keys = {k for _, _, k in commands}
-        assert keys == {"0/pepper/action/pepper_pomdp_msgs::msg::dds_::ActionCommand_/"
-                        "RIHS01_2b4d2d59bc2c46298075ad22ac1113b4f0248dd1efe1118c3c6308ae4cbe40fb"}
+        assert keys == {
+            "0/pepper/action/pepper_pomdp_msgs::msg::dds_::ActionCommand_/"
+            "RIHS01_2b4d2d59bc2c46298075ad22ac1113b4f0248dd1efe1118c3c6308ae4cbe40fb"
+        }
         attachments = [struct.unpack("<qqB16s", att) for _, att, _ in commands if att is not None]
         assert len(attachments) == 6
         assert [seq for seq, _, _, _ in attachments] == [1, 2, 3, 4, 5, 6]
@@ -149,12 +172,21 @@ async def test_the_papers_scenario_through_ros_topics_gives_the_six_actions_as_r
         publishers = sorted(k.split("/")[9] for k in graph if "/MP/" in k)
         assert publishers == ["%pepper%action", "%pepper%action_result", "%pepper%belief", "%pepper%decision"]
         subscriptions = {k.split("/")[9]: k for k in graph if "/MS/" in k}
-        assert set(subscriptions) >= {"%humans%faces%f1%expression", "%humans%voices%v1%speech",
-                                      "%humans%persons%p1%engagement_status", "%humans%persons%tracked",
-                                      "%sonar%front", "%head_touch", "%hand_touch"}
+        assert set(subscriptions) >= {
+            "%humans%faces%f1%expression",
+            "%humans%voices%v1%speech",
+            "%humans%persons%p1%engagement_status",
+            "%humans%persons%tracked",
+            "%sonar%front",
+            "%head_touch",
+            "%hand_touch",
+        }
         face = subscriptions["%humans%faces%f1%expression"].split("/")
-        assert face[10:] == ["hri_msgs::msg::dds_::Expression_",
-                             "RIHS01_411b88e0604397d44775d8ec6a4bc69398fb0dfbfe864c33a40fa99ee85f1b00", "::,10:,:,:,,"]
+        assert face[10:] == [
+            "hri_msgs::msg::dds_::Expression_",
+            "RIHS01_411b88e0604397d44775d8ec6a4bc69398fb0dfbfe864c33a40fa99ee85f1b00",
+            "::,10:,:,:,,",
+        ]
     # The peer gone, the adapter closed: its recording is a rosbag2 folder ROS 2 reads.
     bag.close()
     check_recording(tmp_path / "bag")
@@ -189,8 +221,11 @@ def check_recording(folder: Path) -> None:
 async def test_malformed_cdr_unknown_types_and_bad_attachments_are_counted_and_refused() -> None:
     async with system() as (a, peer, probe):
         topic = "/humans/faces/f1/expression"
-        good = bytes(STORE.serialize_cdr(msg("expression", expression="happy", valence=0.0, arousal=0.0,
-                                             confidence=0.9), T["expression"]))
+        good = bytes(
+            STORE.serialize_cdr(
+                msg("expression", expression="happy", valence=0.0, arousal=0.0, confidence=0.9), T["expression"]
+            )
+        )
         dds, rihs = "hri_msgs::msg::dds_::Expression_", STORE.hash_rihs01(T["expression"])
         att = struct.pack("<qqB", 1, time.time_ns(), 16) + bytes(16)
         with capture_logs() as logs:
@@ -202,8 +237,11 @@ async def test_malformed_cdr_unknown_types_and_bad_attachments_are_counted_and_r
             peer.raw(topic, dds, rihs, good, None)
             peer.raw(topic, dds, rihs, good, att[:20])
             peer.raw(topic, dds, rihs, b"\x00\x01\x00\x00" + b"\x00" * 70_000, att)
-            bad = bytes(STORE.serialize_cdr(msg("expression", expression="sad", valence=0.0, arousal=0.0,
-                                                confidence=7.0), T["expression"]))
+            bad = bytes(
+                STORE.serialize_cdr(
+                    msg("expression", expression="sad", valence=0.0, arousal=0.0, confidence=7.0), T["expression"]
+                )
+            )
             peer.raw(topic, dds, rihs, bad, att)
             probe.session.put("pepper/r1/cmd/action", b"not json")  # the service's side is checked too
             await asyncio.sleep(0.5)
@@ -211,13 +249,27 @@ async def test_malformed_cdr_unknown_types_and_bad_attachments_are_counted_and_r
             peer.publish("/humans/persons/p1/engagement_status", T["engagement"], msg("engagement", level=3))
             await probe.wait_for("r1", "cmd", 1)
         assert probe.actions("r1") == ["Speak to"]
-        assert a.counts == {"over_cap": 1, "attachment": 2, "unknown_type": 2, "malformed": 12, "invalid": 1,
-                            "too_many_topics": 0, "overflow": 0, "service_invalid": 1}
+        assert a.counts == {
+            "over_cap": 1,
+            "attachment": 2,
+            "unknown_type": 2,
+            "malformed": 12,
+            "invalid": 1,
+            "too_many_topics": 0,
+            "overflow": 0,
+            "service_invalid": 1,
+        }
         assert a.sent == {"distance": 1}
         # One line per cause (a minute has not passed), each naming the key and the fault.
         lines = [e for e in logs if e["event"] == "ros2 input refused"]
-        assert sorted(e["cause"] for e in lines) == ["attachment", "invalid", "malformed", "over_cap",
-                                                       "service_invalid", "unknown_type"]
+        assert sorted(e["cause"] for e in lines) == [
+            "attachment",
+            "invalid",
+            "malformed",
+            "over_cap",
+            "service_invalid",
+            "unknown_type",
+        ]
         malformed = next(e for e in lines if e["cause"] == "malformed")
         assert malformed["key"].startswith("0/humans/faces/f1/expression/") and "Expression" in malformed["error"]
         unknown = next(e for e in lines if e["cause"] == "unknown_type")

@@ -48,8 +48,11 @@ async def linked(a: zenoh.Session, b: zenoh.Session, timeout: float = 10.0) -> N
 
 def client_config(endpoint: str) -> zenoh.Config:
     config = zenoh.Config()
-    for key, value in {"mode": '"client"', "scouting/multicast/enabled": "false",
-                       "connect/endpoints": json.dumps([endpoint])}.items():
+    for key, value in {
+        "mode": '"client"',
+        "scouting/multicast/enabled": "false",
+        "connect/endpoints": json.dumps([endpoint]),
+    }.items():
         config.insert_json5(key, value)
     return config
 
@@ -122,4 +125,3 @@ async def test_the_services_own_recorder_waits_for_it_and_costs_its_peers_no_lin
     keys = [e.key for e in entries]
     assert keys.index("pepper/r9/obs/distance") < keys.index("pepper/r9/cmd/action")
     assert "pepper/r9/state/belief" in keys and "pepper/r9/alive/service" in keys
-

@@ -41,8 +41,12 @@ sender.close()
 
 
 def test_a_full_disk_stops_the_recording_cleanly_and_closes_its_session(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path), f"tcp/127.0.0.1:{free_port()}"],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(tmp_path), f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["closed"] is True and "File too large" in result["error"], result
@@ -53,8 +57,12 @@ def test_a_full_disk_stops_the_recording_cleanly_and_closes_its_session(tmp_path
 
 
 def test_a_full_disk_counts_what_it_could_not_write(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path), f"tcp/127.0.0.1:{free_port()}"],
-                          capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(tmp_path), f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["lost"] > 0 and result["messages"] + result["lost"] == 400, result

@@ -28,8 +28,11 @@ pytestmark = pytest.mark.asyncio
 
 def recorded(sessions: int, seed: int) -> list[Entry]:
     config = parse_config(b"", "t.toml")
-    return [Entry(t, t, k, p) for s in simulate(config, *load_brain(config), sessions=sessions, seed=seed)
-            for t, k, p in s.messages]
+    return [
+        Entry(t, t, k, p)
+        for s in simulate(config, *load_brain(config), sessions=sessions, seed=seed)
+        for t, k, p in s.messages
+    ]
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,7 +146,8 @@ async def test_what_the_user_did_while_the_robot_acted_is_held_as_the_recorded_s
     assert report.results == 2 and report.unmatched == 0 and report.timeouts == 0
     replayed = probe.of("held", "belief")
     assert [(b["turn"], b["action"], b["evidence"]) for b in replayed] == [
-        (b["turn"], b["action"], b["evidence"]) for b in recorded]
+        (b["turn"], b["action"], b["evidence"]) for b in recorded
+    ]
     assert probe.actions("held") == actions(entries, "r1")
 
 
@@ -177,7 +181,8 @@ async def test_to_the_bus_every_message_as_it_was_and_the_liveliness_too() -> No
     listener = Probe.listening(endpoint)
     alive_seen: list[str] = []
     watcher = listener.session.liveliness().declare_subscriber(
-        "pepper/*/alive/*", lambda s: alive_seen.append(f"{s.key_expr} {s.kind}"))
+        "pepper/*/alive/*", lambda s: alive_seen.append(f"{s.key_expr} {s.kind}")
+    )
     player = zenoh.open(peer_config(connect=endpoint))
     try:
         await asyncio.sleep(0.5)

@@ -144,9 +144,7 @@ def test_watchdog_interval(monkeypatch: pytest.MonkeyPatch, usec, pid, expected)
     assert sdnotify.watchdog_interval() == expected
 
 
-def test_watchdog_loop_pings_at_half_the_interval(
-    path_socket: FakeSystemd, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_watchdog_loop_pings_at_half_the_interval(path_socket: FakeSystemd, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("WATCHDOG_USEC", "4000000")
     monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
     sleeps: list[float] = []
@@ -200,9 +198,7 @@ def test_watchdog_loop_returns_without_socket(monkeypatch: pytest.MonkeyPatch) -
     anyio.run(main)
 
 
-def test_watchdog_loop_for_another_pid_returns(
-    path_socket: FakeSystemd, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_watchdog_loop_for_another_pid_returns(path_socket: FakeSystemd, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("WATCHDOG_USEC", "1000000")
     monkeypatch.setenv("WATCHDOG_PID", "1")
 

@@ -30,7 +30,9 @@ command_timeout = {timeout}
 
 
 @contextlib.asynccontextmanager
-async def running(robots: str = '["r1"]', *, window: float = 0.3, timeout: float = 5.0) -> AsyncIterator[tuple[DialogueService, Probe]]:
+async def running(
+    robots: str = '["r1"]', *, window: float = 0.3, timeout: float = 5.0
+) -> AsyncIterator[tuple[DialogueService, Probe]]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = parse_config(CONFIG.format(robots=robots, endpoint=endpoint, window=window, timeout=timeout), "test.toml")
     service = DialogueService(config, zenoh_config("listen", config.zenoh), *load_brain(config))
@@ -84,7 +86,11 @@ async def test_the_papers_scenario_yields_table_1s_commands() -> None:
 
 async def test_two_robots_interleaved_keep_independent_dialogues() -> None:
     async with running('["r1", "r2"]') as (service, probe):
-        r2_turns: list[tuple[str, dict[str, Any]]] = [("distance", {"band": "near"}), ("distance", {"band": "near", "seq": 2}), ("speech", {"text": "i am sad"})]
+        r2_turns: list[tuple[str, dict[str, Any]]] = [
+            ("distance", {"band": "near"}),
+            ("distance", {"band": "near", "seq": 2}),
+            ("speech", {"text": "i am sad"}),
+        ]
         for i, (modality, body) in enumerate(PAPER_TURNS[:4]):
             probe.put("r1", modality, body)
             if i < len(r2_turns):
@@ -130,8 +136,18 @@ async def test_late_and_duplicate_observations_are_dropped_and_counted() -> None
         assert len(probe.of("r1", "belief")) == 2
 
 
-GARBAGE = [b"\xff\xfe", b"{", b"[]", b"null", b'{"band": 3}', b'{"metres": -1}', b'{"part": ""}', b'{"text": 5}',
-           b'{"label": "sad", "colour": "blue"}', b"x" * 10_000]
+GARBAGE = [
+    b"\xff\xfe",
+    b"{",
+    b"[]",
+    b"null",
+    b'{"band": 3}',
+    b'{"metres": -1}',
+    b'{"part": ""}',
+    b'{"text": 5}',
+    b'{"label": "sad", "colour": "blue"}',
+    b"x" * 10_000,
+]
 
 
 async def test_garbage_on_every_key_leaves_the_service_running_and_answering() -> None:
@@ -207,6 +223,7 @@ async def test_dialogue_waits_for_the_robot_but_the_user_leaving_does_not() -> N
 
 async def test_a_bug_met_on_one_robots_input_is_logged_and_the_service_goes_on() -> None:
     async with running('["r1", "r2"]') as (service, probe):
+
         def broken(payload: bytes, now: float) -> list[Publish]:
             raise RuntimeError("a bug")
 

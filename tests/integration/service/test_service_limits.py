@@ -36,9 +36,13 @@ queue_size = {queue_size}
 
 
 @contextlib.asynccontextmanager
-async def running(robots: str, extra: str = "", *, metrics: bool = False, queue_size: int = 4096) -> AsyncIterator[tuple[DialogueService, Probe]]:
+async def running(
+    robots: str, extra: str = "", *, metrics: bool = False, queue_size: int = 4096
+) -> AsyncIterator[tuple[DialogueService, Probe]]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = parse_config(CONFIG.format(robots=robots, endpoint=endpoint, extra=extra, queue_size=queue_size), "test.toml")
+    config = parse_config(
+        CONFIG.format(robots=robots, endpoint=endpoint, extra=extra, queue_size=queue_size), "test.toml"
+    )
     listen = f"127.0.0.1:{free_port()}" if metrics else None
     service = DialogueService(config, zenoh_config("listen", config.zenoh), *load_brain(config), metrics_listen=listen)
     task = asyncio.create_task(service.run())
@@ -68,7 +72,9 @@ async def wait_until(condition, what: str, timeout: float = 10.0) -> None:
 
 
 def tokens(probe: Probe) -> list[str]:
-    return sorted(str(r.ok.key_expr) for r in probe.session.liveliness().get("pepper/**", timeout=1.0) if r.ok is not None)
+    return sorted(
+        str(r.ok.key_expr) for r in probe.session.liveliness().get("pepper/**", timeout=1.0) if r.ok is not None
+    )
 
 
 WILD = ["*", "**", "$*", "a/b", "r1*", "r$*1"]
@@ -144,9 +150,15 @@ async def test_robots_made_on_the_fly_expire_when_idle_and_make_room() -> None:
 
 
 FUZZ_BASES = [
-    b'{"band": "far"}', b'{"metres": 1.2, "seq": 3}', b'{"text": "hello", "confidence": 0.5}',
-    b'{"label": "sad"}', b'{"scores": {"happy": 0.7, "sad": 0.1}}', b'{"part": "head"}',
-    b'{"id": "abc", "status": "done"}', b'{"band": "near", "stamp": 1e18}', b'{"text": "hi", "stamp": 0}',
+    b'{"band": "far"}',
+    b'{"metres": 1.2, "seq": 3}',
+    b'{"text": "hello", "confidence": 0.5}',
+    b'{"label": "sad"}',
+    b'{"scores": {"happy": 0.7, "sad": 0.1}}',
+    b'{"part": "head"}',
+    b'{"id": "abc", "status": "done"}',
+    b'{"band": "near", "stamp": 1e18}',
+    b'{"text": "hi", "stamp": 0}',
 ]
 
 
@@ -171,8 +183,16 @@ def fuzzed(rng: random.Random) -> bytes:
 async def test_10000_fuzzed_payloads_on_every_key_then_the_papers_scenario() -> None:
     async with running('["r1", "r2"]') as (service, probe):
         rng = random.Random(10)
-        keys = [f"pepper/{r}/obs/{m}" for r in ("r1", "r2", "*") for m in ("distance", "speech", "emotion", "touch", "smell")]
-        keys += [f"pepper/{r}/{k}" for r in ("r1", "r2", "*") for k in ("evt/action", "alive/bridge", "cmd/action", "state/belief")]
+        keys = [
+            f"pepper/{r}/obs/{m}"
+            for r in ("r1", "r2", "*")
+            for m in ("distance", "speech", "emotion", "touch", "smell")
+        ]
+        keys += [
+            f"pepper/{r}/{k}"
+            for r in ("r1", "r2", "*")
+            for k in ("evt/action", "alive/bridge", "cmd/action", "state/belief")
+        ]
 
         def flood() -> None:
             for i in range(10_000):

@@ -58,12 +58,29 @@ def put(probe: Probe, key: str, payload: bytes) -> None:
 
 
 def snapshot(robot: str, turn: int, command: str | None = None) -> bytes:
-    return encode(BeliefSnapshot(
-        robot=robot, turn=turn, action="Call", acting_stratum="distance", value=44.9, command_id=command,
-        strata=[StratumBelief(name="distance", belief={"None": 0.2, "Far": 0.7, "Near": 0.1}, updated=True,
-                              action="Call", value=44.9, runner_up="None", runner_up_value=44.0)],
-        evidence={"distance": "far"}, stamp=time.time(),
-    ))
+    return encode(
+        BeliefSnapshot(
+            robot=robot,
+            turn=turn,
+            action="Call",
+            acting_stratum="distance",
+            value=44.9,
+            command_id=command,
+            strata=[
+                StratumBelief(
+                    name="distance",
+                    belief={"None": 0.2, "Far": 0.7, "Near": 0.1},
+                    updated=True,
+                    action="Call",
+                    value=44.9,
+                    runner_up="None",
+                    runner_up_value=44.0,
+                )
+            ],
+            evidence={"distance": "far"},
+            stamp=time.time(),
+        )
+    )
 
 
 async def messages(ws: Any, want: Any, timeout: float = 5.0) -> list[dict[str, Any]]:
@@ -89,14 +106,22 @@ async def test_a_page_is_sent_turns_commands_results_liveliness_and_health_in_or
             assert hello == {"type": "hello", "history": 50}
             await ws.send_str(json.dumps({"select": "r1"}))
             token = probe.session.liveliness().declare_token(keys.alive("r1", "service"))
-            put(probe, keys.command("r1"), encode(ActionCommand(id="c1", robot="r1", turn=1, stratum="distance", action="Call")))
+            put(
+                probe,
+                keys.command("r1"),
+                encode(ActionCommand(id="c1", robot="r1", turn=1, stratum="distance", action="Call")),
+            )
             put(probe, keys.belief("r1"), snapshot("r1", 1, "c1"))
             put(probe, keys.result("r1"), encode(ActionResult(id="c1", status="started")))
             put(probe, keys.result("r1"), encode(ActionResult(id="c1", status="done")))
             put(probe, "pepper/r1/state/health", json.dumps({"observations_dropped": 4, "lost": 1}).encode())
+
             # Each key expression reaches the view on a thread of its own: they come in any order, all of them.
             def kinds(g: list[dict[str, Any]]) -> list[str]:
-                return sorted(e["kind"] for kind in ("alive", "command", "turn", "status", "health") for e in events(g, kind))
+                return sorted(
+                    e["kind"] for kind in ("alive", "command", "turn", "status", "health") for e in events(g, kind)
+                )
+
             got = await messages(ws, lambda g: len(kinds(g)) >= 6)
             assert kinds(got) == sorted(["alive", "command", "turn", "status", "status", "health"])
             seqs = [e["seq"] for m in got if m["type"] == "detail" for e in m["events"]]
@@ -106,11 +131,14 @@ async def test_a_page_is_sent_turns_commands_results_liveliness_and_health_in_or
             assert turn["strata"][0]["runner_up"] == "None" and turn["evidence"] == {"distance": "far"}
             state = [m for m in got if m["type"] == "detail"][-1]["state"]
             assert state["service"] is True and state["health"] == {"observations_dropped": 4, "lost": 1}
+
             # The fleet list follows, at most FLEET_INTERVAL later: the health's drops added up.
             def summaries(g: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 return [r for m in g if m["type"] == "fleet" for r in m["robots"] if r["robot"] == "r1"]
+
             def settled(g: list[dict[str, Any]]) -> bool:
                 return any(s["drops"] == 5 and s["last_status"] == "done" for s in summaries(g))
+
             if not settled(got):
                 got += await messages(ws, settled)
             assert [s["status"] for s in summaries(got) if s["drops"] == 5 and s["last_status"] == "done"][-1] == "ok"
@@ -147,7 +175,10 @@ async def test_with_credentials_the_page_and_its_socket_ask_for_them(tmp_path: A
     async with viewing(credentials={"operator": "s3cret"}) as (view, _), aiohttp.ClientSession() as http:
         async with http.get(view.url) as response:
             assert response.status == 401 and "Basic" in response.headers["WWW-Authenticate"]
-        async with http.get(view.url + "static/view.js", headers={"Authorization": "Basic " + base64.b64encode(b"operator:wrong").decode()}) as response:
+        async with http.get(
+            view.url + "static/view.js",
+            headers={"Authorization": "Basic " + base64.b64encode(b"operator:wrong").decode()},
+        ) as response:
             assert response.status == 401
         with pytest.raises(aiohttp.WSServerHandshakeError):
             await http.ws_connect(view.url + "ws")
@@ -163,12 +194,16 @@ async def test_everything_the_page_loads_is_served_by_the_view_itself() -> None:
         async with http.get(view.url) as response:
             page = await response.text()
         assert "http://" not in page and "https://" not in page  # no CDN
-        for asset in ("/static/uPlot.iife.min.js", "/static/uPlot.min.css", "/static/view.js", "/static/view.css",
-                      "/static/uPlot.LICENSE"):
-            assert asset[len("/static/"):] in page or asset.endswith("LICENSE")
+        for asset in (
+            "/static/uPlot.iife.min.js",
+            "/static/uPlot.min.css",
+            "/static/view.js",
+            "/static/view.css",
+            "/static/uPlot.LICENSE",
+        ):
+            assert asset[len("/static/") :] in page or asset.endswith("LICENSE")
             async with http.get(view.url.rstrip("/") + asset) as response:
                 assert response.status == 200, asset
-
 
 
 @pytest.fixture
@@ -203,8 +238,14 @@ MB = 1 << 20
 def big_snapshot(robot: str, turn: int, size: int) -> bytes:
     """A valid snapshot of about ``size`` bytes (one stratum with that many states' worth of belief)."""
     states = max(1, size // 24)
-    return encode(BeliefSnapshot(robot=robot, turn=turn, action="Call", strata=[StratumBelief(
-        name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})]))
+    return encode(
+        BeliefSnapshot(
+            robot=robot,
+            turn=turn,
+            action="Call",
+            strata=[StratumBelief(name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})],
+        )
+    )
 
 
 def no_traceback(caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
@@ -214,11 +255,14 @@ def no_traceback(caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture
 
 
 async def test_forged_megabyte_snapshots_are_refused_unread_and_a_page_is_sent_bounded_messages(
-        caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
     import zenoh
 
     async with viewing() as (view, probe), aiohttp.ClientSession() as http:
-        publisher = probe.session.declare_publisher(keys.belief("big"), congestion_control=zenoh.CongestionControl.BLOCK)
+        publisher = probe.session.declare_publisher(
+            keys.belief("big"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
         forged = big_snapshot("big", 1, MB)
         for _ in range(100):
             publisher.put(forged)
@@ -254,12 +298,20 @@ async def test_forged_megabyte_snapshots_are_refused_unread_and_a_page_is_sent_b
 
 
 async def test_long_and_odd_static_paths_answer_404_or_400_without_a_traceback(
-        caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
     async with viewing() as (view, _), aiohttp.ClientSession() as http:
         base = view.url.rstrip("/")
         paths = [f"/static/{'a' * n}" for n in (300, 1000, 6000)] + [
-            "/static/../server.py", "/static/%2e%2e/server.py", "/static/%00", "/static/a/b/c", "/static/",
-            "/static/" + "é" * 500, "/static/" + "a/" * 2000, "/static/view.js/..", "/nothing-here",
+            "/static/../server.py",
+            "/static/%2e%2e/server.py",
+            "/static/%00",
+            "/static/a/b/c",
+            "/static/",
+            "/static/" + "é" * 500,
+            "/static/" + "a/" * 2000,
+            "/static/view.js/..",
+            "/nothing-here",
         ]
         for path in paths:
             async with http.get(base + path) as response:
@@ -272,19 +324,28 @@ async def test_long_and_odd_static_paths_answer_404_or_400_without_a_traceback(
 
 
 async def test_deep_or_wrong_page_messages_get_an_error_reply_and_no_traceback(
-        caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
     async with viewing() as (view, _), aiohttp.ClientSession() as http:
         async with http.ws_connect(view.url + "ws") as ws:
             assert json.loads((await ws.receive(timeout=5)).data)["type"] == "hello"
-            for frame in ["[" * 4000, '{"select":' + "[" * 4000, '{"other":' + "[" * 4000, "not json",
-                          '{"select": "bad id!"}', '{"select": 5}']:
+            for frame in [
+                "[" * 4000,
+                '{"select":' + "[" * 4000,
+                '{"other":' + "[" * 4000,
+                "not json",
+                '{"select": "bad id!"}',
+                '{"select": 5}',
+            ]:
                 await ws.send_str(frame)
                 reply = await messages(ws, lambda g: any(m["type"] == "error" for m in g))
                 assert [m for m in reply if m["type"] == "error"][0]["error"], frame
             await ws.send_bytes(b"\x00\x01")
             assert (await messages(ws, lambda g: any(m["type"] == "error" for m in g)))[-1]["type"] == "error"
             await ws.send_str(json.dumps({"select": "r1"}))  # still served
-            assert any(m["type"] == "detail" for m in await messages(ws, lambda g: any(m["type"] == "detail" for m in g)))
+            assert any(
+                m["type"] == "detail" for m in await messages(ws, lambda g: any(m["type"] == "detail" for m in g))
+            )
         async with http.ws_connect(view.url + "ws") as ws:  # a frame over the page message cap: closed
             await ws.send_str("[" * 60_000)
             while (message := await ws.receive(timeout=5)).type == aiohttp.WSMsgType.TEXT:
@@ -320,7 +381,8 @@ async def test_wrong_passwords_in_a_burst_are_answered_429_after_a_few() -> None
 
 
 async def test_a_page_that_stops_reading_is_cut_off_and_the_others_are_still_served(
-        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
     import os
     import socket
 
@@ -337,8 +399,10 @@ async def test_a_page_that_stops_reading_is_cut_off_and_the_others_are_still_ser
         stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         stuck.connect((host, int(port)))
         key = base64.b64encode(os.urandom(16)).decode()
-        stuck.sendall(f"GET /ws HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                      f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n".encode())
+        stuck.sendall(
+            f"GET /ws HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n".encode()
+        )
         select = b'{"select":"big"}'
         mask = os.urandom(4)
         stuck.sendall(bytes([0x81, 0x80 | len(select)]) + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(select)))

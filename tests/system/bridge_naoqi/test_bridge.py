@@ -29,15 +29,29 @@ def rig(tmp_path: Path) -> Iterator[tuple[Probe, Process, Process]]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     qi_port = free_port()
     config = tmp_path / "bridge.toml"
-    config.write_text(f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{qi_port}"\nrate_limit = 1.0\nburst = 3\n'
-                      '[log]\nformat = "json"\n')
+    config.write_text(
+        f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{qi_port}"\nrate_limit = 1.0\nburst = 3\n[log]\nformat = "json"\n'
+    )
     probe = Probe.listening(endpoint)
     pepper = bridge = None
     try:
-        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", f"tcp://127.0.0.1:{qi_port}",
-                          "--time-scale", "0.2"], ready="ready tcp://", timeout=30)
-        bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(config), "--connect", endpoint],
-                         ready="robot connected")
+        pepper = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi.virtual",
+                "--listen",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--time-scale",
+                "0.2",
+            ],
+            ready="ready tcp://",
+            timeout=30,
+        )
+        bridge = Process(
+            [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(config), "--connect", endpoint],
+            ready="robot connected",
+        )
         yield probe, pepper, bridge
     finally:
         for p in (bridge, pepper):
@@ -105,13 +119,16 @@ def test_losing_the_service_stops_the_robot_and_it_resumes(rig: tuple[Probe, Pro
     send(probe, command(2))
     assert results_for(probe, "c2")[-1]["status"] == "rejected"  # nobody to take commands from
     probe.service_token("r1")  # the service is back
-    bridge.wait_line(lambda line: "dialogue service is up" in line, 10, what="the service back", start=len(bridge.lines) - 5)
+    bridge.wait_line(
+        lambda line: "dialogue service is up" in line, 10, what="the service back", start=len(bridge.lines) - 5
+    )
     send(probe, command(3))
     assert results_for(probe, "c3")[-1]["status"] == "done"
 
 
 def test_a_sad_face_stored_by_insert_data_reaches_the_bus_within_the_polling_period(
-        rig: tuple[Probe, Process, Process]) -> None:
+    rig: tuple[Probe, Process, Process],
+) -> None:
     """NAOqi's ALFaceCharacteristics stores expressions (insertData): nobody is notified, the bridge reads."""
     import qi
 
@@ -158,11 +175,17 @@ def test_only_what_the_configuration_allows_is_carried_out(rig: tuple[Probe, Pro
     for command_id, (_, reason) in refused.items():
         (result,) = results_for(probe, command_id)
         assert result["status"] == "rejected" and reason in str(result["reason"]), result
-    send(probe, b'{"id": "big", "robot": "r1", "turn": 1, "stratum": "dialogue", "action": "Greet", "say": "'
-         + b"x" * 1_000_000 + b'"}')
+    send(
+        probe,
+        b'{"id": "big", "robot": "r1", "turn": 1, "stratum": "dialogue", "action": "Greet", "say": "'
+        + b"x" * 1_000_000
+        + b'"}',
+    )
     bridge.wait_line(lambda line: "too big" in line, 10, what="the refusal of a 1 MB command")
 
-    send(probe, command(5, say="Hello ^start(animations/Stand/Gestures/Hey_1) there \\pau=500\\ ^call(ALMotion.rest())"))
+    send(
+        probe, command(5, say="Hello ^start(animations/Stand/Gestures/Hey_1) there \\pau=500\\ ^call(ALMotion.rest())")
+    )
     assert results_for(probe, "c5")[-1]["status"] == "done"
     assert ("ALTextToSpeech.say", ["Hello there"]) in [(name, args[:1]) for name, args in robot_calls(pepper)]
     names = {name for name, _ in robot_calls(pepper)}
@@ -188,24 +211,45 @@ def test_a_forged_service_token_does_not_keep_the_robot_acting(tmp_path: Path) -
     config.write_text(f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{qi_port}"\n[log]\nformat = "json"\n')
     started: list[Process] = []
     try:
-        service = Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", "--listen", endpoint],
-                          ready="service ready")
+        service = Process(
+            [sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", "--listen", endpoint],
+            ready="service ready",
+        )
         started.append(service)
-        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", f"tcp://127.0.0.1:{qi_port}",
-                          "--scenario", "paper", "--time-scale", "0.5"], ready="ready tcp://", timeout=30)
+        pepper = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi.virtual",
+                "--listen",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--scenario",
+                "paper",
+                "--time-scale",
+                "0.5",
+            ],
+            ready="ready tcp://",
+            timeout=30,
+        )
         started.append(pepper)
-        bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(config), "--connect", endpoint],
-                         ready="bridge ready")
+        bridge = Process(
+            [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(config), "--connect", endpoint],
+            ready="bridge ready",
+        )
         started.append(bridge)
         pepper.wait_line(lambda line: '.say("Come on, here!")' in line, 30, what="turn 1")
-        forger = Process([sys.executable, "-m", "tests.support.forger", "r1", "2", "--delay", "2", "--connect", endpoint],
-                         ready="forging")
+        forger = Process(
+            [sys.executable, "-m", "tests.support.forger", "r1", "2", "--delay", "2", "--connect", endpoint],
+            ready="forging",
+        )
         started.append(forger)
         time.sleep(0.5)  # the forged token is seen by the bridge
         mark, calls = len(bridge.lines), len(pepper.lines)
         service.proc.kill()
         bridge.wait_line(lambda line: "dialogue service lost" in line, 5, what="the loss", start=mark)
-        pepper.wait_line(lambda line: 'ALRobotPosture.goToPosture("Stand"' in line, 5, what="the idle posture", start=calls)
+        pepper.wait_line(
+            lambda line: 'ALRobotPosture.goToPosture("Stand"' in line, 5, what="the idle posture", start=calls
+        )
         forger.wait_line(lambda line: line.startswith("sent "), 15, what="the forged commands")
         time.sleep(0.5)
         assert not [line for line in pepper.lines if "FORGED" in line]
@@ -221,17 +265,36 @@ def test_a_robot_id_nobody_serves_is_said_with_what_is_served(tmp_path: Path) ->
     service_config = tmp_path / "service.toml"
     service_config.write_text('robots = ["r2", "r3"]\n')
     bridge_config = tmp_path / "bridge.toml"
-    bridge_config.write_text(f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{free_port()}"\nservice_wait = 1.0\n'
-                             '[log]\nformat = "json"\n')
+    bridge_config.write_text(
+        f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{free_port()}"\nservice_wait = 1.0\n[log]\nformat = "json"\n'
+    )
     started: list[Process] = []
     try:
-        started.append(Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", "--config",
-                                str(service_config), "--listen", endpoint], ready="service ready"))
-        bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(bridge_config),
-                          "--connect", endpoint], ready="bridge ready")
+        started.append(
+            Process(
+                [
+                    sys.executable,
+                    "-m",
+                    "pepper_pomdp",
+                    "--log-format",
+                    "json",
+                    "serve",
+                    "--config",
+                    str(service_config),
+                    "--listen",
+                    endpoint,
+                ],
+                ready="service ready",
+            )
+        )
+        bridge = Process(
+            [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(bridge_config), "--connect", endpoint],
+            ready="bridge ready",
+        )
         started.append(bridge)
-        line = bridge.wait_line(lambda line: "no dialogue service is alive for this robot" in line, 10,
-                                what="the warning")
+        line = bridge.wait_line(
+            lambda line: "no dialogue service is alive for this robot" in line, 10, what="the warning"
+        )
         warning = json.loads(line)
         assert warning["robot"] == "r1" and warning["services_alive_for"] == ["r2", "r3"], warning
     finally:
@@ -240,7 +303,8 @@ def test_a_robot_id_nobody_serves_is_said_with_what_is_served(tmp_path: Path) ->
 
 
 def test_with_services_sharing_the_robots_only_the_one_serving_it_is_obeyed(
-        rig: tuple[Probe, Process, Process]) -> None:
+    rig: tuple[Probe, Process, Process],
+) -> None:
     from pepper_pomdp.schemas.ownership import owner
 
     probe, _pepper, bridge = rig

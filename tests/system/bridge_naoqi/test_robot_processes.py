@@ -78,7 +78,6 @@ def test_watchdog_catches_a_hung_robot(robot_process, record_property):
         link.close()
 
 
-
 def test_vermin_says_python_2_7_and_3():
     vermin = shutil.which("vermin") or str(Path(sys.executable).with_name("vermin"))
     if not Path(vermin).exists():
@@ -99,7 +98,6 @@ def test_vermin_says_python_2_7_and_3():
         timeout=60,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
-
 
 
 def test_every_robot_module_imports_under_python_2_7_without_qi():

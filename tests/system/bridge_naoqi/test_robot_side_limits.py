@@ -49,8 +49,11 @@ def pepper_url() -> Iterator[str]:
     """A virtual Pepper with no user, shared by this module's Python 3 robot sides."""
     require_qi()
     url = f"tcp://127.0.0.1:{free_port()}"
-    pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", url, "--quiet"],
-                     ready="ready tcp://", timeout=30)
+    pepper = Process(
+        [sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen", url, "--quiet"],
+        ready="ready tcp://",
+        timeout=30,
+    )
     try:
         yield url
     finally:
@@ -119,7 +122,8 @@ def test_an_unterminated_300_mib_line_is_refused_in_bounded_memory(start_robot_s
     streamer.start()
     error = peer.until("error", 30)
     assert error and error["reason"] == (
-        "line longer than 1048576 bytes (the line_max_bytes setting): connection closed"), error
+        "line longer than 1048576 bytes (the line_max_bytes setting): connection closed"
+    ), error
     assert peer.line(10) is None  # and the connection is dropped
     streamer.join(30)
     peer.close()
@@ -137,33 +141,51 @@ def test_an_unterminated_300_mib_line_is_refused_in_bounded_memory(start_robot_s
 # Each bad line, and the start of the reason its error line gives.
 BAD_LINES = [
     pytest.param(b"[" * 100_000, "bad line: nested deeper than 32", id="nested-100000-arrays"),
-    pytest.param(b'{"type": "ping", "x": ' + b'{"a": ' * 100_000, "bad line: nested deeper than 32",
-                 id="nested-100000-objects"),
-    pytest.param(b'{"type": "ping", "x": [' + b"[]," * 20_000 + b"[]]}",
-                 "bad line: more than 10000 arrays and objects", id="many-arrays"),
-    pytest.param(b'{"type": "ping", "x": [' + b"0," * 500_000 + b"0]}", "bad line: more than 20000 values",
-                 id="million-values"),
+    pytest.param(
+        b'{"type": "ping", "x": ' + b'{"a": ' * 100_000, "bad line: nested deeper than 32", id="nested-100000-objects"
+    ),
+    pytest.param(
+        b'{"type": "ping", "x": [' + b"[]," * 20_000 + b"[]]}",
+        "bad line: more than 10000 arrays and objects",
+        id="many-arrays",
+    ),
+    pytest.param(
+        b'{"type": "ping", "x": [' + b"0," * 500_000 + b"0]}", "bad line: more than 20000 values", id="million-values"
+    ),
     pytest.param(b'{"type": "ping", "say": "\xff\xfe"}', "bad line: not UTF-8", id="not-utf-8"),
     pytest.param(b"[1, 2]", "bad line: a line must hold a JSON object, got list", id="array"),
     pytest.param(b'"ping"', "bad line: a line must hold a JSON object", id="string"),
     pytest.param(b"nope", "bad line: not JSON", id="not-json"),
-    pytest.param(b'{"type": "ping", "n": ' + b"7" * 1_000_000 + b"}",
-                 "bad line: not JSON: a number of more than 100 characters", id="million-digits"),
+    pytest.param(
+        b'{"type": "ping", "n": ' + b"7" * 1_000_000 + b"}",
+        "bad line: not JSON: a number of more than 100 characters",
+        id="million-digits",
+    ),
     pytest.param(b'{"type": "ping", "n": 1e999}', "bad line: not JSON: a number out of range", id="1e999"),
     pytest.param(b'{"type": "ping", "n": NaN}', "bad line: not JSON: NaN is not a JSON number", id="nan"),
     pytest.param(b'{"type": "' + b"t" * 100_000 + b'"}', "bad line: unknown message type", id="long-type"),
-    pytest.param(b'{"type": "cmd", "command": {"id": "' + b"i" * 100_000 + b'", "say": "hi"}}',
-                 "`cmd`: an `id` of more than 200 characters", id="long-id"),
+    pytest.param(
+        b'{"type": "cmd", "command": {"id": "' + b"i" * 100_000 + b'", "say": "hi"}}',
+        "`cmd`: an `id` of more than 200 characters",
+        id="long-id",
+    ),
     pytest.param(b'{"type": "cmd", "command": [1]}', "`cmd` needs a `command` object", id="cmd-list"),
     pytest.param(b'{"type": "idle", "posture": {"a": 1}}', "`idle` takes a `posture` name", id="idle-dict"),
-    pytest.param(b'{"type": "idle", "posture": "' + b"p" * 100_000 + b'"}', "`idle` takes a `posture` name",
-                 id="idle-long-posture"),
-    pytest.param(b'{"type": "vocabulary", "words": [' + b"1," * 2000 + b"1]}",
-                 "`vocabulary` needs `words`, a list of phrases: a vocabulary phrase must be a string",
-                 id="words-not-strings"),
-    pytest.param(json.dumps({"type": "vocabulary", "words": [f"w{i}" for i in range(5000)]}).encode(),
-                 "`vocabulary` needs `words`, a list of phrases: a vocabulary of more than 1000 phrases",
-                 id="too-many-phrases"),
+    pytest.param(
+        b'{"type": "idle", "posture": "' + b"p" * 100_000 + b'"}',
+        "`idle` takes a `posture` name",
+        id="idle-long-posture",
+    ),
+    pytest.param(
+        b'{"type": "vocabulary", "words": [' + b"1," * 2000 + b"1]}",
+        "`vocabulary` needs `words`, a list of phrases: a vocabulary phrase must be a string",
+        id="words-not-strings",
+    ),
+    pytest.param(
+        json.dumps({"type": "vocabulary", "words": [f"w{i}" for i in range(5000)]}).encode(),
+        "`vocabulary` needs `words`, a list of phrases: a vocabulary of more than 1000 phrases",
+        id="too-many-phrases",
+    ),
 ]
 
 
@@ -330,8 +352,14 @@ def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpret
     url = request.getfixturevalue("pepper_url") if interpreter == "python3" else "tcp://127.0.0.1:9"
     log = tmp_path / "stderr.log"
     with log.open("wb") as stderr:
-        proc = subprocess.Popen([python, "-B", "-m", "bridge_naoqi.robot", "--url", url, "--stdio"], cwd=REPO,
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr, env=NOISY_QI)
+        proc = subprocess.Popen(
+            [python, "-B", "-m", "bridge_naoqi.robot", "--url", url, "--stdio"],
+            cwd=REPO,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            env=NOISY_QI,
+        )
     try:
         assert json.loads(proc.stdout.readline())["type"] == "hello"
 
@@ -345,7 +373,8 @@ def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpret
 
         assert reply(b"[" * 100_000) == {"type": "error", "reason": "bad line: nested deeper than 32"}
         assert str(reply(b'{"type": "ping", "n": ' + b"9" * 1_000_000 + b"}")["reason"]).startswith(
-            "bad line: not JSON: a number of more than 100 characters")
+            "bad line: not JSON: a number of more than 100 characters"
+        )
         assert reply(b'{"type": "ping"}') == {"type": "pong"}
         try:
             for _ in range(UNTERMINATED // len(CHUNK)):
@@ -353,8 +382,10 @@ def test_over_stdio_bad_lines_are_answered_and_an_endless_line_ends_it(interpret
         except BrokenPipeError:
             pass
         rest = [json.loads(line) for line in proc.stdout]
-        assert rest[-1] == {"type": "error", "reason": "line longer than 1048576 bytes (the line_max_bytes "
-                                                       "setting): connection closed"}, rest
+        assert rest[-1] == {
+            "type": "error",
+            "reason": "line longer than 1048576 bytes (the line_max_bytes setting): connection closed",
+        }, rest
         assert proc.wait(20) == 0
     finally:
         proc.kill()
@@ -405,11 +436,37 @@ def test_the_pc_side_gets_in_through_a_flood_and_plays_the_paper(tmp_path, recor
     peers: list[LinePeer] = []
     try:
         config = service_config(tmp_path / "service.toml")
-        started.append(Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve",
-                                "--config", str(config), "--listen", endpoint], ready="service ready"))
+        started.append(
+            Process(
+                [
+                    sys.executable,
+                    "-m",
+                    "pepper_pomdp",
+                    "--log-format",
+                    "json",
+                    "serve",
+                    "--config",
+                    str(config),
+                    "--listen",
+                    endpoint,
+                ],
+                ready="service ready",
+            )
+        )
         probe = Probe(endpoint)
-        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen",
-                          f"tcp://127.0.0.1:{qi_port}", "--time-scale", str(SCALE)], ready="ready tcp://", timeout=30)
+        pepper = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi.virtual",
+                "--listen",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--time-scale",
+                str(SCALE),
+            ],
+            ready="ready tcp://",
+            timeout=30,
+        )
         started.append(pepper)
         side = RobotSide(sys.executable, f"tcp://127.0.0.1:{qi_port}")
         side.process.wait_line(lambda line: "robot connected" in line, 20, what="the robot side connected")
@@ -421,8 +478,13 @@ def test_the_pc_side_gets_in_through_a_flood_and_plays_the_paper(tmp_path, recor
         assert kinds.count("hello") == 4 and kinds.count("error") == 296, kinds  # 3 watchers, the kept place
         t0 = time.monotonic()
         bridge = str(Path(sys.executable).with_name("pepper-bridge"))
-        started.append(Process([bridge, "--robot", "pepper", "--robot-side", f"127.0.0.1:{side.port}",
-                                "--connect", endpoint], ready="bridge ready", timeout=30))
+        started.append(
+            Process(
+                [bridge, "--robot", "pepper", "--robot-side", f"127.0.0.1:{side.port}", "--connect", endpoint],
+                ready="bridge ready",
+                timeout=30,
+            )
+        )
         side.process.wait_line(lambda line: "is the PC side" in line, 20, what="the bridge taking the PC side")
         record_property("pc_side_in_after_s", round(time.monotonic() - t0, 2))
         during = side.status()
@@ -486,8 +548,9 @@ link.close()
 def test_the_bus_side_drops_a_robot_side_that_sends_an_endless_line(record_property):
     server = socket.create_server(("127.0.0.1", 0))
     port = server.getsockname()[1]
-    client = subprocess.Popen([sys.executable, "-c", CLIENT, str(port)], cwd=REPO, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    client = subprocess.Popen(
+        [sys.executable, "-c", CLIENT, str(port)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         server.settimeout(20)
         conn, _ = server.accept()

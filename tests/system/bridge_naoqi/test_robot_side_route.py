@@ -31,16 +31,22 @@ from tests.support.zenoh_probe import Probe, free_port
 pytestmark = pytest.mark.timeout(180)
 
 PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
-PAPER_SAYS = ["Come on, here!", "Let's talk with me.", "Hello.", "You look so sad! I will encourage you!",
-              "I am shy", "Goodbye."]
+PAPER_SAYS = [
+    "Come on, here!",
+    "Let's talk with me.",
+    "Hello.",
+    "You look so sad! I will encourage you!",
+    "I am shy",
+    "Goodbye.",
+]
 
 
 def readme_robot_commands() -> tuple[list[str], list[str]]:
     """The robot side's and the PC side's command lines of docs/robot.md's "On the robot itself"."""
     text = (REPO / "docs" / "robot.md").read_text(encoding="utf-8")
-    section = text[text.index("**On the robot itself**"):]
-    block = section[section.index("```sh"):]
-    block = block[:block.index("```", 5)]
+    section = text[text.index("**On the robot itself**") :]
+    block = section[section.index("```sh") :]
+    block = block[: block.index("```", 5)]
     lines = [line.strip() for line in block.splitlines()]
     robot = next(line for line in lines if line.startswith("python") and "bridge_naoqi.robot" in line)
     pc = next(line for line in lines if line.startswith("pepper-bridge"))
@@ -52,8 +58,11 @@ def robot_tree(tmp_path: Path) -> Path:
     root = tmp_path / "robot-home"
     (root / "bridge_naoqi").mkdir(parents=True)
     shutil.copy(REPO / "bridge_naoqi" / "__init__.py", root / "bridge_naoqi" / "__init__.py")
-    shutil.copytree(REPO / "bridge_naoqi" / "robot", root / "bridge_naoqi" / "robot",
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(
+        REPO / "bridge_naoqi" / "robot",
+        root / "bridge_naoqi" / "robot",
+        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
+    )
     return root
 
 
@@ -80,8 +89,14 @@ def test_help_works_from_a_copied_tree(tmp_path: Path, interpreter: str) -> None
     if python is None:
         pytest.skip("no Python 2.7 interpreter (pyenv prefix 2.7.18 / python2.7)")
     robot, _ = readme_robot_commands()
-    proc = subprocess.run([python, *robot[1:3], "--help"], cwd=robot_tree(tmp_path), capture_output=True,
-                          text=True, timeout=60, env={"PATH": "/usr/bin:/bin"})
+    proc = subprocess.run(
+        [python, *robot[1:3], "--help"],
+        cwd=robot_tree(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PATH": "/usr/bin:/bin"},
+    )
     assert proc.returncode == 0, proc.stderr
     assert "Usage: python -m bridge_naoqi.robot" in proc.stdout
     assert "hear_feedback" in proc.stdout  # the settings --set takes are listed
@@ -96,15 +111,47 @@ def route(tmp_path: Path) -> Iterator[dict[str, object]]:
     probe = None
     try:
         config = service_config(tmp_path / "service.toml")  # turn windows for a user played at SCALE
-        started.append(Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve",
-                                "--config", str(config), "--listen", endpoint], ready="service ready"))
+        started.append(
+            Process(
+                [
+                    sys.executable,
+                    "-m",
+                    "pepper_pomdp",
+                    "--log-format",
+                    "json",
+                    "serve",
+                    "--config",
+                    str(config),
+                    "--listen",
+                    endpoint,
+                ],
+                ready="service ready",
+            )
+        )
         probe = Probe(endpoint)
-        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen",
-                          f"tcp://127.0.0.1:{qi_port}", "--time-scale", str(SCALE)], ready="ready tcp://",
-                         timeout=30)
+        pepper = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi.virtual",
+                "--listen",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--time-scale",
+                str(SCALE),
+            ],
+            ready="ready tcp://",
+            timeout=30,
+        )
         started.append(pepper)
-        yield {"endpoint": endpoint, "qi_port": qi_port, "line_port": line_port, "pepper": pepper,
-               "probe": probe, "started": started, "tree": robot_tree(tmp_path)}
+        yield {
+            "endpoint": endpoint,
+            "qi_port": qi_port,
+            "line_port": line_port,
+            "pepper": pepper,
+            "probe": probe,
+            "started": started,
+            "tree": robot_tree(tmp_path),
+        }
     finally:
         for p in reversed(started):
             p.stop()
@@ -126,14 +173,16 @@ def test_the_robot_side_route_plays_the_papers_scenario(route: dict[str, object]
     robot_side = Process(robot_argv, ready='"type":"listening"', timeout=30, cwd=route["tree"])  # type: ignore[arg-type]
     started.append(robot_side)
     # the robot side's default vocabulary is empty: it is deaf until the PC side sends its own
-    robot_side.wait_line(lambda line: "speech recognition is deaf: no vocabulary" in line, 15,
-                         what="the robot side saying it is deaf")
+    robot_side.wait_line(
+        lambda line: "speech recognition is deaf: no vocabulary" in line, 15, what="the robot side saying it is deaf"
+    )
     # on the PC, as written, on the test's bus
     bridge_bin = str(Path(sys.executable).with_name("pepper-bridge"))
     pc_argv = [bridge_bin, *with_ports(pc, qi_port, line_port)[1:], "--connect", str(route["endpoint"])]
     started.append(Process(pc_argv, ready="bridge ready", timeout=30))
-    robot_side.wait_line(lambda line: "speech recognition on:" in line, 15,
-                         what="the PC side's vocabulary applied on the robot")
+    robot_side.wait_line(
+        lambda line: "speech recognition on:" in line, 15, what="the PC side's vocabulary applied on the robot"
+    )
 
     session = qi.Session()
     session.connect(f"tcp://127.0.0.1:{qi_port}")

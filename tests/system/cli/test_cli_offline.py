@@ -16,7 +16,11 @@ SCENARIO = ["distance=far", "distance=near", "speech=greet", "emotion=sad", "spe
 
 def run(*args: str, ok: bool = True) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(
-        [sys.executable, "-m", "pepper_pomdp", *args], capture_output=True, text=True, timeout=120, check=False,
+        [sys.executable, "-m", "pepper_pomdp", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     if ok:
         assert proc.returncode == 0, proc.stderr
@@ -106,7 +110,12 @@ def test_help_on_every_subcommand() -> None:
     ],
 )
 def test_without_libqi_the_robot_commands_say_what_to_install(code: str, message: str) -> None:
-    proc = subprocess.run([sys.executable, "-c", f"import sys; sys.modules['qi'] = None\n{code}"],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-c", f"import sys; sys.modules['qi'] = None\n{code}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 1
     assert message in proc.stderr and "pepper-pomdp[robot]" in proc.stderr and "Traceback" not in proc.stderr

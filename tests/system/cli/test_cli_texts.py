@@ -24,20 +24,29 @@ ENV = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"}
 def _complete(tmp_path: Path, line: str) -> list[str]:
     out = tmp_path / "completions"
     command = line.split()[0]
-    env = {**ENV, "COMP_LINE": line, "COMP_POINT": str(len(line)), "_ARGCOMPLETE": "1",
-           "_ARGCOMPLETE_IFS": "\n", "_ARGCOMPLETE_STDOUT_FILENAME": str(out)}
+    env = {
+        **ENV,
+        "COMP_LINE": line,
+        "COMP_POINT": str(len(line)),
+        "_ARGCOMPLETE": "1",
+        "_ARGCOMPLETE_IFS": "\n",
+        "_ARGCOMPLETE_STDOUT_FILENAME": str(out),
+    }
     result = subprocess.run([str(BIN / command)], env=env, capture_output=True, text=True, timeout=50, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     return [word.strip() for word in out.read_text().split("\n") if word.strip()]
 
 
-@pytest.mark.parametrize(("line", "expected"), [
-    ("pepper-pomdp rou", {"router"}),
-    ("pepper-pomdp init ", {"service", "bridge", "robot", "secured"}),
-    ("pepper-pomdp router --config ", {"plain", "acl", "mtls", "fleet-a", "fleet-b"}),
-    ("pepper-pomdp serve --view-l", {"--view-listen"}),
-    ("pepper-bridge --robot-", {"--robot-url", "--robot-user", "--robot-side"}),
-])
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        ("pepper-pomdp rou", {"router"}),
+        ("pepper-pomdp init ", {"service", "bridge", "robot", "secured"}),
+        ("pepper-pomdp router --config ", {"plain", "acl", "mtls", "fleet-a", "fleet-b"}),
+        ("pepper-pomdp serve --view-l", {"--view-listen"}),
+        ("pepper-bridge --robot-", {"--robot-url", "--robot-user", "--robot-side"}),
+    ],
+)
 def test_completion(tmp_path: Path, line: str, expected: set[str]) -> None:
     assert expected <= set(_complete(tmp_path, line))
 
@@ -60,8 +69,9 @@ def test_the_documented_registration_works_in_zsh() -> None:
 
 
 def _help(*command: str) -> str:
-    result = subprocess.run([sys.executable, "-m", "pepper_pomdp", *command, "--help"], capture_output=True,
-                            text=True, timeout=50)
+    result = subprocess.run(
+        [sys.executable, "-m", "pepper_pomdp", *command, "--help"], capture_output=True, text=True, timeout=50
+    )
     assert result.returncode == 0, result.stderr
     return result.stdout
 

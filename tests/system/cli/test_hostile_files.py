@@ -36,8 +36,13 @@ sys.exit(done.returncode)
 def refused(*args: str, timeout: float = 60) -> tuple[str, int, float, float]:
     """(stderr, exit status, seconds, peak RSS in MiB) of ``pepper-pomdp ARGS``."""
     start = time.monotonic()
-    done = subprocess.run([sys.executable, "-c", _MEASURE, sys.executable, "-m", "pepper_pomdp", *args],
-                          capture_output=True, text=True, timeout=timeout, env=ENV)
+    done = subprocess.run(
+        [sys.executable, "-c", _MEASURE, sys.executable, "-m", "pepper_pomdp", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ENV,
+    )
     seconds = time.monotonic() - start
     *lines, rss = done.stderr.strip().splitlines()
     return "\n".join(lines), done.returncode, seconds, int(rss) / 1024
@@ -68,16 +73,28 @@ def _pomdpx(state: str, obs: str, action: str) -> str:
 
 TWO = "<ValueEnum>x y</ValueEnum>"
 MODELS = [
-    pytest.param("states.pomdpx", _pomdpx(f"<NumValues>{HUGE}</NumValues>", TWO, TWO), "--max-states", id="pomdpx-states"),
-    pytest.param("actions.pomdpx", _pomdpx(TWO, TWO, f"<NumValues>{HUGE}</NumValues>"), "--max-values",
-                 id="pomdpx-actions"),
+    pytest.param(
+        "states.pomdpx", _pomdpx(f"<NumValues>{HUGE}</NumValues>", TWO, TWO), "--max-states", id="pomdpx-states"
+    ),
+    pytest.param(
+        "actions.pomdpx", _pomdpx(TWO, TWO, f"<NumValues>{HUGE}</NumValues>"), "--max-values", id="pomdpx-actions"
+    ),
     pytest.param("obs.pomdpx", _pomdpx(TWO, f"<NumValues>{HUGE}</NumValues>", TWO), "--max-values", id="pomdpx-obs"),
-    pytest.param("actions.pomdp", f"discount: 0.95\nstates: 2\nactions: {HUGE}\nobservations: 2\n", "--max-values",
-                 id="pomdp-actions"),
-    pytest.param("obs.pomdp", f"discount: 0.95\nstates: 2\nactions: 2\nobservations: {HUGE}\n", "--max-values",
-                 id="pomdp-obs"),
-    pytest.param("states.pomdp", f"discount: 0.95\nstates: {HUGE}\nactions: 2\nobservations: 2\n", "--max-states",
-                 id="pomdp-states"),
+    pytest.param(
+        "actions.pomdp",
+        f"discount: 0.95\nstates: 2\nactions: {HUGE}\nobservations: 2\n",
+        "--max-values",
+        id="pomdp-actions",
+    ),
+    pytest.param(
+        "obs.pomdp", f"discount: 0.95\nstates: 2\nactions: 2\nobservations: {HUGE}\n", "--max-values", id="pomdp-obs"
+    ),
+    pytest.param(
+        "states.pomdp",
+        f"discount: 0.95\nstates: {HUGE}\nactions: 2\nobservations: 2\n",
+        "--max-states",
+        id="pomdp-states",
+    ),
 ]
 
 
@@ -97,8 +114,9 @@ def test_a_pomdpx_table_of_1_06e8_entries_is_refused(tmp_path: Path) -> None:
 </Variable><StateTransitionFunction><CondProb><Var>s1</Var><Parent>s0</Parent><Parameter type="TBL">
 <Entry><Instance>- -</Instance><ProbTable>uniform</ProbTable></Entry></Parameter></CondProb>
 </StateTransitionFunction></pomdpx>""")
-    assert_refused(*refused("solve", str(model), "-o", str(tmp_path / "p.xml")), "106090000 numbers",
-                   "--max-table-size lifts it")
+    assert_refused(
+        *refused("solve", str(model), "-o", str(tmp_path / "p.xml")), "106090000 numbers", "--max-table-size lifts it"
+    )
 
 
 # --- recordings ---------------------------------------------------------------------------------
@@ -117,13 +135,15 @@ def _string(text: str) -> bytes:
 
 def _bomb(path: Path, unpacked: int, chunks: int = 1) -> None:
     """An MCAP file whose chunks unpack to ``unpacked`` bytes each of messages full of zeros."""
-    channel = _record(0x04, struct.pack("<HH", 1, 0) + _string("pepper/r1/obs/speech") + _string("json")
-                      + struct.pack("<I", 0))
+    channel = _record(
+        0x04, struct.pack("<HH", 1, 0) + _string("pepper/r1/obs/speech") + _string("json") + struct.pack("<I", 0)
+    )
     message = _record(0x05, struct.pack("<HIQQ", 1, 0, 1, 1) + b"\0" * 1000)
     inner = channel + message * (unpacked // len(message))
     data = zstandard.ZstdCompressor(level=19).compress(inner)
-    chunk = _record(0x06, struct.pack("<QQQI", 0, 0, len(inner), 0) + _string("zstd") + struct.pack("<Q", len(data))
-                    + data)
+    chunk = _record(
+        0x06, struct.pack("<QQQI", 0, 0, len(inner), 0) + _string("zstd") + struct.pack("<Q", len(data)) + data
+    )
     header = _record(0x01, _string("") + _string("bomb"))
     data_end = _record(0x0F, struct.pack("<I", 0))
     footer = _record(0x02, struct.pack("<QQI", 0, 0, 0))
@@ -183,10 +203,16 @@ def test_replay_check_of_a_file_without_turns_fails(tmp_path: Path, make: Callab
 
 def test_a_policy_declaring_10_to_the_8_alpha_vectors_is_refused(tmp_path: Path) -> None:
     policy = tmp_path / "huge.policy"
-    policy.write_text(f'<?xml version="1.0"?>\n<Policy stratum="distance"><AlphaVector vectorLength="3" '
-                      f'numObsValue="1" numVectors="{HUGE}">'
-                      + '<Vector action="0" obsValue="0">0 0 0</Vector>' * 10 + "</AlphaVector></Policy>")
+    policy.write_text(
+        f'<?xml version="1.0"?>\n<Policy stratum="distance"><AlphaVector vectorLength="3" '
+        f'numObsValue="1" numVectors="{HUGE}">'
+        + '<Vector action="0" obsValue="0">0 0 0</Vector>' * 10
+        + "</AlphaVector></Policy>"
+    )
     # (the paper model logs the rows it rescales: --log-level warning keeps stderr to the refusal)
-    assert_refused(*refused("evaluate", "paper", str(policy), "--log-level", "warning"), str(policy),
-                   "300000000 numbers, over the cap",
-                   "--max-table-size lifts it")
+    assert_refused(
+        *refused("evaluate", "paper", str(policy), "--log-level", "warning"),
+        str(policy),
+        "300000000 numbers, over the cap",
+        "--max-table-size lifts it",
+    )

@@ -44,16 +44,42 @@ def test_service_for_one_machine_loads_and_serves(tmp_path: Path, capsys: pytest
     assert _json(zconf, "mode") == "peer"
     assert _json(zconf, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
     # The service runs with it (on a free port here, for tests that run beside this one).
-    service = Process([sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(path),
-                       "--listen", f"tcp/127.0.0.1:{free_port()}"], ready="service ready")
+    service = Process(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp",
+            "serve",
+            "--config",
+            str(path),
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+        ],
+        ready="service ready",
+    )
     service.stop()
 
 
 def test_service_and_bridge_through_a_named_router(tmp_path: Path) -> None:
     service, bridge = tmp_path / "service.toml", tmp_path / "bridge.toml"
     assert main(["init", "service", "-o", str(service), "--router", "192.0.2.10"]) == 0
-    assert main(["init", "bridge", "-o", str(bridge), "--router", "router.lan:7448", "--robot", "r7",
-                 "--robot-url", "tcp://192.0.2.20:9559"]) == 0
+    assert (
+        main(
+            [
+                "init",
+                "bridge",
+                "-o",
+                str(bridge),
+                "--router",
+                "router.lan:7448",
+                "--robot",
+                "r7",
+                "--robot-url",
+                "tcp://192.0.2.20:9559",
+            ]
+        )
+        == 0
+    )
     zconf = zenoh_config("listen", load_config(service).zenoh)
     assert _json(zconf, "mode") == "client"
     assert _json(zconf, "connect/endpoints") == ["tcp/192.0.2.10:7447"]
@@ -147,7 +173,14 @@ def test_secured_with_passwords(tmp_path: Path) -> None:
 def test_secured_with_certificates_for_named_hosts(tmp_path: Path) -> None:
     prefix = "/etc/pepper-pomdp/secured"
     folder = _secured(tmp_path, "--auth", "mtls", "--router-host", "192.0.2.10", "--prefix", prefix)
-    for name in ("ca.pem", "router.pem", "router.key", "pepper-service.pem", "pepper-bridge-r1.key", "pepper-watch.pem"):
+    for name in (
+        "ca.pem",
+        "router.pem",
+        "router.key",
+        "pepper-service.pem",
+        "pepper-bridge-r1.key",
+        "pepper-watch.pem",
+    ):
         assert (folder / "tls" / name).is_file(), name
     router = zenoh.Config.from_file(str(folder / "router.json5"))
     # For other hosts the router listens on every interface; the paths are where the files will be.
@@ -159,8 +192,12 @@ def test_secured_with_certificates_for_named_hosts(tmp_path: Path) -> None:
     bridge = zenoh.Config.from_file(str(folder / "bridge-r1-zenoh.json5"))
     assert _json(bridge, "transport/link/tls/connect_certificate") == f"{prefix}/tls/pepper-bridge-r1.pem"
     # The clients check the router's name: the certificate names the host given.
-    text = subprocess.run(["openssl", "x509", "-in", str(folder / "tls" / "router.pem"), "-noout", "-text"],
-                          capture_output=True, text=True, check=True).stdout
+    text = subprocess.run(
+        ["openssl", "x509", "-in", str(folder / "tls" / "router.pem"), "-noout", "-text"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "IP Address:192.0.2.10" in text
 
 
@@ -173,8 +210,9 @@ def test_secured_with_certificates_on_one_machine_needs_no_edit(tmp_path: Path) 
     assert key == str(folder.resolve() / "tls" / "pepper-service.key")  # not /run/credentials/...
 
 
-def test_secured_without_openssl_says_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_secured_without_openssl_says_so(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
     assert main(["init", "secured", str(tmp_path / "s"), "--auth", "mtls"]) == 1
     err = capsys.readouterr().err

@@ -41,7 +41,8 @@ def test_replay_with_no_service_on_the_bus_fails_within_seconds(tmp_path: Path) 
     assert done.returncode == 1, done.stdout + done.stderr
     assert done.stderr.strip().splitlines() == [
         "pepper-pomdp replay: error: no service on the bus: no pepper/@service/* liveliness token within 5 s "
-        "(is `pepper-pomdp serve` running, and reachable with these zenoh settings?)"]
+        "(is `pepper-pomdp serve` running, and reachable with these zenoh settings?)"
+    ]
     assert elapsed < 15, elapsed  # 5 s of looking, plus starting Python and zenoh
 
 
@@ -104,8 +105,9 @@ def test_replay_at_the_recorded_pace_that_nothing_answers_says_so_and_fails(tmp_
     assert done.returncode == 1, done.stdout + done.stderr
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 2 and lines[0].startswith("note: nothing has answered the "), lines
-    assert lines[1] == ("pepper-pomdp replay: error: the service never answered: no belief snapshot of r1 "
-                        "for 8 observations"), lines
+    assert lines[1] == (
+        "pepper-pomdp replay: error: the service never answered: no belief snapshot of r1 for 8 observations"
+    ), lines
 
 
 def test_replay_of_a_recording_without_observations_fails(tmp_path: Path) -> None:
@@ -114,4 +116,5 @@ def test_replay_of_a_recording_without_observations_fails(tmp_path: Path) -> Non
     done = run("replay", "--fast", str(empty), "-e", f"tcp/127.0.0.1:{free_port()}")
     assert done.returncode == 1
     assert done.stderr.strip().splitlines() == [
-        f"pepper-pomdp replay: error: nothing to replay: {empty} held no message; {empty}: the file is empty"]
+        f"pepper-pomdp replay: error: nothing to replay: {empty} held no message; {empty}: the file is empty"
+    ]

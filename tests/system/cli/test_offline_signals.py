@@ -26,10 +26,18 @@ def _random_pomdp(path: Path, states: int = 80, actions: int = 4, observations: 
     rng = np.random.default_rng(seed)
     lines = [f"discount: 0.95\nvalues: reward\nstates: {states}\nactions: {actions}\nobservations: {observations}\n"]
     for a in range(actions):
-        lines.append(f"T: {a}\n" + "\n".join(" ".join(f"{p:.8f}" for p in row / row.sum())
-                                              for row in rng.random((states, states)) ** 4) + "\n")
-        lines.append(f"O: {a}\n" + "\n".join(" ".join(f"{p:.8f}" for p in row / row.sum())
-                                              for row in rng.random((states, observations)) ** 4) + "\n")
+        lines.append(
+            f"T: {a}\n"
+            + "\n".join(" ".join(f"{p:.8f}" for p in row / row.sum()) for row in rng.random((states, states)) ** 4)
+            + "\n"
+        )
+        lines.append(
+            f"O: {a}\n"
+            + "\n".join(
+                " ".join(f"{p:.8f}" for p in row / row.sum()) for row in rng.random((states, observations)) ** 4
+            )
+            + "\n"
+        )
         lines.extend(f"R: {a} : {s} : * : * {rng.normal():.4f}\n" for s in range(states))
     path.write_text("".join(lines))
 

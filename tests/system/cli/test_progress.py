@@ -20,8 +20,13 @@ ENV = {**os.environ, "PEPPER_PROGRESS_INTERVAL": "0.2"}
 
 
 def _run(*args: str, interval: str = "0.2") -> subprocess.CompletedProcess[str]:
-    result = subprocess.run([sys.executable, "-m", "pepper_pomdp", *args], capture_output=True, text=True,
-                            timeout=100, env={**ENV, "PEPPER_PROGRESS_INTERVAL": interval})
+    result = subprocess.run(
+        [sys.executable, "-m", "pepper_pomdp", *args],
+        capture_output=True,
+        text=True,
+        timeout=100,
+        env={**ENV, "PEPPER_PROGRESS_INTERVAL": interval},
+    )
     assert result.returncode == 0, result.stderr
     return result
 
@@ -47,7 +52,11 @@ def test_evaluate_prints_progress_lines(tmp_path: Path) -> None:
 
 
 def test_short_work_prints_no_progress_line(tmp_path: Path) -> None:
-    result = subprocess.run([sys.executable, "-m", "pepper_pomdp", "simulate-users", "--sessions", "3", "-o",
-                             str(tmp_path / "few")], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "pepper_pomdp", "simulate-users", "--sessions", "3", "-o", str(tmp_path / "few")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     assert "simulate-users:" not in result.stderr

@@ -44,7 +44,9 @@ def swapped_policy(tmp_path: Path, a: str, b: str) -> Path:
 @pytest.mark.timeout(200)
 def test_the_demos_dialogue_recorded_through_the_bus_replays_with_zero_differences(tmp_path: Path) -> None:
     recordings = tmp_path / "recordings"
-    demo = run("demo", "--time-scale", "0.5", "--zenoh-port", str(free_port()), "--record", str(recordings), timeout=150)
+    demo = run(
+        "demo", "--time-scale", "0.5", "--zenoh-port", str(free_port()), "--record", str(recordings), timeout=150
+    )
     assert demo.returncode == 0, demo.stdout + demo.stderr
     (path,) = recordings.glob("*.mcap")
     recording = read_recording(path)
@@ -58,8 +60,12 @@ def test_the_demos_dialogue_recorded_through_the_bus_replays_with_zero_differenc
     changed = run("replay", "--check", str(path), "--policy", str(swapped_policy(tmp_path, "Cheer", "Shy")))
     assert changed.returncode == 1, changed.stdout + changed.stderr
     lines = changed.stdout.splitlines()
-    assert lines[0].startswith("robot pepper, turn 4: recorded Cheer (dialogue)") and "replayed Shy (dialogue)" in lines[0]
-    assert lines[1].startswith("robot pepper, turn 5: recorded Shy (dialogue)") and "replayed Cheer (dialogue)" in lines[1]
+    assert (
+        lines[0].startswith("robot pepper, turn 4: recorded Cheer (dialogue)") and "replayed Shy (dialogue)" in lines[0]
+    )
+    assert (
+        lines[1].startswith("robot pepper, turn 5: recorded Shy (dialogue)") and "replayed Cheer (dialogue)" in lines[1]
+    )
     assert lines[-1].endswith(": 2 differing turns")
 
 
@@ -68,8 +74,9 @@ def test_a_recorder_killed_mid_session_leaves_a_file_replay_reads_to_the_last_fl
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     service = Process([*CLI, "serve", "--listen", endpoint], ready="service ready")
-    recorder = Process([*CLI, "record", "-o", str(tmp_path), "--flush", "0.2", "--connect", endpoint],
-                       ready="recording pepper/*/**")
+    recorder = Process(
+        [*CLI, "record", "-o", str(tmp_path), "--flush", "0.2", "--connect", endpoint], ready="recording pepper/*/**"
+    )
     probe = Probe(endpoint)
     try:
         time.sleep(1.5)  # the peers find each other through the service

@@ -120,7 +120,9 @@ def test_both_secured_routers_have_the_same_rules() -> None:
     """(d) and (e) differ only in how a subject is known: user name or certificate common name."""
     import json
 
-    acl, mtls = (json.loads(deploy_config(name).get_json("access_control")) for name in ("router-acl.json5", "router-mtls.json5"))
+    acl, mtls = (
+        json.loads(deploy_config(name).get_json("access_control")) for name in ("router-acl.json5", "router-mtls.json5")
+    )
     assert acl["rules"] == mtls["rules"]
     assert acl["policies"] == mtls["policies"]
     names = {s["id"]: s.get("usernames") for s in acl["subjects"]}
@@ -131,7 +133,9 @@ def test_both_secured_routers_have_the_same_rules() -> None:
     assert {r for policy in acl["policies"] for r in policy["rules"]} == rule_ids
 
 
-@pytest.mark.parametrize(("name", "user"), [("service-client-acl.json5", "pepper-service"), ("bridge-client-acl.json5", "pepper-bridge-r1")])
+@pytest.mark.parametrize(
+    ("name", "user"), [("service-client-acl.json5", "pepper-service"), ("bridge-client-acl.json5", "pepper-bridge-r1")]
+)
 def test_acl_client_configs_match_the_example_credentials(name: str, user: str) -> None:
     import json
 
@@ -163,7 +167,9 @@ def _acl_client(port: int, name: str, user: str | None = None, password: str | N
     overrides = {"connect/endpoints": f'["tcp/127.0.0.1:{port}"]'}
     if user is not None:
         overrides["transport/auth/usrpwd/user"] = json5_str(user)
-        overrides["transport/auth/usrpwd/password"] = json5_str(password if password is not None else _credentials()[user])
+        overrides["transport/auth/usrpwd/password"] = json5_str(
+            password if password is not None else _credentials()[user]
+        )
     return deploy_config(name, overrides)
 
 
@@ -192,7 +198,10 @@ def test_d_only_the_service_commands_the_robot(acl_sessions, acl_configs) -> Non
     s["bridge"].declare_subscriber("pepper/r1/cmd/action", commands)
     _denied_then_allowed(
         commands,
-        denied=[(c["bridge2"], "pepper/r1/cmd/action"), (c["watch"], "pepper/r1/cmd/action")],  # another bridge, a watcher
+        denied=[
+            (c["bridge2"], "pepper/r1/cmd/action"),
+            (c["watch"], "pepper/r1/cmd/action"),
+        ],  # another bridge, a watcher
         allowed=(c["service"], "pepper/r1/cmd/action"),
         tag="cmd",
     )
@@ -383,7 +392,9 @@ def test_ca(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     good = tmp_path_factory.mktemp("ca")
     rogue = tmp_path_factory.mktemp("rogue-ca")
     for directory in (good, rogue):
-        result = subprocess.run(["bash", str(script), str(directory), "r1", "r2"], capture_output=True, text=True, timeout=60)
+        result = subprocess.run(
+            ["bash", str(script), str(directory), "r1", "r2"], capture_output=True, text=True, timeout=60
+        )
         assert result.returncode == 0, result.stderr
     return {"good": good, "rogue": rogue}
 
@@ -395,7 +406,10 @@ def test_make_test_ca_makes_what_the_configs_name(test_ca: dict[str, Path]) -> N
     assert "ca.pem" in names
     text = subprocess.run(
         ["openssl", "x509", "-in", str(test_ca["good"] / "router.pem"), "-noout", "-text"],
-        capture_output=True, text=True, check=True, timeout=30,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=30,
     ).stdout
     assert "DNS:localhost" in text and "IP Address:127.0.0.1" in text
     assert (test_ca["good"] / "pepper-service.key").stat().st_mode & 0o077 == 0
@@ -434,6 +448,7 @@ def _mtls_client(port: int, name: str, ca_dir: Path, cn: str | None, trust: Path
 def test_e_mtls_only_the_service_certificate_commands(mtls_router: int, test_ca: dict[str, Path]) -> None:
     ca = test_ca["good"]
     with ExitStack() as stack:
+
         def open_as(name: str, cn: str):
             return stack.enter_context(zenoh.open(_mtls_client(mtls_router, name, ca, cn)))
 
@@ -446,7 +461,10 @@ def test_e_mtls_only_the_service_certificate_commands(mtls_router: int, test_ca:
         def config(name: str, cn: str):
             return _mtls_client(mtls_router, name, ca, cn)
 
-        watcher, other_bridge = config("bridge-client-mtls.json5", "pepper-watch"), config("bridge-client-mtls.json5", "pepper-bridge-r2")
+        watcher, other_bridge = (
+            config("bridge-client-mtls.json5", "pepper-watch"),
+            config("bridge-client-mtls.json5", "pepper-bridge-r2"),
+        )
         _denied_then_allowed(
             commands,
             denied=[(watcher, "pepper/r1/cmd/action"), (other_bridge, "pepper/r1/cmd/action")],

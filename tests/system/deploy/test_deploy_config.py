@@ -97,7 +97,9 @@ def _rewrite(toml: Path, tmp_path: Path) -> Path:
     return out
 
 
-def _start(argv: list[str], tmp_path: Path, name: str, notify: Path, watchdog_usec: int) -> tuple[subprocess.Popen[bytes], Path]:
+def _start(
+    argv: list[str], tmp_path: Path, name: str, notify: Path, watchdog_usec: int
+) -> tuple[subprocess.Popen[bytes], Path]:
     heartbeat = tmp_path / f"{name}.heartbeat"
     env = {
         **os.environ,
@@ -138,17 +140,42 @@ def test_programs_notify_ready_ping_the_watchdog_and_stop_cleanly(tmp_path: Path
     service = bridge = None
     try:
         service, service_beat = _start(
-            [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(_rewrite(CONFIG / "service.toml", tmp_path)),
-             "--listen", f"tcp/127.0.0.1:{port}"],
-            tmp_path, "service", service_sd.path, watchdog_usec,
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp",
+                "serve",
+                "--config",
+                str(_rewrite(CONFIG / "service.toml", tmp_path)),
+                "--listen",
+                f"tcp/127.0.0.1:{port}",
+            ],
+            tmp_path,
+            "service",
+            service_sd.path,
+            watchdog_usec,
         )
         service_sd.collect(time.monotonic() + 45, stop_when="READY=1")
         assert "READY=1" in service_sd.states(), (tmp_path / "service.log").read_text()[-3000:]
 
         bridge, bridge_beat = _start(
-            [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(_rewrite(CONFIG / "bridge.toml", tmp_path)),
-             "--robot-url", f"tcp://127.0.0.1:{robot_port}", "--robot", "r1", "--connect", f"tcp/127.0.0.1:{port}"],
-            tmp_path, "bridge", bridge_sd.path, watchdog_usec,
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi",
+                "--config",
+                str(_rewrite(CONFIG / "bridge.toml", tmp_path)),
+                "--robot-url",
+                f"tcp://127.0.0.1:{robot_port}",
+                "--robot",
+                "r1",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+            ],
+            tmp_path,
+            "bridge",
+            bridge_sd.path,
+            watchdog_usec,
         )
         bridge_sd.collect(time.monotonic() + 30, stop_when="READY=1")
         assert "READY=1" in bridge_sd.states(), (tmp_path / "bridge.log").read_text()[-3000:]

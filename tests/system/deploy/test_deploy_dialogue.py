@@ -40,7 +40,14 @@ pytest.importorskip("qi")
 
 pytestmark = pytest.mark.timeout(150)
 
-PAPER_SAYS = ["Come on, here!", "Let's talk with me.", "Hello.", "You look so sad! I will encourage you!", "I am shy", "Goodbye."]
+PAPER_SAYS = [
+    "Come on, here!",
+    "Let's talk with me.",
+    "Hello.",
+    "You look so sad! I will encourage you!",
+    "I am shy",
+    "Goodbye.",
+]
 CREDENTIALS = DEPLOY_ZENOH / "credentials.txt.example"
 FORGE_SECONDS = 2.0
 
@@ -65,8 +72,12 @@ def _plain(tmp: Path) -> Iterator[Topology]:
     with ZenohProcess("router.json5", {"listen/endpoints": f'["{endpoint}"]'}):
         service = ["--zenoh-config", str(DEPLOY_ZENOH / "service-client.json5"), "--connect", endpoint]
         bridge = ["--zenoh-config", str(DEPLOY_ZENOH / "bridge-client.json5"), "--connect", endpoint]
-        yield Topology("plain", endpoint, {"service": service, "bridge-r1": bridge, "bridge-r2": bridge, "watch": bridge},
-                       secured=False)
+        yield Topology(
+            "plain",
+            endpoint,
+            {"service": service, "bridge-r1": bridge, "bridge-r2": bridge, "watch": bridge},
+            secured=False,
+        )
 
 
 def _acl(tmp: Path) -> Iterator[Topology]:
@@ -76,26 +87,44 @@ def _acl(tmp: Path) -> Iterator[Topology]:
     passwords = dict(line.split(":", 1) for line in CREDENTIALS.read_text().splitlines())
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    overrides = {"listen/endpoints": f'["{endpoint}"]', "transport/auth/usrpwd/dictionary_file": json5_str(str(dictionary))}
+    overrides = {
+        "listen/endpoints": f'["{endpoint}"]',
+        "transport/auth/usrpwd/dictionary_file": json5_str(str(dictionary)),
+    }
     with ZenohProcess("router-acl.json5", overrides):
-        def as_user(config: str, user: str) -> list[str]:
-            return ["--zenoh-config", str(DEPLOY_ZENOH / config), "--connect", endpoint,
-                    *_cfg("transport/auth/usrpwd/user", user), *_cfg("transport/auth/usrpwd/password", passwords[user])]
 
-        yield Topology("acl", endpoint, {
-            "service": ["--zenoh-config", str(DEPLOY_ZENOH / "service-client-acl.json5"), "--connect", endpoint],
-            "bridge-r1": ["--zenoh-config", str(DEPLOY_ZENOH / "bridge-client-acl.json5"), "--connect", endpoint],
-            "bridge-r2": as_user("bridge-client-acl.json5", "pepper-bridge-r2"),
-            "watch": as_user("bridge-client-acl.json5", "pepper-watch"),
-        })
+        def as_user(config: str, user: str) -> list[str]:
+            return [
+                "--zenoh-config",
+                str(DEPLOY_ZENOH / config),
+                "--connect",
+                endpoint,
+                *_cfg("transport/auth/usrpwd/user", user),
+                *_cfg("transport/auth/usrpwd/password", passwords[user]),
+            ]
+
+        yield Topology(
+            "acl",
+            endpoint,
+            {
+                "service": ["--zenoh-config", str(DEPLOY_ZENOH / "service-client-acl.json5"), "--connect", endpoint],
+                "bridge-r1": ["--zenoh-config", str(DEPLOY_ZENOH / "bridge-client-acl.json5"), "--connect", endpoint],
+                "bridge-r2": as_user("bridge-client-acl.json5", "pepper-bridge-r2"),
+                "watch": as_user("bridge-client-acl.json5", "pepper-watch"),
+            },
+        )
 
 
 def _mtls(tmp: Path) -> Iterator[Topology]:
     if shutil.which("openssl") is None or shutil.which("bash") is None:
         pytest.skip("openssl and bash are needed to make test certificates")
     ca = tmp / "tls"
-    made = subprocess.run(["bash", str(REPO / "deploy" / "make-test-ca.sh"), str(ca), "r1", "r2"],
-                          capture_output=True, text=True, timeout=60)
+    made = subprocess.run(
+        ["bash", str(REPO / "deploy" / "make-test-ca.sh"), str(ca), "r1", "r2"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert made.returncode == 0, made.stderr
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
@@ -106,18 +135,28 @@ def _mtls(tmp: Path) -> Iterator[Topology]:
         "transport/link/tls/listen_private_key": json5_str(str(ca / "router.key")),
     }
     with ZenohProcess("router-mtls.json5", overrides):
-        def as_cn(config: str, cn: str) -> list[str]:
-            return ["--zenoh-config", str(DEPLOY_ZENOH / config), "--connect", endpoint,
-                    *_cfg("transport/link/tls/root_ca_certificate", str(ca / "ca.pem")),
-                    *_cfg("transport/link/tls/connect_certificate", str(ca / f"{cn}.pem")),
-                    *_cfg("transport/link/tls/connect_private_key", str(ca / f"{cn}.key"))]
 
-        yield Topology("mtls", endpoint, {
-            "service": as_cn("service-client-mtls.json5", "pepper-service"),
-            "bridge-r1": as_cn("bridge-client-mtls.json5", "pepper-bridge-r1"),
-            "bridge-r2": as_cn("bridge-client-mtls.json5", "pepper-bridge-r2"),
-            "watch": as_cn("bridge-client-mtls.json5", "pepper-watch"),
-        })
+        def as_cn(config: str, cn: str) -> list[str]:
+            return [
+                "--zenoh-config",
+                str(DEPLOY_ZENOH / config),
+                "--connect",
+                endpoint,
+                *_cfg("transport/link/tls/root_ca_certificate", str(ca / "ca.pem")),
+                *_cfg("transport/link/tls/connect_certificate", str(ca / f"{cn}.pem")),
+                *_cfg("transport/link/tls/connect_private_key", str(ca / f"{cn}.key")),
+            ]
+
+        yield Topology(
+            "mtls",
+            endpoint,
+            {
+                "service": as_cn("service-client-mtls.json5", "pepper-service"),
+                "bridge-r1": as_cn("bridge-client-mtls.json5", "pepper-bridge-r1"),
+                "bridge-r2": as_cn("bridge-client-mtls.json5", "pepper-bridge-r2"),
+                "watch": as_cn("bridge-client-mtls.json5", "pepper-watch"),
+            },
+        )
 
 
 ROUTERS = {"plain": _plain, "acl": _acl, "mtls": _mtls}
@@ -137,7 +176,9 @@ def _watch(flags: list[str]) -> Process:
 
 
 def _beliefs(watch: Process) -> list[dict[str, object]]:
-    return [json.loads(line.split(" ", 1)[1]) for line in list(watch.lines) if line.startswith("pepper/r1/state/belief ")]
+    return [
+        json.loads(line.split(" ", 1)[1]) for line in list(watch.lines) if line.startswith("pepper/r1/state/belief ")
+    ]
 
 
 def test_the_dialogue_goes_through_and_other_credentials_get_nothing(topology: Topology, tmp_path: Path) -> None:
@@ -153,12 +194,33 @@ def test_the_dialogue_goes_through_and_other_credentials_get_nothing(topology: T
         started.append(snooper)
         # At the scenario's own pace (not twice as fast as elsewhere): five processes
         # and a router share the machine here, and a late turn would merge two of the user's.
-        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen",
-                          f"tcp://127.0.0.1:{qi_port}", "--scenario", "paper", "--time-scale", "1.0"],
-                         ready="ready tcp://", timeout=30)
+        pepper = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi.virtual",
+                "--listen",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--scenario",
+                "paper",
+                "--time-scale",
+                "1.0",
+            ],
+            ready="ready tcp://",
+            timeout=30,
+        )
         started.append(pepper)
-        bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(bridge_config),
-                          *topology.flags["bridge-r1"]], ready="bridge ready")
+        bridge = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi",
+                "--config",
+                str(bridge_config),
+                *topology.flags["bridge-r1"],
+            ],
+            ready="bridge ready",
+        )
         started.append(bridge)
 
         try:
@@ -175,14 +237,29 @@ def test_the_dialogue_goes_through_and_other_credentials_get_nothing(topology: T
         turns = {snapshot["turn"] for snapshot in _beliefs(watcher)}
         assert len(turns) >= len(PAPER_SAYS), sorted(turns)  # type: ignore[type-var]
 
-        forger = Process([sys.executable, "-m", "tests.support.forger", "r1", str(FORGE_SECONDS),
-                          *topology.flags["bridge-r2"]], ready="forging")
+        forger = Process(
+            [sys.executable, "-m", "tests.support.forger", "r1", str(FORGE_SECONDS), *topology.flags["bridge-r2"]],
+            ready="forging",
+        )
         started.append(forger)
         forger.wait_line(lambda line: line.startswith("sent "), FORGE_SECONDS + 10, what="the forger's end")
         forged = [text for text in said(pepper) if text.startswith("FORGED")]
         # r2's bridge publishing observations of another robot, with the product's inject.
-        injected = subprocess.run([sys.executable, "-m", "pepper_pomdp", "inject", "r9", "speech", '{"text": "hello"}',
-                                   *topology.flags["bridge-r2"]], capture_output=True, text=True, timeout=60)
+        injected = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp",
+                "inject",
+                "r9",
+                "speech",
+                '{"text": "hello"}',
+                *topology.flags["bridge-r2"],
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert injected.returncode == 0, injected.stderr  # a denied put is silent: it is the router that drops it
         time.sleep(1.0)
         served_r9 = [line for line in service.lines if "serving robot" in line and '"r9"' in line]

@@ -55,7 +55,9 @@ def compose() -> list[str]:
     pytest.skip("docker-compose is not installed (apt-get install docker-compose)")
 
 
-def _compose_config(compose: list[str], tmp_path: Path, file: Path = COMPOSE, **env: str) -> subprocess.CompletedProcess[str]:
+def _compose_config(
+    compose: list[str], tmp_path: Path, file: Path = COMPOSE, **env: str
+) -> subprocess.CompletedProcess[str]:
     """``compose config`` on ``file`` with exactly the PEPPER_* variables given."""
     env_file = tmp_path / "empty.env"  # so that no .env beside the file leaks in
     env_file.write_text("")

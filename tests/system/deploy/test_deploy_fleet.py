@@ -59,12 +59,27 @@ class ServiceProcess:
 
     def __init__(self, name: str, args: list[str]) -> None:
         self.name = name
-        self.argv = [sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "--log-level", "debug", "serve", *args]
+        self.argv = [
+            sys.executable,
+            "-m",
+            "pepper_pomdp",
+            "--log-format",
+            "json",
+            "--log-level",
+            "debug",
+            "serve",
+            *args,
+        ]
         self.lines: list[str] = []
         self._cond = threading.Condition()
         self.proc = subprocess.Popen(
-            self.argv, cwd=REPO, env=ENV, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            self.argv,
+            cwd=REPO,
+            env=ENV,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         self._readers = [
             threading.Thread(target=self._read, args=(pipe, keep), daemon=True)
@@ -153,25 +168,36 @@ def test_c_fleet_of_real_services_shares_the_robots(tmp_path: Path) -> None:
     config_1.write_text('robots = ["r1", "r2"]\n')
     config_2 = tmp_path / "service-2.toml"
     config_2.write_text(
-        'robots = ["r3"]\n'
-        "[zenoh]\n"
-        f"config = {json.dumps(str(service_client))}\n"
-        f"connect = [{json.dumps(endpoint_b)}]\n"
+        f'robots = ["r3"]\n[zenoh]\nconfig = {json.dumps(str(service_client))}\nconnect = [{json.dumps(endpoint_b)}]\n'
     )
 
     with ExitStack() as stack:
         stack.enter_context(ZenohProcess("router-fleet-a.json5", {"listen/endpoints": _tcp(port_a)}))
-        stack.enter_context(ZenohProcess(
-            "router-fleet-b.json5", {"listen/endpoints": _tcp(port_b), "connect/endpoints": _tcp(port_a)},
-        ))
-        first = stack.enter_context(service("service 1", [
-            "--config", str(config_1),
-            "--zenoh-config", str(service_client.relative_to(REPO)), "--connect", endpoint_b,
-        ]))
+        stack.enter_context(
+            ZenohProcess(
+                "router-fleet-b.json5",
+                {"listen/endpoints": _tcp(port_b), "connect/endpoints": _tcp(port_a)},
+            )
+        )
+        first = stack.enter_context(
+            service(
+                "service 1",
+                [
+                    "--config",
+                    str(config_1),
+                    "--zenoh-config",
+                    str(service_client.relative_to(REPO)),
+                    "--connect",
+                    endpoint_b,
+                ],
+            )
+        )
         second = stack.enter_context(service("service 2", ["--config", str(config_2)]))
 
         # From here on this process has a zenoh session: no more children but through subprocess.
-        bridge = stack.enter_context(zenoh.open(deploy_config("bridge-client.json5", {"connect/endpoints": _tcp(port_a)})))
+        bridge = stack.enter_context(
+            zenoh.open(deploy_config("bridge-client.json5", {"connect/endpoints": _tcp(port_a)}))
+        )
         commands, beliefs, alive = Inbox(), Inbox(), Inbox()
         bridge.declare_subscriber("pepper/*/cmd/action", commands)
         bridge.declare_subscriber("pepper/*/state/belief", beliefs)
@@ -181,9 +207,9 @@ def test_c_fleet_of_real_services_shares_the_robots(tmp_path: Path) -> None:
         tokens = {f"pepper/{r}/alive/service" for r in robots}
         assert alive.wait_for(lambda items: tokens <= {i.key for i in items if i.kind == "PUT"}, WAIT), alive.items
         publishers = {r: bridge.declare_publisher(f"pepper/{r}/obs/distance") for r in robots}
-        assert _wait(lambda: all(p.matching_status.matching for p in publishers.values()), WAIT), (
-            {r: p.matching_status.matching for r, p in publishers.items()}
-        )
+        assert _wait(lambda: all(p.matching_status.matching for p in publishers.values()), WAIT), {
+            r: p.matching_status.matching for r, p in publishers.items()
+        }
 
         seq = dict.fromkeys(robots, 0)
 
@@ -235,10 +261,15 @@ def test_c_fleet_of_real_services_shares_the_robots(tmp_path: Path) -> None:
         assert alive.wait_for(
             lambda items: any(i.kind == "DELETE" and i.key == "pepper/r3/alive/service" for i in items), WAIT
         ), alive.items
-        step({"r1": "none", "r2": "none", "r3": "far"}, {"r1": ["Call", "Speak to", "End"], "r2": ["Call", "Speak to", "End"]})
+        step(
+            {"r1": "none", "r2": "none", "r3": "far"},
+            {"r1": ["Call", "Speak to", "End"], "r2": ["Call", "Speak to", "End"]},
+        )
         time.sleep(SETTLE)
         assert {r: actions(r) for r in robots} == {
-            "r1": ["Call", "Speak to", "End"], "r2": ["Call", "Speak to", "End"], "r3": ["Call", "Speak to"],
+            "r1": ["Call", "Speak to", "End"],
+            "r2": ["Call", "Speak to", "End"],
+            "r3": ["Call", "Speak to"],
         }
         assert sorted(first.robots("turn")) == ["r1"] * 3 + ["r2"] * 3
         gone = [i.key for i in alive.items if i.kind == "DELETE"]

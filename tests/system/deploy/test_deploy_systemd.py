@@ -156,8 +156,9 @@ def test_hardening(name: str) -> None:
 
 
 def test_dropins_cover_both_units_and_both_secured_topologies() -> None:
-    assert DROPINS == sorted(f"{u}-{t}.conf" for u in ("pepper-pomdp", "pepper-bridge", "pepper-router")
-                             for t in ("acl", "mtls"))
+    assert DROPINS == sorted(
+        f"{u}-{t}.conf" for u in ("pepper-pomdp", "pepper-bridge", "pepper-router") for t in ("acl", "mtls")
+    )
 
 
 @pytest.mark.parametrize("dropin", [d for d in DROPINS if not d.startswith("pepper-router-")])

@@ -170,9 +170,11 @@ def test_b_hung_client_is_dropped_after_the_short_lease() -> None:
     """A frozen bridge (SIGSTOP, its TCP connection still open) is seen gone after ~1 s."""
     port = free_port()
     client = {"connect/endpoints": _tcp(port)}
-    with ZenohProcess("router.json5", {"listen/endpoints": _tcp(port)}), ZenohProcess(
-        "bridge-client.json5", client, tokens=("pepper/r1/alive/bridge",)
-    ) as bridge, zenoh.open(deploy_config("service-client.json5", client)) as service:
+    with (
+        ZenohProcess("router.json5", {"listen/endpoints": _tcp(port)}),
+        ZenohProcess("bridge-client.json5", client, tokens=("pepper/r1/alive/bridge",)) as bridge,
+        zenoh.open(deploy_config("service-client.json5", client)) as service,
+    ):
         alive = Inbox()
         service.liveliness().declare_subscriber("pepper/*/alive/**", alive, history=True)
         assert alive.wait_for(lambda items: any(i.kind == "PUT" for i in items), 10), alive.items
@@ -194,15 +196,18 @@ def test_b_hung_client_is_dropped_after_the_short_lease() -> None:
 
 def test_c_fleet_each_service_gets_exactly_its_robots() -> None:
     port_a, port_b = free_port(), free_port()
-    with ZenohProcess("router-fleet-a.json5", {"listen/endpoints": _tcp(port_a)}), ZenohProcess(
-        "router-fleet-b.json5",
-        {"listen/endpoints": _tcp(port_b), "connect/endpoints": _tcp(port_a)},
-    ), ExitStack() as stack:
+    with (
+        ZenohProcess("router-fleet-a.json5", {"listen/endpoints": _tcp(port_a)}),
+        ZenohProcess(
+            "router-fleet-b.json5",
+            {"listen/endpoints": _tcp(port_b), "connect/endpoints": _tcp(port_a)},
+        ),
+        ExitStack() as stack,
+    ):
         on_a = {"connect/endpoints": _tcp(port_a)}
         on_b = {"connect/endpoints": _tcp(port_b)}
         bridges = {
-            robot: stack.enter_context(zenoh.open(deploy_config("bridge-client.json5", on_a)))
-            for robot in ("r1", "r2")
+            robot: stack.enter_context(zenoh.open(deploy_config("bridge-client.json5", on_a))) for robot in ("r1", "r2")
         }
         services = {
             robot: stack.enter_context(zenoh.open(deploy_config("service-client.json5", on_b)))

@@ -35,7 +35,14 @@ pytest.importorskip("qi")
 
 pytestmark = pytest.mark.timeout(120)
 
-PAPER_SAYS = ["Come on, here!", "Let's talk with me.", "Hello.", "You look so sad! I will encourage you!", "I am shy", "Goodbye."]
+PAPER_SAYS = [
+    "Come on, here!",
+    "Let's talk with me.",
+    "Hello.",
+    "You look so sad! I will encourage you!",
+    "I am shy",
+    "Goodbye.",
+]
 PEPPER_POMDP = [sys.executable, "-m", "pepper_pomdp"]
 
 
@@ -62,8 +69,11 @@ def _plain(tmp: Path, stack: ExitStack) -> Topology:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     stack.callback(_router("--config", "plain", "--listen", endpoint).stop)
     config = scaled_service_config(tmp / "service.toml")
-    return Topology(["--config", str(config), "--mode", "client", "--connect", endpoint],
-                    ["--mode", "client", "--connect", endpoint], 0.5)
+    return Topology(
+        ["--config", str(config), "--mode", "client", "--connect", endpoint],
+        ["--mode", "client", "--connect", endpoint],
+        0.5,
+    )
 
 
 def _fleet(tmp: Path, stack: ExitStack) -> Topology:
@@ -72,8 +82,9 @@ def _fleet(tmp: Path, stack: ExitStack) -> Topology:
     stack.callback(_router("--config", "fleet-b", "--listen", b, "--connect", a).stop)
     config = scaled_service_config(tmp / "service.toml")
     # Services on B, bridges on A, as deploy/README.md's (c).
-    return Topology(["--config", str(config), "--mode", "client", "--connect", b],
-                    ["--mode", "client", "--connect", a], 0.5)
+    return Topology(
+        ["--config", str(config), "--mode", "client", "--connect", b], ["--mode", "client", "--connect", a], 0.5
+    )
 
 
 def _acl(tmp: Path, stack: ExitStack) -> Topology:
@@ -82,8 +93,16 @@ def _acl(tmp: Path, stack: ExitStack) -> Topology:
     _init("secured", str(folder), "--auth", "acl", "--port", str(port))
     # The shipped router-acl.json5 by name, with init's passwords.
     dictionary = json.dumps(str(folder / "credentials.txt"))
-    stack.callback(_router("--config", "acl", "--listen", f"tcp/127.0.0.1:{port}",
-                           "--cfg", f"transport/auth/usrpwd/dictionary_file:{dictionary}").stop)
+    stack.callback(
+        _router(
+            "--config",
+            "acl",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--cfg",
+            f"transport/auth/usrpwd/dictionary_file:{dictionary}",
+        ).stop
+    )
     return Topology(["--config", str(_scaled(tmp, folder))], ["--config", str(folder / "bridge-r1.toml")], 0.5)
 
 
@@ -92,9 +111,10 @@ def _scaled(tmp: Path, folder: Path) -> Path:
     (the zenoh file init wrote beside it) under the tests' scaled [turns]."""
     written = (folder / "service.toml").read_text()
     config = scaled_service_config(tmp / "service.toml")
-    zenoh_table = written[written.index("[zenoh]"):written.index("[log]")]
-    config.write_text(config.read_text() + "\n" + zenoh_table.replace('"service-zenoh.json5"',
-                                                                     f'"{folder / "service-zenoh.json5"}"'))
+    zenoh_table = written[written.index("[zenoh]") : written.index("[log]")]
+    config.write_text(
+        config.read_text() + "\n" + zenoh_table.replace('"service-zenoh.json5"', f'"{folder / "service-zenoh.json5"}"')
+    )
     return config
 
 
@@ -124,13 +144,37 @@ def test_the_paper_dialogue_goes_through_the_router(topology: Topology) -> None:
     try:
         service = Process([*PEPPER_POMDP, "--log-format", "json", "serve", *topology.service], ready="service ready")
         started.append(service)
-        pepper = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi.virtual", "--listen",
-                          f"tcp://127.0.0.1:{qi_port}", "--scenario", "paper",
-                          "--time-scale", str(topology.time_scale)], ready="ready tcp://", timeout=30)
+        pepper = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi.virtual",
+                "--listen",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--scenario",
+                "paper",
+                "--time-scale",
+                str(topology.time_scale),
+            ],
+            ready="ready tcp://",
+            timeout=30,
+        )
         started.append(pepper)
-        bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--log-format", "json",
-                          *topology.bridge, "--robot", "r1", "--robot-url", f"tcp://127.0.0.1:{qi_port}"],
-                         ready="bridge ready")
+        bridge = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi",
+                "--log-format",
+                "json",
+                *topology.bridge,
+                "--robot",
+                "r1",
+                "--robot-url",
+                f"tcp://127.0.0.1:{qi_port}",
+            ],
+            ready="bridge ready",
+        )
         started.append(bridge)
         try:
             pepper.wait_line(lambda line: '.say("Goodbye.")' in line, 60, what="the goodbye")
@@ -150,8 +194,14 @@ def test_the_shipped_mtls_router_takes_init_certificates(tmp_path: Path) -> None
     port = free_port()
     _init("secured", str(tmp_path), "--auth", "mtls", "--port", str(port))
     tls = tmp_path / "tls"
-    cfg = [f"transport/link/tls/{key}:{json.dumps(str(tls / file))}" for key, file in (
-        ("root_ca_certificate", "ca.pem"), ("listen_certificate", "router.pem"), ("listen_private_key", "router.key"))]
+    cfg = [
+        f"transport/link/tls/{key}:{json.dumps(str(tls / file))}"
+        for key, file in (
+            ("root_ca_certificate", "ca.pem"),
+            ("listen_certificate", "router.pem"),
+            ("listen_private_key", "router.key"),
+        )
+    ]
     router = _router("--config", "mtls", "--listen", f"tls/127.0.0.1:{port}", *(x for c in cfg for x in ("--cfg", c)))
     try:
         service = Process([*PEPPER_POMDP, "serve", "--config", str(tmp_path / "service.toml")], ready="service ready")

@@ -29,13 +29,20 @@ def _fails(*args: str) -> str:
 
 
 def test_a_missing_credentials_file_is_one_line() -> None:
-    assert "the user name and password dictionary /etc/pepper-pomdp/zenoh/credentials.txt does not exist" in \
-        _fails("--config", "acl", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    assert "the user name and password dictionary /etc/pepper-pomdp/zenoh/credentials.txt does not exist" in _fails(
+        "--config", "acl", "--listen", f"tcp/127.0.0.1:{free_port()}"
+    )
 
 
 def test_a_missing_certificate_is_one_line(tmp_path: Path) -> None:
-    line = _fails("--config", "mtls", "--listen", f"tls/127.0.0.1:{free_port()}",
-                  "--cfg", f'transport/link/tls/root_ca_certificate:"{tmp_path}/ca.pem"')
+    line = _fails(
+        "--config",
+        "mtls",
+        "--listen",
+        f"tls/127.0.0.1:{free_port()}",
+        "--cfg",
+        f'transport/link/tls/root_ca_certificate:"{tmp_path}/ca.pem"',
+    )
     assert f"the TLS root CA certificate {tmp_path}/ca.pem does not exist" in line
 
 
@@ -43,7 +50,9 @@ def test_a_bad_file_and_an_unknown_name_are_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "bad.json5"
     bad.write_text("{ mode: ")
     assert "not a usable zenoh configuration" in _fails("--config", str(bad))
-    assert "nor a shipped router configuration (those are: plain, acl, mtls, fleet-a, fleet-b)" in _fails("--config", "nope")
+    assert "nor a shipped router configuration (those are: plain, acl, mtls, fleet-a, fleet-b)" in _fails(
+        "--config", "nope"
+    )
     assert "not a router's" in _fails("--config", str(Path(__file__).parents[3] / "deploy/zenoh/service-client.json5"))
 
 
@@ -52,7 +61,9 @@ def test_a_port_taken_is_one_line() -> None:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        assert f"cannot listen on tcp/127.0.0.1:{port}: Address already in use" in _fails("--listen", f"tcp/127.0.0.1:{port}")
+        assert f"cannot listen on tcp/127.0.0.1:{port}: Address already in use" in _fails(
+            "--listen", f"tcp/127.0.0.1:{port}"
+        )
 
 
 def test_version_and_list() -> None:
@@ -71,8 +82,13 @@ def test_ready_for_systemd_then_stops_cleanly(tmp_path: Path, signum: int) -> No
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
         sock.bind(str(notify))
         sock.settimeout(20)
-        router = subprocess.Popen([*ROUTER, "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True, env={**os.environ, "NOTIFY_SOCKET": str(notify)})
+        router = subprocess.Popen(
+            [*ROUTER, "--listen", f"tcp/127.0.0.1:{port}"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "NOTIFY_SOCKET": str(notify)},
+        )
         try:
             ready = sock.recv(4096).decode()
             assert "READY=1" in ready and f"STATUS=listening on tcp/127.0.0.1:{port}" in ready

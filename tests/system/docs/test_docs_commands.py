@@ -131,41 +131,26 @@ def _driver(group: list[Block], work: Path) -> str:
                 f"bash -e -x {shlex.quote(str(script))} > {log} 2>&1 < /dev/null"
                 f" || {{ status=$?; echo '--- '{name}' failed ('$status'):'; cat {log}; exit 1; }}"
             ]
-    for number, block in enumerate(
-        group
-    ):  # what the background blocks show once the others are done
+    for number, block in enumerate(group):  # what the background blocks show once the others are done
         if "expect" in block.options:
             log = shlex.quote(str(work.parent / f"block{number}.log"))
             expect = shlex.quote(block.options["expect"])
-            lines.append(
-                f"ready {log} $pid{number} {expect} || {{ echo 'in '{shlex.quote(block.name)}; exit 1; }}"
-            )
+            lines.append(f"ready {log} $pid{number} {expect} || {{ echo 'in '{shlex.quote(block.name)}; exit 1; }}")
     return "\n".join(lines) + "\n"
 
 
 def _needs_qi(group: list[Block]) -> bool:
     """The virtual Pepper, the bridge and the demo run on libqi (PyPI has it for Linux x86_64 only)."""
-    words = {
-        word
-        for block in group
-        for line in block.commands()
-        for word in shlex.split(line, comments=True)
-    }
+    words = {word for block in group for line in block.commands() for word in shlex.split(line, comments=True)}
     return bool({".venv/bin/pepper-bridge", "virtual-pepper", "demo", "make"} & words)
 
 
 def _run(group: list[Block], tmp_path: Path) -> None:
     if _needs_qi(group) and importlib.util.find_spec("qi") is None:
-        pytest.skip(
-            "needs the qi package (libqi), which PyPI has for Linux x86_64 and CPython 3.10-3.12 only"
-        )
-    taken = (
-        _ports_taken() if not NAMESPACE and any("background" in b.options for b in group) else []
-    )
+        pytest.skip("needs the qi package (libqi), which PyPI has for Linux x86_64 and CPython 3.10-3.12 only")
+    taken = _ports_taken() if not NAMESPACE and any("background" in b.options for b in group) else []
     if taken:
-        pytest.skip(
-            f"ports {taken} of 127.0.0.1 are taken here, and no network namespace can be made"
-        )
+        pytest.skip(f"ports {taken} of 127.0.0.1 are taken here, and no network namespace can be made")
     work = _scratch(tmp_path)
     cache = tmp_path.parent.parent / "docs-cache"  # one policy cache for the whole session
     env = {

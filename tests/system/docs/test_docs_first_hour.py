@@ -57,7 +57,10 @@ def _commands(block: str) -> list[str]:
 #: The blocks the tests below run, by document and anchor: what test_every_such_command_is_run_here
 #: counts as run (each test runs every line of its block of these kinds).
 RUN = [
-    ("deploy/README.md", "pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload\nsudo systemctl enable --now"),
+    (
+        "deploy/README.md",
+        "pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload\nsudo systemctl enable --now",
+    ),
     ("deploy/README.md", "pepper-router-acl.conf"),
     ("deploy/README.md", "pepper-router-mtls.conf"),
     ("deploy/README.md", "PEPPER_ROUTER_ARGS="),
@@ -101,12 +104,16 @@ def _bash(block: str, root: Path, cwd: Path | None = None) -> subprocess.Complet
     for name, text in STANDINS.items():
         (stubs / name).write_text(text)
         (stubs / name).chmod(0o755)
-    text = (block.replace("/opt/pepper-pomdp/venv/bin/", f"{BIN}/")
-            .replace("/opt/pepper-pomdp/src/", f"{REPO}/").replace("/etc/", f"{root}/etc/"))
+    text = (
+        block.replace("/opt/pepper-pomdp/venv/bin/", f"{BIN}/")
+        .replace("/opt/pepper-pomdp/src/", f"{REPO}/")
+        .replace("/etc/", f"{root}/etc/")
+    )
     script = 'sudo() { "$@"; }\nset -e\n' + text
     env = {**os.environ, "ROOT": str(root), "PATH": f"{stubs}:{BIN}:{os.environ['PATH']}"}
-    result = subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60, env=env,
-                            cwd=cwd or root)
+    result = subprocess.run(
+        ["bash", "-c", script], capture_output=True, text=True, timeout=60, env=env, cwd=cwd or root
+    )
     assert result.returncode == 0, f"{text}\n--- stderr:\n{result.stderr}"
     return result
 
@@ -117,11 +124,16 @@ def _calls(root: Path) -> list[str]:
 
 # --- deploy/README.md, section 2 and 3: the router unit ------------------------------------------
 
-@pytest.mark.parametrize(("anchor", "dropin"), [
-    ("pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload\nsudo systemctl enable --now", None),
-    ("pepper-router-acl.conf", "pepper-router-acl.conf"),
-    ("pepper-router-mtls.conf", "pepper-router-mtls.conf"),
-], ids=["plain", "acl", "mtls"])
+
+@pytest.mark.parametrize(
+    ("anchor", "dropin"),
+    [
+        ("pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload\nsudo systemctl enable --now", None),
+        ("pepper-router-acl.conf", "pepper-router-acl.conf"),
+        ("pepper-router-mtls.conf", "pepper-router-mtls.conf"),
+    ],
+    ids=["plain", "acl", "mtls"],
+)
 def test_router_unit_installs(tmp_path: Path, anchor: str, dropin: str | None) -> None:
     root = tmp_path
     block = _block("deploy/README.md", anchor)
@@ -139,11 +151,16 @@ def test_router_unit_installs(tmp_path: Path, anchor: str, dropin: str | None) -
 
 def test_router_unit_starts_with_the_installed_file(tmp_path: Path) -> None:
     """What the plain unit's ExecStart runs, on the file (b) installs: a free port instead of 7447."""
-    _bash(_block("deploy/README.md", "pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload"), tmp_path)
+    _bash(
+        _block("deploy/README.md", "pepper-router.service /etc/systemd/system/\nsudo systemctl daemon-reload"), tmp_path
+    )
     unit = (tmp_path / "etc" / "systemd" / "system" / "pepper-router.service").read_text()
     (exec_start,) = re.findall(r"^ExecStart=(.+)$", unit, re.MULTILINE)
-    argv = shlex.split(exec_start.replace("$PEPPER_ROUTER_ARGS", "").replace("/opt/pepper-pomdp/venv/bin/", f"{BIN}/")
-                       .replace("/etc/", f"{tmp_path}/etc/"))
+    argv = shlex.split(
+        exec_start.replace("$PEPPER_ROUTER_ARGS", "")
+        .replace("/opt/pepper-pomdp/venv/bin/", f"{BIN}/")
+        .replace("/etc/", f"{tmp_path}/etc/")
+    )
     router = Process([*argv, "--listen", f"tcp/127.0.0.1:{free_port()}"], ready="listening on")
     router.stop()
     assert router.proc.returncode == 0
@@ -175,6 +192,7 @@ def test_router_by_hand(tmp_path: Path) -> None:
 
 # --- init: deploy/README.md (e) and README.md ------------------------------------------------------
 
+
 def _first_hour(doc: str, block: str, tmp_path: Path, secured: str, scheme: str) -> None:
     """Run the init lines of ``block``, then its router and service as written on a free port."""
     lines = _commands(block)
@@ -186,14 +204,29 @@ def _first_hour(doc: str, block: str, tmp_path: Path, secured: str, scheme: str)
         for line in lines:
             argv = shlex.split(line)
             if argv[:2] == ["pepper-pomdp", "router"]:
-                started.append(Process([str(BIN / argv[0]), *argv[1:], "--listen", f"{scheme}/127.0.0.1:{port}"],
-                                       ready="listening on", cwd=tmp_path))
+                started.append(
+                    Process(
+                        [str(BIN / argv[0]), *argv[1:], "--listen", f"{scheme}/127.0.0.1:{port}"],
+                        ready="listening on",
+                        cwd=tmp_path,
+                    )
+                )
             elif argv[:2] == ["pepper-pomdp", "serve"]:
-                started.append(Process([str(BIN / argv[0]), *argv[1:], "--connect", f"{scheme}/127.0.0.1:{port}"],
-                                       ready="service ready", cwd=tmp_path))
+                started.append(
+                    Process(
+                        [str(BIN / argv[0]), *argv[1:], "--connect", f"{scheme}/127.0.0.1:{port}"],
+                        ready="service ready",
+                        cwd=tmp_path,
+                    )
+                )
             elif argv[0] == "pepper-bridge":
-                started.append(Process([str(BIN / argv[0]), *argv[1:], "--connect", f"{scheme}/127.0.0.1:{port}"],
-                                       ready="bridge ready", cwd=tmp_path))
+                started.append(
+                    Process(
+                        [str(BIN / argv[0]), *argv[1:], "--connect", f"{scheme}/127.0.0.1:{port}"],
+                        ready="bridge ready",
+                        cwd=tmp_path,
+                    )
+                )
             else:
                 continue
     finally:
@@ -234,7 +267,7 @@ def test_image_runs_the_router() -> None:
     """deploy/README.md's docker run line: what follows the image is a router command line the CLI takes."""
     (line,) = re.findall(r"`(docker run [^`]*pepper-pomdp router[^`]*)`", DOCS["deploy/README.md"].read_text())
     argv = shlex.split(line)
-    command = argv[argv.index("pepper-pomdp") + 1:]
+    command = argv[argv.index("pepper-pomdp") + 1 :]
     from pepper_pomdp.cli import build_parser
 
     args = build_parser(command).parse_args(command)
@@ -242,6 +275,7 @@ def test_image_runs_the_router() -> None:
 
 
 # --- completion: README.md -----------------------------------------------------------------------
+
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="bash is not installed")
 def test_completion_lines(tmp_path: Path) -> None:
@@ -252,6 +286,7 @@ def test_completion_lines(tmp_path: Path) -> None:
 
 
 # --- every such line is one of these --------------------------------------------------------------
+
 
 def test_every_such_command_is_run_here() -> None:
     """Every line of those kinds in README.md and deploy/README.md is a line of a block that a test

@@ -45,8 +45,15 @@ class Started:
     def __init__(self, args: list[str], ready: str, *, cwd: Path | None = None, timeout: float = 60.0) -> None:
         self.lines: list[str] = []
         self._cond = threading.Condition()
-        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, cwd=cwd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            args,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=cwd,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         deadline = time.monotonic() + timeout
@@ -134,6 +141,7 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
         try:
             peer.subscribe("/pepper/decision", "std_msgs/msg/String")
             peer.wait(lambda: any("/NN/%/%/pepper_pomdp" in k for k in peer.graph))
+
             # Both adapters of domain 0 (one records) must hear the service's decision: each declares its
             # subscriptions to the service's keys before its last input's token (/hand_touch), in order.
             def hand_touch_readers() -> set[str]:
@@ -142,10 +150,15 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
 
             peer.wait(lambda: len(hand_touch_readers()) >= 2, timeout=15)
             # `ros2 node list` in domain 3 shows /pepper1/pepper_pomdp, and its topics are under /pepper1.
-            other_domain.wait(lambda: any(k.startswith("@ros2_lv/3/") and k.endswith("/NN/%/%pepper1/pepper_pomdp")
-                                          for k in other_domain.graph))
-            other_domain.wait(lambda: any("/MP/%/%pepper1/pepper_pomdp/%pepper1%pepper%decision/" in k
-                                          for k in other_domain.graph))  # its publishers' tokens come after the node's
+            other_domain.wait(
+                lambda: any(
+                    k.startswith("@ros2_lv/3/") and k.endswith("/NN/%/%pepper1/pepper_pomdp")
+                    for k in other_domain.graph
+                )
+            )
+            other_domain.wait(
+                lambda: any("/MP/%/%pepper1/pepper_pomdp/%pepper1%pepper%decision/" in k for k in other_domain.graph)
+            )  # its publishers' tokens come after the node's
             time.sleep(0.5)
             level = STORE.types["hri_msgs/msg/EngagementLevel"](header=header(), level=1)  # far: Call
             peer.publish("/humans/persons/p1/engagement_status", "hri_msgs/msg/EngagementLevel", level)
@@ -165,8 +178,9 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
     from tests.support.ros2_peer import STORE as store
 
     with AnyReader([tmp_path / "pepper-bag"], default_typestore=store) as reader:
-        messages: list[Any] = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
-                               if c.topic == "/pepper/decision"]
+        messages: list[Any] = [
+            reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages() if c.topic == "/pepper/decision"
+        ]
     said = [m.data for m in messages]
     assert said == ["Call"]
     # The service's own recording, exported for ROS 2.
@@ -175,6 +189,7 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
         assert done.returncode == 0, (command, done.stderr)
         assert "dialogue-bag: " in done.stdout
     with AnyReader([tmp_path / "dialogue-bag"], default_typestore=store) as reader:
-        exported: list[Any] = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
-                               if c.topic == "/pepper/action"]
+        exported: list[Any] = [
+            reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages() if c.topic == "/pepper/action"
+        ]
     assert [m.action for m in exported] == ["Call"]

@@ -132,10 +132,7 @@ def test_a_real_robot_gets_its_call_after_2000_made_up_ids(tmp_path: Path) -> No
         seen = scrape(f"http://{metrics}/metrics")
         assert seen["pepper_pomdp_robots"] == CAP and seen["pepper_pomdp_robots_cap"] == CAP
         assert seen["pepper_pomdp_robots_waiting"] >= FLOOD - CAP + 1
-        assert (
-            seen["pepper_pomdp_robots_bridged"] == 1
-            and seen["pepper_pomdp_robots_evicted_total"] == 1
-        )
+        assert seen["pepper_pomdp_robots_bridged"] == 1 and seen["pepper_pomdp_robots_evicted_total"] == 1
         assert seen['pepper_pomdp_refused_total{reason="robot_cap"}'] >= FLOOD - CAP
         sub.undeclare()
     finally:

@@ -14,9 +14,27 @@ import sys
 
 def test_the_bench_measures_latency_and_a_load_that_gets_every_command() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "pepper_pomdp", "--log-level", "warning", "bench", "--json", "--samples", "30",
-         "--robots", "1", "20", "--rates", "200", "--duration", "1"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp",
+            "--log-level",
+            "warning",
+            "bench",
+            "--json",
+            "--samples",
+            "30",
+            "--robots",
+            "1",
+            "20",
+            "--rates",
+            "200",
+            "--duration",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout)

@@ -18,7 +18,9 @@ require_qi()  # the virtual Pepper runs on libqi
 def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "pepper_pomdp", "demo", "--time-scale", "0.5", "--zenoh-port", str(free_port())],
-        capture_output=True, text=True, timeout=140,
+        capture_output=True,
+        text=True,
+        timeout=140,
         env={k: v for k, v in os.environ.items() if k != "QI_LOG_LEVEL"},  # as a new user runs it
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -28,12 +30,22 @@ def test_the_demo_plays_the_papers_scenario_and_exits_0() -> None:
     # Cause comes before effect; a decision and the robot carrying it out arrive by two
     # paths, so only their place between the observation and the next turn is fixed.
     chain = [
-        "user      turn 1: a user stands far away", "observed  distance 3.0 m", "pepper    says 'Come on, here!'",
-        "user      turn 2", "pepper    says \"Let's talk with me.\"",
-        "user      turn 3", "observed  speech: 'hello'", "pepper    says 'Hello.'",
-        "user      turn 4", "observed  face: sad", "pepper    plays animations/Stand/Waiting/FunnyDancer_1",
-        "user      turn 5", "observed  speech: 'thank you'", "pepper    says 'I am shy'",
-        "user      turn 6: the user walks away", "pepper    says 'Goodbye.'",
+        "user      turn 1: a user stands far away",
+        "observed  distance 3.0 m",
+        "pepper    says 'Come on, here!'",
+        "user      turn 2",
+        'pepper    says "Let\'s talk with me."',
+        "user      turn 3",
+        "observed  speech: 'hello'",
+        "pepper    says 'Hello.'",
+        "user      turn 4",
+        "observed  face: sad",
+        "pepper    plays animations/Stand/Waiting/FunnyDancer_1",
+        "user      turn 5",
+        "observed  speech: 'thank you'",
+        "pepper    says 'I am shy'",
+        "user      turn 6: the user walks away",
+        "pepper    says 'Goodbye.'",
     ]
     positions = [out.find(text) for text in chain]
     assert -1 not in positions, [t for t, p in zip(chain, positions, strict=True) if p == -1]

@@ -34,7 +34,14 @@ require_qi()  # the virtual Pepper runs on libqi
 
 pytestmark = pytest.mark.timeout(180)
 
-PAPER_SAYS = ["Come on, here!", "Let's talk with me.", "Hello.", "You look so sad! I will encourage you!", "I am shy", "Goodbye."]
+PAPER_SAYS = [
+    "Come on, here!",
+    "Let's talk with me.",
+    "Hello.",
+    "You look so sad! I will encourage you!",
+    "I am shy",
+    "Goodbye.",
+]
 
 
 @pytest.fixture
@@ -46,12 +53,32 @@ def loop(tmp_path: Path) -> Iterator[dict[str, object]]:
     started: list[Process] = []
     try:
         config = service_config(tmp_path / "service.toml")  # turn windows for a user played at SCALE
-        service = Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve",
-                           "--config", str(config), "--listen", endpoint], ready="service ready")
+        service = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp",
+                "--log-format",
+                "json",
+                "serve",
+                "--config",
+                str(config),
+                "--listen",
+                endpoint,
+            ],
+            ready="service ready",
+        )
         started.append(service)
         probe = Probe(endpoint)
-        parts: dict[str, object] = {"service": service, "probe": probe, "qi_port": qi_port, "started": started,
-                                    "endpoint": endpoint, "bridge_config": bridge_config, "config": config}
+        parts: dict[str, object] = {
+            "service": service,
+            "probe": probe,
+            "qi_port": qi_port,
+            "started": started,
+            "endpoint": endpoint,
+            "bridge_config": bridge_config,
+            "config": config,
+        }
         yield parts
     finally:
         for p in reversed(started):
@@ -61,8 +88,18 @@ def loop(tmp_path: Path) -> Iterator[dict[str, object]]:
 
 
 def start_bridge(loop: dict[str, object]) -> Process:
-    bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(loop["bridge_config"]),
-                      "--connect", str(loop["endpoint"])], ready="bridge ready")
+    bridge = Process(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp.bridge_naoqi",
+            "--config",
+            str(loop["bridge_config"]),
+            "--connect",
+            str(loop["endpoint"]),
+        ],
+        ready="bridge ready",
+    )
     loop["started"].append(bridge)  # type: ignore[attr-defined]
     return bridge
 
@@ -83,8 +120,10 @@ def test_the_papers_scenario_end_to_end(loop: dict[str, object], subscriber_fail
     animations = [args[0] for _, args in robot_calls(pepper, "ALAnimationPlayer.run")]
     assert "animations/Stand/Waiting/FunnyDancer_1" in animations  # Cheer dances
     assert [name for name, _ in robot_calls(pepper) if name.startswith("ALSpeechRecognition")][:4] == [
-        "ALSpeechRecognition.pause", "ALSpeechRecognition.setVocabulary",
-        "ALSpeechRecognition.pause", "ALSpeechRecognition.subscribe",
+        "ALSpeechRecognition.pause",
+        "ALSpeechRecognition.setVocabulary",
+        "ALSpeechRecognition.pause",
+        "ALSpeechRecognition.subscribe",
     ]
     probe: Probe = loop["probe"]  # type: ignore[assignment]
     assert probe.actions("r1") == ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
@@ -105,13 +144,15 @@ def test_the_papers_scenario_end_to_end(loop: dict[str, object], subscriber_fail
 
 
 def test_a_user_who_leaves_without_any_leaving_event_ends_the_dialogue_after_people_timeout(
-        loop: dict[str, object]) -> None:
+    loop: dict[str, object],
+) -> None:
     """No JustLeft, no empty PeopleList or PeopleDetected: the time without detection decides."""
     import qi
 
     bridge_config: Path = loop["bridge_config"]  # type: ignore[assignment]
-    bridge_config.write_text(bridge_config.read_text().replace(
-        "[robot_settings]\n", "[robot_settings]\npeople_timeout_s = 1.0\n"))
+    bridge_config.write_text(
+        bridge_config.read_text().replace("[robot_settings]\n", "[robot_settings]\npeople_timeout_s = 1.0\n")
+    )
     pepper = virtual_pepper(loop["qi_port"])  # type: ignore[arg-type]
     loop["started"].append(pepper)  # type: ignore[attr-defined]
     session = qi.Session()
@@ -141,7 +182,7 @@ def test_a_killed_robot_is_reported_and_the_dialogue_goes_on_after_restart(loop:
     probe: Probe = loop["probe"]  # type: ignore[assignment]
     pepper = virtual_pepper(port)
     bridge = start_bridge(loop)
-    pepper.wait_line(lambda line: ".say(\"Let's talk with me.\")" in line, 60, what="turn 2")
+    pepper.wait_line(lambda line: '.say("Let\'s talk with me.")' in line, 60, what="turn 2")
     time.sleep(0.5)
     mark = len(bridge.lines)
     pepper.proc.kill()  # the robot dies mid-scenario
@@ -149,8 +190,12 @@ def test_a_killed_robot_is_reported_and_the_dialogue_goes_on_after_restart(loop:
     bridge.wait_line(lambda line: "robot disconnected" in line, 10, what="the outage report", start=mark)
 
     # A command meanwhile is rejected, not lost.
-    probe.session.put("pepper/r1/cmd/action", json.dumps(
-        {"id": "while-down", "robot": "r1", "turn": 99, "stratum": "dialogue", "action": "Greet", "say": "Hello."}))
+    probe.session.put(
+        "pepper/r1/cmd/action",
+        json.dumps(
+            {"id": "while-down", "robot": "r1", "turn": 99, "stratum": "dialogue", "action": "Greet", "say": "Hello."}
+        ),
+    )
     deadline = time.monotonic() + 10
     while not any(r["id"] == "while-down" for r in probe.of("r1", "result")) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -198,8 +243,10 @@ def test_losing_the_service_stops_the_robot_in_its_idle_posture_until_it_is_back
     pepper.wait_line(lambda line: 'ALRobotPosture.goToPosture("Stand"' in line, 5, what="the idle posture", start=calls)
 
     # The service comes back (systemd would restart it): the dialogue resumes with it.
-    again = Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve",
-                     "--listen", str(loop["endpoint"])], ready="service ready")
+    again = Process(
+        [sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", "--listen", str(loop["endpoint"])],
+        ready="service ready",
+    )
     loop["started"].append(again)  # type: ignore[attr-defined]
     bridge.wait_line(lambda line: "dialogue service is up" in line, 10, what="the service back", start=mark)
     pepper.wait_line(lambda line: '.say("Goodbye.")' in line, 30, what="a command of the new service", start=calls)

@@ -30,9 +30,30 @@ ACTS = ("far", "near", "hello", "face", "thanks", "pat", "leave")
 @pytest.fixture(scope="module")
 def quick_people() -> list[dict[str, Any]]:
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--json", "--sessions", "4", "--paper-sessions", "0", "--concurrency", "4",
-         "--people", "impatient", "--gap", "0.8", "1.2", "--pat", "0.9", "0.9", "--seed", "19"],
-        capture_output=True, text=True, timeout=140,
+        [
+            sys.executable,
+            str(SCRIPT),
+            "--json",
+            "--sessions",
+            "4",
+            "--paper-sessions",
+            "0",
+            "--concurrency",
+            "4",
+            "--people",
+            "impatient",
+            "--gap",
+            "0.8",
+            "1.2",
+            "--pat",
+            "0.9",
+            "0.9",
+            "--seed",
+            "19",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=140,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     sessions: list[dict[str, Any]] = json.loads(proc.stdout)["human_pace"]["sessions_detail"]

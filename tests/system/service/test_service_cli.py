@@ -28,8 +28,9 @@ def start_service(tmp_path: Path) -> tuple[str, subprocess.Popen[str]]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = tmp_path / "service.toml"
     config.write_text(f'robots = ["*"]\n[zenoh]\nlisten = ["{endpoint}"]\n[log]\nformat = "json"\n')
-    proc = subprocess.Popen(pepper("serve", "--config", str(config)), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        pepper("serve", "--config", str(config)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     assert proc.stderr is not None
     for line in proc.stderr:
         if '"service ready"' in line:
@@ -50,20 +51,42 @@ def served(tmp_path: Path) -> Iterator[tuple[str, subprocess.Popen[str]]]:
 
 def test_inject_zenoh_put_and_watch_drive_the_service(served: tuple[str, subprocess.Popen[str]]) -> None:
     endpoint, proc = served
-    watch = subprocess.Popen(pepper("watch", "r7", "--count", "4", "--connect", endpoint),
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    watch = subprocess.Popen(
+        pepper("watch", "r7", "--count", "4", "--connect", endpoint),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(1.0)
-    done = subprocess.run(pepper("inject", "r7", "distance", '{"band": "far"}', "--connect", endpoint),
-                          capture_output=True, text=True, timeout=30)
+    done = subprocess.run(
+        pepper("inject", "r7", "distance", '{"band": "far"}', "--connect", endpoint),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert done.returncode == 0, done.stderr
     assert "published on pepper/r7/obs/distance" in done.stdout
     zenoh_cli = shutil.which("zenoh", path=str(BIN)) or shutil.which("zenoh")
     if zenoh_cli is None:
         pytest.skip("zenoh-cli's `zenoh` command is not installed")
     put = subprocess.run(
-        [zenoh_cli, "--mode", "client", "--connect", endpoint, "--cfg", "scouting/multicast/enabled:false",
-         "put", "-k", "pepper/r7/obs/distance", "-v", '{"band": "near"}'],
-        capture_output=True, text=True, timeout=30,
+        [
+            zenoh_cli,
+            "--mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--cfg",
+            "scouting/multicast/enabled:false",
+            "put",
+            "-k",
+            "pepper/r7/obs/distance",
+            "-v",
+            '{"band": "near"}',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert put.returncode == 0, put.stderr
     out, _ = watch.communicate(timeout=30)
@@ -90,8 +113,12 @@ def test_inject_refuses_a_bad_observation_and_a_missing_service() -> None:
     bad = subprocess.run(pepper("inject", "r1", "touch", '{"part": 3}'), capture_output=True, text=True, timeout=30)
     assert bad.returncode == 1 and "$.part" in bad.stderr and "Traceback" not in bad.stderr
     nobody = subprocess.run(
-        pepper("inject", "r1", "touch", '{"part": "head"}', "--wait", "0.5", "--connect", f"tcp/127.0.0.1:{free_port()}"),
-        capture_output=True, text=True, timeout=30,
+        pepper(
+            "inject", "r1", "touch", '{"part": "head"}', "--wait", "0.5", "--connect", f"tcp/127.0.0.1:{free_port()}"
+        ),
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert nobody.returncode == 1 and "nobody subscribes" in nobody.stderr
 
@@ -108,16 +135,25 @@ def test_inject_refuses_a_bad_observation_and_a_missing_service() -> None:
 def test_serve_refuses_a_bad_configuration_in_one_line(tmp_path: Path, text: str, message: str) -> None:
     config = tmp_path / "bad.toml"
     config.write_text(text)
-    proc = subprocess.run(pepper("serve", "--config", str(config)), capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "PYTHONWARNINGS": "error"})
+    proc = subprocess.run(
+        pepper("serve", "--config", str(config)),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "PYTHONWARNINGS": "error"},
+    )
     assert proc.returncode == 1
     assert message in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_serve_json_logs_are_json_lines(served: tuple[str, subprocess.Popen[str]]) -> None:
     endpoint, proc = served
-    subprocess.run(pepper("inject", "r9", "speech", '{"text": "hello"}', "--connect", endpoint), timeout=30, check=True,
-                   capture_output=True)
+    subprocess.run(
+        pepper("inject", "r9", "speech", '{"text": "hello"}', "--connect", endpoint),
+        timeout=30,
+        check=True,
+        capture_output=True,
+    )
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=5)
@@ -148,8 +184,12 @@ def test_serve_metrics_listen_serves_prometheus_and_a_bad_address_is_one_line(tm
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = tmp_path / "service.toml"
     config.write_text(f'robots = ["r1"]\n[zenoh]\nlisten = ["{endpoint}"]\n[log]\nformat = "json"\n')
-    proc = subprocess.Popen(pepper("serve", "--config", str(config), "--metrics-listen", f"127.0.0.1:{port}"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        pepper("serve", "--config", str(config), "--metrics-listen", f"127.0.0.1:{port}"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stderr is not None
         for line in proc.stderr:
@@ -162,8 +202,12 @@ def test_serve_metrics_listen_serves_prometheus_and_a_bad_address_is_one_line(tm
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
-    bad = subprocess.run(pepper("serve", "--config", str(config), "--metrics-listen", "nowhere"),
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        pepper("serve", "--config", str(config), "--metrics-listen", "nowhere"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode != 0
     assert bad.stderr.strip().splitlines()[-1].startswith("pepper-pomdp serve: error: --metrics-listen 'nowhere'")
     assert "Traceback" not in bad.stderr

@@ -34,8 +34,12 @@ def serve(tmp_path: Path, extra: str) -> tuple[str, subprocess.Popen[str]]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = tmp_path / "service.toml"
     config.write_text(f'robots = ["r1"]\n[zenoh]\nlisten = ["{endpoint}"]\n[log]\nformat = "json"\n{extra}')
-    proc = subprocess.Popen([sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stderr is not None
     for line in proc.stderr:
         if '"service ready"' in line:
@@ -59,8 +63,10 @@ def test_300_one_megabyte_padded_payloads_grow_the_service_by_under_20_mb(tmp_pa
     endpoint, proc = serve(tmp_path, extra)
     try:
         with zenoh.open(peer_config(connect=endpoint)) as session:
-            publishers = {m: session.declare_publisher(f"pepper/r1/obs/{m}", congestion_control=zenoh.CongestionControl.BLOCK)
-                          for m in BODIES}
+            publishers = {
+                m: session.declare_publisher(f"pepper/r1/obs/{m}", congestion_control=zenoh.CongestionControl.BLOCK)
+                for m in BODIES
+            }
             time.sleep(1.0)
 
             def warm(n: int) -> None:

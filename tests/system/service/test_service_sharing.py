@@ -28,8 +28,10 @@ def serve(tmp_path: Path, zid: str, probe_at: int, port: int, also: int | None =
         f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\nconnect = [' + ", ".join(f'"{c}"' for c in connect) + "]\n"
         '[turns]\nwindow = 0.3\ncommand_timeout = 5.0\n[fleet]\nshare = true\n[log]\nformat = "json"\n'
     )
-    return Process([sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config), "--cfg", f'id:"{zid}"'],
-                   ready="service ready")
+    return Process(
+        [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config), "--cfg", f'id:"{zid}"'],
+        ready="service ready",
+    )
 
 
 def wait(check: object, timeout: float, what: str) -> float:

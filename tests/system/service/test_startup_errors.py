@@ -47,8 +47,10 @@ def acl_router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     dictionary = tmp_path_factory.mktemp("acl") / "credentials.txt"
     shutil.copyfile(DEPLOY_ZENOH / "credentials.txt.example", dictionary)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with ZenohProcess("router-acl.json5", {"listen/endpoints": f'["{endpoint}"]',
-                                           "transport/auth/usrpwd/dictionary_file": json5_str(str(dictionary))}):
+    with ZenohProcess(
+        "router-acl.json5",
+        {"listen/endpoints": f'["{endpoint}"]', "transport/auth/usrpwd/dictionary_file": json5_str(str(dictionary))},
+    ):
         yield endpoint
 
 
@@ -62,8 +64,17 @@ def test_no_router_there(command: str) -> None:
 
 @pytest.mark.parametrize("command", list(COMMANDS))
 def test_credentials_refused(command: str, acl_router: str) -> None:
-    line = _fails_in_one_line([*COMMANDS[command], "--zenoh-config", str(DEPLOY_ZENOH / "service-client-acl.json5"),
-                               "--connect", acl_router, "--cfg", 'transport/auth/usrpwd/password:"wrong"'])
+    line = _fails_in_one_line(
+        [
+            *COMMANDS[command],
+            "--zenoh-config",
+            str(DEPLOY_ZENOH / "service-client-acl.json5"),
+            "--connect",
+            acl_router,
+            "--cfg",
+            'transport/auth/usrpwd/password:"wrong"',
+        ]
+    )
     assert f"to {acl_router}: something listens there but refused the zenoh session" in line
     assert "password" in line
 
@@ -120,8 +131,23 @@ def test_log_flags_are_accepted_after_the_subcommand() -> None:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
-        proc = subprocess.run([sys.executable, "-m", "pepper_pomdp", "--log-format", "console", "serve",
-                               "--log-format", "json", "--listen", endpoint], capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp",
+                "--log-format",
+                "console",
+                "serve",
+                "--log-format",
+                "json",
+                "--listen",
+                endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert proc.returncode == 1 and "usage:" not in proc.stderr, proc.stderr
     logs = [line for line in proc.stderr.splitlines() if ": error: " not in line]
     assert logs and all(json.loads(line)["event"] for line in logs), logs

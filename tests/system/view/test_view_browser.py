@@ -64,8 +64,23 @@ def loop(tmp_path: Path) -> Iterator[dict[str, Any]]:
     probe: Probe | None = None
     config = service_config(tmp_path / "service.toml")  # turn windows for the user the virtual Pepper plays
     try:
-        service = Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", "--config", str(config),
-                           "--listen", endpoint, "--view-listen", "127.0.0.1:0"], ready='"view ready"')
+        service = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp",
+                "--log-format",
+                "json",
+                "serve",
+                "--config",
+                str(config),
+                "--listen",
+                endpoint,
+                "--view-listen",
+                "127.0.0.1:0",
+            ],
+            ready='"view ready"',
+        )
         started.append(service)
         url = json.loads(next(line for line in service.lines if '"view ready"' in line))["url"]
         probe = Probe(endpoint)
@@ -86,8 +101,20 @@ def test_the_page_shows_the_papers_scenario_turn_by_turn(loop: dict[str, Any]) -
         qi_port = free_port()
         pepper = virtual_pepper(qi_port)
         loop["started"].append(pepper)
-        bridge = Process([sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--robot", "r1", "--robot-url",
-                          f"tcp://127.0.0.1:{qi_port}", "--connect", loop["endpoint"]], ready="bridge ready")
+        bridge = Process(
+            [
+                sys.executable,
+                "-m",
+                "pepper_pomdp.bridge_naoqi",
+                "--robot",
+                "r1",
+                "--robot-url",
+                f"tcp://127.0.0.1:{qi_port}",
+                "--connect",
+                loop["endpoint"],
+            ],
+            ready="bridge ready",
+        )
         loop["started"].append(bridge)
         # The robot appears in the list, is selected, and its sixth turn ends with End carried out.
         page.wait_for_selector('#robots li[data-robot="r1"]', timeout=30_000)
@@ -161,7 +188,11 @@ def test_the_page_shows_the_papers_scenario_turn_by_turn(loop: dict[str, Any]) -
         assert set(shown_bars) == {s["name"] for s in snapshot["strata"]}
         for stratum in snapshot["strata"]:
             for state, p in stratum["belief"].items():
-                assert shown_bars[stratum["name"]][state] == pytest.approx(p), (snapshot["turn"], stratum["name"], state)
+                assert shown_bars[stratum["name"]][state] == pytest.approx(p), (
+                    snapshot["turn"],
+                    stratum["name"],
+                    state,
+                )
 
     # The end of the story: End done, service and bridge up, evidence and runner-up shown, a chart per stratum.
     assert dom["service"] == "true" and dom["bridge"] == "true"
@@ -178,8 +209,11 @@ def test_a_fleet_shows_as_coloured_tiles_that_filter_and_open(tmp_path: Path) ->
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     probe = Probe.listening(endpoint)
     port = free_port()
-    view = Process([sys.executable, "-m", "pepper_pomdp", "view", "--view-listen", f"127.0.0.1:{port}",
-                    "--connect", endpoint], ready="view on", stream="stdout")
+    view = Process(
+        [sys.executable, "-m", "pepper_pomdp", "view", "--view-listen", f"127.0.0.1:{port}", "--connect", endpoint],
+        ready="view on",
+        stream="stdout",
+    )
     try:
         robots = [f"r{i:02d}" for i in range(20)]
         tokens = {r: probe.session.liveliness().declare_token(f"pepper/{r}/alive/service") for r in robots}
@@ -188,26 +222,45 @@ def test_a_fleet_shows_as_coloured_tiles_that_filter_and_open(tmp_path: Path) ->
             page.wait_for_selector("#connection.conn-up")
             page.wait_for_function("document.querySelectorAll('#robots li').length === 20", timeout=15_000)
             for n, robot in enumerate(robots):
-                body = {"robot": robot, "turn": n + 1, "action": "Call", "acting_stratum": "distance", "value": 44.9,
-                        "command_id": f"c-{robot}", "strata": [{"name": "distance", "belief": {"None": 0.2, "Far": 0.7, "Near": 0.1}}]}
-                probe.session.put(f"pepper/{robot}/cmd/action", json.dumps(
-                    {"id": f"c-{robot}", "robot": robot, "turn": n + 1, "stratum": "distance", "action": "Call"}))
+                body = {
+                    "robot": robot,
+                    "turn": n + 1,
+                    "action": "Call",
+                    "acting_stratum": "distance",
+                    "value": 44.9,
+                    "command_id": f"c-{robot}",
+                    "strata": [{"name": "distance", "belief": {"None": 0.2, "Far": 0.7, "Near": 0.1}}],
+                }
+                probe.session.put(
+                    f"pepper/{robot}/cmd/action",
+                    json.dumps(
+                        {"id": f"c-{robot}", "robot": robot, "turn": n + 1, "stratum": "distance", "action": "Call"}
+                    ),
+                )
                 probe.session.put(f"pepper/{robot}/state/belief", json.dumps(body))
                 status = "failed" if robot == "r07" else "done"
-                probe.session.put(f"pepper/{robot}/evt/action", json.dumps({"id": f"c-{robot}", "status": status, "reason": "arm blocked"}))
+                probe.session.put(
+                    f"pepper/{robot}/evt/action",
+                    json.dumps({"id": f"c-{robot}", "status": status, "reason": "arm blocked"}),
+                )
             tokens["r13"].undeclare()  # its service is gone
             expected = {r: "trouble" if r == "r07" else "down" if r == "r13" else "ok" for r in robots}
             # zenoh keeps order per key only: each robot's result may come after another's token
             shown = "Object.fromEntries([...document.querySelectorAll('#robots li')].map(li => [li.dataset.robot, li.dataset.status]))"
             try:
-                page.wait_for_function(f"(expected) => {{ const shown = {shown}; return Object.keys(expected).length === Object.keys(shown).length && Object.entries(expected).every(([r, s]) => shown[r] === s); }}",
-                                       arg=expected, timeout=15_000)
+                page.wait_for_function(
+                    f"(expected) => {{ const shown = {shown}; return Object.keys(expected).length === Object.keys(shown).length && Object.entries(expected).every(([r, s]) => shown[r] === s); }}",
+                    arg=expected,
+                    timeout=15_000,
+                )
             finally:
                 assert page.evaluate(shown) == expected
             assert page.evaluate("document.querySelector('#robots').classList.contains('dense')")
             assert "18 ok" in page.inner_text("#fleet-counts") and "1 trouble" in page.inner_text("#fleet-counts")
             page.select_option("#status-filter", "trouble")
-            visible = page.evaluate("[...document.querySelectorAll('#robots li')].filter(li => !li.hidden).map(li => li.dataset.robot)")
+            visible = page.evaluate(
+                "[...document.querySelectorAll('#robots li')].filter(li => !li.hidden).map(li => li.dataset.robot)"
+            )
             assert visible == ["r07"]
             page.click('#robots li[data-robot="r07"]')
             page.wait_for_function("document.querySelector('#robot-name').textContent === 'r07'")

@@ -43,22 +43,38 @@ def serve_with_view(*flags: str) -> tuple[str, str, Process]:
     """`serve --view-listen` on free ports: (its zenoh endpoint, the page's URL, the process)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
-    service = Process([*PEPPER, "--log-format", "json", "serve", "--listen", endpoint,
-                       "--view-listen", f"127.0.0.1:{port}", *flags], ready='"view ready"', timeout=90)
+    service = Process(
+        [*PEPPER, "--log-format", "json", "serve", "--listen", endpoint, "--view-listen", f"127.0.0.1:{port}", *flags],
+        ready='"view ready"',
+        timeout=90,
+    )
     return endpoint, f"http://127.0.0.1:{port}/", service
 
 
-@pytest.mark.parametrize("command, message", [
-    (["view", "--view-listen", "0.0.0.0:0"], "--view-listen 0.0.0.0:0 is beyond loopback and asks for no "
-     "credentials: give --view-credentials FILE"),
-    (["serve", "--view-listen", "0.0.0.0:0"], "--view-listen 0.0.0.0:0 is beyond loopback"),
-    (["serve", "--metrics-listen", "0.0.0.0:9464"], "--metrics-listen 0.0.0.0:9464 is beyond loopback and asks for "
-     "no credentials: give --metrics-credentials FILE"),
-    (["serve", "--metrics-listen", "[::]:9464"], "--metrics-listen [::]:9464 is beyond loopback"),
-], ids=["view", "serve-view", "serve-metrics", "serve-metrics-ipv6"])
+@pytest.mark.parametrize(
+    "command, message",
+    [
+        (
+            ["view", "--view-listen", "0.0.0.0:0"],
+            "--view-listen 0.0.0.0:0 is beyond loopback and asks for no credentials: give --view-credentials FILE",
+        ),
+        (["serve", "--view-listen", "0.0.0.0:0"], "--view-listen 0.0.0.0:0 is beyond loopback"),
+        (
+            ["serve", "--metrics-listen", "0.0.0.0:9464"],
+            "--metrics-listen 0.0.0.0:9464 is beyond loopback and asks for "
+            "no credentials: give --metrics-credentials FILE",
+        ),
+        (["serve", "--metrics-listen", "[::]:9464"], "--metrics-listen [::]:9464 is beyond loopback"),
+    ],
+    ids=["view", "serve-view", "serve-metrics", "serve-metrics-ipv6"],
+)
 def test_beyond_loopback_without_credentials_is_a_one_line_refusal(command: list[str], message: str) -> None:
-    done = subprocess.run([*PEPPER, *command, "--connect" if command[0] == "view" else "--listen",
-                           f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        [*PEPPER, *command, "--connect" if command[0] == "view" else "--listen", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 1, done
     [line] = done.stderr.strip().splitlines()
     assert line.startswith(f"pepper-pomdp {command[0]}: error: {message}"), line
@@ -67,8 +83,19 @@ def test_beyond_loopback_without_credentials_is_a_one_line_refusal(command: list
 
 def test_allow_open_serves_beyond_loopback_with_a_warning() -> None:
     port = free_port()
-    view = Process([*PEPPER, "view", "--view-listen", f"0.0.0.0:{port}", "--allow-open", "--connect",
-                    f"tcp/127.0.0.1:{free_port()}"], ready="view on", stream="stdout")
+    view = Process(
+        [
+            *PEPPER,
+            "view",
+            "--view-listen",
+            f"0.0.0.0:{port}",
+            "--allow-open",
+            "--connect",
+            f"tcp/127.0.0.1:{free_port()}",
+        ],
+        ready="view on",
+        stream="stdout",
+    )
     try:
         assert any("without credentials (--allow-open)" in line for line in view.lines)
         assert get(f"http://127.0.0.1:{port}/api/fleet")[0] == 200
@@ -80,8 +107,20 @@ def test_the_metrics_take_credentials_and_limit_wrong_ones(tmp_path: Path) -> No
     users = tmp_path / "scrapers.txt"
     users.write_text("prometheus:scrape-me\n")
     port = free_port()
-    service = Process([*PEPPER, "serve", "--listen", f"tcp/127.0.0.1:{free_port()}", "--metrics-listen",
-                       f"0.0.0.0:{port}", "--metrics-credentials", str(users)], ready="service ready", timeout=90)
+    service = Process(
+        [
+            *PEPPER,
+            "serve",
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--metrics-listen",
+            f"0.0.0.0:{port}",
+            "--metrics-credentials",
+            str(users),
+        ],
+        ready="service ready",
+        timeout=90,
+    )
     try:
         url = f"http://127.0.0.1:{port}/metrics"
         assert get(url)[0] == 401
@@ -93,8 +132,9 @@ def test_the_metrics_take_credentials_and_limit_wrong_ones(tmp_path: Path) -> No
         assert not any("Traceback" in line for line in service.lines)
     finally:
         service.stop()
-    missing = subprocess.run([*PEPPER, "serve", "--metrics-credentials", str(users)], capture_output=True, text=True,
-                             timeout=60)
+    missing = subprocess.run(
+        [*PEPPER, "serve", "--metrics-credentials", str(users)], capture_output=True, text=True, timeout=60
+    )
     assert missing.returncode == 1
     assert missing.stderr.strip().endswith("--metrics-credentials goes with --metrics-listen")
 
@@ -164,7 +204,9 @@ def test_command_latency_stays_low_with_200_pages_open_and_one_loading_a_robot_a
             # A robot whose log is full of snapshots just under the payload cap: 4 MiB a page loads.
             publish_snapshots(session, "big", 80, 60_000, pause=0.002)
             deadline = time.monotonic() + 20
-            while not any(r["robot"] == "big" and r["turn"] == 80 for r in json.loads(get(url + "api/fleet")[1])["robots"]):
+            while not any(
+                r["robot"] == "big" and r["turn"] == 80 for r in json.loads(get(url + "api/fleet")[1])["robots"]
+            ):
                 assert time.monotonic() < deadline
                 time.sleep(0.1)
             quiet = round_trips(session, "lat", 40, 0.02)
@@ -174,8 +216,12 @@ def test_command_latency_stays_low_with_200_pages_open_and_one_loading_a_robot_a
                     await asyncio.sleep(2.0)
                     stop = threading.Event()
                     # Snapshots under the cap keep coming for the loaded robot, pushed to the loader page.
-                    feeder = threading.Thread(target=publish_snapshots, args=(session, "big", 100, 60_000),
-                                              kwargs={"pause": 0.05}, daemon=True)
+                    feeder = threading.Thread(
+                        target=publish_snapshots,
+                        args=(session, "big", 100, 60_000),
+                        kwargs={"pause": 0.05},
+                        daemon=True,
+                    )
                     feeder.start()
                     times = await asyncio.to_thread(round_trips, session, "lat", 150, 0.02, stop)
                     feeder.join(30)
@@ -188,7 +234,8 @@ def test_command_latency_stays_low_with_200_pages_open_and_one_loading_a_robot_a
         # Generous, for a shared 2-core machine: before, 1.5-2.1 s while one page was sent 419 MB.
         assert p99 < 0.25 and max(times) < 0.5, (
             f"quiet median {statistics.median(quiet) * 1000:.1f} ms; loaded median {p50 * 1000:.1f} ms, "
-            f"p99 {p99 * 1000:.1f} ms, max {max(times) * 1000:.1f} ms")
+            f"p99 {p99 * 1000:.1f} ms, max {max(times) * 1000:.1f} ms"
+        )
         assert not any("Traceback" in line for line in service.lines)
     finally:
         service.stop()

@@ -52,9 +52,7 @@ class TestEmotion:
 
     def test_clamped_and_key(self):
         payload = events.expression_properties([1.2, 0, 0, 0, -0.1])
-        assert payload == {
-            "scores": {"neutral": 1.0, "happy": 0.0, "surprised": 0.0, "angry": 0.0, "sad": 0.0}
-        }
+        assert payload == {"scores": {"neutral": 1.0, "happy": 0.0, "surprised": 0.0, "angry": 0.0, "sad": 0.0}}
         assert events.expression_key(5) == "PeoplePerception/Person/5/ExpressionProperties"
 
     @pytest.mark.parametrize("value", [[0, 0, 0, 0, 0], [0.5, 0.5], [], None, [0.1, "x", 0, 0, 0]])
@@ -94,9 +92,7 @@ class TestTouch:
         assert events.touch_changed([[b"Head/Touch/Rear", True]]) == [
             ("head", {"part": "head", "sensor": "Head/Touch/Rear"})
         ]
-        assert (
-            events.tactile_event(b"MiddleTactilTouched", 1.0)[1]["sensor"] == "MiddleTactilTouched"
-        )
+        assert events.tactile_event(b"MiddleTactilTouched", 1.0)[1]["sensor"] == "MiddleTactilTouched"
 
     def test_one_pat_seen_twice_is_one_touch(self):
         merger = events.TouchMerger(0.5)
@@ -197,4 +193,3 @@ def test_config_refuses_typos_and_line_codec():
     assert error_text(RuntimeError("boom\n\nAt:\n  x.py(1): f\n")) == "boom"
     assert is_connection_error("Socket is not connected")
     assert not is_connection_error("ALAnimationPlayer: no such animation")
-

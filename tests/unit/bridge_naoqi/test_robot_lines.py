@@ -84,11 +84,15 @@ def test_a_read_that_times_out_leaves_the_reader_as_it_was():
         pytest.param(b"[" * (MAX_DEPTH + 1) + b"]" * (MAX_DEPTH + 1), "nested deeper than 32", id="depth-33"),
         pytest.param(b"[" + b"{}," * 10_001 + b"{}]", "more than 10000 arrays and objects", id="many-objects"),
         pytest.param(b"[" + b"0," * 20_000 + b"0]", "more than 20000 values", id="many-values"),
-        pytest.param(b'{"type": "ping", ' + b",".join(b'"k%d": 0' % i for i in range(20_001)) + b"}",
-                     "more than 20000 values", id="many-members"),
+        pytest.param(
+            b'{"type": "ping", ' + b",".join(b'"k%d": 0' % i for i in range(20_001)) + b"}",
+            "more than 20000 values",
+            id="many-members",
+        ),
         pytest.param(b'{"type": "ping", "t": "\xc3"}', "not UTF-8", id="truncated-utf-8"),
-        pytest.param(b'{"type": "ping", "n": ' + b"1" * 101 + b"}", "a number of more than 100 characters",
-                     id="101-digits"),
+        pytest.param(
+            b'{"type": "ping", "n": ' + b"1" * 101 + b"}", "a number of more than 100 characters", id="101-digits"
+        ),
         pytest.param(b'{"type": "ping", "n": -1e400}', "a number out of range: -1e400", id="-1e400"),
         pytest.param(b'{"type": "ping", "n": Infinity}', "Infinity is not a JSON number", id="infinity"),
         pytest.param(b"null", "a line must hold a JSON object, got NoneType", id="null"),
@@ -135,7 +139,12 @@ def test_vocabularies_are_bounded_and_deduplicated_in_linear_time():
 def test_the_line_settings_are_checked():
     config = RobotConfig(line_max_bytes=4096, line_watchers=0, line_idle_s=0)
     assert (config.line_max_bytes, config.line_watchers, config.line_idle_s) == (4096, 0, 0)
-    for bad in ({"line_max_bytes": 10}, {"line_watchers": -1}, {"line_watchers": 1.5},
-                {"line_idle_s": -1}, {"line_max_bytes": True}):
+    for bad in (
+        {"line_max_bytes": 10},
+        {"line_watchers": -1},
+        {"line_watchers": 1.5},
+        {"line_idle_s": -1},
+        {"line_max_bytes": True},
+    ):
         with pytest.raises(ValueError, match="line_"):
             RobotConfig(**bad)

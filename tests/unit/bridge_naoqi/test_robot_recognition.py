@@ -105,12 +105,19 @@ def test_a_grammar_that_stays_is_deaf_with_naoqis_words_and_the_engine_is_not_le
     asr = Asr(grammar_stays=True)
     rec, statuses = recognition(asr, vocabulary=["hello"])
     rec.on_connected(Session(asr))
-    assert asr.names() == ["pause", "setVocabulary", "unsubscribe", "removeAllContext", "pause",
-                           "setVocabulary", "pause"]
+    assert asr.names() == [
+        "pause",
+        "setVocabulary",
+        "unsubscribe",
+        "removeAllContext",
+        "pause",
+        "setVocabulary",
+        "pause",
+    ]
     assert asr.paused is False
     status = statuses[-1]
     assert status["state"] == "deaf" and status["words"] == 1
-    assert 'ALSpeechRecognition.setVocabulary refused: ALSpeechRecognition::setVocabulary' in status["reason"]
+    assert "ALSpeechRecognition.setVocabulary refused: ALSpeechRecognition::setVocabulary" in status["reason"]
     assert "modifiable_grammar" in status["reason"] and "such as ALDialog's" in status["reason"]
     assert "\n" not in status["reason"]
     assert caplog.text.count("speech recognition is deaf") == 1
@@ -134,8 +141,13 @@ def test_a_recogniser_that_does_not_list_its_subscribers_is_trusted():
     asr = Asr(no_info=True)
     rec, statuses = recognition(asr, vocabulary=["hello"], word_spotting=False, asr_language="English")
     rec.on_connected(Session(asr))
-    assert asr.calls == [("pause", True), ("setLanguage", "English"), ("setVocabulary", ["hello"], False),
-                         ("pause", False), ("subscribe", "PepperPomdpBridge")]
+    assert asr.calls == [
+        ("pause", True),
+        ("setLanguage", "English"),
+        ("setVocabulary", ["hello"], False),
+        ("pause", False),
+        ("subscribe", "PepperPomdpBridge"),
+    ]
     assert statuses[-1]["state"] == "listening"
     rec._refresh()  # nothing changed: nothing is called again, nothing reported again
     assert len(asr.calls) == 5 and len(statuses) == 2

@@ -35,8 +35,9 @@ def tiger(tmp_path: Path) -> Path:
 
 def test_solve_then_evaluate_and_compare_with_random(capsys, tiger, tmp_path) -> None:
     policy = tmp_path / "tiger.policy"
-    code, out, _ = run(capsys, "solve", str(tiger), "-o", str(policy), "--time-limit", "10", "--precision", "0.01",
-                       "--quiet")
+    code, out, _ = run(
+        capsys, "solve", str(tiger), "-o", str(policy), "--time-limit", "10", "--precision", "0.01", "--quiet"
+    )
     assert code == 0 and "value at b0 in [" in out and policy.read_text().startswith("<?xml")
     code, out, _ = run(capsys, "evaluate", str(tiger), str(policy), "--episodes", "300", "--json", "--seed", "1")
     mine = json.loads(out)["strata"][0]
@@ -50,9 +51,21 @@ def test_solve_then_evaluate_and_compare_with_random(capsys, tiger, tmp_path) ->
 
 def test_simulate_acts_on_an_alpha_vector_policy(capsys, tmp_path) -> None:
     policy = tmp_path / "asking.policy"
-    assert run(capsys, "solve", "asking", "-o", str(policy), "--time-limit", "30", "--max-trials", "40", "--quiet")[0] == 0
-    code, out, _ = run(capsys, "simulate", "--model", "asking", "--policy", str(policy), "--json",
-                       "distance=near", "emotion=sad", "speech=sad")
+    assert (
+        run(capsys, "solve", "asking", "-o", str(policy), "--time-limit", "30", "--max-trials", "40", "--quiet")[0] == 0
+    )
+    code, out, _ = run(
+        capsys,
+        "simulate",
+        "--model",
+        "asking",
+        "--policy",
+        str(policy),
+        "--json",
+        "distance=near",
+        "emotion=sad",
+        "speech=sad",
+    )
     actions = [json.loads(line)["action"] for line in out.splitlines()]
     assert actions == ["Speak to", "Ask", "Cheer"]
 
@@ -62,12 +75,15 @@ def test_degenerate_models_are_refused_in_one_line(capsys, tmp_path) -> None:
     huge.write_text("discount: 0.9\nstates: 1000000\nactions: 2\nobservations: 2\n")
     assert "over the cap of 5000" in refused(capsys, "evaluate", str(huge), "random")
     seven = tmp_path / "seven.pomdp"
-    seven.write_text("discount: 0.9\nvalues: reward\nstates: 10000\nactions: 3\nobservations: 2\n"
-                     "T: * identity\nO: * uniform\n")
+    seven.write_text(
+        "discount: 0.9\nvalues: reward\nstates: 10000\nactions: 3\nobservations: 2\nT: * identity\nO: * uniform\n"
+    )
     assert "10000 states, over the cap" in refused(capsys, "solve", str(seven), "-o", str(tmp_path / "x"))
     wide = tmp_path / "wide.pomdp"
     wide.write_text("discount: 0.9\nstates: 4000\nactions: 10\nobservations: 2\nT: * identity\nO: * uniform\n")
-    assert "GiB), over the cap of 67108864 (--max-table-size lifts it" in refused(capsys, "evaluate", str(wide), "random")
+    assert "GiB), over the cap of 67108864 (--max-table-size lifts it" in refused(
+        capsys, "evaluate", str(wide), "random"
+    )
     empty = tmp_path / "empty.pomdp"
     empty.write_text("# nothing here\n")
     assert "empty" in refused(capsys, "evaluate", str(empty), "random")

@@ -19,7 +19,14 @@ pytest.importorskip("matplotlib", reason="plots need matplotlib (the plot extra)
 from pepper_pomdp.plots import belief_trajectories, solver_bounds  # noqa: E402
 
 SVG = "{http://www.w3.org/2000/svg}"
-PAPER_TURNS = ["distance=far", "distance=near", "speech=greet", "emotion=sad", "speech=happy+touch=head", "distance=none"]
+PAPER_TURNS = [
+    "distance=far",
+    "distance=near",
+    "speech=greet",
+    "emotion=sad",
+    "speech=happy+touch=head",
+    "distance=none",
+]
 PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 
 
@@ -61,8 +68,13 @@ def test_belief_trajectories_draw_every_turn_of_every_stratum_and_each_action(tm
 
 def test_belief_trajectories_take_bus_snapshots_and_write_png(tmp_path: Path) -> None:
     snapshots = [
-        BeliefSnapshot(robot="r1", turn=n, action="Call" if n % 2 else None, acting_stratum="top" if n % 2 else None,
-                       strata=[StratumBelief(name="top", belief={"a": n / 10, "b": 1 - n / 10})])
+        BeliefSnapshot(
+            robot="r1",
+            turn=n,
+            action="Call" if n % 2 else None,
+            acting_stratum="top" if n % 2 else None,
+            strata=[StratumBelief(name="top", belief={"a": n / 10, "b": 1 - n / 10})],
+        )
         for n in range(1, 8)
     ]
     series = drawn(belief_trajectories(snapshots, tmp_path / "bus.svg"))
@@ -84,14 +96,17 @@ def test_solver_bounds_draw_each_row_per_run(tmp_path: Path) -> None:
     assert {"lower/distance", "upper/distance", "lower/dialogue", "upper/dialogue"} <= set(per_stratum)
 
 
-@pytest.mark.parametrize("call, message", [
-    (lambda p: belief_trajectories([], p / "x.svg"), "no turn"),
-    (lambda p: belief_trajectories([{"turn": 1}], p / "x.svg"), "turn 1 of the plot's input"),
-    (lambda p: belief_trajectories([{"turn": 1, "strata": []}], p / "x.pdf"), "as .png or .svg"),
-    (lambda p: solver_bounds([(0.0, 1.0)], p / "x.svg"), "row 1 of the bounds is not"),
-    (lambda p: solver_bounds([], p / "x.svg"), "no bound"),
-    (lambda p: solver_bounds([(0.0, 1.0, 2.0)], p / "missing" / "x.svg"), "no folder"),
-])
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda p: belief_trajectories([], p / "x.svg"), "no turn"),
+        (lambda p: belief_trajectories([{"turn": 1}], p / "x.svg"), "turn 1 of the plot's input"),
+        (lambda p: belief_trajectories([{"turn": 1, "strata": []}], p / "x.pdf"), "as .png or .svg"),
+        (lambda p: solver_bounds([(0.0, 1.0)], p / "x.svg"), "row 1 of the bounds is not"),
+        (lambda p: solver_bounds([], p / "x.svg"), "no bound"),
+        (lambda p: solver_bounds([(0.0, 1.0, 2.0)], p / "missing" / "x.svg"), "no folder"),
+    ],
+)
 def test_bad_plot_input_is_a_clear_error(tmp_path: Path, call, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         call(tmp_path)
@@ -106,7 +121,9 @@ def test_simulate_plot_writes_the_run_it_prints(tmp_path: Path, capsys: pytest.C
     assert [text(series[f"action/{n}"]) for n in range(1, 7)] == PAPER_ACTIONS
 
 
-def test_simulate_refuses_a_plot_it_cannot_write_before_running(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_simulate_refuses_a_plot_it_cannot_write_before_running(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["simulate", "distance=far", "--plot", str(tmp_path / "x.gif")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("pepper-pomdp simulate: error: ") and ".png or .svg" in err
@@ -114,8 +131,24 @@ def test_simulate_refuses_a_plot_it_cannot_write_before_running(tmp_path: Path, 
 
 def test_solve_plot_draws_each_strata_bounds_as_the_search_went(tmp_path: Path) -> None:
     svg = tmp_path / "bounds.svg"
-    assert main(["solve", "paper", "-o", str(tmp_path / "p.policy"), "--time-limit", "2", "--max-trials", "20",
-                 "--quiet", "--plot", str(svg)]) == 0
+    assert (
+        main(
+            [
+                "solve",
+                "paper",
+                "-o",
+                str(tmp_path / "p.policy"),
+                "--time-limit",
+                "2",
+                "--max-trials",
+                "20",
+                "--quiet",
+                "--plot",
+                str(svg),
+            ]
+        )
+        == 0
+    )
     series = drawn(svg)
     for stratum in ("distance", "dialogue"):
         for bound in ("lower", "upper"):
@@ -132,7 +165,9 @@ def test_replay_plot_draws_the_recorded_turns_of_each_robot(tmp_path: Path, pape
         for n, turn in enumerate(paper_run):
             for robot in ("r1", "r2"):
                 snapshot = {**turn, "robot": robot}
-                writer.write(Entry(1000.0 + n, 1000.0 + n, f"pepper/{robot}/state/belief", json.dumps(snapshot).encode()))
+                writer.write(
+                    Entry(1000.0 + n, 1000.0 + n, f"pepper/{robot}/state/belief", json.dumps(snapshot).encode())
+                )
     out = tmp_path / "dialogue.svg"
     assert main(["replay", "--check", str(tmp_path / "rec"), "--plot", str(out)]) in (0, 1)
     for robot in ("r1", "r2"):

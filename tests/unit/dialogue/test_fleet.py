@@ -74,11 +74,7 @@ def actions(out: list[Action]) -> list[str]:
 
 
 def commands(out: list[Action]) -> list[str]:
-    return [
-        json.loads(a.payload)["action"]
-        for a in out
-        if isinstance(a, Publish) and a.key.endswith("/cmd/action")
-    ]
+    return [json.loads(a.payload)["action"] for a in out if isinstance(a, Publish) and a.key.endswith("/cmd/action")]
 
 
 def test_a_robot_is_served_on_its_first_input_with_its_token_and_keys_and_a_call(brain) -> None:
@@ -86,9 +82,7 @@ def test_a_robot_is_served_on_its_first_input_with_its_token_and_keys_and_a_call
     out = fleet.handle([obs("r1")], now=10.0)
     assert actions(out)[:2] == ["hold r1/alive/service", "expect r1"]
     assert commands(out) == ["Call"]
-    assert (
-        actions(fleet.handle([obs("r1", {"band": "none"})], now=10.5))[0] == "put r1/cmd/action"
-    )  # no second hold
+    assert actions(fleet.handle([obs("r1", {"band": "none"})], now=10.5))[0] == "put r1/cmd/action"  # no second hold
 
 
 def test_a_flood_of_made_up_ids_fills_the_cap_but_never_keeps_out_a_robot_with_a_bridge(
@@ -103,20 +97,14 @@ def test_a_flood_of_made_up_ids_fills_the_cap_but_never_keeps_out_a_robot_with_a
     # Observations of the real robot before its bridge is up: refused like the flood's, counted.
     assert fleet.handle([obs("real")], now=20.0) == []
     assert fleet.refused["robot_cap"] == 8
-    fleet.handle(
-        [obs("made-up-0", {"band": "none"})], now=21.0
-    )  # heard again: made-up-1 is now the oldest
+    fleet.handle([obs("made-up-0", {"band": "none"})], now=21.0)  # heard again: made-up-1 is now the oldest
     out = fleet.handle([bridge("real")], now=22.0)
     assert actions(out) == ["release made-up-1", "hold real/alive/service", "expect real"]
     assert "real" in fleet.robots and fleet.robots["real"].bridge_alive and fleet.evicted == 1
     assert commands(fleet.handle([obs("real")], now=23.0)) == ["Call"]
     # The made-up id let go waits with the others; it cannot come back while the flood holds the room.
     assert fleet.handle([obs("made-up-1")], now=24.0) == [] and "made-up-1" not in fleet.robots
-    health = [
-        a
-        for a in fleet.housekeep(25.0)
-        if isinstance(a, Publish) and a.key == keys.service_health("abc")
-    ]
+    health = [a for a in fleet.housekeep(25.0) if isinstance(a, Publish) and a.key == keys.service_health("abc")]
     (state,) = [decoder_for(ServiceHealth).decode(a.payload) for a in health]
     assert (state.served, state.bridged, state.cap, state.evicted) == (3, 1, 3, 1)
     assert state.waiting == 8 and state.refused["robot_cap"] == 9
@@ -130,13 +118,9 @@ def test_robots_with_bridges_wait_when_bridges_fill_the_cap_and_come_in_as_room_
     assert sorted(fleet.robots) == ["a", "b"] and fleet.waiting == 1 and fleet.evicted == 0
     fleet.handle([bridge("a", alive=False)], now=2.0)  # a's bridge went: a may expire now
     assert actions(fleet.housekeep(5.0)) == []
-    out = fleet.housekeep(
-        12.0
-    )  # a idle for 10 s: forgotten, and c, waiting with its bridge up, comes in
+    out = fleet.housekeep(12.0)  # a idle for 10 s: forgotten, and c, waiting with its bridge up, comes in
     assert actions(out) == ["release a", "hold c/alive/service", "expect c"]
-    assert (
-        sorted(fleet.robots) == ["b", "c"] and fleet.robots["c"].bridge_alive and fleet.waiting == 0
-    )
+    assert sorted(fleet.robots) == ["b", "c"] and fleet.robots["c"].bridge_alive and fleet.waiting == 0
     assert fleet.expired == 1
     # A bridge that went while it waited is not admitted.
     fleet.handle([bridge("d"), bridge("d", alive=False)], now=13.0)
@@ -160,9 +144,7 @@ def test_only_listed_robots_without_the_wildcard(brain) -> None:
     fleet = fleet_of(brain, robots='["r1"]')
     fleet.start(0.0)
     assert fleet.handle([obs("r2"), bridge("r3")], now=1.0) == []
-    assert (
-        sorted(fleet.robots) == ["r1"] and fleet.refused["not_served"] == 2 and fleet.waiting == 0
-    )
+    assert sorted(fleet.robots) == ["r1"] and fleet.refused["not_served"] == 2 and fleet.waiting == 0
 
 
 def test_invalid_keys_are_counted_and_never_served(brain) -> None:
@@ -206,9 +188,5 @@ def test_deadlines_close_turns_on_a_simulated_clock(brain) -> None:
     assert deadline is not None and deadline > 1.0
     assert fleet.tick(deadline - 0.01) == []
     (closed,) = fleet.tick(deadline)  # the turn closes at its deadline: its belief snapshot
-    assert (
-        isinstance(closed, Publish)
-        and closed.key == keys.belief("r1")
-        and json.loads(closed.payload)["turn"] == 2
-    )
+    assert isinstance(closed, Publish) and closed.key == keys.belief("r1") and json.loads(closed.payload)["turn"] == 2
     assert fleet.next_deadline() is None

@@ -33,8 +33,12 @@ SCRIPT: list[tuple[float, str, dict[str, object]]] = [
     (6.9, "distance", {"band": "none"}),
 ]
 OTHER: list[tuple[str, dict[str, object]]] = [  # what the other robots do, shuffled in time around it
-    ("distance", {"band": "near"}), ("speech", {"text": "i am sad"}), ("emotion", {"label": "happy"}),
-    ("touch", {"part": "hand"}), ("distance", {"band": "none"}), ("speech", {"text": "hello"}),
+    ("distance", {"band": "near"}),
+    ("speech", {"text": "i am sad"}),
+    ("emotion", {"label": "happy"}),
+    ("touch", {"part": "hand"}),
+    ("distance", {"band": "none"}),
+    ("speech", {"text": "hello"}),
 ]
 
 
@@ -89,8 +93,10 @@ def test_an_overflow_across_many_robots_is_counted_per_robot_and_said_once_per_i
     config = parse_config(b'robots = ["*"]\n[limits]\nlog_interval = 60\n', "test.toml")
     service = DialogueService(config, zenoh.Config(), *load_brain(config))
     robots = [f"r{i}" for i in range(300)]
-    service.handle([Inbound("obs", keys.observation(r, "distance"), b'{"band": "far"}', None, STAMP0, size=15)
-                    for r in robots], 10.0)
+    service.handle(
+        [Inbound("obs", keys.observation(r, "distance"), b'{"band": "far"}', None, STAMP0, size=15) for r in robots],
+        10.0,
+    )
     with capture_logs() as logs:
         service.fleet.housekeep(10.0, dict.fromkeys(robots, 2))  # what the hand-off dropped, by robot
         service.fleet.housekeep(20.0, {"r7": 5})  # within the interval: counted, not said

@@ -30,8 +30,16 @@ def member(zid: str, alive: bool = True) -> Item:
 def sharing(brain, zid: str, robots: list[str] | str, members: tuple[str, ...] = ()) -> tuple[Fleet, list]:
     listed = json.dumps(robots) if isinstance(robots, list) else robots
     config = parse_config(f"robots = {listed}\n[fleet]\nshare = true\n".encode(), "test.toml")
-    fleet = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0,
-                  new_id=CommandIds(zid[:4]), limits=config.limits, share=True)
+    fleet = Fleet(
+        config,
+        brain[0],
+        brain[1],
+        robots=config.robots,
+        clock=lambda: STAMP0,
+        new_id=CommandIds(zid[:4]),
+        limits=config.limits,
+        share=True,
+    )
     return fleet, fleet.start(0.0, service_id=zid, members=members)
 
 

@@ -109,8 +109,12 @@ class Robot:
     """Drives a RobotDialogue on a fake clock; answers every command with done when asked."""
 
     def __init__(self, brain: tuple[object, ...]) -> None:
-        self.dialogue = RobotDialogue("r1", *brain, clock=lambda: 1_700_000_000.0 + self.now,  # type: ignore[arg-type]
-                                      new_id=CommandIds("test"))
+        self.dialogue = RobotDialogue(
+            "r1",
+            *brain,  # type: ignore[arg-type]
+            clock=lambda: 1_700_000_000.0 + self.now,
+            new_id=CommandIds("test"),
+        )
         self.dialogue.on_bridge(True, 0.0)
         self.now = 100.0
         self.actions: list[str] = []
@@ -160,8 +164,9 @@ def near(robot: Robot) -> None:
 
 
 @pytest.mark.parametrize(("confidence", "greets"), [(0.45, True), (0.5, True), (0.65, True), (0.2, False)])
-def test_word_spotting_hello_greets_and_a_mumble_does_not(brain: tuple[object, ...], confidence: float,
-                                                         greets: bool) -> None:
+def test_word_spotting_hello_greets_and_a_mumble_does_not(
+    brain: tuple[object, ...], confidence: float, greets: bool
+) -> None:
     robot = Robot(brain)
     near(robot)
     robot.put("speech", {"text": "<...> hello <...>", "confidence": confidence})
@@ -199,8 +204,13 @@ def test_thank_you_with_a_face_still_sad_and_a_pat_a_second_later_is_shy(brain: 
 
 
 def paced(respond: float = 0.5, join: dict[str, dict[str, float]] | None = None) -> TurnAligner:
-    return TurnAligner(KINDS, respond=respond, max_age={"emotion": 5.0}, holdable=set(DIALOGUE),
-                       join={"default": {"default": 0.5}, "speech": {"touch": 1.5}} if join is None else join)
+    return TurnAligner(
+        KINDS,
+        respond=respond,
+        max_age={"emotion": 5.0},
+        holdable=set(DIALOGUE),
+        join={"default": {"default": 0.5}, "speech": {"touch": 1.5}} if join is None else join,
+    )
 
 
 def events(a: TurnAligner, now: float) -> list[tuple[str, Turn]]:
@@ -268,7 +278,11 @@ def test_pair_windows_fall_back_on_the_row_then_the_default_row() -> None:
 
 
 HUMAN = [  # (confidence of "Hello.", gap to the face, confidence of "Thank you.", pat after it)
-    (0.45, 0.8, 0.45, 0.1), (0.7, 0.8, 0.7, 1.0), (0.5, 1.2, 0.55, 0.5), (0.6, 3.0, 0.65, 0.9), (0.45, 2.0, 0.5, 1.4),
+    (0.45, 0.8, 0.45, 0.1),
+    (0.7, 0.8, 0.7, 1.0),
+    (0.5, 1.2, 0.55, 0.5),
+    (0.6, 3.0, 0.65, 0.9),
+    (0.45, 2.0, 0.5, 1.4),
 ]
 
 
@@ -301,8 +315,9 @@ def play(robot: Robot, hello: float, gap: float, thanks: float, pat: float, *, p
 
 @pytest.mark.parametrize("patient", [True, False], ids=["patient", "does-not-wait"])
 @pytest.mark.parametrize(("hello", "gap", "thanks", "pat"), HUMAN)
-def test_people_acting_a_second_apart_get_greet_cheer_shy(brain: tuple[object, ...], hello: float, gap: float,
-                                                          thanks: float, pat: float, patient: bool) -> None:
+def test_people_acting_a_second_apart_get_greet_cheer_shy(
+    brain: tuple[object, ...], hello: float, gap: float, thanks: float, pat: float, patient: bool
+) -> None:
     robot = Robot(brain)
     near(robot)
     start = robot.now

@@ -49,7 +49,9 @@ def test_a_pat_that_comes_sooner_than_the_window_shrinks_it_and_distinct_acts_st
     assert table["speech"]["touch"] == pytest.approx(pat.after, abs=0.01)
     text = fit.toml(parse_config(b"", "default.toml").turns.join)
     assert text.splitlines()[1] == "[turns.join]"
-    assert parse_config(f"[turns]\nrespond = 0.5\n{text.split(chr(10), 1)[1]}".encode(), "fitted.toml").turns.join == table
+    assert (
+        parse_config(f"[turns]\nrespond = 0.5\n{text.split(chr(10), 1)[1]}".encode(), "fitted.toml").turns.join == table
+    )
 
 
 def test_two_groups_of_gaps_are_split_between_them() -> None:
@@ -75,10 +77,20 @@ def test_acts_come_from_recorded_observations_and_a_face_read_again_is_one_act()
         return t, keys.observation("r1", modality), json.dumps({**body, "stamp": t}).encode()
 
     sad = {"scores": {"neutral": 0.05, "happy": 0.02, "surprised": 0.03, "angry": 0.05, "sad": 0.85}}
-    messages = [obs(1.0, "speech", {"text": "hello", "confidence": 0.5}), obs(2.0, "emotion", sad),
-                obs(2.2, "emotion", sad), obs(2.4, "emotion", sad), obs(3.0, "speech", {"text": "xyzzy"}),
-                obs(4.0, "speech", {"text": "thank you", "confidence": 0.6}), obs(4.5, "touch", {"part": "head"}),
-                (5.0, keys.observation("r1", "touch"), b"not json")]
+    messages = [
+        obs(1.0, "speech", {"text": "hello", "confidence": 0.5}),
+        obs(2.0, "emotion", sad),
+        obs(2.2, "emotion", sad),
+        obs(2.4, "emotion", sad),
+        obs(3.0, "speech", {"text": "xyzzy"}),
+        obs(4.0, "speech", {"text": "thank you", "confidence": 0.6}),
+        obs(4.5, "touch", {"part": "head"}),
+        (5.0, keys.observation("r1", "touch"), b"not json"),
+    ]
     acts = acts_of(messages, config, model)
     assert [(a.stamp, a.modality, a.label) for a in acts["r1"]] == [
-        (1.0, "speech", "greet"), (2.0, "emotion", "sad"), (4.0, "speech", "happy"), (4.5, "touch", "head")]
+        (1.0, "speech", "greet"),
+        (2.0, "emotion", "sad"),
+        (4.0, "speech", "happy"),
+        (4.5, "touch", "head"),
+    ]

@@ -15,7 +15,9 @@ DIALOGUE = {"speech", "emotion", "touch"}  # holdable: the dialogue stratum's mo
 WINDOW = 0.5
 
 
-def make_aligner(*, window: float = WINDOW, max_age: dict[str, float] | None = None, duplicate_memory: int = 256) -> TurnAligner:
+def make_aligner(
+    *, window: float = WINDOW, max_age: dict[str, float] | None = None, duplicate_memory: int = 256
+) -> TurnAligner:
     return TurnAligner(
         KINDS,
         window=window,
@@ -238,7 +240,9 @@ def test_duplicate_memory_is_bounded_per_modality() -> None:
     ],
     ids=["event-just-before", "event-long-before", "state-before", "event-same-stamp", "event-after"],
 )
-def test_after_a_turn_closed_readings_stamped_before_it_opened_are_late(modality: str, label: str, stamp: float, outcome: str) -> None:
+def test_after_a_turn_closed_readings_stamped_before_it_opened_are_late(
+    modality: str, label: str, stamp: float, outcome: str
+) -> None:
     aligner = make_aligner()
     aligner.offer(reading("speech", "greet", 10.0), now=0.0)
     drain(aligner, now=1.0)
@@ -256,7 +260,9 @@ def test_after_a_turn_closed_readings_stamped_before_it_opened_are_late(modality
     [(9.4, "late"), (9.5, "joined"), (9.9, "joined"), (10.2, "joined")],
     ids=["before-window-start", "at-window-start", "inside-window-before-opening", "after-opening"],
 )
-def test_while_a_turn_is_open_only_readings_stamped_before_its_window_start_are_late(stamp: float, outcome: str) -> None:
+def test_while_a_turn_is_open_only_readings_stamped_before_its_window_start_are_late(
+    stamp: float, outcome: str
+) -> None:
     aligner = make_aligner(window=0.5)
     aligner.offer(reading("speech", "greet", 10.0), now=0.0)
     assert aligner.offer(reading("touch", "head", stamp), now=0.1) == outcome
@@ -393,7 +399,12 @@ def test_a_late_reading_is_dropped_rather_than_held() -> None:
 
 # -- properties ------------------------------------------------------------------
 
-LABELS = {"distance": ["none", "far", "near"], "emotion": ["neutral", "sad"], "speech": ["greet", "fun"], "touch": ["head"]}
+LABELS = {
+    "distance": ["none", "far", "near"],
+    "emotion": ["neutral", "sad"],
+    "speech": ["greet", "fun"],
+    "touch": ["head"],
+}
 
 
 @st.composite
@@ -412,7 +423,9 @@ def offers(draw: st.DrawFn) -> tuple[list[tuple[Reading, bool]], list[int]]:
     return originals, order
 
 
-def run(originals: list[tuple[Reading, bool]], order: list[int], expected: frozenset[str]) -> tuple[TurnAligner, list[str], list[tuple]]:
+def run(
+    originals: list[tuple[Reading, bool]], order: list[int], expected: frozenset[str]
+) -> tuple[TurnAligner, list[str], list[tuple]]:
     """Offer in ``order`` (the clock advances on first offers only), draining turns after each."""
     aligner = make_aligner()
     outcomes: list[str] = []
@@ -479,5 +492,8 @@ def test_late_readings_take_no_room_in_the_duplicate_memory() -> None:
     assert aligner.offer(reading("speech", "greet", 100.0, key=("seq", 1, 100.0)), now=1.0) == "duplicate"
     assert aligner.offer(reading("speech", "fun", 1.0, key=("seq", 20, 1.0)), now=1.0) == "duplicate"
     for seq in range(2, 6):  # the real sender's next readings are neither late nor duplicates
-        assert aligner.offer(reading("speech", "fun", 100.0 + seq, key=("seq", seq, 100.0 + seq)), now=1.0 + seq) == "opened"
+        assert (
+            aligner.offer(reading("speech", "fun", 100.0 + seq, key=("seq", seq, 100.0 + seq)), now=1.0 + seq)
+            == "opened"
+        )
     assert aligner.counts["duplicate"] == 2 and aligner.counts["late"] == 20

@@ -70,10 +70,14 @@ def test_replaying_a_dialogue_with_the_same_policy_differs_nowhere(brain, sessio
     assert sum(report.turns.values()) == sum(s.turns for s in sessions)
 
 
-def test_the_robots_health_in_a_recording_is_neither_a_snapshot_nor_invalid(brain, sessions: list[SyntheticSession]) -> None:
+def test_the_robots_health_in_a_recording_is_neither_a_snapshot_nor_invalid(
+    brain, sessions: list[SyntheticSession]
+) -> None:
     recorded = entries(sessions[:3])
-    health = b'{"robot": "sim-0001", "dropped": {"late": 1}, "observations": 3, "commands": 1, "lost": 0, ' \
+    health = (
+        b'{"robot": "sim-0001", "dropped": {"late": 1}, "observations": 3, "commands": 1, "lost": 0, '
         b'"bridge_alive": true, "stamp": 1800000000.5}'
+    )
     with_health = [*recorded[:5], (recorded[4][0], "pepper/sim-0001/state/health", health), *recorded[5:]]
     report = check(with_health, *brain)
     assert report.skipped == 0 and report.differences == []
@@ -95,7 +99,9 @@ def test_a_changed_policy_shows_the_turns_that_differ(brain, sessions: list[Synt
     assert report.differences
     first = report.differences[0]
     assert first.recorded is not None and first.replayed is not None
-    assert {first.recorded.action, first.replayed.action} <= {"Cheer", "Shy", None} | set(model.stratum("dialogue").actions)
+    assert {first.recorded.action, first.replayed.action} <= {"Cheer", "Shy", None} | set(
+        model.stratum("dialogue").actions
+    )
     assert "recorded" in first.describe() and f"robot {first.robot}, turn {first.recorded.turn}" in first.describe()
 
 
@@ -113,7 +119,9 @@ def test_a_model_value_no_payload_can_show_is_refused(brain) -> None:
         next(simulate(config, model, policy, sessions=1))
 
 
-def test_a_service_that_restarted_in_the_recording_restarts_in_the_replay(brain, sessions: list[SyntheticSession]) -> None:
+def test_a_service_that_restarted_in_the_recording_restarts_in_the_replay(
+    brain, sessions: list[SyntheticSession]
+) -> None:
     # Two sessions of one robot id, with the service's token going and coming back between them.
     first, second = sessions[0], sessions[1]
     rename = second.robot, first.robot

@@ -24,7 +24,9 @@ def test_a_robot_asks_when_unsure_under_the_solvers_policy(tmp_path: Path) -> No
         '[actions.Ask]\nsay = "How are you feeling?"\n'.encode(),
         "test.toml",
     )
-    dialogue = RobotDialogue("r1", config, *load_brain(config), clock=lambda: 1_700_000_000.0, new_id=CommandIds("test"))
+    dialogue = RobotDialogue(
+        "r1", config, *load_brain(config), clock=lambda: 1_700_000_000.0, new_id=CommandIds("test")
+    )
     clock = Clock()
 
     def said(out: list[Publish]) -> list[tuple[object, object]]:

@@ -63,9 +63,14 @@ def test_soft_evidence_is_the_expected_likelihood(paper) -> None:
 
 def _two_state(Z: list[list[float]]) -> Stratum:
     return Stratum(
-        name="t", states=("a", "b"), actions=("x",),
+        name="t",
+        states=("a", "b"),
+        actions=("x",),
         modalities={"m": Modality("m", ("u", "v"), np.array([Z], dtype=float))},
-        T=np.array([np.eye(2)]), R=np.zeros((2, 1)), b0=np.array([0.5, 0.5]), discount=0.9,
+        T=np.array([np.eye(2)]),
+        R=np.zeros((2, 1)),
+        b0=np.array([0.5, 0.5]),
+        discount=0.9,
     )
 
 
@@ -103,7 +108,11 @@ def test_voicemail_example_of_williams_and_young() -> None:
     path = shared_pomdp_dir() / "py-pomdp" / "voicemail.pomdp"
     stratum = load_model(path).top
     belief = np.array([0.65, 0.35])
-    for observation, expected in (("hearDelete", (0.347, 0.653)), ("hearSave", (0.586, 0.414)), ("hearSave", (0.790, 0.210))):
+    for observation, expected in (
+        ("hearDelete", (0.347, 0.653)),
+        ("hearSave", (0.586, 0.414)),
+        ("hearSave", (0.790, 0.210)),
+    ):
         belief = update(stratum, belief, "ask", {"obs": observation}).belief
         np.testing.assert_allclose(belief, expected, atol=5e-4)
 
@@ -123,12 +132,17 @@ def stratum_and_evidence(draw: st.DrawFn) -> tuple[Stratum, np.ndarray, dict[str
     Z1, Z2 = stochastic(S, O)[None], stochastic(S, O)[None]
     b = stochastic(1, S)[0]
     stratum = Stratum(
-        name="h", states=tuple(f"s{i}" for i in range(S)), actions=("a",),
+        name="h",
+        states=tuple(f"s{i}" for i in range(S)),
+        actions=("a",),
         modalities={
             "m1": Modality("m1", tuple(f"o{i}" for i in range(O)), Z1),
             "m2": Modality("m2", tuple(f"o{i}" for i in range(O)), Z2),
         },
-        T=T, R=np.zeros((S, 1)), b0=b, discount=0.9,
+        T=T,
+        R=np.zeros((S, 1)),
+        b0=b,
+        discount=0.9,
     )
     evidence: dict[str, object] = {}
     if draw(st.booleans()):

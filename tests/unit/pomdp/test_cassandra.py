@@ -77,8 +77,11 @@ def test_standard_file_loads_and_validates(name: str, expected: tuple[int, int, 
 
 def test_every_standard_file_is_in_the_table() -> None:
     root = shared_pomdp_dir()
-    found = {p.relative_to(root).as_posix() for p in [*root.iterdir(), *(root / "py-pomdp").iterdir()]
-             if p.suffix in (".pomdp", ".POMDP")}
+    found = {
+        p.relative_to(root).as_posix()
+        for p in [*root.iterdir(), *(root / "py-pomdp").iterdir()]
+        if p.suffix in (".pomdp", ".POMDP")
+    }
     assert found == set(EXPECTED)
 
 
@@ -218,7 +221,10 @@ def test_wildcard_rows_and_matrices() -> None:
 
 
 def test_identity_uniform_and_reset_to_a_given_start() -> None:
-    s = parse(PREAMBLE + "start: 0.2 0.3 0.5\nT: 0 identity\nT: 1 uniform\nT: 1 : 2 reset\nO: 0 uniform\nO: 1 : 0 uniform\nO: 1 : 1 1 0\nO: 1 : 2 0 1\n")
+    s = parse(
+        PREAMBLE
+        + "start: 0.2 0.3 0.5\nT: 0 identity\nT: 1 uniform\nT: 1 : 2 reset\nO: 0 uniform\nO: 1 : 0 uniform\nO: 1 : 1 1 0\nO: 1 : 2 0 1\n"
+    )
     np.testing.assert_array_equal(dense(s.T)[0], np.eye(3))
     np.testing.assert_allclose(dense(s.T)[1, :2], np.full((2, 3), 1 / 3))
     np.testing.assert_array_equal(dense(s.T)[1, 2], [0.2, 0.3, 0.5])
@@ -242,7 +248,18 @@ NAMED = "discount: 0.95\nstates: a b c d\nactions: go\nobservations: x y\n"
         ("start exclude: a 3 b", [0, 0, 1, 0]),
         ("start:\n0.1 0.2\n# a comment\n0.3 0.4", [0.1, 0.2, 0.3, 0.4]),
     ],
-    ids=["default", "uniform", "vector", "name", "index", "include", "include-index", "exclude", "exclude-mixed", "spread"],
+    ids=[
+        "default",
+        "uniform",
+        "vector",
+        "name",
+        "index",
+        "include",
+        "include-index",
+        "exclude",
+        "exclude-mixed",
+        "spread",
+    ],
 )
 def test_start_forms(start: str, b0: list[float]) -> None:
     s = parse(NAMED + start + "\nT: go identity\nO: go uniform\n")
@@ -314,7 +331,9 @@ def test_entries_spread_over_lines_and_colons_without_spaces() -> None:
 
 
 def test_windows_line_ends_and_signs() -> None:
-    text = (NAMED + "T: go identity\nO: go uniform\nR: go : a : * : * +1.5e1\nR: go : b : * : * -.5\n").replace("\n", "\r\n")
+    text = (NAMED + "T: go identity\nO: go uniform\nR: go : a : * : * +1.5e1\nR: go : b : * : * -.5\n").replace(
+        "\n", "\r\n"
+    )
     np.testing.assert_array_equal(parse(text).R[:, 0], [15, -0.5, 0, 0])
 
 
@@ -333,7 +352,9 @@ def _write(T: np.ndarray, Z: np.ndarray, rewards: list[tuple[str, str, str, str,
     return "\n".join(lines) + "\n"
 
 
-def _reference_reward(T: np.ndarray, Z: np.ndarray, rewards: list[tuple[str, str, str, str, list[float]]]) -> np.ndarray:
+def _reference_reward(
+    T: np.ndarray, Z: np.ndarray, rewards: list[tuple[str, str, str, str, list[float]]]
+) -> np.ndarray:
     """pomdp-solve's semantics, by brute force: scan the entries for every (a, s, s', o)."""
     A, S, O = Z.shape
 
@@ -412,20 +433,34 @@ R: listen : * : * : * -1
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        ("T: listen : tiger-middle : tiger-left 1.0",
-         "test.pomdp:15: unknown state 'tiger-middle' in T entry (states: tiger-left, tiger-right)"),
+        (
+            "T: listen : tiger-middle : tiger-left 1.0",
+            "test.pomdp:15: unknown state 'tiger-middle' in T entry (states: tiger-left, tiger-right)",
+        ),
         ("O: listen : tiger-left : roar 1.0", "test.pomdp:15: unknown observation 'roar' in O entry"),
-        ("R: jump : * : * : * 1", "test.pomdp:15: unknown action 'jump' in R entry (actions: listen, open-left, open-right)"),
-        ("T: listen : 2 : 0 1.0", "test.pomdp:15: state index 2 out of range in T entry (there are 2 states, numbered 0..1)"),
+        (
+            "R: jump : * : * : * 1",
+            "test.pomdp:15: unknown action 'jump' in R entry (actions: listen, open-left, open-right)",
+        ),
+        (
+            "T: listen : 2 : 0 1.0",
+            "test.pomdp:15: state index 2 out of range in T entry (there are 2 states, numbered 0..1)",
+        ),
         ("T: 3 uniform", "test.pomdp:15: action index 3 out of range"),
         ("T: listen : tiger-left\n1 0 0", "test.pomdp:15: expected 2 numbers for a T row, found 3"),
         ("O: listen\n1 0\n0", "test.pomdp:15: expected 4 numbers for an O matrix (2 x 2), found 3"),
         ("T: listen : 0 : 0 1 1", "test.pomdp:15: expected 1 number for a single T entry, found 2"),
-        ("R: listen : 0 : 0\n1", "test.pomdp:15: expected 2 numbers for an R row (one number per observation), found 1"),
+        (
+            "R: listen : 0 : 0\n1",
+            "test.pomdp:15: expected 2 numbers for an R row (one number per observation), found 1",
+        ),
         ("T: listen : 0 : 0\n\n-0.5", "test.pomdp:17: negative probability -0.5 in a T entry"),
         ("O: listen : 0\n0.5 abc", "test.pomdp:16: expected a number in an O row, found 'abc'"),
         ("T: listen : 0 : 0 1\nE: 1 2", "test.pomdp:16: unknown keyword 'E:'"),
-        ("T: listen : 0 : 0 : 1 1", "test.pomdp:15: too many ':' fields in T entry (at most 3: action : state : state)"),
+        (
+            "T: listen : 0 : 0 : 1 1",
+            "test.pomdp:15: too many ':' fields in T entry (at most 3: action : state : state)",
+        ),
         ("T: listen : 0 : 0 1 : 1", "test.pomdp:15: expected a number in a single T entry, found ':'"),
         ("T: listen : 0 : : 1", "test.pomdp:15: expected a state in T entry, found ':'"),
         ("T: listen : 0 : -1 1", "test.pomdp:15: expected a state name, index or '*' in T entry, found '-1'"),
@@ -446,10 +481,15 @@ def test_bad_entries(extra: str, message: str) -> None:
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("discount: 0.9\nactions: 2\nobservations: 2\nT: * uniform\n",
-         "test.pomdp:4: missing 'states:' declaration before this T entry"),
+        (
+            "discount: 0.9\nactions: 2\nobservations: 2\nT: * uniform\n",
+            "test.pomdp:4: missing 'states:' declaration before this T entry",
+        ),
         ("discount: 0.9\nactions: 2\nobservations: 2\n", "test.pomdp:3: missing 'states:' declaration"),
-        ("states: 2\nactions: 2\nobservations: 2\nT: * identity\nO: * uniform\n", "test.pomdp:5: missing 'discount:' declaration"),
+        (
+            "states: 2\nactions: 2\nobservations: 2\nT: * identity\nO: * uniform\n",
+            "test.pomdp:5: missing 'discount:' declaration",
+        ),
         ("discount: 0.9\ndiscunt: 0.8\n", "test.pomdp:2: unknown keyword 'discunt:'"),
         ("discunt: 0.8\n", "test.pomdp:1: unknown keyword 'discunt:'"),
         ("discount: 0.9\nstates: 2\nactions: 2 3", "test.pomdp:3: expected an action name, found '2'"),
@@ -459,13 +499,28 @@ def test_bad_entries(extra: str, message: str) -> None:
         ("discount: 0.9\nstates: 0", "test.pomdp:2: 'states:' needs at least 1 state, found 0"),
         ("discount: 0.9 0.8\n", "test.pomdp:1: expected 1 number after 'discount:', found 2"),
         ("discount: high\n", "test.pomdp:1: expected a number in the discount, found 'high'"),
-        ("discount: 0.9\nvalues: points\n", "test.pomdp:2: expected 'reward' or 'cost' after 'values:', found 'points'"),
+        (
+            "discount: 0.9\nvalues: points\n",
+            "test.pomdp:2: expected 'reward' or 'cost' after 'values:', found 'points'",
+        ),
         ("discount: 0.9\nstart: uniform\nstates: 2\n", "test.pomdp:2: 'start:' before the 'states:' declaration"),
-        ("discount: 0.9\nstates: 2\nstart: 0.5 0.25 0.25\n", "test.pomdp:3: expected 2 numbers for the start belief, found 3"),
+        (
+            "discount: 0.9\nstates: 2\nstart: 0.5 0.25 0.25\n",
+            "test.pomdp:3: expected 2 numbers for the start belief, found 3",
+        ),
         ("discount: 0.9\nstates: a b\nstart: c\n", "test.pomdp:3: unknown state 'c' in the start state (states: a, b)"),
-        ("discount: 0.9\nstates: a b\nstart exclude: a b\n", "test.pomdp:3: 'start exclude:' leaves no state to start in"),
-        ("discount: 0.9\nstates: a b\nstart: 1.5 -0.5\n", "test.pomdp:3: negative probability -0.5 in the start belief"),
-        ("discount: 0.9\nstates: a b\nstart: 0.5 0.5\nstart: uniform\n", "test.pomdp:4: 'start:' given twice (first at line 3)"),
+        (
+            "discount: 0.9\nstates: a b\nstart exclude: a b\n",
+            "test.pomdp:3: 'start exclude:' leaves no state to start in",
+        ),
+        (
+            "discount: 0.9\nstates: a b\nstart: 1.5 -0.5\n",
+            "test.pomdp:3: negative probability -0.5 in the start belief",
+        ),
+        (
+            "discount: 0.9\nstates: a b\nstart: 0.5 0.5\nstart: uniform\n",
+            "test.pomdp:4: 'start:' given twice (first at line 3)",
+        ),
         ("0.9\n", "test.pomdp:1: expected a keyword such as 'discount:' or 'states:', found '0.9'"),
         ("discount: 1e999\n", "test.pomdp:1: number 1e999 in the discount is too large"),
     ],
@@ -491,7 +546,9 @@ def test_discount_outside_the_unit_interval() -> None:
 
 
 def test_missing_table_entries_are_zero_rows() -> None:
-    assert "table Z.obs, row ['open-right', 'tiger-left']: all zeros" in error(TIGER.replace("O: open-right uniform\n", ""))
+    assert "table Z.obs, row ['open-right', 'tiger-left']: all zeros" in error(
+        TIGER.replace("O: open-right uniform\n", "")
+    )
 
 
 def test_unreadable_file(tmp_path: Path) -> None:
@@ -511,8 +568,31 @@ def test_load_from_a_path(tmp_path: Path) -> None:
     assert model.top.R[0, 0] == -1
 
 
-VOCABULARY = [":", "*", "T", "O", "R", "start", "include", "exclude", "uniform", "identity", "reset",
-              "x", "listen", "tiger-left", "0", "1", "2", "7", "0.5", "-1", "1e999", "states", "\n"]
+VOCABULARY = [
+    ":",
+    "*",
+    "T",
+    "O",
+    "R",
+    "start",
+    "include",
+    "exclude",
+    "uniform",
+    "identity",
+    "reset",
+    "x",
+    "listen",
+    "tiger-left",
+    "0",
+    "1",
+    "2",
+    "7",
+    "0.5",
+    "-1",
+    "1e999",
+    "states",
+    "\n",
+]
 
 
 @settings(max_examples=300, deadline=None)

@@ -69,7 +69,9 @@ HYSTERESIS_CASES = [
 
 
 @pytest.mark.parametrize(("metres", "bands"), HYSTERESIS_CASES)
-def test_distance_in_metres_maps_to_a_band_with_hysteresis(mapper: EvidenceMapper, metres: list[float], bands: list[str]) -> None:
+def test_distance_in_metres_maps_to_a_band_with_hysteresis(
+    mapper: EvidenceMapper, metres: list[float], bands: list[str]
+) -> None:
     assert distance_bands(mapper, metres) == bands
 
 
@@ -103,7 +105,9 @@ def test_hysteresis_is_per_mapper(model: Model) -> None:
     assert distance_bands(r2, [1.45]) == ["near"]
 
 
-@pytest.mark.parametrize(("band", "expected"), [("far", "far"), ("NEAR", "near"), ("None", "none")], ids=["lower", "upper", "mixed"])
+@pytest.mark.parametrize(
+    ("band", "expected"), [("far", "far"), ("NEAR", "near"), ("None", "none")], ids=["lower", "upper", "mixed"]
+)
 def test_a_band_given_by_name_passes_through(mapper: EvidenceMapper, band: str, expected: str) -> None:
     assert mapper.map("distance", DistanceObservation(band=band)) == Mapped("distance", expected, expected)
 
@@ -149,7 +153,9 @@ VOCABULARY_CASES = [
 
 
 @pytest.mark.parametrize(("text", "intent"), VOCABULARY_CASES)
-def test_speech_maps_to_the_intent_of_the_vocabulary_phrase(mapper: EvidenceMapper, text: str, intent: str | None) -> None:
+def test_speech_maps_to_the_intent_of_the_vocabulary_phrase(
+    mapper: EvidenceMapper, text: str, intent: str | None
+) -> None:
     assert mapper.intent_of(text) == intent
 
 
@@ -180,12 +186,16 @@ PUNCTUATION_CASES = [
 
 
 @pytest.mark.parametrize(("text", "intent"), PUNCTUATION_CASES)
-def test_punctuation_and_word_spotting_markers_are_ignored(mapper: EvidenceMapper, text: str, intent: str | None) -> None:
+def test_punctuation_and_word_spotting_markers_are_ignored(
+    mapper: EvidenceMapper, text: str, intent: str | None
+) -> None:
     assert mapper.intent_of(text) == intent
 
 
 def test_configured_vocabulary_phrases_are_normalised_like_the_recognised_text(model: Model) -> None:
-    mapper = mapper_for('[observations.speech]\nvocabulary = { "Hello there!" = "greet", "Let\'s DANCE" = "fun" }\n', model)
+    mapper = mapper_for(
+        '[observations.speech]\nvocabulary = { "Hello there!" = "greet", "Let\'s DANCE" = "fun" }\n', model
+    )
     assert mapper.intent_of("hello there") == "greet"
     assert mapper.intent_of("HELLO, THERE") == "greet"
     assert mapper.intent_of("ok let's dance now") == "fun"
@@ -212,8 +222,9 @@ def test_uncalibrated_confidence_becomes_soft_evidence_spread_evenly_over_the_ot
     ("confidence", "probability"),
     [(0.2, 0.2 + 0.25 * 0.2 / 0.3), (0.45, 0.8), (0.5, 0.825), (0.65, 0.9), (1.0, 0.95)],
 )
-def test_word_spotting_confidences_are_calibrated_by_default(mapper: EvidenceMapper, confidence: float,
-                                                            probability: float) -> None:
+def test_word_spotting_confidences_are_calibrated_by_default(
+    mapper: EvidenceMapper, confidence: float, probability: float
+) -> None:
     mapped = mapper.map("speech", SpeechObservation(text="<...> hello <...>", confidence=confidence))
     assert isinstance(mapped, Mapped) and isinstance(mapped.value, dict)
     assert mapped.value["greet"] == pytest.approx(probability)
@@ -283,7 +294,9 @@ def test_any_speech_observation_maps_or_says_why_not(text: str, confidence: floa
 # -- emotion ---------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("label", "value"), [("sad", "sad"), ("Happy", "happy"), ("ANGRY", "angry")], ids=["lower", "capitalised", "upper"])
+@pytest.mark.parametrize(
+    ("label", "value"), [("sad", "sad"), ("Happy", "happy"), ("ANGRY", "angry")], ids=["lower", "capitalised", "upper"]
+)
 def test_an_emotion_label_maps_to_the_models_value(mapper: EvidenceMapper, label: str, value: str) -> None:
     assert mapper.map("emotion", EmotionObservation(label=label)) == Mapped("emotion", value, value)
 
@@ -312,7 +325,9 @@ def test_configured_emotion_labels_ignore_case_like_the_model_values(model: Mode
 def test_expression_scores_are_soft_evidence_as_they_are(mapper: EvidenceMapper) -> None:
     scores = ExpressionScores(neutral=0.1, happy=0.2, surprised=0.05, angry=0.05, sad=0.5)
     mapped = mapper.map("emotion", EmotionObservation(scores=scores))
-    assert mapped == Mapped("emotion", {"neutral": 0.1, "happy": 0.2, "surprised": 0.05, "angry": 0.05, "sad": 0.5}, "sad")
+    assert mapped == Mapped(
+        "emotion", {"neutral": 0.1, "happy": 0.2, "surprised": 0.05, "angry": 0.05, "sad": 0.5}, "sad"
+    )
 
 
 def test_expression_scores_mapped_to_the_same_value_add_up(model: Model) -> None:
@@ -367,21 +382,32 @@ def test_the_default_configuration_fits_the_papers_model(model: Model) -> None:
 
 
 BAD_CONFIGS = [
-    pytest.param('[observations.speech]\nvocabulary = { "yo" = "bored" }\n', "observations.speech", "'bored'", id="speech-intent"),
+    pytest.param(
+        '[observations.speech]\nvocabulary = { "yo" = "bored" }\n', "observations.speech", "'bored'", id="speech-intent"
+    ),
     pytest.param(
         '[observations.distance]\nbands = [{ value = "close", below = 1.5 }, { value = "none" }]\n',
         "observations.distance",
         "'close'",
         id="distance-band",
     ),
-    pytest.param('[observations.emotion]\nlabels = { joy = "joyful" }\n', "observations.emotion", "'joyful'", id="emotion-label"),
+    pytest.param(
+        '[observations.emotion]\nlabels = { joy = "joyful" }\n', "observations.emotion", "'joyful'", id="emotion-label"
+    ),
     pytest.param('[observations.touch]\nparts = { foot = "foot" }\n', "observations.touch", "'foot'", id="touch-part"),
-    pytest.param('[observations.touch]\nmodality = "tactile"\n', "observations.touch.modality", "'tactile'", id="unknown-modality"),
+    pytest.param(
+        '[observations.touch]\nmodality = "tactile"\n',
+        "observations.touch.modality",
+        "'tactile'",
+        id="unknown-modality",
+    ),
 ]
 
 
 @pytest.mark.parametrize(("toml", "key", "target"), BAD_CONFIGS)
-def test_a_mapping_to_a_value_the_model_lacks_is_refused_naming_file_and_key(model: Model, toml: str, key: str, target: str) -> None:
+def test_a_mapping_to_a_value_the_model_lacks_is_refused_naming_file_and_key(
+    model: Model, toml: str, key: str, target: str
+) -> None:
     config = parse_config(toml, "conf/robot.toml")
     with pytest.raises(ConfigError) as raised:
         check_against_model(config, model)
@@ -394,9 +420,18 @@ def test_a_mapping_to_a_value_the_model_lacks_is_refused_naming_file_and_key(mod
 @pytest.mark.parametrize(
     ("toml", "key", "entry"),
     [
-        pytest.param('[observations.speech]\nvocabulary = { "yo" = "bored" }\n', "observations.speech.vocabulary", "'yo'", id="vocabulary"),
-        pytest.param('[observations.emotion]\nlabels = { joy = "joyful" }\n', "observations.emotion.labels", "'joy'", id="labels"),
-        pytest.param('[observations.touch]\nparts = { bumper = "foot" }\n', "observations.touch.parts", "'bumper'", id="parts"),
+        pytest.param(
+            '[observations.speech]\nvocabulary = { "yo" = "bored" }\n',
+            "observations.speech.vocabulary",
+            "'yo'",
+            id="vocabulary",
+        ),
+        pytest.param(
+            '[observations.emotion]\nlabels = { joy = "joyful" }\n', "observations.emotion.labels", "'joy'", id="labels"
+        ),
+        pytest.param(
+            '[observations.touch]\nparts = { bumper = "foot" }\n', "observations.touch.parts", "'bumper'", id="parts"
+        ),
     ],
 )
 def test_the_refusal_names_the_exact_key_of_the_bad_mapping(model: Model, toml: str, key: str, entry: str) -> None:
@@ -405,4 +440,3 @@ def test_the_refusal_names_the_exact_key_of_the_bad_mapping(model: Model, toml: 
         check_against_model(config, model)
     assert key in str(raised.value)
     assert entry in str(raised.value)
-

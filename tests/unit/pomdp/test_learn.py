@@ -56,7 +56,9 @@ def test_the_known_model_is_far_from_the_papers(world: tuple[Model, Model, list[
     assert mean_absolute_error(paper, truth) > 0.1
 
 
-def test_labels_recover_t_and_z_within_0_03_and_beat_the_paper_on_held_out_sessions(world: tuple[Model, Model, list[Episode]]) -> None:
+def test_labels_recover_t_and_z_within_0_03_and_beat_the_paper_on_held_out_sessions(
+    world: tuple[Model, Model, list[Episode]],
+) -> None:
     paper, truth, episodes = world
     learned = learn(paper, episodes, method="labelled", strength=2.0)
     assert mean_absolute_error(learned.model, truth, ("T",)) < 0.03
@@ -65,7 +67,9 @@ def test_labels_recover_t_and_z_within_0_03_and_beat_the_paper_on_held_out_sessi
         assert r.held_out_episodes > 0 and r.held_out_after > r.held_out_before, r
 
 
-def test_em_without_labels_recovers_t_and_z_within_0_08_and_beats_the_paper(world: tuple[Model, Model, list[Episode]]) -> None:
+def test_em_without_labels_recovers_t_and_z_within_0_08_and_beats_the_paper(
+    world: tuple[Model, Model, list[Episode]],
+) -> None:
     paper, truth, episodes = world
     unlabelled = [Episode(e.stratum, tuple(replace(s, state=None) for s in e.steps), e.source) for e in episodes]
     learned = learn(paper, unlabelled, method="unlabelled", strength=2.0, restarts=2)
@@ -98,9 +102,17 @@ def test_episodes_follow_the_strata_rules() -> None:
     turns = [
         TurnRecord(1, {"distance": "far"}, frozenset({"distance"}), "distance", "Call"),
         TurnRecord(2, {"distance": "near"}, frozenset({"distance"}), "distance", "Speak to"),
-        TurnRecord(3, {"distance": "near", "speech": "greet"}, frozenset({"distance", "dialogue"}), "dialogue", "Greet",
-                   {"dialogue": "Greet"}),
-        TurnRecord(4, {"distance": "none", "emotion": {"sad": 0.8, "neutral": 0.2}}, frozenset({"distance"}), "distance", "End"),
+        TurnRecord(
+            3,
+            {"distance": "near", "speech": "greet"},
+            frozenset({"distance", "dialogue"}),
+            "dialogue",
+            "Greet",
+            {"dialogue": "Greet"},
+        ),
+        TurnRecord(
+            4, {"distance": "none", "emotion": {"sad": 0.8, "neutral": 0.2}}, frozenset({"distance"}), "distance", "End"
+        ),
         TurnRecord(5, {"distance": "near"}, frozenset({"distance"}), "distance", "Speak to"),
         TurnRecord(6, {"distance": "near", "touch": "head"}, frozenset({"distance", "dialogue"}), "dialogue", "Shy"),
         TurnRecord(1, {"distance": "far"}, frozenset({"distance"}), "distance", "Call"),  # a restarted service
@@ -110,7 +122,14 @@ def test_episodes_follow_the_strata_rules() -> None:
     dialogues = [e for e in episodes if e.stratum == "dialogue"]
     distance = paper.stratum("distance")
     # The top stratum predicts with its last executed action, which a turn acted by the child leaves alone.
-    assert [distance.actions[s.action] for s in top.steps] == ["None", "Call", "Speak to", "Speak to", "End", "Speak to"]
+    assert [distance.actions[s.action] for s in top.steps] == [
+        "None",
+        "Call",
+        "Speak to",
+        "Speak to",
+        "End",
+        "Speak to",
+    ]
     assert [len(e.steps) for e in dialogues] == [1, 1] and len(top2.steps) == 1
     assert dialogues[0].steps[0].state == paper.stratum("dialogue").state_index("Greet")
     assert all(s.action == 0 for e in dialogues for s in e.steps)  # a child starts afresh each time it is entered

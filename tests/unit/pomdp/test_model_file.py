@@ -61,7 +61,7 @@ def test_rows_that_do_not_sum_to_one_are_refused_unless_normalisation_is_asked()
     message = str(err.value)
     for part in ("m.toml", "stratum 's'", "table T", "'a'", "1.2", "normalise"):
         assert part in message
-    model = parse_model(text.replace('discount = 0.9', 'discount = 0.9\nnormalise = ["T"]'), "m.toml")
+    model = parse_model(text.replace("discount = 0.9", 'discount = 0.9\nnormalise = ["T"]'), "m.toml")
     np.testing.assert_allclose(dense(model.top.T)[0, 0], [0.75, 0.25])
 
 
@@ -96,13 +96,26 @@ BAD_CASES = [
     ("T shape", {"[0.2, 0.8]]": "[0.2, 0.8], [1, 0]]"}, ["table T", "3 rows, expected 2"]),
     ("T row length", {"[0.2, 0.8]]": "[0.2, 0.7, 0.1]]"}, ["table T", "row 'b'", "3 numbers, expected 2"]),
     ("R shape", {"R = [[1, 0], [0, 1]]": "R = [[1, 0, 2], [0, 1, 2]]"}, ["table R", "row 'a'"]),
-    ("unknown action in T table", {"T = [[0.9, 0.1], [0.2, 0.8]]": "T = { jump = [[1, 0], [0, 1]] }"},
-     ["table T", "unknown action 'jump'"]),
-    ("unknown state in R", {"R = [[1, 0], [0, 1]]": "R = { a = [1, 0], z = [0, 1] }"}, ["table R", "unknown state 'z'"]),
-    ("unknown indicated state", {"accuracy = 0.75": 'accuracy = 0.75\nindicates = { a = "q" }'},
-     ["Z.eye", "unknown state 'q'"]),
-    ("unknown indicating value", {"accuracy = 0.75": 'accuracy = 0.75\nindicates = { z = "a" }'},
-     ["Z.eye", "unknown value 'z'"]),
+    (
+        "unknown action in T table",
+        {"T = [[0.9, 0.1], [0.2, 0.8]]": "T = { jump = [[1, 0], [0, 1]] }"},
+        ["table T", "unknown action 'jump'"],
+    ),
+    (
+        "unknown state in R",
+        {"R = [[1, 0], [0, 1]]": "R = { a = [1, 0], z = [0, 1] }"},
+        ["table R", "unknown state 'z'"],
+    ),
+    (
+        "unknown indicated state",
+        {"accuracy = 0.75": 'accuracy = 0.75\nindicates = { a = "q" }'},
+        ["Z.eye", "unknown state 'q'"],
+    ),
+    (
+        "unknown indicating value",
+        {"accuracy = 0.75": 'accuracy = 0.75\nindicates = { z = "a" }'},
+        ["Z.eye", "unknown value 'z'"],
+    ),
     ("Z row", {"accuracy = 0.75": "Z = [[0.5, 0.6], [0.5, 0.5]]"}, ["Z.eye", "row ['stay', 'a']", "1.1"]),
     ("both Z and accuracy", {"accuracy = 0.75": "accuracy = 0.75\nZ = [[1, 0], [0, 1]]"}, ["Z.eye", "either 'Z'"]),
     ("accuracy out of range", {"accuracy = 0.75": "accuracy = 1.5"}, ["accuracy", "<= 1.0"]),
@@ -170,7 +183,7 @@ def test_missing_file_is_a_model_error(tmp_path) -> None:
 
 def test_content_hash_follows_meaning_not_layout() -> None:
     a = parse_model(MINIMAL, "a.toml")
-    b = parse_model(MINIMAL.replace("b0 = [0.5, 0.5]", "b0 = \"uniform\"  # same thing"), "b.toml")
+    b = parse_model(MINIMAL.replace("b0 = [0.5, 0.5]", 'b0 = "uniform"  # same thing'), "b.toml")
     c = parse_model(MINIMAL.replace("accuracy = 0.75", "accuracy = 0.7"), "c.toml")
     assert a.content_hash() == b.content_hash() != c.content_hash()
 

@@ -126,10 +126,20 @@ def test_a_policy_naming_an_unknown_stratum_is_refused(tiger, tmp_path) -> None:
 
 def test_a_permuted_alpha_vector_policy_acts_the_same(tiger, tmp_path) -> None:
     stratum = tiger.top
-    original = AlphaVectorPolicy(stratum.name, stratum.states, stratum.actions,
-                                 np.array([[-81.6, 28.4], [19.37, 19.37], [28.4, -81.6]]), np.array([1, 0, 2]))
-    swapped = AlphaVectorPolicy(stratum.name, stratum.states[::-1], stratum.actions[::-1],
-                                original.vectors[:, ::-1].copy(), 2 - original.vector_actions)
+    original = AlphaVectorPolicy(
+        stratum.name,
+        stratum.states,
+        stratum.actions,
+        np.array([[-81.6, 28.4], [19.37, 19.37], [28.4, -81.6]]),
+        np.array([1, 0, 2]),
+    )
+    swapped = AlphaVectorPolicy(
+        stratum.name,
+        stratum.states[::-1],
+        stratum.actions[::-1],
+        original.vectors[:, ::-1].copy(),
+        2 - original.vector_actions,
+    )
     path = tmp_path / "swapped.policy"
     save_policy(Policy(tiger.content_hash(), "test", {stratum.name: swapped}), path)
     loaded = load_policy(path, tiger)[stratum.name]
@@ -149,8 +159,15 @@ def test_a_stratum_named_with_a_double_hyphen_still_gives_a_readable_file(tmp_pa
 def test_bounds_given_as_numpy_floats_are_written_as_numbers(tiger, tmp_path) -> None:
     stratum = tiger.top
     vectors = np.array([[-81.6, 28.4], [19.37, 19.37], [28.4, -81.6]])
-    policy = AlphaVectorPolicy(stratum.name, stratum.states, stratum.actions, vectors, np.array([1, 0, 2]),
-                               lower=np.float64(19.25), upper=np.float64(19.5))
+    policy = AlphaVectorPolicy(
+        stratum.name,
+        stratum.states,
+        stratum.actions,
+        vectors,
+        np.array([1, 0, 2]),
+        lower=np.float64(19.25),
+        upper=np.float64(19.5),
+    )
     path = tmp_path / "np.policy"
     save_policy(Policy(tiger.content_hash(), "test", {stratum.name: policy}), path)
     loaded = load_policy(path, tiger)[stratum.name]

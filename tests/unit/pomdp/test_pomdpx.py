@@ -116,10 +116,15 @@ def test_bad_pomdpx_files_are_refused_with_where() -> None:
     with pytest.raises(ModelError, match="over the cap of 3"):
         parse_pomdpx(FACTORED, "x.pomdpx", max_states=3)
     # A reward may depend on the action and the state before, not after: the table is named.
-    with pytest.raises(ModelError, match=r"x.pomdpx: reward of r: depends on 'coin_1', which is not allowed there "
-                                         r"\(only 'do', 'at_0', 'coin_0'\)"):
-        parse_pomdpx(FACTORED.replace("<Var>r</Var><Parent>do coin_0</Parent>", "<Var>r</Var><Parent>do coin_1</Parent>"),
-                     "x.pomdpx")
+    with pytest.raises(
+        ModelError,
+        match=r"x.pomdpx: reward of r: depends on 'coin_1', which is not allowed there "
+        r"\(only 'do', 'at_0', 'coin_0'\)",
+    ):
+        parse_pomdpx(
+            FACTORED.replace("<Var>r</Var><Parent>do coin_0</Parent>", "<Var>r</Var><Parent>do coin_1</Parent>"),
+            "x.pomdpx",
+        )
 
 
 def test_large_factored_models_get_the_same_transitions_stored_sparse(monkeypatch) -> None:

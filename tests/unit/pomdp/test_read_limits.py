@@ -21,8 +21,12 @@ from pepper_pomdp.pomdp.io.pomdpx import parse_pomdpx
 HUGE = 10**8
 
 
-def _pomdpx(state: str = "<ValueEnum>a b</ValueEnum>", obs: str = "<ValueEnum>x y</ValueEnum>",
-            action: str = "<ValueEnum>go stay</ValueEnum>", tables: str = "") -> str:
+def _pomdpx(
+    state: str = "<ValueEnum>a b</ValueEnum>",
+    obs: str = "<ValueEnum>x y</ValueEnum>",
+    action: str = "<ValueEnum>go stay</ValueEnum>",
+    tables: str = "",
+) -> str:
     return f"""<pomdpx version="1.0"><Discount>0.9</Discount><Variable>
 <StateVar vnamePrev="s0" vnameCurr="s1" fullyObs="false">{state}</StateVar>
 <ObsVar vname="o">{obs}</ObsVar><ActionVar vname="act">{action}</ActionVar><RewardVar vname="r"/>
@@ -30,16 +34,27 @@ def _pomdpx(state: str = "<ValueEnum>a b</ValueEnum>", obs: str = "<ValueEnum>x 
 
 
 CASSANDRA = [
-    pytest.param("discount: 0.9\nstates: 2\nactions: 100000000\nobservations: 2\n", "100000000 actions, over the cap",
-                 id="actions"),
-    pytest.param("discount: 0.9\nstates: 2\nactions: 2\nobservations: 100000000\n",
-                 "100000000 observations, over the cap", id="observations"),
-    pytest.param("discount: 0.9\nstates: 100000000\nactions: 2\nobservations: 2\n", "100000000 states, over the cap",
-                 id="states"),
-    pytest.param("discount: 0.9\nstates: 5000\nactions: 900\nobservations: 2\n", "--max-table-size lifts it",
-                 id="tables"),
-    pytest.param("discount: 0.9\nobservations: 500000\nactions: 500\nstates: 2\n", "--max-table-size lifts it",
-                 id="tables-declared-first"),
+    pytest.param(
+        "discount: 0.9\nstates: 2\nactions: 100000000\nobservations: 2\n",
+        "100000000 actions, over the cap",
+        id="actions",
+    ),
+    pytest.param(
+        "discount: 0.9\nstates: 2\nactions: 2\nobservations: 100000000\n",
+        "100000000 observations, over the cap",
+        id="observations",
+    ),
+    pytest.param(
+        "discount: 0.9\nstates: 100000000\nactions: 2\nobservations: 2\n", "100000000 states, over the cap", id="states"
+    ),
+    pytest.param(
+        "discount: 0.9\nstates: 5000\nactions: 900\nobservations: 2\n", "--max-table-size lifts it", id="tables"
+    ),
+    pytest.param(
+        "discount: 0.9\nobservations: 500000\nactions: 500\nstates: 2\n",
+        "--max-table-size lifts it",
+        id="tables-declared-first",
+    ),
 ]
 
 
@@ -56,11 +71,17 @@ POMDPX = [
     pytest.param(_pomdpx(state=f"<NumValues>{HUGE}</NumValues>"), "--max-states lifts it", id="states"),
     pytest.param(_pomdpx(obs=f"<NumValues>{HUGE}</NumValues>"), "--max-values lifts it", id="observations"),
     pytest.param(_pomdpx(action=f"<NumValues>{HUGE}</NumValues>"), "--max-values lifts it", id="actions"),
-    pytest.param(_pomdpx(obs="<ValueEnum>" + "v " * 1_000_001 + "</ValueEnum>"), "--max-values lifts it",
-                 id="listed-values"),
+    pytest.param(
+        _pomdpx(obs="<ValueEnum>" + "v " * 1_000_001 + "</ValueEnum>"), "--max-values lifts it", id="listed-values"
+    ),
     # 13 x 50,000 x 200 = 1.3e8 numbers in the observation table, each variable within its cap.
-    pytest.param(_pomdpx(state="<NumValues>50000</NumValues>", obs="<NumValues>200</NumValues>",
-                         action="<NumValues>13</NumValues>"), "--max-table-size lifts it", id="flat-table"),
+    pytest.param(
+        _pomdpx(
+            state="<NumValues>50000</NumValues>", obs="<NumValues>200</NumValues>", action="<NumValues>13</NumValues>"
+        ),
+        "--max-table-size lifts it",
+        id="flat-table",
+    ),
 ]
 
 
@@ -98,8 +119,9 @@ def test_a_pomdpx_table_over_the_cap_is_refused_before_it_is_made() -> None:
 def test_a_toml_model_whose_tables_would_be_too_large_is_refused() -> None:
     actions = ", ".join(f'"a{i}"' for i in range(2000))
     states = ", ".join(f'"s{i}"' for i in range(200))
-    identity = "[" + ", ".join("[" + ", ".join("1.0" if i == j else "0.0" for j in range(200)) + "]"
-                               for i in range(200)) + "]"
+    identity = (
+        "[" + ", ".join("[" + ", ".join("1.0" if i == j else "0.0" for j in range(200)) + "]" for i in range(200)) + "]"
+    )
     text = f"[strata.top]\nstates = [{states}]\nactions = [{actions}]\nT = {identity}\nR = {{}}\n"
     with pytest.raises(ModelError, match=r"table T would hold 80000000 numbers .*--max-table-size"):
         parse_model(text, "wide.toml")
@@ -117,14 +139,19 @@ def test_a_policy_declaring_too_many_vectors_is_refused(tmp_path: Path) -> None:
     model = load_model("paper")
     top = model.top
     policy = tmp_path / "p.xml"
-    policy.write_text(f'<Policy stratum="{top.name}"><AlphaVector vectorLength="{top.n_states}" numObsValue="1" '
-                      f'numVectors="{HUGE}"><Vector action="0" obsValue="0">1</Vector></AlphaVector></Policy>')
+    policy.write_text(
+        f'<Policy stratum="{top.name}"><AlphaVector vectorLength="{top.n_states}" numObsValue="1" '
+        f'numVectors="{HUGE}"><Vector action="0" obsValue="0">1</Vector></AlphaVector></Policy>'
+    )
     with pytest.raises(PolicyError, match=r"alpha vectors .* over the cap of .*--max-table-size lifts it"):
         load_policy(policy, model)
     # Vectors beyond the cap, whatever the file declares.
     row = " ".join(["0"] * top.n_states)
-    policy.write_text(f'<Policy stratum="{top.name}"><AlphaVector vectorLength="{top.n_states}" numObsValue="1">'
-                      + f'<Vector action="0" obsValue="0">{row}</Vector>' * 20 + "</AlphaVector></Policy>")
+    policy.write_text(
+        f'<Policy stratum="{top.name}"><AlphaVector vectorLength="{top.n_states}" numObsValue="1">'
+        + f'<Vector action="0" obsValue="0">{row}</Vector>' * 20
+        + "</AlphaVector></Policy>"
+    )
     with pytest.raises(PolicyError, match="more than 4 alpha vectors"):
         load_policy(policy, model, max_numbers=5 * top.n_states - 1)
 
@@ -133,15 +160,19 @@ def test_a_q_table_over_the_cap_is_refused(tmp_path: Path) -> None:
     model = load_model("paper")
     names = ", ".join(f'"s{i}"' for i in range(3000))
     policy = tmp_path / "q.json"
-    policy.write_text('{"format": "pepper-pomdp-policy/1", "model_hash": "x", "method": "m", "strata": '
-                      f'[{{"stratum": "top", "states": [{names}], "actions": [{names}], "Q": []}}]}}')
+    policy.write_text(
+        '{"format": "pepper-pomdp-policy/1", "model_hash": "x", "method": "m", "strata": '
+        f'[{{"stratum": "top", "states": [{names}], "actions": [{names}], "Q": []}}]}}'
+    )
     with pytest.raises(PolicyError, match="Q table would hold 9000000 numbers, over the cap of 1000000"):
         load_policy(policy, model, max_numbers=10**6)
 
 
 def test_many_tables_each_within_the_cap_are_refused_together() -> None:
-    funcs = ('<Func><Var>r</Var><Parent>a s0</Parent><Parameter type="TBL"><Entry><Instance>* *</Instance>'
-             '<ValueTable>1</ValueTable></Entry></Parameter></Func>') * 100
+    funcs = (
+        '<Func><Var>r</Var><Parent>a s0</Parent><Parameter type="TBL"><Entry><Instance>* *</Instance>'
+        "<ValueTable>1</ValueTable></Entry></Parameter></Func>"
+    ) * 100
     text = f"""<pomdpx><Discount>0.9</Discount><Variable>
 <StateVar vnamePrev="s0" vnameCurr="s1"><NumValues>10</NumValues></StateVar>
 <ObsVar vname="o"><NumValues>2</NumValues></ObsVar><ActionVar vname="a"><NumValues>10</NumValues></ActionVar>

@@ -21,9 +21,15 @@ def random_stratum(rng: np.random.Generator, n: int, actions: int, first_step: s
     Z[:, 0] /= Z[:, 0].sum(axis=-1, keepdims=True)
     touch = rng.dirichlet(np.ones(2), size=(actions, n))
     return Stratum(
-        name="s", states=tuple(f"x{i}" for i in range(n)), actions=tuple(f"a{i}" for i in range(actions)),
+        name="s",
+        states=tuple(f"x{i}" for i in range(n)),
+        actions=tuple(f"a{i}" for i in range(actions)),
         modalities={"sense": Modality("sense", ("o0", "o1", "o2"), Z), "touch": Modality("touch", ("t0", "t1"), touch)},
-        T=T, R=rng.normal(size=(n, actions)), b0=rng.dirichlet(np.ones(n)), discount=0.9, first_step=first_step,
+        T=T,
+        R=rng.normal(size=(n, actions)),
+        b0=rng.dirichlet(np.ones(n)),
+        discount=0.9,
+        first_step=first_step,
     )
 
 
@@ -71,7 +77,9 @@ def test_a_controller_decides_as_it_would_through_numpy(first_step: str) -> None
     model = Model((stratum,), source="random")
     small, plain = StrataController(model, policy), StrataController(model, policy, updater=NumpyUpdater)
     for _ in range(200):
-        evidence = {"sense": f"o{rng.integers(3)}"} if rng.random() < 0.8 else {"sense": rng.dirichlet(np.ones(3)).tolist()}
+        evidence = (
+            {"sense": f"o{rng.integers(3)}"} if rng.random() < 0.8 else {"sense": rng.dirichlet(np.ones(3)).tolist()}
+        )
         a, b = small.step(evidence), plain.step(evidence)
         assert (a.action, a.turn, a.impossible) == (b.action, b.turn, b.impossible)
         assert a.value == pytest.approx(b.value, rel=1e-12)
@@ -88,4 +96,6 @@ def test_big_or_sparse_strata_and_alpha_vector_policies_go_through_numpy() -> No
     small = random_stratum(rng, 3, 2)
     alpha = AlphaVectorPolicy("s", small.states, small.actions, np.zeros((2, 3)), np.array([0, 1]))
     assert isinstance(updater_for(small, alpha), NumpyUpdater)
-    assert isinstance(updater_for(small, QTablePolicy("s", small.states, small.actions, np.zeros((3, 2)))), PlainUpdater)
+    assert isinstance(
+        updater_for(small, QTablePolicy("s", small.states, small.actions, np.zeros((3, 2)))), PlainUpdater
+    )

@@ -30,4 +30,3 @@ def test_stopped_q_learning_keeps_what_it_learnt() -> None:
     assert policy.settings["stopped_by"] == "stop"
     assert set(policy.strata) == {s.name for s in model.strata}
     assert np.isfinite(policy[model.strata[0].name].Q).all()  # type: ignore[union-attr]
-

@@ -72,11 +72,15 @@ def test_each_decision_names_the_next_best_action_and_its_value(paper) -> None:
 
 def test_the_same_scenario_with_soft_evidence(paper) -> None:
     controller = StrataController(*paper)
-    actions = [controller.step(e).action for e in (
-        {"distance": "far"}, {"distance": "near"},
-        {"speech": {"greet": 0.7, "happy": 0.3}},
-        {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]},
-    )]
+    actions = [
+        controller.step(e).action
+        for e in (
+            {"distance": "far"},
+            {"distance": "near"},
+            {"speech": {"greet": 0.7, "happy": 0.3}},
+            {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]},
+        )
+    ]
     assert actions == ["Call", "Speak to", "Greet", "Cheer"]
 
 

@@ -30,7 +30,10 @@ def paper():
 def snapshot_of(outcome: TurnOutcome) -> BeliefSnapshot:
     """The snapshot as the service publishes it, through its JSON."""
     snapshot = BeliefSnapshot(
-        robot="r1", turn=outcome.turn, action=outcome.action, acting_stratum=outcome.stratum,
+        robot="r1",
+        turn=outcome.turn,
+        action=outcome.action,
+        acting_stratum=outcome.stratum,
         strata=[StratumBelief(name=r.stratum, belief=r.belief_dict()) for r in outcome.reports],
     )
     return decoder_for(BeliefSnapshot).decode(encode(snapshot))
@@ -59,8 +62,9 @@ def test_a_snapshot_that_does_not_fit_the_model_changes_nothing(paper) -> None:
     bad = [
         BeliefSnapshot(robot="r1", turn=3, strata=[StratumBelief(name="dialogue", belief={"x": 1.0})]),
         BeliefSnapshot(robot="r1", turn=3, strata=[StratumBelief(name="distance", belief={"x": 1.0})]),
-        BeliefSnapshot(robot="r1", turn=3, strata=[
-            StratumBelief(name="distance", belief=dict.fromkeys(paper[0].top.states, 0.0))]),
+        BeliefSnapshot(
+            robot="r1", turn=3, strata=[StratumBelief(name="distance", belief=dict.fromkeys(paper[0].top.states, 0.0))]
+        ),
     ]
     for snapshot in bad:
         with pytest.raises(EvidenceError):

@@ -73,9 +73,7 @@ def test_a_first_block_cannot_come_after_a_previous_one() -> None:
         groups([Block("a.md", 3, "sh", "true\n", {"after": "previous"})])
 
 
-def test_a_deferral_names_a_test_that_reads_the_page_or_holds_the_lines(
-    page: str, tmp_path: Path
-) -> None:
+def test_a_deferral_names_a_test_that_reads_the_page_or_holds_the_lines(page: str, tmp_path: Path) -> None:
     block = Block(page, 5, "sh", ".venv/bin/pepper-pomdp simulate distance=far\n", {"by": "t.py"})
     with pytest.raises(AssertionError, match="does not exist"):
         check_deferral(block, "t.py")

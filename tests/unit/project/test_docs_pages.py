@@ -32,9 +32,7 @@ def _links(page: str) -> list[str]:
 
 def test_the_readme_is_at_most_200_lines() -> None:
     lines = (REPO / "README.md").read_text(encoding="utf-8").count("\n")
-    assert lines <= 200, (
-        f"README.md has {lines} lines; what is more than the quick start belongs in docs/"
-    )
+    assert lines <= 200, f"README.md has {lines} lines; what is more than the quick start belongs in docs/"
 
 
 @pytest.mark.parametrize("page", PAGES)
@@ -44,9 +42,7 @@ def test_every_relative_link_leads_to_a_file_and_heading_that_exist(page: str) -
         path, _, anchor = target.partition("#")
         file = (REPO / page).parent / path if path else REPO / page
         if not file.exists():
-            broken.append(
-                f"{target}: no {file.relative_to(REPO) if file.is_relative_to(REPO) else file}"
-            )
+            broken.append(f"{target}: no {file.relative_to(REPO) if file.is_relative_to(REPO) else file}")
         elif anchor and file.suffix == ".md" and anchor not in _headings(file):
             broken.append(f"{target}: no heading #{anchor} in {file.relative_to(REPO)}")
     assert not broken, f"{page}: " + "; ".join(broken)

@@ -19,7 +19,7 @@ def folder_of(package: str) -> str:
     """Where ``package`` lives in the repository, by the longest package-dir mapping."""
     mapping = SETUPTOOLS["package-dir"]
     best = max((name for name in mapping if package == name or package.startswith(name + ".")), key=len)
-    rest = package[len(best):].lstrip(".")
+    rest = package[len(best) :].lstrip(".")
     return "/".join(part for part in (mapping[best], rest.replace(".", "/")) if part)
 
 
@@ -58,8 +58,12 @@ def test_the_deploy_files_router_and_init_read_are_installed() -> None:
 
     globs = SETUPTOOLS["package-data"]["pepper_pomdp.deploy"]
     deploy = REPO / "deploy"
-    wanted = [p.relative_to(deploy).as_posix() for folder in ("zenoh", "config", "systemd")
-              for p in (deploy / folder).rglob("*") if p.is_file()] + ["make-test-ca.sh"]
+    wanted = [
+        p.relative_to(deploy).as_posix()
+        for folder in ("zenoh", "config", "systemd")
+        for p in (deploy / folder).rglob("*")
+        if p.is_file()
+    ] + ["make-test-ca.sh"]
     missing = [name for name in wanted if not any(fnmatch(name, g) for g in globs)]
     assert missing == []
     assert SETUPTOOLS["package-dir"]["pepper_pomdp.deploy"] == "deploy"

@@ -63,7 +63,8 @@ ZID = "aac3178e146ba6f1fc6e6a4085e77f21"
 def test_topic_key_is_design_mds_example() -> None:
     # "Topic and Service name mapping to Zenoh key expressions": the chatter example.
     assert rmw.topic_key(0, "/chatter", "std_msgs/msg/String") == (
-        "0/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18")
+        "0/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+    )
     assert rmw.topic_key(0, "/robot1/chatter", "std_msgs/msg/String").startswith("0/robot1/chatter/")
 
 
@@ -73,21 +74,48 @@ def test_node_token_field_by_field() -> None:
     assert token == f"@ros2_lv/2/{ZID}/0/0/NN/%/%/listener"
     admin, domain, zid, nid, eid, kind, enclave, ns, node = token.split("/")
     assert (admin, domain, zid, nid, eid, kind, enclave, ns, node) == (
-        "@ros2_lv", "2", ZID, "0", "0", "NN", "%", "%", "listener")
+        "@ros2_lv",
+        "2",
+        ZID,
+        "0",
+        "0",
+        "NN",
+        "%",
+        "%",
+        "listener",
+    )
     assert rmw.node_token(0, ZID, 0, "/pepper1", "pepper_pomdp").endswith("/NN/%/%pepper1/pepper_pomdp")
 
 
 @pytest.mark.parametrize(("kind", "depth"), [("MS", 10), ("MP", 7)])
 def test_endpoint_tokens_match_design_mds_examples(kind: str, depth: int) -> None:
     node = "listener" if kind == "MS" else "talker"
-    token = rmw.endpoint_token(2, ZID, 0, 10, kind, "", node, "/chatter",  # type: ignore[arg-type]
-                               "std_msgs/msg/String", rmw.QoS(depth=depth))
-    assert token == (f"@ros2_lv/2/{ZID}/0/10/{kind}/%/%/{node}/%chatter/std_msgs::msg::dds_::String_/"
-                     f"RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,{depth}:,:,:,,")
+    token = rmw.endpoint_token(
+        2,
+        ZID,
+        0,
+        10,
+        kind,  # type: ignore[arg-type]
+        "",
+        node,
+        "/chatter",
+        "std_msgs/msg/String",
+        rmw.QoS(depth=depth),
+    )
+    assert token == (
+        f"@ros2_lv/2/{ZID}/0/10/{kind}/%/%/{node}/%chatter/std_msgs::msg::dds_::String_/"
+        f"RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,{depth}:,:,:,,"
+    )
     parsed = rmw.parse_endpoint_token(token)
     assert parsed is not None
     assert (parsed.domain, parsed.zid, parsed.kind, parsed.namespace, parsed.node, parsed.topic) == (
-        2, ZID, kind, "", node, "/chatter")
+        2,
+        ZID,
+        kind,
+        "",
+        node,
+        "/chatter",
+    )
 
 
 def test_qos_writes_only_what_differs_from_rmw_zenohs_defaults() -> None:
@@ -151,7 +179,9 @@ def test_the_default_mapping_parses_and_covers_rep155_and_naoqi_driver2() -> Non
     assert topics["/humans/faces/*/expression"] == "hri_msgs/msg/Expression"
     assert topics["/humans/voices/*/speech"] == "hri_msgs/msg/LiveSpeech"
     assert topics["/humans/persons/*/engagement_status"] == "hri_msgs/msg/EngagementLevel"
-    assert topics["/head_touch"] == "naoqi_bridge_msgs/msg/HeadTouch" and topics["/sonar/front"] == "sensor_msgs/msg/Range"
+    assert (
+        topics["/head_touch"] == "naoqi_bridge_msgs/msg/HeadTouch" and topics["/sonar/front"] == "sensor_msgs/msg/Range"
+    )
     assert msgspec.toml.decode(DEFAULT_CONFIG)["robot"] == "r1"
 
 
@@ -159,7 +189,9 @@ def test_messages_become_observations() -> None:
     expr = types.message("hri_msgs/msg/Expression", expression="furious", confidence=0.6)
     emotion = convert("hri_msgs/msg/Expression", expr, CONFIG)
     assert (emotion.label, emotion.confidence) == ("angry", pytest.approx(0.6))  # type: ignore[union-attr]
-    speech = convert("hri_msgs/msg/LiveSpeech", types.message("hri_msgs/msg/LiveSpeech", final="Hello.", confidence=0.9), CONFIG)
+    speech = convert(
+        "hri_msgs/msg/LiveSpeech", types.message("hri_msgs/msg/LiveSpeech", final="Hello.", confidence=0.9), CONFIG
+    )
     assert (speech.text, speech.confidence) == ("Hello.", 0.9)  # type: ignore[union-attr]
     with pytest.raises(Skip):  # an incremental result only
         convert("hri_msgs/msg/LiveSpeech", types.message("hri_msgs/msg/LiveSpeech", incremental="Hel"), CONFIG)
@@ -171,7 +203,9 @@ def test_messages_become_observations() -> None:
         convert("hri_msgs/msg/EngagementLevel", types.message("hri_msgs/msg/EngagementLevel", level=9), CONFIG)
     rng = types.message("sensor_msgs/msg/Range", range=0.8, min_range=0.25, max_range=2.55)
     assert convert("sensor_msgs/msg/Range", rng, CONFIG).metres == pytest.approx(0.8)  # type: ignore[union-attr]
-    touch = convert("naoqi_bridge_msgs/msg/HandTouch", types.message("naoqi_bridge_msgs/msg/HandTouch", hand=3, state=1), CONFIG)
+    touch = convert(
+        "naoqi_bridge_msgs/msg/HandTouch", types.message("naoqi_bridge_msgs/msg/HandTouch", hand=3, state=1), CONFIG
+    )
     assert touch.part == "left_hand"  # type: ignore[union-attr]
     with pytest.raises(ValueError, match="not a probability"):
         convert("hri_msgs/msg/LiveSpeech", types.message("hri_msgs/msg/LiveSpeech", final="hi", confidence=2.0), CONFIG)
@@ -205,23 +239,38 @@ def test_service_messages_become_ros_messages() -> None:
     cmd = ActionCommand(id="c1", robot="r1", turn=3, stratum="dialogue", action="Greet", say="Hello.", stamp=12.5)
     ros = to_ros("commands", cmd, 0.0)
     assert (ros.action, ros.say, ros.turn, ros.header.stamp.sec, ros.header.stamp.nanosec) == (
-        "Greet", "Hello.", 3, 12, 500_000_000)
-    snap = BeliefSnapshot(robot="r1", turn=1, strata=[StratumBelief(name="distance", belief={"None": 0.2, "Far": 0.8})],
-                          evidence={"distance": "far", "emotion": {"sad": 0.9}})
+        "Greet",
+        "Hello.",
+        3,
+        12,
+        500_000_000,
+    )
+    snap = BeliefSnapshot(
+        robot="r1",
+        turn=1,
+        strata=[StratumBelief(name="distance", belief={"None": 0.2, "Far": 0.8})],
+        evidence={"distance": "far", "emotion": {"sad": 0.9}},
+    )
     ros = to_ros("beliefs", snap, 5.0)
     assert list(ros.strata[0].states) == ["None", "Far"] and list(ros.strata[0].probabilities) == [0.2, 0.8]
-    assert math.isnan(ros.value) and [(e.key, e.value) for e in ros.evidence] == [("distance", "far"), ("emotion", '{"sad":0.9}')]
+    assert math.isnan(ros.value) and [(e.key, e.value) for e in ros.evidence] == [
+        ("distance", "far"),
+        ("emotion", '{"sad":0.9}'),
+    ]
     data = types.encode(ros, "pepper_pomdp_msgs/msg/BeliefSnapshot")
     assert types.decode(data, "pepper_pomdp_msgs/msg/BeliefSnapshot", max_bytes=4096).strata[0].name == "distance"
 
 
-@pytest.mark.parametrize(("text", "error"), [
-    ('robot = "a b"', "not a robot id"),
-    ('[[inputs]]\ntopic = "/x"\ntype = "std_msgs/msg/Bool"', "not one the adapter reads"),
-    ('[[inputs]]\ntopic = "/x/**"\ntype = "hri_msgs/msg/Expression"', "not a ROS 2 topic name"),
-    ('[engagement]\nVERY = "near"', "not a level"),
-    ('colour = "blue"', "unknown field"),
-])
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        ('robot = "a b"', "not a robot id"),
+        ('[[inputs]]\ntopic = "/x"\ntype = "std_msgs/msg/Bool"', "not one the adapter reads"),
+        ('[[inputs]]\ntopic = "/x/**"\ntype = "hri_msgs/msg/Expression"', "not a ROS 2 topic name"),
+        ('[engagement]\nVERY = "near"', "not a level"),
+        ('colour = "blue"', "unknown field"),
+    ],
+)
 def test_a_bad_mapping_is_refused_in_one_line(tmp_path: Path, text: str, error: str) -> None:
     path = tmp_path / "ros2.toml"
     path.write_text(text)
@@ -250,9 +299,14 @@ def test_the_services_recordings_export_to_a_rosbag2_folder(tmp_path: Path) -> N
     with AnyReader([tmp_path / "bag"], default_typestore=types.typestore()) as reader:
         got = sorted((c.topic, t) for c, t, _ in reader.messages())
     # Several robots: each under its id as a namespace, with what ROS names refuse made '_'.
-    assert got == [("/paper_0001_00/pepper/action", 11_000_000_000), ("/paper_0001_00/pepper/action_result", 11_500_000_000),
-                   ("/paper_0001_00/pepper/decision", 11_000_000_000), ("/r1/pepper/action", 10_000_000_000),
-                   ("/r1/pepper/action_result", 10_500_000_000), ("/r1/pepper/decision", 10_000_000_000)]
+    assert got == [
+        ("/paper_0001_00/pepper/action", 11_000_000_000),
+        ("/paper_0001_00/pepper/action_result", 11_500_000_000),
+        ("/paper_0001_00/pepper/decision", 11_000_000_000),
+        ("/r1/pepper/action", 10_000_000_000),
+        ("/r1/pepper/action_result", 10_500_000_000),
+        ("/r1/pepper/decision", 10_000_000_000),
+    ]
     assert rmw.namespace_for("007") == "/r007"
 
 

@@ -24,21 +24,45 @@ class Clock:
 
 def test_beyond_loopback_without_credentials_is_refused_unless_allowed_open() -> None:
     for host in ("127.0.0.1", "::1", "localhost"):
-        check_exposure("--view-listen", f"{host}:1", host, credentials=None, credentials_flag="--view-credentials",
-                       allow_open=False)
-    with pytest.raises(ConfigError, match=r"--metrics-listen 0.0.0.0:9464 is beyond loopback .* "
-                       r"give --metrics-credentials FILE .* --allow-open"):
-        check_exposure("--metrics-listen", "0.0.0.0:9464", "0.0.0.0", credentials=None,
-                       credentials_flag="--metrics-credentials", allow_open=False)
-    check_exposure("--view-listen", "0.0.0.0:1", "0.0.0.0", credentials={"a": "b"}, credentials_flag="x", allow_open=False)
+        check_exposure(
+            "--view-listen",
+            f"{host}:1",
+            host,
+            credentials=None,
+            credentials_flag="--view-credentials",
+            allow_open=False,
+        )
+    with pytest.raises(
+        ConfigError,
+        match=r"--metrics-listen 0.0.0.0:9464 is beyond loopback .* "
+        r"give --metrics-credentials FILE .* --allow-open",
+    ):
+        check_exposure(
+            "--metrics-listen",
+            "0.0.0.0:9464",
+            "0.0.0.0",
+            credentials=None,
+            credentials_flag="--metrics-credentials",
+            allow_open=False,
+        )
+    check_exposure(
+        "--view-listen", "0.0.0.0:1", "0.0.0.0", credentials={"a": "b"}, credentials_flag="x", allow_open=False
+    )
     check_exposure("--view-listen", "0.0.0.0:1", "0.0.0.0", credentials=None, credentials_flag="x", allow_open=True)
 
 
 def test_the_right_credentials_pass_and_wrong_or_missing_ones_do_not() -> None:
     gate = Gate({"operator": "s3cret"})
     assert gate.check(basic("operator", "s3cret"), "10.0.0.1") == ("ok", 0.0)
-    for header in (None, "", basic("operator", "wrong"), basic("nobody", "s3cret"), "Bearer x", "Basic !!!",
-                   "Basic " + "A" * 10_000):
+    for header in (
+        None,
+        "",
+        basic("operator", "wrong"),
+        basic("nobody", "s3cret"),
+        "Bearer x",
+        "Basic !!!",
+        "Basic " + "A" * 10_000,
+    ):
         assert gate.check(header, "10.0.0.2")[0] == "unauthorised", header
 
 

@@ -27,8 +27,9 @@ def test_a_missing_key_file_is_named(tmp_path: Path) -> None:
     config = _config(transport__link__tls__connect_private_key=str(missing))
     with pytest.raises(ConfigError) as caught:
         check_credential_files(config)
-    assert str(caught.value) == (f"transport/link/tls/connect_private_key: the TLS client private key {missing} "
-                                 "does not exist")
+    assert str(caught.value) == (
+        f"transport/link/tls/connect_private_key: the TLS client private key {missing} does not exist"
+    )
 
 
 def test_a_directory_given_as_a_certificate_is_named(tmp_path: Path) -> None:
@@ -49,6 +50,7 @@ def test_readable_files_pass(tmp_path: Path) -> None:
     key.write_text("-----BEGIN PRIVATE KEY-----\n")
     words = tmp_path / "users.txt"
     words.write_text("user:password\n")
-    check_credential_files(_config(transport__link__tls__listen_private_key=str(key),
-                                   transport__auth__usrpwd__dictionary_file=str(words)))
+    check_credential_files(
+        _config(transport__link__tls__listen_private_key=str(key), transport__auth__usrpwd__dictionary_file=str(words))
+    )
     check_credential_files(zenoh.Config())  # nothing named, nothing to check

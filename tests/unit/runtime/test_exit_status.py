@@ -50,12 +50,18 @@ def test_a_bug_inside_a_task_group_keeps_its_traceback() -> None:
 
 
 def test_zenoh_errors_lose_their_rust_source_locations_and_diagrams() -> None:
-    located = RuntimeError("Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at /root/.cargo/git/x/zenoh/src/net/runtime/orchestrator.rs:447.")
+    located = RuntimeError(
+        "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at /root/.cargo/git/x/zenoh/src/net/runtime/orchestrator.rs:447."
+    )
     assert zenoh_reason(located) == "Unable to connect to any of [Single(tcp/127.0.0.1:1)]!"
-    json5 = RuntimeError('Json5Err(Message { msg: "unknown variant `clint`, expected one of `router`, `peer`, `client`", '
-                         "location: Some(Location { line: 1, column: 1 }) }) at /x/zenoh/src/api/config.rs:86.")
+    json5 = RuntimeError(
+        'Json5Err(Message { msg: "unknown variant `clint`, expected one of `router`, `peer`, `client`", '
+        "location: Some(Location { line: 1, column: 1 }) }) at /x/zenoh/src/api/config.rs:86."
+    )
     assert zenoh_reason(json5) == "unknown variant `clint`, expected one of `router`, `peer`, `client`"
-    diagram = RuntimeError(" --> 1:39\n  |\n1 | { mode: [\n  |        ^---\n  |\n  = expected array, or string at /x/lib.rs:1486.")
+    diagram = RuntimeError(
+        " --> 1:39\n  |\n1 | { mode: [\n  |        ^---\n  |\n  = expected array, or string at /x/lib.rs:1486."
+    )
     assert zenoh_reason(diagram) == "expected array, or string (line 1, column 39)"
 
 

@@ -49,7 +49,9 @@ def test_a_missing_file_says_so(tmp_path: Path) -> None:
     assert "No such file or directory" in _refused(tmp_path / "nowhere.toml")
 
 
-def test_a_file_over_the_cap_is_refused_and_the_cap_can_be_lifted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_file_over_the_cap_is_refused_and_the_cap_can_be_lifted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     big = tmp_path / "big.toml"
     big.write_bytes(b"# padding\n" * 2000)  # 20,000 bytes
     monkeypatch.setenv(MAX_FILE_BYTES_ENV, "10000")

@@ -54,7 +54,9 @@ class CountingLoop:
         return self.loop.call_soon(callback, *args)
 
 
-def start_pushers(handoff: Handoff[Inbound], make: Callable[[int, int], Inbound], n: int = PER_THREAD) -> list[threading.Thread]:
+def start_pushers(
+    handoff: Handoff[Inbound], make: Callable[[int, int], Inbound], n: int = PER_THREAD
+) -> list[threading.Thread]:
     barrier = threading.Barrier(THREADS)
 
     def push_all(thread: int) -> None:
@@ -77,7 +79,9 @@ async def join(threads: list[threading.Thread]) -> None:
     assert not any(t.is_alive() for t in threads)
 
 
-async def collect_until(handoff: Handoff[Inbound], done: Callable[[list[Inbound]], bool], timeout: float = 20.0) -> tuple[list[Inbound], int]:
+async def collect_until(
+    handoff: Handoff[Inbound], done: Callable[[list[Inbound]], bool], timeout: float = 20.0
+) -> tuple[list[Inbound], int]:
     """Batches until ``done(items)``; also how many batches it took."""
     items: list[Inbound] = []
     batches = 0

@@ -28,13 +28,20 @@ class Clock:
 
 
 def speech(i: int) -> Entry:
-    return Entry(1000.0 + i, 999.5 + i, "pepper/r1/obs/speech", json.dumps({"text": f"hello {i}", "stamp": 999.0 + i}).encode())
+    return Entry(
+        1000.0 + i, 999.5 + i, "pepper/r1/obs/speech", json.dumps({"text": f"hello {i}", "stamp": 999.0 + i}).encode()
+    )
 
 
 MIXED = [
     Entry(1.0, 0.9, "pepper/r1/alive/bridge", b'{"alive": true}'),
     Entry(2.0, 1.9, "pepper/r1/obs/distance", b'{"band": "far"}'),
-    Entry(2.1, 2.05, "pepper/r1/cmd/action", b'{"id": "c1", "robot": "r1", "turn": 1, "stratum": "distance", "action": "Call"}'),
+    Entry(
+        2.1,
+        2.05,
+        "pepper/r1/cmd/action",
+        b'{"id": "c1", "robot": "r1", "turn": 1, "stratum": "distance", "action": "Call"}',
+    ),
     Entry(2.2, 2.15, "pepper/r1/evt/action", b'{"id": "c1", "status": "done"}'),
     Entry(2.3, 2.25, "pepper/r2/state/belief", b'{"robot": "r2", "turn": 1, "strata": []}'),
 ]

@@ -53,8 +53,14 @@ def _one_chunk(path: Path, inner: bytes, declared: int) -> None:
     data = zstandard.ZstdCompressor().compress(inner)
     chunk = record(0x06, struct.pack("<QQQI", 0, 0, declared, 0) + string("zstd") + struct.pack("<Q", len(data)) + data)
     magic = b"\x89MCAP0\r\n"
-    path.write_bytes(magic + record(0x01, string("") + string("x")) + chunk + record(0x0F, struct.pack("<I", 0))
-                     + record(0x02, struct.pack("<QQI", 0, 0, 0)) + magic)
+    path.write_bytes(
+        magic
+        + record(0x01, string("") + string("x"))
+        + chunk
+        + record(0x0F, struct.pack("<I", 0))
+        + record(0x02, struct.pack("<QQI", 0, 0, 0))
+        + magic
+    )
 
 
 def test_a_chunk_that_unpacks_to_more_than_it_declares_is_not_unpacked_further(tmp_path: Path) -> None:

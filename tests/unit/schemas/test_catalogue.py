@@ -35,8 +35,9 @@ def test_the_version_is_a_hash_of_the_content_whatever_the_order() -> None:
     one = make_catalogue({"hi": "greet", "bye": "end"}, ["greet", "end"], actions)
     two = make_catalogue({"bye": "end", "hi": "greet"}, ["end", "greet"], dict(reversed(actions.items())))
     assert one.version == two.version and len(one.version) == 16
-    changed = make_catalogue({"hi": "greet", "bye": "end"}, ["greet", "end"],
-                             {**actions, "Greet": ActionSpec(say="Hi there.")})
+    changed = make_catalogue(
+        {"hi": "greet", "bye": "end"}, ["greet", "end"], {**actions, "Greet": ActionSpec(say="Hi there.")}
+    )
     assert changed.version != one.version
     assert make_catalogue({"hi": "greet"}, ["greet", "end"], actions).version != one.version
 
@@ -105,15 +106,17 @@ def test_a_bad_override_is_named_with_its_file_and_place() -> None:
 
 
 def test_a_vocabulary_adds_to_the_defaults_and_an_empty_intent_takes_one_out() -> None:
-    vocabulary = parse_config('[observations.speech]\nvocabulary = { howdy = "greet", hi = "" }\n',
-                              "s.toml").observations.speech.vocabulary
+    vocabulary = parse_config(
+        '[observations.speech]\nvocabulary = { howdy = "greet", hi = "" }\n', "s.toml"
+    ).observations.speech.vocabulary
     assert vocabulary["howdy"] == "greet" and "hi" not in vocabulary
     assert set(vocabulary) == (set(default_vocabulary()) - {"hi"}) | {"howdy"}
 
 
 def test_replace_vocabulary_gives_the_whole_vocabulary() -> None:
-    config = parse_config('[observations.speech]\nreplace_vocabulary = true\nvocabulary = { howdy = "greet" }\n',
-                          "s.toml")
+    config = parse_config(
+        '[observations.speech]\nreplace_vocabulary = true\nvocabulary = { howdy = "greet" }\n', "s.toml"
+    )
     assert config.observations.speech.vocabulary == {"howdy": "greet"}
 
 
@@ -130,8 +133,11 @@ def test_animation_patterns_match_across_folders_but_never_climb_out() -> None:
 def test_the_default_allow_lists_take_a_new_stock_animation() -> None:
     config = load_bridge_config(None)
     catalogues = Catalogues(config.postures, config.animations, "r1")
-    new = make_catalogue(default_vocabulary(), ["greet"],
-                         {**default_actions(), "Wave": ActionSpec(say="Bye!", animation="animations/Stand/Gestures/Hey_3")})
+    new = make_catalogue(
+        default_vocabulary(),
+        ["greet"],
+        {**default_actions(), "Wave": ActionSpec(say="Bye!", animation="animations/Stand/Gestures/Hey_3")},
+    )
     in_use = catalogues.adopt(new)
     assert "Wave" in in_use.actions and in_use.refused == {}
     assert "None" not in in_use.actions  # nothing to send
@@ -139,9 +145,11 @@ def test_the_default_allow_lists_take_a_new_stock_animation() -> None:
 
 def test_an_entry_outside_the_allow_lists_is_refused_and_reported_once_by_name() -> None:
     catalogues = Catalogues(["Stand"], ["animations/Stand/Gestures/*"], "r1")
-    actions = {"Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
-               "Sit": ActionSpec(say="Sitting.", posture="Sit"),
-               "Dance": ActionSpec(say="Look!", animation="animations/Stand/Waiting/FunnyDancer_1")}
+    actions = {
+        "Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
+        "Sit": ActionSpec(say="Sitting.", posture="Sit"),
+        "Dance": ActionSpec(say="Look!", animation="animations/Stand/Waiting/FunnyDancer_1"),
+    }
     catalogue = make_catalogue({"hello": "greet"}, ["greet"], actions)
     with capture_logs() as logs:
         first = catalogues.adopt(catalogue)
@@ -164,23 +172,30 @@ def test_missing_intents_are_those_no_phrase_means() -> None:
     in_use = catalogues.adopt(make_catalogue({"hello": "greet"}, ["greet", "sad", "fun"], {}))
     assert in_use.missing == ["sad", "fun"] and in_use.vocabulary == ["hello"]
     assert catalogues.adopt(None).version == "" and catalogues.adopt(None).missing == []
-    assert default_catalogue().version == catalogue_version(default_vocabulary(), default_catalogue().intents,
-                                                            default_actions())
+    assert default_catalogue().version == catalogue_version(
+        default_vocabulary(), default_catalogue().intents, default_actions()
+    )
 
 
-@pytest.mark.parametrize(("text", "name"), [
-    ('known_actions = ["Greet"]\n', "known_actions"),
-    ('vocabulary = ["hello"]\n', "vocabulary"),
-    ('[robot_settings]\nvocabulary = ["hello"]\n', "robot_settings.vocabulary"),
-])
+@pytest.mark.parametrize(
+    ("text", "name"),
+    [
+        ('known_actions = ["Greet"]\n', "known_actions"),
+        ('vocabulary = ["hello"]\n', "vocabulary"),
+        ('[robot_settings]\nvocabulary = ["hello"]\n', "robot_settings.vocabulary"),
+    ],
+)
 def test_an_old_bridge_config_that_sets_what_the_service_provides_fails_in_one_line(
-        tmp_path: Path, text: str, name: str) -> None:
+    tmp_path: Path, text: str, name: str
+) -> None:
     path = tmp_path / "bridge.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as raised:
         load_bridge_config(path)
     message = str(raised.value)
-    assert message.startswith(f"{path}: {name}: no longer a bridge setting (remove it): the dialogue service now provides")
+    assert message.startswith(
+        f"{path}: {name}: no longer a bridge setting (remove it): the dialogue service now provides"
+    )
     assert "\n" not in message
 
 

@@ -15,7 +15,7 @@ def split(instances: list[str]) -> dict[str, str | None]:
 
 
 def test_every_process_computes_the_same_owner_whatever_the_order() -> None:
-    assert weight("a", "r1") == 0x6db31de7507d4484  # a fixed hash, not Python's salted hash()
+    assert weight("a", "r1") == 0x6DB31DE7507D4484  # a fixed hash, not Python's salted hash()
     assert split(INSTANCES) == split(list(reversed(INSTANCES)))
     assert owner("r1", []) is None
     assert owner("r1", ["only"]) == "only"

@@ -203,37 +203,84 @@ ROUND_TRIP = [
     (
         "action-command-full",
         ActionCommand(
-            id="c2", robot="pepper", turn=3, stratum="dialogue", action="comfort",
-            say="I am sorry.", animation="animations/Stand/Gestures/Hey_1",
-            posture="Stand", timeout=5.0, stamp=1.0,
+            id="c2",
+            robot="pepper",
+            turn=3,
+            stratum="dialogue",
+            action="comfort",
+            say="I am sorry.",
+            animation="animations/Stand/Gestures/Hey_1",
+            posture="Stand",
+            timeout=5.0,
+            stamp=1.0,
         ),
     ),
     ("action-result", ActionResult(id="c2", status="failed", reason="timeout", action="comfort")),
     (
         "belief-snapshot",
         BeliefSnapshot(
-            robot="pepper", turn=3,
+            robot="pepper",
+            turn=3,
             strata=[
                 StratumBelief(name="distance", belief={"near": 0.9, "far": 0.1}, updated=True),
                 StratumBelief(
-                    name="dialogue", belief={"Sad": 0.7, "Happy": 0.3}, action="comfort",
-                    value=1.5, active=False, impossible=True,
+                    name="dialogue",
+                    belief={"Sad": 0.7, "Happy": 0.3},
+                    action="comfort",
+                    value=1.5,
+                    active=False,
+                    impossible=True,
                 ),
             ],
-            action="comfort", acting_stratum="dialogue", value=1.5, command_id="c2",
+            action="comfort",
+            acting_stratum="dialogue",
+            value=1.5,
+            command_id="c2",
             evidence={"speech": "sad", "emotion": {"sad": 0.8, "neutral": 0.2}},
         ),
     ),
     ("belief-snapshot-empty", BeliefSnapshot(robot="pepper", turn=0, strata=[])),
-    ("bridge-health", BridgeHealth(robot="pepper", asr="deaf", reason="empty vocabulary", missing_intents=["greet"],
-                                   refused={"Dance": "animation 'x' is not allowed"})),
-    ("robot-health", RobotHealth(robot="pepper", dropped={"late": 2}, observations=40, commands=9, lost=1,
-                                 bridge_alive=True, stamp=1.7e9)),
-    ("service-health", ServiceHealth(service="4f1c", served=1000, listed=1, bridged=3, cap=1000, waiting=412,
-                                     refused={"robot_cap": 9310}, evicted=3, expired=0)),
-    ("catalogue", make_catalogue({"hello": "greet"}, ["greet", "happy"],
-                                 {"Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
-                                  "None": ActionSpec(send=False)})),
+    (
+        "bridge-health",
+        BridgeHealth(
+            robot="pepper",
+            asr="deaf",
+            reason="empty vocabulary",
+            missing_intents=["greet"],
+            refused={"Dance": "animation 'x' is not allowed"},
+        ),
+    ),
+    (
+        "robot-health",
+        RobotHealth(
+            robot="pepper", dropped={"late": 2}, observations=40, commands=9, lost=1, bridge_alive=True, stamp=1.7e9
+        ),
+    ),
+    (
+        "service-health",
+        ServiceHealth(
+            service="4f1c",
+            served=1000,
+            listed=1,
+            bridged=3,
+            cap=1000,
+            waiting=412,
+            refused={"robot_cap": 9310},
+            evicted=3,
+            expired=0,
+        ),
+    ),
+    (
+        "catalogue",
+        make_catalogue(
+            {"hello": "greet"},
+            ["greet", "happy"],
+            {
+                "Greet": ActionSpec(say="Hello.", animation="animations/Stand/Gestures/Hey_1"),
+                "None": ActionSpec(send=False),
+            },
+        ),
+    ),
 ]
 
 
@@ -279,9 +326,7 @@ def validators() -> dict[str, Any]:
 
 
 @pytest.mark.parametrize(("case", "modality", "payload"), GOOD, ids=_ids(GOOD))
-def test_schema_accepts_good_payload(
-    validators: dict[str, Any], case: str, modality: str, payload: str
-) -> None:
+def test_schema_accepts_good_payload(validators: dict[str, Any], case: str, modality: str, payload: str) -> None:
     validators[MODALITY_FILES[modality]].validate(json.loads(payload))
 
 
@@ -297,9 +342,7 @@ def test_schema_rejects_bad_payload(
 
 
 @pytest.mark.parametrize(("case", "message"), ROUND_TRIP, ids=_ids(ROUND_TRIP))
-def test_schema_accepts_encoded_messages(
-    validators: dict[str, Any], case: str, message: msgspec.Struct
-) -> None:
+def test_schema_accepts_encoded_messages(validators: dict[str, Any], case: str, message: msgspec.Struct) -> None:
     spec = next(spec for spec in generate.MESSAGES if spec.kind is type(message))
     validators[spec.file_name].validate(json.loads(encode(message)))
 

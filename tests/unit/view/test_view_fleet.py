@@ -18,12 +18,29 @@ from pepper_pomdp.view.fleet import TROUBLE_MEMORY, Fleet, health_counters
 
 
 def snapshot(robot: str, turn: int, action: str | None = "Call", command: str | None = None) -> bytes:
-    return encode(BeliefSnapshot(
-        robot=robot, turn=turn, action=action, acting_stratum="distance", value=44.9, command_id=command,
-        strata=[StratumBelief(name="distance", belief={"None": 0.2, "Far": 0.7, "Near": 0.1}, updated=True,
-                              action=action, value=44.9, runner_up="None", runner_up_value=44.0)],
-        evidence={"distance": "far", "emotion": {"sad": 0.8, "neutral": 0.2}}, stamp=1.0,
-    ))
+    return encode(
+        BeliefSnapshot(
+            robot=robot,
+            turn=turn,
+            action=action,
+            acting_stratum="distance",
+            value=44.9,
+            command_id=command,
+            strata=[
+                StratumBelief(
+                    name="distance",
+                    belief={"None": 0.2, "Far": 0.7, "Near": 0.1},
+                    updated=True,
+                    action=action,
+                    value=44.9,
+                    runner_up="None",
+                    runner_up_value=44.0,
+                )
+            ],
+            evidence={"distance": "far", "emotion": {"sad": 0.8, "neutral": 0.2}},
+            stamp=1.0,
+        )
+    )
 
 
 def command(robot: str, cid: str, turn: int = 1, timeout: float | None = 5.0) -> bytes:
@@ -82,12 +99,17 @@ def test_liveliness_changes_are_events_and_a_gone_bridge_is_down() -> None:
     assert fleet.robots["r1"].status(2.0) == "ok"
     fleet.on_alive(keys.alive("r1", "bridge"), False, 3.0)
     assert fleet.robots["r1"].status(3.0) == "down"
-    assert [(e["who"], e["up"]) for e in fleet.robots["r1"].events] == [("service", True), ("bridge", True), ("bridge", False)]
+    assert [(e["who"], e["up"]) for e in fleet.robots["r1"].events] == [
+        ("service", True),
+        ("bridge", True),
+        ("bridge", False),
+    ]
 
 
 def test_health_reports_are_read_leniently_as_counters() -> None:
-    payload = json.dumps({"dropped": 3, "lost": 1, "queues": {"obs_dropped": 2, "depth": 7}, "note": "x",
-                          "ok": True, "list": [1, 2]}).encode()
+    payload = json.dumps(
+        {"dropped": 3, "lost": 1, "queues": {"obs_dropped": 2, "depth": 7}, "note": "x", "ok": True, "list": [1, 2]}
+    ).encode()
     assert health_counters(payload) == {"dropped": 3, "lost": 1, "queues.obs_dropped": 2, "queues.depth": 7}
     fleet = Fleet()
     fleet.on_sample("pepper/r1/state/health", payload, now=1.0)
@@ -98,12 +120,15 @@ def test_health_reports_are_read_leniently_as_counters() -> None:
         health_counters(b"[1, 2]")
 
 
-@pytest.mark.parametrize("key, payload", [
-    (keys.belief("r1"), b'{"robot": "r1"}'),  # missing fields
-    (keys.belief("r1"), b"not json"),
-    (keys.result("r1"), b'{"id": "c1", "status": "exploded"}'),
-    ("pepper/r1/state/health", b'"a string"'),
-])
+@pytest.mark.parametrize(
+    "key, payload",
+    [
+        (keys.belief("r1"), b'{"robot": "r1"}'),  # missing fields
+        (keys.belief("r1"), b"not json"),
+        (keys.result("r1"), b'{"id": "c1", "status": "exploded"}'),
+        ("pepper/r1/state/health", b'"a string"'),
+    ],
+)
 def test_a_bad_payload_is_counted_and_changes_nothing(key: str, payload: bytes) -> None:
     fleet = Fleet()
     assert fleet.on_sample(key, payload, now=1.0) is None
@@ -188,10 +213,14 @@ def test_the_bridges_report_of_what_the_robot_hears_is_in_the_robots_detail() ->
 def big_snapshot(robot: str, turn: int, size: int) -> bytes:
     """A valid snapshot of about ``size`` bytes: one stratum with that many states' worth of belief."""
     states = max(1, size // 24)
-    return encode(BeliefSnapshot(
-        robot=robot, turn=turn, action="Call", strata=[StratumBelief(
-            name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})],
-    ))
+    return encode(
+        BeliefSnapshot(
+            robot=robot,
+            turn=turn,
+            action="Call",
+            strata=[StratumBelief(name="distance", belief={f"state{i:07d}": 1.0 / states for i in range(states)})],
+        )
+    )
 
 
 def test_a_message_over_the_payload_cap_is_refused_unread_and_counted() -> None:

@@ -13,13 +13,16 @@ from pepper_pomdp.view import beside, load_credentials, parse_listen
 from pepper_pomdp.view.server import is_loopback
 
 
-@pytest.mark.parametrize("text, expected", [
-    ("127.0.0.1:8470", ("127.0.0.1", 8470)),
-    ("0.0.0.0:80", ("0.0.0.0", 80)),
-    ("[::1]:9000", ("::1", 9000)),
-    ("9000", ("127.0.0.1", 9000)),
-    (":0", ("127.0.0.1", 0)),
-])
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("127.0.0.1:8470", ("127.0.0.1", 8470)),
+        ("0.0.0.0:80", ("0.0.0.0", 80)),
+        ("[::1]:9000", ("::1", 9000)),
+        ("9000", ("127.0.0.1", 9000)),
+        (":0", ("127.0.0.1", 0)),
+    ],
+)
 def test_listen_addresses(text: str, expected: tuple[str, int]) -> None:
     assert parse_listen(text) == expected
 
@@ -54,6 +57,10 @@ def test_the_view_beside_the_service_connects_where_the_service_listens() -> Non
     service.insert_json5("transport/auth/usrpwd/user", '"service"')
     service.insert_json5("transport/auth/usrpwd/password", '"pw"')
     config = beside(service)
-    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7999", "tcp/[::1]:7998", "tcp/10.0.0.5:7447"]
+    assert json.loads(config.get_json("connect/endpoints")) == [
+        "tcp/127.0.0.1:7999",
+        "tcp/[::1]:7998",
+        "tcp/10.0.0.5:7447",
+    ]
     assert json.loads(config.get_json("listen/endpoints")) == []
     assert json.loads(config.get_json("transport/auth/usrpwd/user")) == "service"  # the same credentials on the bus
