@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pepper_pomdp.errors import ModelError
-from pepper_pomdp.pomdp.io import cassandra
+from pepper_pomdp.pomdp.io import cassandra_rewards
 from pepper_pomdp.pomdp.io.cassandra import load_cassandra, parse_cassandra
 from pepper_pomdp.pomdp.model import Model, Stratum
 from pepper_pomdp.pomdp.transitions import dense
@@ -303,7 +303,7 @@ def test_rewards_depending_on_next_state_and_observation() -> None:
     # b in 0: the matrix rows are s' = 0, 1 and columns o
     assert s.R[0, 1] == pytest.approx(0.25 * (0.5 * 1 + 0.5 * 2) + 0.75 * (0.2 * 3 + 0.8 * 4))
     assert s.R[1, 1] == 1.0
-    with mock.patch.object(cassandra, "_REWARD_BLOCK", 1):  # one state per block
+    with mock.patch.object(cassandra_rewards, "REWARD_BLOCK", 1):  # one state per block
         np.testing.assert_allclose(parse(REWARD_MODEL).R, s.R)
 
 
@@ -404,7 +404,7 @@ def reward_models(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, list[tuple[s
 @given(reward_models(), st.sampled_from([1, 5, 1 << 22]))
 def test_expected_reward_matches_brute_force(model: tuple, block: int) -> None:
     T, Z, rewards = model
-    with mock.patch.object(cassandra, "_REWARD_BLOCK", block):
+    with mock.patch.object(cassandra_rewards, "REWARD_BLOCK", block):
         s = parse(_write(T, Z, rewards))
     np.testing.assert_allclose(dense(s.T), T, rtol=0, atol=0)
     np.testing.assert_allclose(s.modalities["obs"].Z, Z, rtol=0, atol=0)
