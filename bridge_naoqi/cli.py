@@ -67,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _link(config: BridgeConfig) -> RobotLink:
     """The robot link the configuration asks for."""
     if config.robot_side:
-        from .robot.lineproto import LineProtoLink, parse_address
+        from .robot.lineproto import LineProtoLink
+        from .robot.wire import parse_address
 
         host, port = parse_address(config.robot_side)
         return LineProtoLink(host, port)

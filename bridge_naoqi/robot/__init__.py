@@ -11,12 +11,15 @@ Modules, one concern each:
 - ``obsqueue``: the one queue that stamps and numbers observations;
 - ``session``: the qi session, its fault detection, watchdog and reconnection;
 - ``sensing``: ALMemory subscriptions;
+- ``people``: who is there: the people tracked, the user leaving, their expressions;
 - ``recognition``: ALSpeechRecognition: the vocabulary, and whether it listens;
 - ``feedback``: the eye LEDs' answer to a phrase or a touch perceived;
 - ``actions``: action commands to NAOqi calls (with ``_async=True``);
 - ``link``: ``RobotLink``, the bus side's interface, and ``NaoqiLink``;
-- ``lineproto``: the line protocol and its client ``LineProtoLink``;
+- ``wire``: the line protocol's lines: limits, ``LineReader``, ``encode_line``, ``decode_line``;
+- ``lineproto``: the line protocol's client ``LineProtoLink``;
 - ``server`` and ``__main__``: ``python -m bridge_naoqi.robot``;
+- ``lineclient``: one client the server serves: its bounded reader and writer thread;
 - ``config``: ``RobotConfig``, every setting with its default.
 
 Observations

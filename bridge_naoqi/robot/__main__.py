@@ -24,9 +24,9 @@ import sys
 import threading
 
 from .config import DEFAULTS, RobotConfig
-from .lineproto import DEFAULT_PORT, encode_line, parse_address
 from .link import NaoqiLink
 from .server import LineServer
+from .wire import DEFAULT_PORT, encode_line, parse_address
 
 MYPY = False
 if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type comments

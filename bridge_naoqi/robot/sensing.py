@@ -59,6 +59,8 @@ the sensing worker thread, never inside a qi callback. The qi callbacks
 only convert and enqueue, and ask ``feedback`` (``feedback.HearingFeedback``,
 if given) to show that a phrase or a touch was perceived; that too only
 queues.
+
+Who is there, and their expressions, is ``people.People``'s; the rest is here.
 """
 
 import logging
@@ -67,6 +69,7 @@ import time
 
 from . import events
 from .compat import Empty, TaskQueue, native
+from .people import People
 from .recognition import Recognition
 from .session import call_async, error_text, is_connection_error, wait_future
 
@@ -93,6 +96,7 @@ class Sensing(object):
         self._tasks = TaskQueue()
         self._stop = threading.Event()
         self._worker = None  # type: Optional[threading.Thread]
+        self.people = People(self)
         self._reset()
         connection.add_listener(self._on_connected, self._on_lost)
 
@@ -106,23 +110,17 @@ class Sensing(object):
             # key -> [handler, last value read]: the keys whose subscriber() failed
             self._polled = {}  # type: Dict[str, List[Any]]
             self.paths = {}  # type: Dict[str, str]  # key -> "subscriber" or "polling"
-            self._tracked = ()  # type: Tuple[int, ...]  # ids of the tracked people, nearest first
-            self._reported = {}  # type: Dict[int, Any]  # person id -> last expression reported
-            self._present = False  # somebody was detected and has not left
-            self._nobody_reported = False  # "band none" was reported since the last detection
-            self._last_seen = 0.0
-            self._last_distance = None  # type: Optional[float]
             self._sonar = None
             self._extractors = []  # type: List[Any]
             self._last_sonar_event = 0.0
             self._last_sonar = None  # type: Optional[float]
+        self.people.reset()
 
     @property
     def watched_people(self):
         # type: () -> Tuple[int, ...]
         """Ids of the people whose expressions are read now."""
-        with self._lock:
-            return tuple(sorted(self._tracked))
+        return self.people.tracked
 
     def start(self):
         # type: () -> None
@@ -155,11 +153,11 @@ class Sensing(object):
         self._memory = session.service("ALMemory")
         people = self.config.people or self.config.emotion
         if people:
-            self._subscribe(events.PEOPLE_DETECTED, self._on_people)
-            self._subscribe(events.JUST_LEFT, self._on_just_left)
-            self._subscribe(events.PEOPLE_LIST, self._on_people_list)
+            self._subscribe(events.PEOPLE_DETECTED, self.people.on_people)
+            self._subscribe(events.JUST_LEFT, self.people.on_just_left)
+            self._subscribe(events.PEOPLE_LIST, self.people.on_people_list)
         if self.config.emotion:
-            self._subscribe(events.PERSON_SMILING, self._on_smiling)
+            self._subscribe(events.PERSON_SMILING, self.people.on_smiling)
         if self.config.touch:
             self._subscribe(events.TOUCH_CHANGED, self._on_touch_changed)
             for name in events.TACTILE_EVENTS:
@@ -177,7 +175,7 @@ class Sensing(object):
         self._subscribe(events.WORD_RECOGNIZED, self._on_word)
         self.recognition.on_connected(session)
         if people:
-            self._read_people_list(generation)
+            self.people.read_people_list(generation)
         polled = sorted(k for k, path in self.paths.items() if path == "polling")
         log.info("sensing: %d ALMemory keys by subscriber, %d by polling%s",
                  len(self._subscribers), len(polled),
@@ -187,22 +185,6 @@ class Sensing(object):
         # type: (Any) -> None
         self._reset()  # the session is gone: nothing to unsubscribe from; ids may change
         self.recognition.on_lost(reason)
-
-    def _read_people_list(self, generation):
-        # type: (object) -> None
-        """Who is there now (ids are those of this NAOqi run; the old ones are forgotten)."""
-        try:
-            ids = events.person_ids(self._memory.getData(native(events.PEOPLE_LIST)))
-        except Exception as exc:
-            if is_connection_error(exc):
-                raise
-            return
-        if ids and generation is self._generation:
-            with self._lock:
-                self._tracked = tuple(ids[:max(1, int(self.config.max_tracked_people))])
-                self._present = True
-                self._last_seen = time.time()
-            log.info("people present at connection: %s", ", ".join(str(i) for i in ids))
 
     # --- subscribing ----------------------------------------------------------
 
@@ -290,96 +272,6 @@ class Sensing(object):
 
     # --- qi callbacks (qi threads: convert and enqueue only) ----------------------
 
-    def _on_people(self, value):
-        # type: (Any) -> None
-        payload, people = events.people_detected(value)
-        if payload is None:
-            log.debug("ignoring PeopleDetected %r", value)
-            return
-        if not people:
-            self._left("an empty PeopleDetected")
-            return
-        with self._lock:
-            self._present = True
-            self._nobody_reported = False
-            self._last_seen = time.time()
-            tracked = tuple(people[:max(1, int(self.config.max_tracked_people))])
-            changed = tracked != self._tracked
-            self._tracked = tracked
-            for person in list(self._reported):
-                if person not in tracked:
-                    del self._reported[person]
-        if self.config.people:
-            # PeopleDetected comes several times a second: report a distance that moved (1 cm).
-            with self._lock:
-                moved = self._last_distance is None or abs(payload["metres"] - self._last_distance) >= 0.01
-                if moved:
-                    self._last_distance = payload["metres"]
-            if moved:
-                self.queue.put("distance", payload)
-        if changed and self.config.emotion:
-            log.info("tracking the expressions of person(s) %s", ", ".join(str(p) for p in tracked))
-            self._tasks.put(("faces", self._generation))
-
-    def _on_just_left(self, value):
-        # type: (Any) -> None
-        person = events.person_id(value)
-        with self._lock:
-            if person is None or person not in self._tracked:
-                return
-            rest = tuple(p for p in self._tracked if p != person)
-            self._tracked = rest
-            self._reported.pop(person, None)
-        if not rest:
-            self._left("JustLeft %d" % person)
-
-    def _on_people_list(self, value):
-        # type: (Any) -> None
-        ids = events.person_ids(value)
-        if ids is None:
-            return
-        with self._lock:
-            if not self._present and not self._tracked:
-                return
-            rest = tuple(p for p in self._tracked if p in ids)
-            self._tracked = rest
-        if not rest and not ids:
-            self._left("an empty PeopleList")
-
-    def _left(self, why):
-        # type: (str) -> None
-        """Nobody is there any more: report it once and stop tracking anybody."""
-        with self._lock:
-            was_present = self._present
-            first = not self._nobody_reported
-            self._present = False
-            self._nobody_reported = True
-            self._tracked = ()
-            self._reported = {}
-            self._last_distance = None
-        if was_present:
-            log.info("the user left (%s)", why)
-        # Once per absence; an empty PeopleDetected before anybody came also says nobody is there.
-        if self.config.people and (was_present or (first and why == "an empty PeopleDetected")):
-            self.queue.put("distance", dict(events.NOBODY))
-
-    def _on_smiling(self, value):
-        # type: (Any) -> None
-        person = events.person_id(value)
-        with self._lock:
-            tracked = person is not None and person in self._tracked
-        if tracked:
-            self._tasks.put(("faces", self._generation))
-
-    def _put_expression(self, value, person):
-        # type: (Any, int) -> bool
-        payload = events.expression_properties(value, person)
-        if payload is None:
-            log.debug("ignoring expression %r of person %s", value, person)
-            return False
-        self.queue.put("emotion", payload)
-        return True
-
     def _on_touch_changed(self, value):
         # type: (Any) -> None
         with self._lock:
@@ -444,54 +336,21 @@ class Sensing(object):
                 break
             try:
                 if task and task[0] == "faces" and task[1] is self._generation:
-                    self._read_faces()
+                    self.people.read_faces()
                 now = time.time()
                 for name in [n for n, when in due.items() if now >= when]:
                     due[name] = now + periods[name]
                     if name == "sonar":
                         self._poll_sonar(periods[name])
                     elif name == "faces":
-                        self._read_faces()
+                        self.people.read_faces()
                     elif name == "memory":
                         self._poll_memory()
                     elif name == "people":
-                        self._check_people_timeout(now)
+                        self.people.check_timeout(now)
             except Exception as exc:
                 if not self.connection.check_error(exc):
                     log.exception("sensing task %r failed", task)
-
-    def _read_faces(self):
-        # type: () -> None
-        """Read the tracked people's expressions (one getListData) and report what changed."""
-        memory = self._memory
-        generation = self._generation
-        with self._lock:
-            tracked = self._tracked
-        if memory is None or not tracked:
-            return
-        keys = [native(events.expression_key(person)) for person in tracked]
-        try:
-            values = list(memory.getListData(keys))
-        except Exception as exc:
-            if is_connection_error(exc):
-                raise
-            # Some NAOqi versions fail the whole call for one missing key: read them one by one.
-            values = []
-            for key in keys:
-                try:
-                    values.append(memory.getData(key))
-                except Exception as key_exc:
-                    if is_connection_error(key_exc):
-                        raise
-                    values.append(None)
-        for person, value in zip(tracked, values):
-            with self._lock:
-                if generation is not self._generation or person not in self._tracked:
-                    continue  # the person left meanwhile: the value may be stale
-                if value is None or self._reported.get(person) == value:
-                    continue
-                self._reported[person] = value
-            self._put_expression(value, person)
 
     def _poll_memory(self):
         # type: () -> None
@@ -515,14 +374,6 @@ class Sensing(object):
                 continue
             entry[1] = value
             entry[0](value)
-
-    def _check_people_timeout(self, now):
-        # type: (float) -> None
-        limit = float(self.config.people_timeout_s)
-        with self._lock:
-            overdue = self._present and limit > 0 and now - self._last_seen >= limit
-        if overdue:
-            self._left("nobody detected for %.1f s" % limit)
 
     def _poll_sonar(self, period):
         # type: (float) -> None

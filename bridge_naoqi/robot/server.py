@@ -23,7 +23,7 @@ Limits, so that no client can spend the robot's memory, threads or log:
 - a line longer than ``line_max_bytes`` (1 MiB) is refused with an ``error``
   line and its client dropped, having never held more than that plus one
   read chunk; any other bad line (not UTF-8, not JSON, nested deeper than
-  ``lineproto.MAX_DEPTH``, too many values, outsized numbers, not an object, unknown type,
+  ``wire.MAX_DEPTH``, too many values, outsized numbers, not an object, unknown type,
   wrong fields) gets an ``error`` line, one log line (the first ten of a
   client; then they are counted) and the client stays served;
 - a TCP client that sends nothing for ``line_idle_s`` (60 s) is dropped
@@ -32,22 +32,14 @@ Limits, so that no client can spend the robot's memory, threads or log:
 """
 
 import logging
-import os
 import socket
 import sys
 import threading
 import time
 
-from .compat import Full, TaskQueue, shorten, string_types, text
-from .lineproto import (
-    MAX_LINE,
-    PROTOCOL_VERSION,
-    READ_CHUNK,
-    LineReader,
-    LineTooLong,
-    decode_line,
-    encode_line,
-)
+from .compat import shorten, string_types, text
+from .lineclient import LineClient, stream_reader
+from .wire import MAX_LINE, PROTOCOL_VERSION, LineTooLong, decode_line, encode_line
 
 MYPY = False
 if MYPY:  # typing is not in Python 2.7's standard library; mypy reads the type comments
@@ -59,109 +51,7 @@ CONTROL = ("cmd", "stop", "idle", "vocabulary")  # what only the PC side sends
 MAX_ID = 200  # characters of a command id (it is sent back to every client) or a posture
 LOGGED_BAD_LINES = 10  # per client; the rest are counted
 REFUSALS_LOG_S = 10.0  # at most one log line this often about refused connections
-DRAIN_S = 1.0  # a dropped client's input is read and discarded this long, so it gets its error line
 CLAIM_S = 5.0  # a connection in the place kept for the PC side must claim it this soon
-
-
-class _Client(object):
-    """One line client: a bounded reader, and a writer thread fed by a bounded queue.
-
-    A client whose queue overflows (it does not read) is dropped, so a slow
-    client never blocks the robot side.
-    """
-
-    def __init__(self, name, recv, write, close, max_line=MAX_LINE, backlog=1000, sock=None):
-        # type: (str, Callable[[int], bytes], Callable[[bytes], None], Callable[[], None], int, int, Any) -> None
-        self.name = name
-        self.reader = LineReader(recv, max_line)
-        self.sock = sock
-        self.candidate = False  # in the place kept for the PC side, not claimed yet
-        self.bad = 0  # bad lines it sent
-        self._write = write
-        self._close = close
-        self._out = TaskQueue(backlog)
-        self._unwritten = 0
-        self._count = threading.Lock()
-        self.alive = True
-        self._writer = threading.Thread(target=self._drain, name="line-writer")
-        self._writer.daemon = True
-        self._writer.start()
-
-    def send(self, message):
-        # type: (Dict[str, Any]) -> bool
-        return self.send_data(encode_line(message))
-
-    def send_data(self, data):
-        # type: (bytes) -> bool
-        if not self.alive:
-            return False
-        try:
-            with self._count:
-                self._unwritten += 1
-            self._out.put_nowait(data)
-            return True
-        except Full:
-            with self._count:
-                self._unwritten -= 1
-            log.warning("client %s dropped: it does not read its lines", self.name)
-            self.close()
-            return False
-
-    def _drain(self):
-        while True:
-            data = self._out.get()
-            if data is None:
-                return
-            try:
-                self._write(data)
-            except Exception as exc:
-                if self.alive:
-                    log.warning("client %s dropped: %s", self.name, shorten(exc))
-                self.close()
-                return
-            finally:
-                with self._count:
-                    self._unwritten -= 1
-
-    def flush(self, timeout=2.0):
-        # type: (float) -> None
-        """Wait (up to ``timeout``) until the queued lines are written."""
-        deadline = time.time() + timeout
-        while self.alive and self._unwritten > 0 and time.time() < deadline:
-            time.sleep(0.01)
-
-    def finish(self, timeout=DRAIN_S):
-        # type: (float) -> None
-        """Write what is queued, end the output, and read and discard the input for up to
-        ``timeout`` (so that a peer still sending gets its last lines rather than a reset)."""
-        self.flush(timeout)
-        sock = self.sock
-        if sock is not None:
-            try:
-                sock.shutdown(socket.SHUT_WR)
-                deadline = time.time() + timeout
-                while True:
-                    remaining = deadline - time.time()
-                    if remaining <= 0:
-                        break
-                    sock.settimeout(remaining)
-                    if not sock.recv(READ_CHUNK):
-                        break
-            except Exception:
-                pass
-        self.close()
-
-    def close(self):
-        # type: () -> None
-        self.alive = False
-        try:
-            self._out.put_nowait(None)
-        except Full:
-            pass
-        try:
-            self._close()
-        except Exception:
-            pass
 
 
 class LineServer(object):
@@ -174,8 +64,8 @@ class LineServer(object):
         self.max_line = int(max_line if max_line is not None else getattr(config, "line_max_bytes", MAX_LINE))
         self.watchers = int(watchers if watchers is not None else getattr(config, "line_watchers", 3))
         self.idle_s = float(idle_s if idle_s is not None else getattr(config, "line_idle_s", 60.0))
-        self._clients = []  # type: List[_Client]
-        self._pc = None  # type: Optional[_Client]
+        self._clients = []  # type: List[LineClient]
+        self._pc = None  # type: Optional[LineClient]
         self._lock = threading.Lock()
         self._state = ("disconnected", "starting")
         self._asr = None  # type: Optional[Dict[str, Any]]
@@ -239,7 +129,7 @@ class LineServer(object):
     # --- clients ------------------------------------------------------------------
 
     def _add(self, client, idle_s=0.0):
-        # type: (_Client, float) -> None
+        # type: (LineClient, float) -> None
         hello = {"type": "hello", "protocol": PROTOCOL_VERSION, "url": self.link.config.url,
                  "max_line": self.max_line}  # type: Dict[str, Any]
         if idle_s:
@@ -253,7 +143,7 @@ class LineServer(object):
         log.info("line client %s connected", client.name)
 
     def _release(self, client):
-        # type: (_Client) -> None
+        # type: (LineClient) -> None
         """Give up ``client``'s place (it gets no more broadcasts)."""
         with self._lock:
             if client in self._clients:
@@ -262,7 +152,7 @@ class LineServer(object):
                 self._pc = None
 
     def _remove(self, client):
-        # type: (_Client) -> None
+        # type: (LineClient) -> None
         self._release(client)
         client.close()
         unlogged = client.bad - LOGGED_BAD_LINES
@@ -270,7 +160,7 @@ class LineServer(object):
                  " (%d more bad lines)" % unlogged if unlogged > 0 else "")
 
     def _claim(self, client):
-        # type: (_Client) -> Optional[_Client]
+        # type: (LineClient) -> Optional[LineClient]
         """Make ``client`` the PC side if none is; returns the PC side it must give way to, or None."""
         with self._lock:
             if self._pc is not None and self._pc is not client:
@@ -281,7 +171,7 @@ class LineServer(object):
             return None
 
     def _drop(self, client, reason):
-        # type: (_Client, str) -> None
+        # type: (LineClient, str) -> None
         """Send ``client`` one ``error`` line saying why, and close it."""
         log.warning("line client %s dropped: %s", client.name, reason)
         self._release(client)  # its place is free at once, while its last lines go out
@@ -295,7 +185,7 @@ class LineServer(object):
                 "or is {\"type\": \"ping\", \"role\": \"pc\"}" % self.watchers)
 
     def _bad_line(self, client, reason):
-        # type: (_Client, str) -> None
+        # type: (LineClient, str) -> None
         client.bad += 1
         client.send({"type": "error", "reason": reason})
         if client.bad <= LOGGED_BAD_LINES:
@@ -336,7 +226,7 @@ class LineServer(object):
             self._bad_line(client, "not a bus -> robot message: %r" % (kind,))
 
     def _read(self, client):
-        # type: (_Client) -> None
+        # type: (LineClient) -> None
         try:
             while not self._closed.is_set():
                 try:
@@ -427,7 +317,7 @@ class LineServer(object):
             try:
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 sock.settimeout(CLAIM_S if place == "candidate" else (self.idle_s or None))
-                client = _Client(name, sock.recv, sock.sendall, self._socket_closer(sock),
+                client = LineClient(name, sock.recv, sock.sendall, self._socket_closer(sock),
                                  self.max_line, sock=sock)
             except Exception as exc:  # gone already
                 log.info("line client %s: %s", name, shorten(exc))
@@ -488,7 +378,7 @@ class LineServer(object):
         def write(data):
             stdout.write(data)
             stdout.flush()
-        client = _Client("stdio", _stream_reader(stdin), write, lambda: None, self.max_line)
+        client = LineClient("stdio", stream_reader(stdin), write, lambda: None, self.max_line)
         self._claim(client)
         self._add(client)
         self._read(client)
@@ -510,16 +400,3 @@ class LineServer(object):
         for client in clients:
             client.flush()
             client.close()
-
-
-def _stream_reader(stream):
-    # type: (Any) -> Callable[[int], bytes]
-    """``recv(n)`` for a byte stream: what is there now, up to ``n`` bytes (``os.read`` on its
-    file descriptor; a file's ``read`` would wait for all ``n`` on Python 2.7)."""
-    try:
-        fd = stream.fileno()
-    except Exception:
-        fd = None
-    if fd is not None:
-        return lambda size: os.read(fd, size)
-    return getattr(stream, "read1", stream.read)

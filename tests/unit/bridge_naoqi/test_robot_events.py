@@ -9,9 +9,9 @@ import pytest
 
 from pepper_pomdp.bridge_naoqi.robot import events
 from pepper_pomdp.bridge_naoqi.robot.config import RobotConfig
-from pepper_pomdp.bridge_naoqi.robot.lineproto import decode_line, encode_line, parse_address
 from pepper_pomdp.bridge_naoqi.robot.obsqueue import ObservationQueue
 from pepper_pomdp.bridge_naoqi.robot.session import error_text, is_connection_error
+from pepper_pomdp.bridge_naoqi.robot.wire import decode_line, encode_line, parse_address
 
 # --- pure conversions ---------------------------------------------------------------
 

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from pepper_pomdp.bridge_naoqi.robot.config import RobotConfig, check_vocabulary
-from pepper_pomdp.bridge_naoqi.robot.lineproto import (
+from pepper_pomdp.bridge_naoqi.robot.wire import (
     MAX_DEPTH,
     LineReader,
     LineTooLong,
