@@ -191,6 +191,12 @@ MESSAGES: tuple[MessageSpec, ...] = (
         ),
     ),
     MessageSpec(
+        "liveliness",
+        m.Liveliness,
+        (keys.alive("{robot}", "service"), keys.alive("{robot}", "bridge")),
+        ({"alive": True}, {"alive": False}),
+    ),
+    MessageSpec(
         "catalogue",
         c.Catalogue,
         (keys.catalogue("{robot}"),),

@@ -27,6 +27,7 @@ __all__ = [
     "DistanceObservation",
     "EmotionObservation",
     "ExpressionScores",
+    "Liveliness",
     "Message",
     "Observation",
     "RobotHealth",
@@ -261,6 +262,19 @@ class ServiceHealth(Message):
     refused: dict[str, Count]
     evicted: Count
     expired: Count
+
+
+# --- liveliness, as recordings keep it -------------------------------------------
+
+
+class Liveliness(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """A liveliness token appearing (alive) or vanishing, as a recording keeps it.
+
+    On the bus a token carries no payload: a recorder writes one of these for
+    each change of a robot's service or bridge token, and a replay reads it back.
+    """
+
+    alive: bool
 
 
 # --- encoding and decoding ----------------------------------------------------

@@ -18,6 +18,7 @@ from pepper_pomdp.schemas import (
     DistanceObservation,
     EmotionObservation,
     ExpressionScores,
+    Liveliness,
     RobotHealth,
     ServiceHealth,
     SpeechObservation,
@@ -85,6 +86,7 @@ def test_render_covers_every_message_type() -> None:
         "belief-snapshot.schema.json",
         "bridge-health.schema.json",
         "catalogue.schema.json",
+        "liveliness.schema.json",
         "robot-health.schema.json",
         "service-health.schema.json",
     }
@@ -193,6 +195,7 @@ def test_unknown_modality() -> None:
 # --- encoding ---------------------------------------------------------------
 
 ROUND_TRIP = [
+    ("liveliness", Liveliness(alive=True)),
     ("distance-band", DistanceObservation(band="far")),
     ("distance-full", DistanceObservation(metres=0.8, sensor="sonar", seq=4, stamp=1.7e9)),
     ("emotion-label", EmotionObservation(label="sad", confidence=0.6, person=2)),
@@ -368,3 +371,13 @@ def test_bus_keys_are_taken_apart_into_robot_channel_and_name() -> None:
     for bad in ("pepper/r1/obs", "pepper/r1/obs/speech/x", "other/r1/obs/speech"):
         with pytest.raises(ValueError, match="is not a pepper/"):
             keys.parse(bad)
+
+
+def test_liveliness_reads_what_the_recorder_writes_and_refuses_anything_else() -> None:
+    decode = decoder_for(Liveliness).decode
+    assert decode(b'{"alive": true}') == Liveliness(alive=True)
+    assert decode(b'{"alive": false}') == Liveliness(alive=False)
+    assert encode(Liveliness(alive=True)) == b'{"alive":true}'
+    for bad in (b"{}", b'{"alive": 1}', b'{"alive": true, "who": "bridge"}', b"[true]", b"alive"):
+        with pytest.raises(msgspec.DecodeError):
+            decode(bad)
