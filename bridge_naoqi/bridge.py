@@ -32,7 +32,7 @@
 - When no service is up for this robot for ``service_wait`` seconds, the
   bridge warns, naming the robot ids it sees services alive for: a robot id
   that differs between service and bridge is not silent.
-- What the robot hears and does comes from the service: the bridge queries
+- What the robot hears and does comes from the service (``hearing``): the bridge queries
   ``pepper/{robot}/cfg/catalogue`` when it starts, when a service's token
   (``pepper/{robot}/alive/service`` or a service's own ``pepper/@service/*``)
   appears and when a catalogue is put there; it then takes the catalogue's
@@ -51,7 +51,6 @@ events from the link's threads, samples from zenoh's.
 
 from __future__ import annotations
 
-import inspect
 import time
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -69,16 +68,15 @@ from pepper_pomdp.schemas import (
     OBSERVATION_TYPES,
     ActionCommand,
     ActionResult,
-    BridgeHealth,
-    Catalogue,
     decoder_for,
     encode,
     keys,
 )
 from pepper_pomdp.schemas.ownership import owner
 
-from .catalogue import MAX_REPORTED, Catalogues, InUse, animation_allowed, verified
+from .catalogue import animation_allowed
 from .config import BridgeConfig
+from .hearing import Hearing, short, takes
 from .speech import plain_speech
 
 __all__ = ["Bridge", "RateLimit"]
@@ -87,13 +85,6 @@ __all__ = ["Bridge", "RateLimit"]
 _QUERY_TIMEOUT_S = 1.0
 #: At most one "no service alive" warning this often.
 _SERVICE_WARNING_PERIOD_S = 60.0
-#: How long a catalogue query may take; at most one query this often.
-_CATALOGUE_TIMEOUT_S = 2.0
-_CATALOGUE_GAP_S = 0.2
-#: A catalogue payload larger than this is refused unread.
-MAX_CATALOGUE_BYTES = 1 << 20
-#: Seconds between two health messages that say the same.
-HEALTH_PERIOD_S = 30.0
 #: The service's own liveliness tokens (``pepper_pomdp.app.SERVICE_TOKEN_PREFIX``).
 _SERVICE_TOKENS = f"{keys.PREFIX}/@service/*"
 #: The tokens of the services that share the robots.
@@ -130,7 +121,7 @@ class RobotEvent:
     data: Any
 
 
-class Bridge:
+class Bridge(Hearing):
     def __init__(self, config: BridgeConfig, zenoh_config: zenoh.Config, link: RobotLink) -> None:
         self.config = config
         self.robot = config.robot
@@ -138,14 +129,7 @@ class Bridge:
         self.link = link
         self.limit = RateLimit(config.rate_limit, config.burst)
         self.postures = frozenset(config.postures)
-        self.catalogues = Catalogues(config.postures, config.animations, self.robot, config.max_say)
-        self.in_use: InUse = self.catalogues.adopt(None)
-        self.known = frozenset(self.in_use.actions)
-        #: The recogniser's state as the robot link last reported it (None: not reported).
-        self.asr: dict[str, Any] | None = None
-        self._hearing_said: tuple[Any, ...] | None = None
-        self._health_sent: tuple[bytes, float] = (b"", float("-inf"))
-        self._fetch_wanted: anyio.Event | None = None
+        self._init_hearing(config.postures, config.animations, config.max_say)
         self.service_alive = False
         self.service_token = False  # pepper/{robot}/alive/service is there
         self.observed = False  # someone subscribes to pepper/{robot}/obs/distance
@@ -197,7 +181,7 @@ class Bridge:
                 lambda cid, status, reason: push(RobotEvent("result", (cid, status, reason))),
                 lambda state, reason: push(RobotEvent("state", (state, reason))),
             ]
-            if _takes(self.link.start, "on_asr"):
+            if takes(self.link.start, "on_asr"):
                 callbacks.append(lambda status: push(RobotEvent("asr", status)))
             self.link.start(*callbacks)
             self.log.info("bridge ready", robot_url=self.config.robot_url, robot_side=self.config.robot_side or None)
@@ -262,7 +246,7 @@ class Bridge:
                 # robot's, but speaks for no robot in particular: it does not count.
                 self.log.warning(
                     "liveliness token on a key that is not this robot's: ignored",
-                    key=_short(item.key, 120),
+                    key=short(item.key, 120),
                     alive=item.alive,
                 )
                 return
@@ -294,9 +278,9 @@ class Bridge:
         result = ActionResult(id=command_id, status=status, reason=reason or "", action=action, stamp=time.time())  # type: ignore[arg-type]
         bus.put(keys.result(self.robot), encode(result), reliable=True)
         if status in ("failed", "rejected"):
-            self.log.warning(f"command {status}", id=_short(command_id), reason=_short(reason, 200))
+            self.log.warning(f"command {status}", id=short(command_id), reason=short(reason, 200))
         else:
-            self.log.info(f"command {status}", id=_short(command_id))
+            self.log.info(f"command {status}", id=short(command_id))
 
     def _robot_state(self, state: str, reason: str) -> None:
         self.robot_connected = state == "connected"
@@ -324,7 +308,7 @@ class Bridge:
             command = decoder_for(ActionCommand).decode(payload)
         except msgspec.DecodeError as exc:
             command_id = _salvage_id(payload)
-            self.log.warning("malformed command", key=keys.command(self.robot), error=str(exc), id=_short(command_id))
+            self.log.warning("malformed command", key=keys.command(self.robot), error=str(exc), id=short(command_id))
             if command_id:
                 self._publish_result(bus, command_id, "rejected", f"malformed command: {exc}")
             return
@@ -338,12 +322,12 @@ class Bridge:
             said, removed = plain_speech(command.say)
             if removed:
                 self.counts["markup_removed"] += 1
-                self.log.warning("speech markup removed from a command", id=_short(command.id), pieces=removed)
+                self.log.warning("speech markup removed from a command", id=short(command.id), pieces=removed)
                 command.say = said
         self._carried_out(command.id)
         self.log.info(
             "command",
-            id=_short(command.id),
+            id=short(command.id),
             action=command.action,
             say=command.say,
             animation=command.animation,
@@ -362,8 +346,8 @@ class Bridge:
                     self._not_owner_logged = now
                     self.log.warning(
                         "command from a service that does not serve this robot: dropped",
-                        id=_short(command.id),
-                        service=_short(command.service),
+                        id=short(command.id),
+                        service=short(command.service),
                         serving=serving or "none",
                         dropped=self.counts["not_owner"],
                     )
@@ -372,7 +356,7 @@ class Bridge:
         if command.id in recent:
             self.counts["duplicate"] += 1
             self.log.info(
-                "command already carried out: dropped", id=_short(command.id), dropped=self.counts["duplicate"]
+                "command already carried out: dropped", id=short(command.id), dropped=self.counts["duplicate"]
             )
             return False
         return True
@@ -387,22 +371,22 @@ class Bridge:
     def _refusal(self, command: ActionCommand) -> str:
         """Why ``command`` is not carried out, or "" if it is."""
         if command.robot != self.robot:
-            return f"command for robot {_short(command.robot)!r} reached the bridge of {self.robot!r}"
+            return f"command for robot {short(command.robot)!r} reached the bridge of {self.robot!r}"
         refused = self.in_use.refused.get(command.action)
         if refused:
-            return f"action {_short(command.action)!r} is refused by this robot's allow-lists: {refused}"
+            return f"action {short(command.action)!r} is refused by this robot's allow-lists: {refused}"
         if command.action not in self.known:
             known = sorted(self.known)
             shown = ", ".join(known[:20]) + (f", ... ({len(known)} in all)" if len(known) > 20 else "")
-            return f"unknown action {_short(command.action)!r} (known: {shown})"
+            return f"unknown action {short(command.action)!r} (known: {shown})"
         if not self.service_alive:
             return "no dialogue service is alive for this robot"
         if len(command.say) > self.config.max_say:
             return f"text to say is {len(command.say)} characters, more than max_say ({self.config.max_say})"
         if command.posture is not None and command.posture not in self.postures:
-            return f"posture {_short(command.posture)!r} is not allowed (postures: {', '.join(sorted(self.postures))})"
+            return f"posture {short(command.posture)!r} is not allowed (postures: {', '.join(sorted(self.postures))})"
         if command.animation is not None and not animation_allowed(command.animation, self.config.animations):
-            return f"animation {_short(command.animation)!r} is not in the allowed animations"
+            return f"animation {short(command.animation)!r} is not in the allowed animations"
         if not self.limit.allow():  # last: only commands that would run use up the rate
             return f"rate limited: more than {self.config.rate_limit:g} commands/s"
         return ""
@@ -455,165 +439,6 @@ class Bridge:
                 hint="does the service's robots list name this robot id?",
             )
 
-    # -- the catalogue, and what the robot hears -----------------------------------
-
-    def _want_catalogue(self) -> None:
-        if self._fetch_wanted is not None:
-            self._fetch_wanted.set()
-
-    async def _fetch_catalogues(self, bus: Bus) -> None:
-        """Query the catalogue whenever asked to; one query at a time, at most one per ``_CATALOGUE_GAP_S``."""
-        assert self._fetch_wanted is not None
-        while True:
-            await self._fetch_wanted.wait()
-            self._fetch_wanted = anyio.Event()
-            try:
-                replies = await anyio.to_thread.run_sync(bus.fetch, keys.catalogue(self.robot), _CATALOGUE_TIMEOUT_S)
-            except Exception as exc:  # a closing session, a query the router refuses
-                self.log.warning(
-                    "catalogue query failed; keeping the catalogue in use",
-                    error=_short(str(exc), 200),
-                    catalogue=self.in_use.version or "shipped defaults",
-                )
-                replies = []
-            catalogue = self._first_usable(replies)
-            if catalogue is not None and catalogue.version != self.in_use.version:
-                await self._adopt(bus, catalogue)
-            await anyio.sleep(_CATALOGUE_GAP_S)
-
-    def _first_usable(self, replies: list[tuple[str, bytes]]) -> Catalogue | None:
-        """The first reply that is this robot's, small enough, valid and true to its version."""
-        for key, payload in replies:
-            if key != keys.catalogue(self.robot):
-                continue
-            if len(payload) > MAX_CATALOGUE_BYTES:
-                self.log.warning(
-                    "catalogue refused unread: too big", key=key, bytes=len(payload), limit=MAX_CATALOGUE_BYTES
-                )
-                continue
-            try:
-                catalogue = decoder_for(Catalogue).decode(payload)
-            except msgspec.DecodeError as exc:
-                self.log.warning("catalogue refused: it does not fit the schema", key=key, error=_short(str(exc), 200))
-                continue
-            wrong = verified(catalogue)
-            if wrong:
-                self.log.warning("catalogue refused", key=key, why=wrong)
-                continue
-            return catalogue
-        return None
-
-    async def _adopt(self, bus: Bus, catalogue: Catalogue) -> None:
-        before = self.in_use
-        self.in_use = self.catalogues.adopt(catalogue)
-        self.known = frozenset(self.in_use.actions)
-        self.log.info(
-            "catalogue from the service in use",
-            catalogue=catalogue.version,
-            previous=before.version or "shipped defaults",
-            actions=len(self.known),
-            refused=len(self.in_use.refused),
-            phrases=len(self.in_use.vocabulary),
-        )
-        if self.in_use.vocabulary != before.vocabulary:
-            await anyio.to_thread.run_sync(self._give_vocabulary, self.in_use.vocabulary)
-        self._hearing(bus)
-
-    def _give_vocabulary(self, words: list[str]) -> None:
-        """The phrases for the robot's recogniser (a link without ``set_vocabulary`` keeps its settings')."""
-        set_vocabulary = getattr(self.link, "set_vocabulary", None)
-        if set_vocabulary is None:
-            return
-        try:
-            set_vocabulary(list(words))
-        except NotImplementedError:  # a link that cannot take one: it keeps its settings'
-            return
-        except Exception:  # the link's own trouble: it says so; the bridge goes on
-            self.log.exception("the robot link could not take the vocabulary", phrases=len(words))
-
-    def _asr_status(self, bus: Bus, status: Any) -> None:
-        if not isinstance(status, dict):
-            self.log.warning(
-                "recogniser status from the robot link is not a dict: ignored", status=_short(repr(status))
-            )
-            return
-        self.asr = status
-        self._hearing(bus)
-
-    def health(self) -> BridgeHealth:
-        """What the bridge says on ``pepper/{robot}/state/bridge`` now (bounded)."""
-        words = len(self.in_use.vocabulary)
-        asr = self.asr or {}
-        state, reason = str(asr.get("state", "unknown")), _short(str(asr.get("reason", "")), 200)
-        if state not in ("listening", "deaf", "unknown"):
-            state, reason = "unknown", f"the robot link said {_short(state, 40)!r}"
-        if words == 0:
-            state, reason = "deaf", "empty vocabulary"
-        elif not self.asr:
-            reason = (
-                "the robot link does not report the recogniser's state"
-                if not _takes(self.link.start, "on_asr")
-                else "not reported yet"
-            )
-        refused = dict(list(self.in_use.refused.items())[:MAX_REPORTED])
-        return BridgeHealth(
-            robot=self.robot,
-            asr=state,  # type: ignore[arg-type]
-            reason=reason,
-            words=words,
-            missing_intents=[_short(i, 80) for i in self.in_use.missing[:64]],
-            catalogue=self.in_use.version,
-            refused={_short(k, 80): _short(v, 200) for k, v in refused.items()},
-        )
-
-    def _hearing(self, bus: Bus) -> None:
-        """A line when what the robot can hear changed, and the health message."""
-        health = self.health()
-        said = (health.asr, health.reason, tuple(health.missing_intents), health.words)
-        if said != self._hearing_said:
-            self._hearing_said = said
-            source = self.in_use.source
-            if health.asr == "deaf":
-                self.log.warning(
-                    "the speech recogniser is deaf: Pepper hears nothing said",
-                    reason=health.reason,
-                    phrases=health.words,
-                    vocabulary_from=source,
-                    missing=health.missing_intents or None,
-                )
-            elif health.missing_intents:
-                self.log.warning(
-                    "the vocabulary has no phrase for some intents the model needs: Pepper cannot hear them",
-                    missing=health.missing_intents,
-                    phrases=health.words,
-                    vocabulary_from=source,
-                    asr=health.asr,
-                )
-            elif health.asr == "listening":
-                self.log.info("speech recogniser listening", phrases=health.words, vocabulary_from=source)
-            else:  # not connected yet, or a link that does not say
-                self.log.debug(
-                    "speech recogniser state not known",
-                    phrases=health.words,
-                    vocabulary_from=source,
-                    reason=health.reason or None,
-                )
-        self._send_health(bus, health)
-
-    def _send_health(self, bus: Bus, health: BridgeHealth, *, force: bool = False) -> None:
-        content = encode(health)
-        if content == self._health_sent[0] and not force:
-            return
-        self._health_sent = (content, time.monotonic())
-        health.stamp = time.time()
-        bus.put(keys.bridge_state(self.robot), encode(health))
-
-    async def _health_loop(self, bus: Bus) -> None:
-        """The health message again every ``HEALTH_PERIOD_S``, for whoever came to listen since."""
-        while True:
-            await anyio.sleep(HEALTH_PERIOD_S)
-            self._send_health(bus, self.health(), force=True)
-
     def _services_alive(self, bus: Bus) -> list[str]:
         """The robot ids (as seen in their keys) that services hold liveliness tokens for."""
         if bus.session is None:
@@ -623,22 +448,7 @@ class Bridge:
             seen = {str(reply.ok.key_expr).split("/")[1] for reply in replies if reply.ok is not None}
         except Exception:  # a closing session, or a query the router refuses: nothing to say
             return []
-        return sorted(_short(robot, 70) for robot in seen)
-
-
-def _takes(method: Any, name: str) -> bool:
-    """Whether ``method`` has a parameter ``name`` (a robot link of an older version may not)."""
-    try:
-        return name in inspect.signature(method).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-def _short(text: str | None, limit: int = 80) -> str:
-    """``text`` cut for a log line: a peer decides how long ids and names are."""
-    if text is None:
-        return ""
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+        return sorted(short(robot, 70) for robot in seen)
 
 
 def _salvage_id(payload: bytes) -> str:
