@@ -222,7 +222,8 @@ class Fleet:
     def handle(self, batch: Iterable[Input], now: float) -> list[Action]:
         """Dispatch one batch, and close what it made due."""
         out, touched = self._dispatch(batch, now)
-        self._poll(touched, now, out)
+        if touched:
+            self._poll(touched, now, out)
         return out
 
     def restart(self, robot_id: str, now: float) -> list[Action]:
@@ -564,7 +565,7 @@ class Fleet:
                 touched.add(robot_id)
             else:
                 self._note_deadline(robot_id)
-        return out, touched - observations.keys()
+        return out, (touched - observations.keys()) if touched else touched
 
     def _poll(self, robot_ids: Iterable[str], now: float, out: list[Action]) -> None:
         """Close what is due for these robots, and note their next deadlines."""

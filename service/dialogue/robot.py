@@ -330,7 +330,7 @@ class RobotDialogue:
                 started=self.pending.started,
             )
             out += self._free(now)
-        interrupt = self._interrupt_at()
+        interrupt = self._interrupt_at() if self.pending is not None else None
         if interrupt is not None and now >= interrupt:
             assert self.pending is not None
             self.counts["interrupted"] += 1
@@ -338,13 +338,11 @@ class RobotDialogue:
                 "answer interrupted by the person's act", id=self.pending.command.id, action=self.pending.command.action
             )
             out += self._free(now)
-        while (event := self.aligner.next_event(now, self._expected())) is not None:
+        aligner = self.aligner
+        while (event := aligner.next_event(now, self.controller.acting_modalities())) is not None:
             kind, turn = event
             out += self._decide(turn, now) if kind == "decide" else self._commit(turn)
         return out
-
-    def _expected(self) -> frozenset[str]:
-        return self.controller.acting_modalities()
 
     def _free(self, now: float) -> list[Publish]:
         """The robot is free: the acts held meanwhile are answered, the next once this one's command is over."""
@@ -383,7 +381,10 @@ class RobotDialogue:
         command = self._command(outcome, now)
         if command is not None:
             out.append(Publish(self._command_key, encode(command), urgent=True))
-        self._deciding = (turn, outcome, evidence, command)
+        if self.aligner.close_if_over(turn, now):  # nothing can join it: committed with its decision
+            out.append(Publish(self._belief_key, encode(self._snapshot(outcome, evidence, command))))
+        else:
+            self._deciding = (turn, outcome, evidence, command)
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
             self.log.debug(
                 "turn",

@@ -290,6 +290,16 @@ class TurnAligner:
         that weighed its evidence: a reading for another stratum is the next turn's)."""
         turn.late_ok = frozenset(modalities)
 
+    def close_if_over(self, turn: Turn, now: float) -> bool:
+        """Once ``turn`` is decided and told who may join (``listen_on``): when nothing can join it
+        any more, it is over now, with no commit to come (the caller has the whole act). Most turns
+        end so (a distance band, a turn every modality reported in): one step, not two."""
+        if self._open is not turn or turn.decided is None or now < self._commit_at(turn):
+            return False
+        self.counts["turns"] += 1
+        self._open = None
+        return True
+
     def _finish(self) -> None:
         """The open turn is over: decided now if it was not yet, and committed."""
         turn = self._open

@@ -121,3 +121,19 @@ def test_a_restarted_bridge_numbering_from_1_again_is_heard(dialogue: RobotDialo
     dialogue.on_bridge(False, clock.tick(1))
     dialogue.on_bridge(True, clock.tick(1))
     assert [c["action"] for c in commands(put(dialogue, clock, "distance", {"band": "near", "seq": 1}))] == ["Speak to"]
+
+
+def test_a_turn_nothing_can_join_is_committed_with_its_decision_and_one_that_listens_on_is_not(brain) -> None:
+    """With human-pace turns: a band change (the distance stratum listens to distance alone)
+    gives its command and its belief in the same step; "hello" is answered after ``respond``,
+    and its snapshot waits until a pat can no longer join it."""
+    config = parse_config(b"", "test.toml")
+    dialogue = RobotDialogue("r1", config, *brain[1:], clock=lambda: 1_700_000_000.0, new_id=CommandIds("t"))
+    clock = Clock()
+    out = put(dialogue, clock, "distance", {"band": "near"})
+    assert [p.key for p in out] == [keys.command("r1"), keys.belief("r1")]
+    assert put(dialogue, clock, "speech", {"text": "hello"}) == []
+    out = dialogue.poll(clock.tick(0.5))  # the default respond
+    assert [p.key for p in out] == [keys.command("r1")]  # answered; a pat may still join the act
+    (later,) = dialogue.poll(clock.tick(5.0))
+    assert later.key == keys.belief("r1") and json.loads(later.payload)["action"] == "Greet"
