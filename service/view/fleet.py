@@ -19,14 +19,15 @@ Bounds (a hostile peer on the bus cannot grow the view):
   events going first (each log keeps its newest event whatever its size, at
   most ``max_payload`` and a little);
 - at most ``max_robots`` robots (``robots_refused`` counts the rest), each
-  with at most ``MAX_COMMANDS`` commands remembered.
+  with at most ``MAX_COMMANDS`` commands remembered;
+- at most ``MAX_SERVICES`` services sharing the robots (``owners``).
+
+Who serves each robot (its owner) and the count of robots per service: ``owners``.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
-import re
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -42,8 +43,10 @@ from pepper_pomdp.schemas import (
     decoder_for,
     keys,
 )
+from pepper_pomdp.view.health import health_counters, nesting_within
+from pepper_pomdp.view.owners import MAX_SERVICE_ID, Owners, short_id
 
-__all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters", "nesting_within"]
+__all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters", "nesting_within", "short_id"]
 
 #: A command's statuses that end it.
 FINAL = frozenset({"done", "failed", "rejected", "lost"})
@@ -62,69 +65,10 @@ MAX_PAYLOAD = 64 * 1024
 ROBOT_BYTES = 4 * 1024 * 1024
 #: What all the robots' event logs may hold together (``--view-max-memory``).
 MAX_BYTES = 128 * 1024 * 1024
-
 _encoder = msgspec.json.Encoder()
 
 Status = Literal["ok", "acting", "trouble", "down", "unknown"]
 Event = dict[str, Any]
-
-
-#: Arrays and objects in a health report may nest this deep (its decoder would recurse without end).
-MAX_NESTING = 16
-_STRINGS = re.compile(rb'"(?:[^"\\]|\\.)*"')
-_PAIRS = re.compile(rb"\[\]|\{\}")
-_NOT_BRACKETS = bytes(c for c in range(256) if c not in b"[]{}")
-
-
-def nesting_within(payload: bytes, limit: int) -> bool:
-    """Whether the JSON's arrays and objects nest at most ``limit`` deep (False when they do not balance).
-
-    Without recursion, in a handful of passes at C speed: strings out, every other
-    character but brackets out, then the innermost pairs out, once per level.
-    """
-    brackets = _STRINGS.sub(b"", payload).translate(None, _NOT_BRACKETS)
-    for _ in range(limit):
-        if not brackets:
-            return True
-        brackets, removed = _PAIRS.subn(b"", brackets)
-        if not removed:
-            return False
-    return not brackets
-
-
-#: Counters of a health report the view keeps (the first ones; the service publishes about twenty).
-MAX_COUNTERS = 128
-
-
-def health_counters(payload: bytes) -> dict[str, float]:
-    """The numbers in a health report: a JSON object of counters, nested objects flattened
-    with dots (``{"drops": {"obs": 3}}`` → ``{"drops.obs": 3}``); anything else is ignored,
-    and so are counters beyond the first ``MAX_COUNTERS`` and names over 100 characters.
-
-    Raises ValueError when the payload is not a JSON object, or nests deeper than ``MAX_NESTING``.
-    """
-    if not nesting_within(payload, MAX_NESTING):
-        raise ValueError(f"nested deeper than {MAX_NESTING} levels (or unbalanced)")
-    try:
-        data = msgspec.json.decode(payload)
-    except msgspec.DecodeError as exc:
-        raise ValueError(f"not JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"expected a JSON object of counters, got {type(data).__name__}")
-    out: dict[str, float] = {}
-
-    def walk(prefix: str, obj: dict[str, Any], depth: int) -> None:
-        for name, value in obj.items():
-            path = f"{prefix}{name}"
-            if isinstance(value, bool) or len(path) > 100 or len(out) >= MAX_COUNTERS:
-                continue
-            if isinstance(value, int | float) and math.isfinite(value):
-                out[path] = value
-            elif isinstance(value, dict) and depth < 3:
-                walk(path + ".", value, depth + 1)
-
-    walk("", data, 0)
-    return out
 
 
 @dataclass(slots=True)
@@ -158,6 +102,10 @@ class RobotView:
     health_at: float | None = None
     #: The bridge's own report (``pepper/{robot}/state/bridge``): what the robot can hear.
     hearing: dict[str, Any] | None = None
+    #: The ``service`` of its last command that had one (the zenoh id of the service that sent it).
+    commanded_by: str | None = None
+    #: Who serves it, as last worked out (``owners.Owners.owner``): (its inputs, (owner, source)).
+    owner_cache: tuple[tuple[int, bool | None, str | None], tuple[str | None, str | None]] | None = None
     log: deque[tuple[int, bytes]] = field(default_factory=deque)
     log_bytes: int = 0
     next_seq: int = 1
@@ -213,7 +161,7 @@ class RobotView:
         """The health report's counters of lost input and lost commands, added up."""
         return sum(v for k, v in self.health.items() if any(w in k.lower() for w in ("drop", "lost", "overflow")))
 
-    def summary(self, now: float) -> dict[str, Any]:
+    def summary(self, now: float, owner: str | None = None) -> dict[str, Any]:
         return {
             "robot": self.robot,
             "status": self.status(now),
@@ -223,16 +171,17 @@ class RobotView:
             "action": self.action,
             "last_status": self.last_status,
             "drops": self.drops(),
+            "owner": owner,
         }
 
-    def summary_json(self, now: float) -> bytes:
+    def summary_json(self, now: float, owner: str | None = None) -> bytes:
         """``summary`` as JSON, encoded once per change (every page's fleet list gets the same bytes)."""
         cached = self._summary
         if cached is None or cached[0] != self.version:
-            cached = self._summary = (self.version, _encoder.encode(self.summary(now)))
+            cached = self._summary = (self.version, _encoder.encode(self.summary(now, owner)))
         return cached[1]
 
-    def detail(self) -> dict[str, Any]:
+    def detail(self, owner: str | None = None, owner_from: str | None = None) -> dict[str, Any]:
         return {
             "robot": self.robot,
             "service": self.service,
@@ -240,6 +189,9 @@ class RobotView:
             "health": self.health,
             "health_at": self.health_at,
             "hearing": self.hearing,
+            "owner": owner,
+            "owner_from": owner_from,
+            "commanded_by": self.commanded_by,
         }
 
 
@@ -268,7 +220,10 @@ class Fleet:
             "robots_refused": 0,
             "dropped": 0,
             "oversized": 0,
+            "services_refused": 0,
         }
+        #: Who serves each robot: the services sharing the robots, and the robots' senders.
+        self.owners = Owners(self.counters)
         self.last_error: str | None = None
         #: The key and size of the last message refused as too large.
         self.last_oversized: tuple[str, int] | None = None
@@ -281,6 +236,7 @@ class Fleet:
                 self.counters["robots_refused"] += 1
                 return None
             view = self.robots[robot_id] = RobotView(robot_id, self.max_events)
+            self.owners.version += 1  # one robot more to count for its owner
             share = self.share()
             for other in self.robots.values():  # one robot more: every log's share is smaller
                 other.max_bytes = share
@@ -335,8 +291,32 @@ class Fleet:
         if getattr(view, parsed.name) == alive:
             return None
         setattr(view, parsed.name, alive)
+        if parsed.name == "service":
+            self.owners.version += 1
         view.add("alive", now, who=parsed.name, up=alive)
         return view.robot
+
+    def on_member(self, key: str, alive: bool) -> bool:
+        """A service's sharing token came or went; whether the services sharing the robots changed
+        (then any robot's owner may have, and every robot's summary is due again)."""
+        if not self.owners.on_member(key, alive):
+            return False
+        for view in self.robots.values():
+            view.version += 1  # its summary names its owner
+        return True
+
+    def owner(self, view: RobotView) -> tuple[str | None, str | None]:
+        """(owner, where it comes from) of one robot (``Owners.owner``)."""
+        return self.owners.owner(view)
+
+    def services(self) -> list[dict[str, Any]]:
+        """The services serving the robots seen, with how many each serves (``Owners.services``)."""
+        return self.owners.services(self.robots.values())
+
+    def detail(self, view: RobotView) -> dict[str, Any]:
+        """What a page shows of one robot beside its events: liveliness, health, hearing, owner."""
+        found, source = self.owner(view)
+        return view.detail(found, source)
 
     def tick(self, now: float) -> list[str]:
         """Commands past their timeout become lost; the robots that changed (that too, or
@@ -358,11 +338,13 @@ class Fleet:
         return changed
 
     def summaries(self, robots: Iterable[str], now: float) -> list[dict[str, Any]]:
-        return [self.robots[r].summary(now) for r in robots if r in self.robots]
+        views = [self.robots[r] for r in robots if r in self.robots]
+        return [view.summary(now, self.owner(view)[0]) for view in views]
 
     def summaries_json(self, robots: Iterable[str], now: float) -> bytes:
         """``summaries`` as a JSON array, from each robot's encoded summary."""
-        return b"[" + b",".join(self.robots[r].summary_json(now) for r in robots if r in self.robots) + b"]"
+        views = [self.robots[r] for r in robots if r in self.robots]
+        return b"[" + b",".join(view.summary_json(now, self.owner(view)[0]) for view in views) + b"]"
 
     # -- folding -------------------------------------------------------------------
 
@@ -409,6 +391,10 @@ class Fleet:
         )
 
     def _command(self, view: RobotView, cmd: ActionCommand, now: float) -> None:
+        if cmd.service is not None and cmd.service != view.commanded_by:
+            view.commanded_by = cmd.service[:MAX_SERVICE_ID]
+            self.owners.version += 1
+            view.version += 1  # its summary may name another owner
         known = view.commands.get(cmd.id)
         if known is not None and known.shown:
             return

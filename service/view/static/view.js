@@ -13,6 +13,9 @@ const el = (tag, cls, text) => {
   if (text !== undefined) node.textContent = text;
   return node;
 };
+// A service's zenoh id in short form (as the view's owners.short_id gives it).
+const SHORT_ID = 8;
+const short = (id) => (id ? id.slice(0, SHORT_ID) : "");
 const fmt = (x, digits = 3) => (x === null || x === undefined ? "–" : Number(x).toFixed(digits));
 
 // Measurements a test or benchmark can read: when each turn reached the DOM.
@@ -80,12 +83,28 @@ function onFleet(data) {
     span.style.setProperty("--c", `var(--${s})`);
     return span;
   }));
+  renderServices(data.services || []);
   const c = data.counters;
   $("#view-counters").textContent = `view: ${c.messages} messages, ${c.undecodable} undecodable, ${c.unexpected_keys} on unexpected keys`
     + (c.dropped ? `, ${c.dropped} dropped (the view fell behind)` : "")
     + (c.oversized ? `, ${c.oversized} refused as too large` : "")
-    + (c.robots_refused ? `, ${c.robots_refused} for robots beyond its cap` : "");
+    + (c.robots_refused ? `, ${c.robots_refused} for robots beyond its cap` : "")
+    + (c.services_refused ? `, ${c.services_refused} sharing services beyond its cap` : "");
   applyFilter();
+}
+
+// The services serving the robots: each one's short id and how many of the robots it serves.
+function renderServices(services) {
+  const list = $("#services");
+  list.replaceChildren(...services.map((s) => {
+    const li = el("li", "service" + (s.shared ? " shared" : ""));
+    li.dataset.service = s.service;
+    li.dataset.robots = String(s.robots);
+    li.title = `${s.service}: serves ${s.robots} of the robots shown` + (s.shared ? " (shares the robots)" : "");
+    li.append(el("span", "id", s.short), el("span", "count", `${s.robots} robot${s.robots === 1 ? "" : "s"}`));
+    return li;
+  }));
+  list.hidden = services.length === 0;
 }
 
 function renderChip(s) {
@@ -93,7 +112,7 @@ function renderChip(s) {
   if (!li) {
     li = el("li");
     li.dataset.robot = s.robot;
-    li.append(el("span", "dot"), el("span", "id", s.robot), el("span", "what"), el("span", "drops"));
+    li.append(el("span", "dot"), el("span", "id", s.robot), el("span", "what"), el("span", "drops"), el("span", "owner"));
     li.onclick = () => select(s.robot);
     chips.set(s.robot, li);
     const list = $("#robots");
@@ -104,9 +123,12 @@ function renderChip(s) {
   li.className = `s-${s.status}` + (s.robot === selected ? " selected" : "");
   li.dataset.status = s.status;
   const what = s.turn === null ? "no turn yet" : `turn ${s.turn}` + (s.action ? ` · ${s.action}` : "") + (s.last_status ? ` · ${s.last_status}` : "");
-  li.title = `${s.robot}: ${s.status}; ${what}; service ${alive(s.service)}, bridge ${alive(s.bridge)}` + (s.drops ? `; ${s.drops} dropped` : "");
+  li.title = `${s.robot}: ${s.status}; ${what}; service ${alive(s.service)}, bridge ${alive(s.bridge)}`
+    + (s.owner ? `; served by ${s.owner}` : "") + (s.drops ? `; ${s.drops} dropped` : "");
   li.children[2].textContent = what;
   li.children[3].textContent = s.drops ? `${s.drops} dropped` : "";
+  li.children[4].textContent = short(s.owner);
+  li.dataset.owner = s.owner || "";
 }
 
 const alive = (flag) => (flag === null ? "not seen" : flag ? "up" : "gone");
@@ -161,6 +183,7 @@ function renderState(state) {
     badge.className = "badge" + (state[who] === true ? " up" : state[who] === false ? " gone" : "");
     badge.dataset.alive = String(state[who]);
   }
+  renderOwner(state);
   renderHearing(state.hearing);
   const health = $("#health");
   const names = Object.keys(state.health || {});
@@ -175,6 +198,22 @@ function renderState(state) {
     item.append(`${name} `, el("b", "", String(state.health[name])), "   ");
     health.append(item);
   }
+}
+
+// Who serves the robot: from the sharing services' tokens, or else its last command's sender.
+function renderOwner(state) {
+  const badge = $("#owner");
+  badge.textContent = state.owner ? `served by ${short(state.owner)}` : "served by ?";
+  badge.className = "badge owner" + (state.owner ? " up" : "");
+  badge.dataset.owner = state.owner || "";
+  badge.title = state.owner
+    ? `${state.owner}, ` + (state.owner_from === "shared" ? "by the services sharing the robots" : "the sender of its last command")
+    : "no service known to serve this robot";
+  const sender = $("#commanded-by");
+  const other = state.commanded_by && state.commanded_by !== state.owner;
+  sender.textContent = other ? `last command from ${short(state.commanded_by)}` : "";
+  sender.title = other ? state.commanded_by : "";
+  sender.dataset.service = state.commanded_by || "";
 }
 
 // What the bridge says the robot can hear (pepper/{robot}/state/bridge): one line, warning colours.

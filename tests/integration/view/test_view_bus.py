@@ -147,6 +147,44 @@ async def test_a_page_is_sent_turns_commands_results_liveliness_and_health_in_or
             assert [(e["who"], e["up"]) for e in events(gone, "alive")] == [("service", False)]
 
 
+async def test_a_page_is_told_who_serves_each_robot_and_how_many_robots_each_service_serves() -> None:
+    """Sharing tokens on the bus: every robot's owner is the one rendezvous hashing gives it, as the
+    bridges compute it; when a service's token goes, its robots show the other one."""
+    from pepper_pomdp.schemas.ownership import owner
+
+    a, b = "a1b2c3d4e5f60718293a4b5c6d7e8f90", "0f1e2d3c4b5a69788796a5b4c3d2e1f0"
+    robots = [f"r{i}" for i in range(8)]
+    async with viewing() as (view, probe), aiohttp.ClientSession() as http:
+        liveliness = probe.session.liveliness()
+        tokens = [liveliness.declare_token(keys.alive(r, "service")) for r in robots]
+        shared = {x: liveliness.declare_token(keys.service_member(x)) for x in (a, b)}
+        expected = {r: owner(r, [a, b]) for r in robots}
+        counts = {x: sum(o == x for o in expected.values()) for x in (a, b)}
+        async with http.ws_connect(view.url + "ws") as ws:
+            await ws.send_str(json.dumps({"select": "r0"}))
+
+            def owners(g: list[dict[str, Any]]) -> dict[str, str | None]:
+                return {s["robot"]: s["owner"] for m in g if m["type"] == "fleet" for s in m["robots"]}
+
+            def listed(g: list[dict[str, Any]]) -> dict[str, int]:
+                fleet = [m for m in g if m["type"] == "fleet"]
+                return {s["service"]: s["robots"] for s in fleet[-1]["services"]} if fleet else {}
+
+            got = await messages(ws, lambda g: owners(g) == expected and listed(g) == counts)
+            state = [m for m in got if m["type"] == "detail" and m["state"]][-1]["state"]
+            assert state["owner"] == expected["r0"] and state["owner_from"] == "shared"
+            async with http.get(view.url + "api/fleet") as response:
+                body = await response.json()
+            assert {s["robot"]: s["owner"] for s in body["robots"]} == expected
+            assert {s["short"] for s in body["services"]} == {a[:8], b[:8]}
+
+            shared[b].undeclare()
+            left = dict.fromkeys(robots, a)
+            await messages(ws, lambda g: owners(g) == left and listed(g) == {a: len(robots)})
+        for token in [*tokens, shared[a]]:
+            token.undeclare()
+
+
 async def test_a_page_that_selects_a_robot_later_gets_its_whole_log_then_only_what_is_new() -> None:
     async with viewing() as (view, probe):
         for turn in range(1, 4):
@@ -386,10 +424,10 @@ async def test_a_page_that_stops_reading_is_cut_off_and_the_others_are_still_ser
     import os
     import socket
 
-    from pepper_pomdp.view import server
+    from pepper_pomdp.view import pages
 
-    monkeypatch.setattr(server, "SEND_TIMEOUT", 0.5)
-    monkeypatch.setattr(server, "SLOWEST_PAGE", 1 << 40)
+    monkeypatch.setattr(pages, "SEND_TIMEOUT", 0.5)
+    monkeypatch.setattr(pages, "SLOWEST_PAGE", 1 << 40)
     async with viewing() as (view, probe), aiohttp.ClientSession() as http:
         for turn in range(1, 61):
             put(probe, keys.belief("big"), big_snapshot("big", turn, 60_000))
