@@ -22,7 +22,6 @@ liveliness tokens declared and undeclared as recorded: for other consumers
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections import defaultdict
@@ -31,10 +30,20 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Literal
 
+import msgspec
 import zenoh
 
 from pepper_pomdp.runtime.recording import Entry, RecordingError
-from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas import (
+    ActionCommand,
+    ActionResult,
+    Liveliness,
+    Observation,
+    decode_observation,
+    decoder_for,
+    encode,
+    keys,
+)
 
 __all__ = [
     "NOTICE_AFTER",
@@ -81,7 +90,16 @@ class PlayReport:
     timeouts: int = 0  # observations sent without the answer awaited
     results: int = 0  # the bridge's results passed on, for the service's own commands
     unmatched: int = 0  # results not passed on: the service did not send the command they answer
+    skipped: int = 0  # recorded commands, results and liveliness changes that were not valid messages
     robots: set[str] = field(default_factory=set)
+
+
+def _parsed(key: str) -> keys.BusKey | None:
+    """A robot's key taken apart; None for any other (a service's own, say)."""
+    try:
+        return keys.parse(key)
+    except ValueError:
+        return None
 
 
 def _rename(key: str, robot: str | None) -> str:
@@ -92,16 +110,20 @@ def _rename(key: str, robot: str | None) -> str:
     return "/".join(parts)
 
 
-def _restamp(payload: bytes, when: float) -> bytes:
-    """The payload with its sender stamp set to ``when`` (unchanged when it had none or is not an object)."""
+def _observation(modality: str, payload: bytes) -> Observation | None:
+    """The recorded observation, None when it is not a valid one (it is then passed on as it was)."""
     try:
-        body = json.loads(payload)
-    except ValueError:
+        return decode_observation(modality, payload)
+    except (KeyError, msgspec.DecodeError):
+        return None
+
+
+def _restamp(modality: str, payload: bytes, when: float) -> bytes:
+    """The observation with its sender stamp set to ``when`` (unchanged when it had none or is not valid)."""
+    observation = _observation(modality, payload)
+    if observation is None or observation.stamp is None:
         return payload
-    if isinstance(body, dict) and "stamp" in body:
-        body["stamp"] = when
-        return json.dumps(body).encode()
-    return payload
+    return encode(msgspec.structs.replace(observation, stamp=when))
 
 
 def _enough(answered: dict[str, int], robot: str, count: int) -> Callable[[], bool]:
@@ -112,23 +134,18 @@ def _enough_commands(commanded: dict[str, list[str]], robot: str, index: int) ->
     return lambda: len(commanded[robot]) > index
 
 
-def _shift_stamp(payload: bytes, shift: float) -> bytes:
-    """The payload with its sender stamp moved by ``shift`` seconds (unchanged when it had none)."""
-    try:
-        body = json.loads(payload)
-    except ValueError:
+def _shift_stamp(modality: str, payload: bytes, shift: float) -> bytes:
+    """The observation with its sender stamp moved by ``shift`` seconds (unchanged when it had none or is not
+    valid)."""
+    observation = _observation(modality, payload)
+    if observation is None or observation.stamp is None:
         return payload
-    if isinstance(body, dict) and isinstance(body.get("stamp"), int | float):
-        body["stamp"] += shift
-        return json.dumps(body).encode()
-    return payload
+    return encode(msgspec.structs.replace(observation, stamp=observation.stamp + shift))
 
 
-def _with_id(payload: bytes, command_id: str) -> bytes:
+def _with_id(result: ActionResult, command_id: str) -> bytes:
     """A recorded result for the replayed command ``command_id``."""
-    body = json.loads(payload)
-    body["id"] = command_id
-    return json.dumps(body).encode()
+    return encode(msgspec.structs.replace(result, id=command_id))
 
 
 def _timestamp(when: float, stamp_id: zenoh.TimestampId) -> zenoh.Timestamp:
@@ -143,31 +160,40 @@ class _Step:
 
     kind: Literal["obs", "result", "alive"]
     entry: Entry
+    key: keys.BusKey
     index: int = 0
     alive: bool = False
+    result: ActionResult | None = None  # a result step's recorded result
 
 
-def _steps(ordered: Sequence[Entry]) -> list[_Step]:
+def _steps(ordered: Sequence[Entry]) -> tuple[list[_Step], int]:
+    """The recorded messages to pass on, in order, and how many commands, results and liveliness
+    changes were not valid messages (skipped)."""
     snapshots: dict[str, int] = defaultdict(int)
     commands: dict[str, list[str]] = defaultdict(list)
     steps: list[_Step] = []
+    skipped = 0
     for e in ordered:
-        robot = keys.robot_of(e.key)
+        key = _parsed(e.key)
+        if key is None:
+            continue
         try:
-            body = json.loads(e.payload)
-        except ValueError:
-            body = None
-        if e.key.endswith("/state/belief"):
-            snapshots[robot] += 1
-        elif "/obs/" in e.key:
-            steps.append(_Step("obs", e, snapshots[robot]))
-        elif e.key.endswith("/cmd/action") and isinstance(body, dict) and "id" in body:
-            commands[robot].append(str(body["id"]))
-        elif e.key.endswith("/evt/action") and isinstance(body, dict) and str(body.get("id")) in commands[robot]:
-            steps.append(_Step("result", e, commands[robot].index(str(body["id"]))))
-        elif e.key.endswith("/alive/bridge") and isinstance(body, dict):
-            steps.append(_Step("alive", e, alive=bool(body.get("alive"))))
-    return steps
+            if key.channel == "state" and key.name == "belief":
+                snapshots[key.robot] += 1
+            elif key.channel == "obs":
+                steps.append(_Step("obs", e, key, snapshots[key.robot]))
+            elif key.channel == "cmd" and key.name == "action":
+                commands[key.robot].append(decoder_for(ActionCommand).decode(e.payload).id)
+            elif key.channel == "evt" and key.name == "action":
+                result = decoder_for(ActionResult).decode(e.payload)
+                if result.id in commands[key.robot]:
+                    steps.append(_Step("result", e, key, commands[key.robot].index(result.id), result=result))
+            elif key.channel == "alive" and key.name == "bridge":
+                alive = decoder_for(Liveliness).decode(e.payload).alive
+                steps.append(_Step("alive", e, key, alive=alive))
+        except msgspec.DecodeError:
+            skipped += 1
+    return steps, skipped
 
 
 def play_into_service(
@@ -184,15 +210,17 @@ def play_into_service(
     """Publish the recording's observations, and its bridge's liveliness and results; ``speed`` None:
     as fast as the service answers, with ``handover`` seconds on each side of a result or liveliness change.
 
-    ``notice`` is told, once, when nothing has answered ``NOTICE_AFTER`` seconds after the first
-    observation; as fast as the service answers, ``NoAnswer`` is raised when the first
-    ``SILENT_OBSERVATIONS`` observations in a row go unanswered."""
+    ``notice`` is told of the recorded messages that are not valid and are not passed on, and, once,
+    when nothing has answered ``NOTICE_AFTER`` seconds after the first observation; as fast as the
+    service answers, ``NoAnswer`` is raised when the first ``SILENT_OBSERVATIONS`` observations in a
+    row go unanswered."""
     report = PlayReport()
-    ordered = sorted(entries, key=lambda e: e.log_time)
-    observations = [e for e in ordered if "/obs/" in e.key]
+    steps, report.skipped = _steps(sorted(entries, key=lambda e: e.log_time))
+    observations = [step for step in steps if step.kind == "obs"]
     if not observations:
         return report
-    steps = _steps(ordered)
+    if report.skipped and notice is not None:
+        notice(f"{report.skipped} recorded commands, results or liveliness changes are not valid: not passed on")
     answered: dict[str, int] = defaultdict(int)
     commanded: dict[str, list[str]] = defaultdict(list)  # robot -> ids of the service's commands, in order
     cond = threading.Condition()
@@ -205,24 +233,24 @@ def play_into_service(
 
     def on_command(sample: zenoh.Sample) -> None:
         try:
-            command_id = json.loads(sample.payload.to_bytes())["id"]
-        except (ValueError, KeyError, TypeError):
+            command = decoder_for(ActionCommand).decode(sample.payload.to_bytes())
+        except msgspec.DecodeError:
             return
         with cond:
-            commanded[keys.robot_of(str(sample.key_expr))].append(str(command_id))
+            commanded[keys.robot_of(str(sample.key_expr))].append(command.id)
             cond.notify_all()
 
-    targets = {robot or keys.robot_of(e.key) for e in observations}
+    targets = {robot or step.key.robot for step in observations}
     subscribers = [session.declare_subscriber(keys.belief(r), on_belief) for r in targets]
     subscribers += [session.declare_subscriber(keys.command(r), on_command) for r in targets]
     publishers: dict[str, zenoh.Publisher] = {}
     tokens: dict[str, zenoh.LivelinessToken] = {}
-    t0 = observations[0].log_time
+    t0 = observations[0].entry.log_time
     start = time.time()
     # As fast as the service answers, the sender's clock keeps its recorded pace (a face seen
     # again 3 s later is news after a 1 s max_age, whatever the replay's pace), set back so
     # that no stamp is ahead of the replay's clock.
-    shift = start - max(e.log_time for e in observations)
+    shift = start - max(step.entry.log_time for step in observations)
     stamp_id = session.new_timestamp().get_id()
 
     def publish(key: str, payload: bytes, timestamp: zenoh.Timestamp) -> None:
@@ -247,7 +275,7 @@ def play_into_service(
     try:
         for step in steps:
             entry = step.entry
-            target = robot or keys.robot_of(entry.key)
+            target = robot or step.key.robot
             if speed is not None:
                 delay = start + (entry.log_time - t0) / speed - time.time()
                 if delay > 0:
@@ -268,15 +296,15 @@ def play_into_service(
                         else:
                             silent = 0
                     payload, timestamp = (
-                        _shift_stamp(entry.payload, shift),
+                        _shift_stamp(step.key.name, entry.payload, shift),
                         _timestamp(entry.log_time + shift, stamp_id),
                     )
                 else:
                     payload, timestamp = (
-                        _restamp(entry.payload, start + (entry.log_time - t0) / speed),
+                        _restamp(step.key.name, entry.payload, start + (entry.log_time - t0) / speed),
                         session.new_timestamp(),
                     )
-                publish(_rename(entry.key, robot), payload, timestamp)
+                publish(keys.observation(target, step.key.name), payload, timestamp)
                 report.published += 1
                 if silence is None and notice is not None:
                     silence = threading.Timer(NOTICE_AFTER, tell_silence)
@@ -304,7 +332,8 @@ def play_into_service(
                 if replayed is None:
                     report.unmatched += 1
                     continue
-                publish(keys.result(target), _with_id(entry.payload, replayed), session.new_timestamp())
+                assert step.result is not None  # every result step holds its result
+                publish(keys.result(target), _with_id(step.result, replayed), session.new_timestamp())
                 report.results += 1
             if speed is None:
                 # The service takes each subscription on a thread of its own (zenoh's callbacks),
@@ -326,9 +355,17 @@ def play_into_service(
 
 
 def play_to_bus(
-    session: zenoh.Session, entries: Sequence[Entry], *, speed: float = 1.0, robot: str | None = None
+    session: zenoh.Session,
+    entries: Sequence[Entry],
+    *,
+    speed: float = 1.0,
+    robot: str | None = None,
+    notice: Callable[[str], None] | None = None,
 ) -> PlayReport:
-    """Publish every recorded message as it was, at the recorded pace (``speed`` times faster)."""
+    """Publish every recorded message as it was, at the recorded pace (``speed`` times faster).
+
+    A liveliness change that is not a valid ``Liveliness`` is skipped (counted in ``skipped``, and
+    ``notice`` is told at the end)."""
     report = PlayReport()
     ordered = sorted(entries, key=lambda e: e.log_time)
     if not ordered:
@@ -343,8 +380,13 @@ def play_to_bus(
                 time.sleep(delay)
             key = _rename(entry.key, robot)
             report.robots.add(keys.robot_of(key))
-            if "/alive/" in key:
-                alive = bool(json.loads(entry.payload).get("alive"))
+            parsed = _parsed(key)
+            if parsed is not None and parsed.channel == "alive":
+                try:
+                    alive = decoder_for(Liveliness).decode(entry.payload).alive
+                except msgspec.DecodeError:
+                    report.skipped += 1
+                    continue
                 if alive and key not in tokens:
                     tokens[key] = session.liveliness().declare_token(key)
                 elif not alive and key in tokens:
@@ -362,4 +404,6 @@ def play_to_bus(
             token.undeclare()
         for p in publishers.values():
             p.undeclare()
+    if report.skipped and notice is not None:
+        notice(f"{report.skipped} recorded liveliness changes are not valid: not passed on")
     return report

@@ -197,3 +197,55 @@ async def test_to_the_bus_every_message_as_it_was_and_the_liveliness_too() -> No
     assert {k: len(v) for k, v in listener.messages.items()} == dict(sent)
     assert [k for k in listener.messages if k.endswith("/cmd/action")]
     assert any("PUT" in a for a in alive_seen) and any("DELETE" in a for a in alive_seen)
+
+
+def with_bad_payloads(entries: list[Entry]) -> list[Entry]:
+    """The recording with a command, a result and a liveliness change that are not valid messages."""
+    middle = entries[len(entries) // 2]
+    t, robot = middle.log_time, keys.parse(middle.key).robot
+    bad = [
+        Entry(t, t, keys.command(robot), b'{"id": "c-x"}'),  # no robot, turn, stratum nor action
+        Entry(t, t, keys.result(robot), b"done"),
+        Entry(t, t, keys.alive(robot, "bridge"), b'{"alive": "yes"}'),
+    ]
+    return sorted(entries + bad, key=lambda e: e.log_time)
+
+
+async def test_recorded_messages_that_are_not_valid_are_counted_and_told_not_passed_on() -> None:
+    entries = recorded(1, seed=2)
+    observations = [e for e in entries if "/obs/" in e.key]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    listener = Probe.listening(endpoint)
+    player = zenoh.open(peer_config(connect=endpoint))
+    told: list[str] = []
+    try:
+        await asyncio.sleep(0.5)
+        report = await asyncio.to_thread(
+            play_into_service, player, with_bad_payloads(entries), speed=20.0, settle=0.2, notice=told.append
+        )
+    finally:
+        player.close()
+        listener.close()
+    assert report.skipped == 3 and report.published == len(observations)
+    assert any("3 recorded commands, results or liveliness changes are not valid" in text for text in told)
+
+
+async def test_to_the_bus_a_liveliness_change_that_is_not_valid_is_skipped() -> None:
+    entries = recorded(1, seed=3)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    listener = Probe.listening(endpoint)
+    player = zenoh.open(peer_config(connect=endpoint))
+    told: list[str] = []
+    try:
+        await asyncio.sleep(0.5)
+        report = await asyncio.to_thread(
+            play_to_bus, player, with_bad_payloads(entries), speed=50.0, notice=told.append
+        )
+        await asyncio.sleep(0.5)
+    finally:
+        player.close()
+        listener.close()
+    # The bad command and result go out as they were recorded; the bad liveliness change cannot.
+    assert report.skipped == 1 and report.published == len(entries) + 2
+    assert told == ["1 recorded liveliness changes are not valid: not passed on"]
+    assert any(body == {"id": "c-x"} for key, got in listener.messages.items() if "/cmd/" in key for body in got)
