@@ -7,7 +7,8 @@ the modules that need it (``naoqi``, ``pepper``), not by this file or
 
 - ``VirtualPepper`` (``pepper``): start/stop or ``with``, ``.url``,
   ``.journal`` / ``.calls()``, ``.play(scenario)``, ``.raise_event()``;
-- ``VirtualPepperControl`` (``pepper``): the same from another process;
+- ``VirtualPepperControl`` (``control``): the same from another process;
+- ``UserAction`` / ``ScenarioRun`` (``user``): what the scripted user did, and a scenario playing;
 - ``load_scenario`` / ``parse_scenario`` (``scenario``): the scripted user's TOML;
 - ``main`` (``cli``): ``python -m pepper_pomdp.bridge_naoqi.virtual --listen tcp://127.0.0.1:9559``.
 """
