@@ -57,6 +57,10 @@ The same is printed for the shipped scenario at its own pace
 at least 99% of sessions right, and for every modality a median response
 within 1 s of the act and a p90 within 1.5 s.
 
+Beside this script: ``human_pace_people.py`` (the draw, the scenarios, what
+the robot perceived) and ``human_pace_scoring.py`` (the answers, latencies and
+summaries).
+
 ``--json``: one JSON document with every session (its draw, its acts and
 their events, the commands and when they started) and the summaries;
 ``--save FILE`` writes it beside the text.
@@ -76,14 +80,12 @@ import contextlib
 import json
 import os
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -92,263 +94,25 @@ import numpy as np
 os.environ.setdefault("QI_LOG_LEVEL", "error")  # before libqi loads: it is chatty
 
 import zenoh  # noqa: E402
+from human_pace_people import Draw, MemoryTap, act_events, draw_sessions, scenario_for  # noqa: E402
+from human_pace_scoring import (  # noqa: E402
+    Command,
+    SessionResult,
+    match_starts,
+    print_record,
+    rescored,
+    score,
+    summarise,
+)
 
 from pepper_pomdp.bridge_naoqi.demo import PAPER_ACTIONS  # noqa: E402
-from pepper_pomdp.bridge_naoqi.virtual.scenario import Scenario, load_scenario, parse_scenario  # noqa: E402
+from pepper_pomdp.bridge_naoqi.virtual.scenario import Scenario, load_scenario  # noqa: E402
 from pepper_pomdp.schemas import keys  # noqa: E402
 
-__all__ = ["Draw", "SessionResult", "draw_sessions", "main", "run_benchmark", "scenario_for", "summarise"]
-
-SAD = [0.05, 0.02, 0.03, 0.05, 0.85]  # neutral, happy, surprised, angry, sad: the paper's sad face
-FAR_M, NEAR_M = 3.0, 0.8
-PRESS_S = 0.3  # how long the hand stays on the head
-FIRST_ACT_S = 1.0  # the user appears this long after the bridge subscribed, as in paper.toml
-SPEAKING = {("ALTextToSpeech", "say"), ("ALAnimatedSpeech", "say"), ("ALAnimationPlayer", "run")}
-MOVING = {("ALRobotPosture", "goToPosture"), ("ALMotion", "wakeUp"), ("ALMotion", "rest")}
-# Latency rows, in print order: (the recogniser's event, its modality as shown).
-ROWS = [
-    ("hello", "speech"),
-    ("thanks", "speech, a pat to follow"),
-    ("pat", "touch"),
-    ("face", "face"),
-    ("far", "distance"),
-    ("near", "distance"),
-    ("leave", "leaving"),
-]
-# An event that is part of an act another event opens: the pat goes with "Thank you.".
-PART_OF = {"pat": "thanks"}
-# The paper's answer to each act (Table 1): an act first answered by another action was lost or merged.
-PAPER_ANSWERS = {
-    "far": "Call",
-    "near": "Speak to",
-    "hello": "Greet",
-    "face": "Cheer",
-    "thanks": "Shy",
-    "pat": "Shy",
-    "leave": "End",
-}
-GOAL_SHARE, GOAL_MEDIAN_S, GOAL_P90_S = 0.99, 1.0, 1.5
-
-
-# --- the draw ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Draw:
-    """One session's timing: who the person is and how they pace their acts."""
-
-    index: int
-    patient: bool
-    gaps: tuple[float, ...]  # before: moving near, "Hello.", the face, "Thank you.", leaving
-    pat: float  # seconds from "Thank you." to the pat
-    hello_confidence: float
-    thanks_confidence: float
-
-    def describe(self) -> str:
-        who = "patient" if self.patient else "does not wait"
-        gaps = " ".join(f"{g:.2f}" for g in self.gaps)
-        return (
-            f"{who}; gaps {gaps} s; pat {self.pat:.2f} s after the words; "
-            f"confidences {self.hello_confidence:.2f}/{self.thanks_confidence:.2f}"
-        )
-
-
-def draw_sessions(
-    rng: np.random.Generator,
-    count: int,
-    *,
-    people: str = "mixed",
-    gap: tuple[float, float] = (0.8, 3.0),
-    pat: tuple[float, float] = (0.1, 1.0),
-    confidence: tuple[float, float] = (0.45, 0.70),
-) -> list[Draw]:
-    """``count`` sessions' timing; ``people``: "mixed" (patient and not, alternately), "patient" or "impatient"."""
-    draws = []
-    for index in range(count):
-        patient = people == "patient" or (people == "mixed" and index % 2 == 0)
-        draws.append(
-            Draw(
-                index=index,
-                patient=patient,
-                gaps=tuple(float(g) for g in rng.uniform(gap[0], gap[1], size=5)),
-                pat=float(rng.uniform(pat[0], pat[1])),
-                hello_confidence=float(rng.uniform(confidence[0], confidence[1])),
-                thanks_confidence=float(rng.uniform(confidence[0], confidence[1])),
-            )
-        )
-    return draws
-
-
-def scenario_for(draw: Draw, patience_timeout: float = 6.0) -> Scenario:
-    """The paper's scenario with ``draw``'s timing, as the TOML ``scenario.py`` reads (parsed, so checked)."""
-
-    def anchor(gap: float) -> str:
-        if draw.patient:
-            return f'after = "say"\nat = {gap:.3f}\ntimeout = {patience_timeout:g}'
-        return f'after = "previous"\nat = {gap:.3f}'
-
-    moves, hello, face, thanks, leaves = draw.gaps
-    steps = [
-        f'at = {FIRST_ACT_S:g}\nevent = "User/Appears"\nvalue = {FAR_M}\nnote = "turn 1: a user stands far away"',
-        f'{anchor(moves)}\nevent = "User/Moves"\nvalue = {NEAR_M}\nnote = "turn 2: the user comes near"',
-        f'{anchor(hello)}\nevent = "User/Says"\nvalue = ["Hello.", {draw.hello_confidence:.3f}]\n'
-        'note = "turn 3: Hello."',
-        f'{anchor(face)}\nevent = "User/Face"\nvalue = {SAD}\nnote = "turn 4: the user looks sad (and stays so)"',
-        f'{anchor(thanks)}\nevent = "User/Says"\nvalue = ["Thank you.", {draw.thanks_confidence:.3f}]\n'
-        'note = "turn 5: Thank you."',
-        f'after = "previous"\nat = {draw.pat:.3f}\nevent = "FrontTactilTouched"\nvalue = 1.0\n'
-        'note = "turn 5: ... and a pat on the head"',
-        'after = "previous"\nat = 0\nevent = "TouchChanged"\nvalue = [["Head/Touch/Front", true]]',
-        f'after = "previous"\nat = {PRESS_S}\nevent = "FrontTactilTouched"\nvalue = 0.0',
-        'after = "previous"\nat = 0\nevent = "TouchChanged"\nvalue = [["Head/Touch/Front", false]]',
-        # The press ends PRESS_S after the pat: one who does not wait leaves `leaves` after the pat.
-        f'{anchor(leaves if draw.patient else max(0.0, leaves - PRESS_S))}\nevent = "User/Leaves"\nvalue = true\n'
-        'note = "turn 6: the user walks away"',
-    ]
-    text = f'name = "human-pace-{draw.index}"\ndescription = "{draw.describe()}"\n\n'
-    text += "\n\n".join(f"[[step]]\n{step}" for step in steps) + "\n"
-    return parse_scenario(text, f"<human pace {draw.index}>")
-
-
-# --- what the robot perceived, and when ----------------------------------------------------
-
-
-class MemoryTap:
-    """The moments the virtual Pepper raises or stores the keys a recogniser feeds.
-
-    Wraps the robot's ``MemoryStore.put`` (which every sensor of the virtual
-    Pepper goes through) and notes, before the value is stored or raised,
-    what the bridge will read from it.
-    """
-
-    TOUCH = ("FrontTactilTouched", "MiddleTactilTouched", "RearTactilTouched", "TouchChanged")
-
-    def __init__(self, memory: Any) -> None:
-        self.lock = threading.Lock()
-        self.events: list[tuple[float, str, Any]] = []
-        self._put = memory.put
-        memory.put = self.put
-
-    def put(self, key: str, value: Any, event: bool) -> int:
-        note = self._note(key, value)
-        if note is not None:
-            with self.lock:
-                self.events.append((time.monotonic(), note[0], note[1]))
-        return int(self._put(key, value, event))
-
-    @classmethod
-    def _note(cls, key: str, value: Any) -> tuple[str, Any] | None:
-        if key == "WordRecognized" and isinstance(value, list) and value:
-            return "words", str(value[0])
-        if key in cls.TOUCH:
-            pressed = value == 1.0 if key != "TouchChanged" else any(bool(e[1]) for e in value)
-            return ("press", key) if pressed else None
-        if key == "PeoplePerception/PeopleDetected" and isinstance(value, list) and len(value) > 1:
-            people = value[1]
-            return "detected", (min(p[1] for p in people) if people else None)
-        if key.endswith("/ExpressionProperties") and isinstance(value, list) and len(value) == 5:
-            return "face", int(max(range(5), key=lambda i: value[i]))
-        if key == "PeoplePerception/JustLeft":
-            return "left", value
-        if key == "PeoplePerception/PeopleList":
-            return "people", list(value)
-        return None
-
-    def first(self, kind: str, after: float, test: Any = None) -> float | None:
-        with self.lock:
-            for t, k, v in self.events:
-                if k == kind and t >= after and (test is None or test(v)):
-                    return t
-        return None
-
-
-def act_events(tap: MemoryTap, user_log: Sequence[Any]) -> dict[str, float | None]:
-    """Each act's recogniser event (monotonic seconds), ``None`` when the robot never perceived it."""
-
-    def when(what: str, number: int = 1) -> float | None:
-        times = [a.t for a in user_log if a.key == what and a.delivered]
-        return times[number - 1] if len(times) >= number else None
-
-    appeared, moved, left = when("User/Appears"), when("User/Moves"), when("User/Leaves")
-    events: dict[str, float | None] = {name: None for name, _m in ROWS}
-    start = appeared if appeared is not None else 0.0
-    if appeared is not None:
-        events["far"] = tap.first("detected", appeared - 0.01, lambda d: d is not None and abs(d - FAR_M) < 0.05)
-    if moved is not None:
-        events["near"] = tap.first("detected", moved - 0.01, lambda d: d is not None and abs(d - NEAR_M) < 0.05)
-    events["hello"] = tap.first("words", start, lambda w: "hello" in w.lower())
-    events["face"] = tap.first("face", start, lambda top: top == 4)
-    events["thanks"] = tap.first("words", start, lambda w: "thank you" in w.lower())
-    events["pat"] = tap.first("press", events["thanks"] or start)
-    if left is not None:
-        gone = [t for t in (tap.first("left", left), tap.first("people", left, lambda ids: not ids)) if t is not None]
-        events["leave"] = min(gone) if gone else None
-    return events
+__all__ = ["main", "run_benchmark"]
 
 
 # --- one session -------------------------------------------------------------------------
-
-
-@dataclass
-class Command:
-    id: str
-    action: str
-    say: str
-    animation: str | None
-    posture: str | None
-    decided: float  # monotonic: the service's stamp, or when it arrived here
-    started: float | None = None  # the first call of it in the journal: posture, motion, say or run
-    spoke: float | None = None  # the first say or run of it in the journal
-    status: str = ""
-
-
-@dataclass
-class SessionResult:
-    """What one session did: its draw (``None`` for the shipped scenario), its acts and Pepper's commands."""
-
-    robot: str
-    draw: Draw | None
-    actions: list[str]
-    right: bool
-    finished: bool
-    origin: float  # monotonic: when the scenario started
-    events: dict[str, float | None]  # act -> monotonic time of its recogniser event
-    # event -> seconds to the first call of its act's answer (< 0: the answer began before this event)
-    latency: dict[str, float | None]
-    spoken: dict[str, float | None]  # event -> seconds to the first say or run of its act's answer
-    answered_by: dict[str, str | None]  # event -> the action that answered its act
-    commands: list[Command] = field(default_factory=list)
-    undelivered: list[str] = field(default_factory=list)
-    log_tail: str = ""
-
-    def timeline(self) -> str:
-        """Acts and commands in time order, in seconds from the start."""
-        items = [(t, f"{act}") for act, t in self.events.items() if t is not None]
-        items += [
-            (
-                c.started if c.started is not None else c.decided,
-                f"{c.action.upper() if c.action != 'None' else c.action}",
-            )
-            for c in self.commands
-        ]
-        return "  ".join(f"{t - self.origin:5.2f} {what}" for t, what in sorted(items))
-
-    def as_dict(self) -> dict[str, Any]:
-        record = asdict(self)
-        record["draw"] = None if self.draw is None else asdict(self.draw)
-        rel = {k: (None if v is None else round(v - self.origin, 4)) for k, v in self.events.items()}
-        record["events"] = rel
-        record["commands"] = [
-            {
-                **asdict(c),
-                "decided": round(c.decided - self.origin, 4),
-                "started": None if c.started is None else round(c.started - self.origin, 4),
-                "spoke": None if c.spoke is None else round(c.spoke - self.origin, 4),
-            }
-            for c in self.commands
-        ]
-        record.pop("origin")
-        return record
 
 
 class Watch:
@@ -413,85 +177,6 @@ class Watch:
         for sub in self._subs:
             sub.undeclare()
         self.session.close()
-
-
-def _fits(command: Command, call: Any) -> bool:
-    arg = str(call.args[0]) if call.args else ""
-    if call.method == "say":
-        return bool(command.say) and (arg == command.say or command.say in arg)
-    if call.method == "run":
-        return command.animation is not None and arg == command.animation
-    if call.method == "goToPosture":
-        return command.posture is not None and arg == command.posture
-    return True  # wakeUp / rest: the only motion of its command
-
-
-def _match_starts(commands: list[Command], calls: Sequence[Any]) -> None:
-    """Each command's first call, and first say/run, in the journal (by what it says or plays, in order, once each)."""
-    for wanted, attribute in ((SPEAKING, "spoke"), (SPEAKING | MOVING, "started")):
-        used: set[int] = set()
-        actions = [c for c in calls if (c.service, c.method) in wanted]
-        for command in commands:
-            for call in actions:
-                if call.seq not in used and call.t >= command.decided - 0.005 and _fits(command, call):
-                    used.add(call.seq)
-                    setattr(command, attribute, call.t)
-                    break
-
-
-def _answers(events: dict[str, float | None], commands: list[Command]) -> dict[str, Command | None]:
-    """The command that answers each event's act, among those the service decided after the act's first
-    event (for the pat: after "Thank you.", which it goes with, or after the pat had the words been lost):
-    the first with the paper's action for the act, else the first of them.
-
-    The paper's action first, because an act perceived just before the previous act's decision (a
-    sad face 0.3 s after "Hello.") is answered by the command after that one.
-    """
-    ordered = sorted(commands, key=lambda c: c.decided)
-    answers: dict[str, Command | None] = {}
-    for name, t in events.items():
-        opener = events.get(PART_OF.get(name, name))
-        first = opener if opener is not None else t
-        after = [c for c in ordered if first is not None and c.decided >= first]
-        answers[name] = next((c for c in after if c.action == PAPER_ANSWERS[name]), after[0] if after else None)
-    return answers
-
-
-def score(result: SessionResult) -> SessionResult:
-    """``result`` with each act's answer found and timed from its events and commands."""
-    events = result.events
-    answers = _answers(events, result.commands)
-    result.latency = {act: _since(events[act], None if a is None else a.started) for act, a in answers.items()}
-    result.spoken = {act: _since(events[act], None if a is None else a.spoke) for act, a in answers.items()}
-    result.answered_by = {act: None if a is None else a.action for act, a in answers.items()}
-    return result
-
-
-def result_from_record(record: dict[str, Any]) -> SessionResult:
-    """A session of a saved ``--json`` record (times from its start), scored afresh."""
-    draw = record.get("draw")
-    commands = [Command(**c) for c in record["commands"]]
-    return score(
-        SessionResult(
-            robot=record["robot"],
-            draw=None if draw is None else Draw(**{**draw, "gaps": tuple(draw["gaps"])}),
-            actions=list(record["actions"]),
-            right=bool(record["right"]),
-            finished=bool(record["finished"]),
-            origin=0.0,
-            events=dict(record["events"]),
-            latency={},
-            spoken={},
-            answered_by={},
-            commands=commands,
-            undelivered=list(record.get("undelivered", [])),
-            log_tail=record.get("log_tail", ""),
-        )
-    )
-
-
-def _since(t: float | None, later: float | None) -> float | None:
-    return None if t is None or later is None else later - t
 
 
 @contextlib.contextmanager
@@ -560,7 +245,7 @@ def play_session(
         calls = pepper.calls()
         events = act_events(tap, user_log)
     commands = watch.of(robot)
-    _match_starts(commands, calls)
+    match_starts(commands, calls)
     actions = [c.action for c in commands]
     result = score(
         SessionResult(
@@ -655,111 +340,6 @@ def run_sessions(
     if errors:
         raise errors[0]
     return [r for r in results if r is not None]
-
-
-def _stats(values: list[float]) -> dict[str, Any]:
-    if not values:
-        return {"n": 0, "median": None, "p90": None, "max": None}
-    ordered = sorted(values)
-    p90 = float(np.percentile(ordered, 90)) if len(ordered) > 1 else ordered[0]
-    return {"n": len(ordered), "median": statistics.median(ordered), "p90": p90, "max": ordered[-1]}
-
-
-def summarise(results: list[SessionResult]) -> dict[str, Any]:
-    """The share right, the wrong sessions and the latency per act (median, p90, n, unanswered)."""
-    rows = []
-    for act, modality in ROWS:
-        values = [v for v in (r.latency.get(act) for r in results) if v is not None]
-        unanswered = sum(1 for r in results if r.events.get(act) is not None and r.latency.get(act) is None)
-        unperceived = sum(1 for r in results if r.events.get(act) is None)
-        otherwise = sum(1 for r in results if r.answered_by.get(act) not in (None, PAPER_ANSWERS[act]))
-        stats = _stats([max(0.0, v) for v in values])  # an answer begun before the event: no wait at all
-        meets = stats["n"] > 0 and stats["median"] <= GOAL_MEDIAN_S and stats["p90"] <= GOAL_P90_S and unanswered == 0
-        rows.append(
-            {
-                "act": act,
-                "modality": modality,
-                "meets": meets,
-                **stats,
-                "unanswered": unanswered,
-                "unperceived": unperceived,
-                "answered_otherwise": otherwise,
-                "answered_before": sum(1 for v in values if v < 0),
-            }
-        )
-    right = sum(r.right for r in results)
-    share = right / len(results) if results else 0.0
-    people = {
-        name: [r for r in results if r.draw is not None and r.draw.patient == patient]
-        for name, patient in (("patient", True), ("does not wait", False))
-    }
-    return {
-        "sessions": len(results),
-        "right": right,
-        "share_right": share,
-        "by_people": {
-            name: {"sessions": len(group), "right": sum(r.right for r in group)}
-            for name, group in people.items()
-            if group
-        },
-        "wrong": [
-            {
-                "robot": r.robot,
-                "actions": r.actions,
-                "timing": r.draw.describe() if r.draw else "paper.toml",
-                "timeline": r.timeline(),
-            }
-            for r in results
-            if not r.right
-        ],
-        "latency": rows,
-        "meets_goals": share >= GOAL_SHARE and all(row["meets"] for row in rows),
-    }
-
-
-def _print_summary(title: str, summary: dict[str, Any]) -> None:
-    print(
-        f"\n{title}: {summary['right']} of {summary['sessions']} sessions gave "
-        f"{', '.join(PAPER_ACTIONS)} ({summary['share_right']:.0%}; goal >= {GOAL_SHARE:.0%})"
-    )
-    if len(summary["by_people"]) > 1:
-        print(
-            "  "
-            + "; ".join(
-                f"{name}: {group['right']} of {group['sessions']}" for name, group in summary["by_people"].items()
-            )
-        )
-    for wrong in summary["wrong"]:
-        print(f"  wrong: {wrong['robot']}: {', '.join(wrong['actions']) or 'nothing'}")
-        print(f"         {wrong['timing']}")
-        print(f"         {wrong['timeline']}")
-    print(
-        f"  response latency, recogniser's event on the robot -> Pepper starts answering "
-        f"(goal: median <= {GOAL_MEDIAN_S:g} s, p90 <= {GOAL_P90_S:g} s):"
-    )
-    for row in summary["latency"]:
-        if row["n"] == 0 and row["unperceived"] == summary["sessions"]:
-            continue
-        figures = (
-            f"median {row['median']:.2f} s, p90 {row['p90']:.2f} s, max {row['max']:.2f} s, n {row['n']}"
-            if row["n"]
-            else "no answer"
-        )
-        extra = []
-        if row["unanswered"]:
-            extra.append(f"{row['unanswered']} unanswered")
-        if row["unperceived"]:
-            extra.append(f"{row['unperceived']} not perceived")
-        if row["answered_before"]:
-            extra.append(f"{row['answered_before']} answered before it came (counted as 0)")
-        if row["answered_otherwise"]:
-            extra.append(
-                f"{row['answered_otherwise']} never answered by {PAPER_ANSWERS[row['act']]} (timed to the next command)"
-            )
-        verdict = "meets the goal" if row["meets"] else "misses the goal"
-        name = f"{row['modality']} ({row['act']})"
-        print(f"    {name:<34} {figures}{'; ' + ', '.join(extra) if extra else ''}  [{verdict}]")
-    print(f"  goals met: {'yes' if summary['meets_goals'] else 'no'}")
 
 
 def run_benchmark(args: argparse.Namespace) -> dict[str, Any]:
@@ -880,32 +460,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def rescored(record: dict[str, Any]) -> dict[str, Any]:
-    """A saved record's runs summarised afresh, by this version's scoring (``--from``)."""
-    for name in ("paper_pace", "human_pace"):
-        if name in record:
-            results = [result_from_record(d) for d in record[name]["sessions_detail"]]
-            record[name] = {"summary": summarise(results), "sessions_detail": [r.as_dict() for r in results]}
-    return record
-
-
-def _print_record(record: dict[str, Any]) -> None:
-    print(
-        f"human pace: the paper's scenario against the virtual Pepper, seed {record['seed']}, "
-        f"{record['concurrency']} sessions at a time, {record['cpus']} CPUs, load average "
-        f"{record['load_before'][0]:.2f} before, {record['load_after'][0]:.2f} after, "
-        f"{record['seconds']:.0f} s in all"
-    )
-    if "paper_pace" in record:
-        _print_summary("paper pace (paper.toml)", record["paper_pace"]["summary"])
-    if "human_pace" in record:
-        gap, pat = record["gap"], record["pat"]
-        _print_summary(
-            f"human pace ({record['people']} people, gaps {gap[0]:g}-{gap[1]:g} s, pat {pat[0]:g}-{pat[1]:g} s)",
-            record["human_pace"]["summary"],
-        )
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.from_file:
@@ -923,7 +477,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(record, indent=1))
     else:
-        _print_record(record)
+        print_record(record)
     # libqi can abort at interpreter exit once goToPosture was served here (End's posture).
     sys.stdout.flush()
     sys.stderr.flush()
