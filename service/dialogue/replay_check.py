@@ -16,7 +16,6 @@ play, and the posture) differ, or when one side has a turn the other lacks.
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ from pepper_pomdp.schemas import (
     ActionCommand,
     ActionResult,
     BeliefSnapshot,
+    Liveliness,
     decoder_for,
     encode,
     keys,
@@ -185,9 +185,9 @@ def check(
                 else:
                     sim.at(now, result(parsed.robot, _with_id(payload, new_id), now))
             elif parsed.channel == "alive" and parsed.name == "bridge":
-                sim.at(now, liveliness(parsed.robot, bool(json.loads(payload).get("alive")), now))
+                sim.at(now, liveliness(parsed.robot, decoder_for(Liveliness).decode(payload).alive, now))
             elif parsed.channel == "alive" and parsed.name == "service":
-                alive = bool(json.loads(payload).get("alive"))
+                alive = decoder_for(Liveliness).decode(payload).alive
                 if alive and robot.service_gone:
                     # The recorded service restarted: so does the replayed one, with the bridge as it is.
                     for action in fleet.restart(parsed.robot, now):
@@ -200,7 +200,7 @@ def check(
                 deliver(parsed.robot, robot)
             elif parsed.channel == "state" and parsed.name == "belief":  # not the robot's health
                 recorded_snapshots[parsed.robot].append(decoder_for(BeliefSnapshot).decode(payload))
-        except (msgspec.DecodeError, ValueError, AttributeError):
+        except (msgspec.DecodeError, ValueError):
             report.skipped += 1
         sim.advance(now)  # what was given now is taken now
     sim.advance(sim.now + 3600.0)  # every window and timeout that is still open

@@ -41,7 +41,7 @@ from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.pomdp.model import Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.pomdp.transitions import dense
-from pepper_pomdp.schemas import ActionResult, BeliefSnapshot, decoder_for, encode, keys
+from pepper_pomdp.schemas import ActionCommand, ActionResult, BeliefSnapshot, decoder_for, encode, keys
 
 __all__ = ["Message", "SyntheticSession", "Timing", "simulate"]
 
@@ -254,14 +254,13 @@ class _Session:
         self._record(p.key, p.payload)
         channel = keys.parse(p.key).channel
         if channel == "cmd":
-            command = json.loads(p.payload)
-            length = self.timing.speech_rate * len(command.get("say", "")) + (
-                self.timing.animation if command.get("animation") else 0.0
-            )
+            # The fleet's own command, encoded from an ActionCommand: it always decodes.
+            command = decoder_for(ActionCommand).decode(p.payload)
+            length = self.timing.speech_rate * len(command.say) + (self.timing.animation if command.animation else 0.0)
             done = self.now + max(length, 0.3) * float(self.rng.uniform(0.9, 1.2))
-            self._commands[command["id"]] = done
-            self._at(self.now + self.timing.started, ActionResult(id=command["id"], status="started"))
-            self._at(done, ActionResult(id=command["id"], status="done", action=command["action"]))
+            self._commands[command.id] = done
+            self._at(self.now + self.timing.started, ActionResult(id=command.id, status="started"))
+            self._at(done, ActionResult(id=command.id, status="done", action=command.action))
         elif channel == "state" and p.key == keys.belief(self.robot):
             self._snapshots.append(decoder_for(BeliefSnapshot).decode(p.payload))
 

@@ -137,3 +137,15 @@ def test_a_service_that_restarted_in_the_recording_restarts_in_the_replay(
     turns = [d.turn for d in report.replayed[first.robot]]
     assert turns == [d.turn for d in report.recorded[first.robot]]
     assert turns == [*range(1, first.turns + 1), *range(1, second.turns + 1)]  # numbered afresh after the restart
+
+
+def test_recorded_liveliness_that_is_not_valid_is_skipped_not_taken(brain, sessions: list[SyntheticSession]) -> None:
+    session = sessions[0]
+    end = session.messages[-1][0]
+    bad = [
+        (end + 1, keys.alive(session.robot, "service"), b'{"alive": "no"}'),
+        (end + 2, keys.alive(session.robot, "bridge"), b"[true]"),
+        (end + 3, keys.alive(session.robot, "bridge"), b"{}"),
+    ]
+    report = check([*session.messages, *bad], *brain)
+    assert report.skipped == len(bad) and report.differences == []
