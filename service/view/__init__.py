@@ -2,8 +2,11 @@
 
 ``pepper-pomdp view`` (or ``serve --view-listen``) subscribes to the bus and
 serves one page, with everything it needs (no CDN), over HTTP and a
-WebSocket. ``fleet`` folds bus messages into what the page shows; ``server``
-is the HTTP side. Needs the ``view`` extra (aiohttp).
+WebSocket. ``fleet`` folds bus messages into what the page shows (``owners``:
+who serves each robot; ``health``: health reports read as counters);
+``server`` is the HTTP side, ``pages`` what each page is sent, ``listen`` the
+address, TLS and credentials, ``refusals`` the log lines about refused input.
+Needs the ``view`` extra (aiohttp).
 """
 
 from pepper_pomdp.view.fleet import Fleet, RobotView, health_counters

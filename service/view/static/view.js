@@ -101,7 +101,7 @@ function renderServices(services) {
     li.dataset.service = s.service;
     li.dataset.robots = String(s.robots);
     li.title = `${s.service}: serves ${s.robots} of the robots shown` + (s.shared ? " (shares the robots)" : "");
-    li.append(el("span", "id", s.short), el("span", "count", `${s.robots} robot${s.robots === 1 ? "" : "s"}`));
+    li.append(el("span", "id", s.short), " ", el("span", "count", `${s.robots} robot${s.robots === 1 ? "" : "s"}`));
     return li;
   }));
   list.hidden = services.length === 0;

@@ -274,3 +274,66 @@ def test_a_fleet_shows_as_coloured_tiles_that_filter_and_open(tmp_path: Path) ->
     finally:
         view.stop()
         probe.close()
+
+
+def test_each_tile_and_the_detail_show_the_service_that_serves_the_robot(tmp_path: Path) -> None:
+    """Two services sharing the robots (their tokens on the bus): each tile shows its owner's short id,
+    the one rendezvous hashing gives it; the fleet part counts the robots per service; when one
+    service goes, its robots show the other."""
+    from pepper_pomdp.schemas import keys
+    from pepper_pomdp.schemas.ownership import owner
+
+    chromium_path()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    probe = Probe.listening(endpoint)
+    port = free_port()
+    view = Process(
+        [sys.executable, "-m", "pepper_pomdp", "view", "--view-listen", f"127.0.0.1:{port}", "--connect", endpoint],
+        ready="view on",
+        stream="stdout",
+    )
+    a, b = "a1b2c3d4e5f60718293a4b5c6d7e8f90", "0f1e2d3c4b5a69788796a5b4c3d2e1f0"
+    try:
+        liveliness = probe.session.liveliness()
+        robots = [f"r{i:02d}" for i in range(20)]
+        tokens = [liveliness.declare_token(keys.alive(r, "service")) for r in robots]
+        shared = {x: liveliness.declare_token(keys.service_member(x)) for x in (a, b)}
+        expected = {r: str(owner(r, [a, b])) for r in robots}
+        counts = {x: str(sum(o == x for o in expected.values())) for x in (a, b)}
+        owners = "Object.fromEntries([...document.querySelectorAll('#robots li')].map(li => [li.dataset.robot, li.dataset.owner]))"
+        services = "Object.fromEntries([...document.querySelectorAll('#services li')].map(li => [li.dataset.service, li.dataset.robots]))"
+        same = "(want, shown) => Object.keys(want).length === Object.keys(shown).length && Object.entries(want).every(([k, v]) => shown[k] === v)"
+        with chromium_page(tmp_path / "chromium-profile") as page:
+            page.goto(f"http://127.0.0.1:{port}/#r03")
+            page.wait_for_selector("#connection.conn-up")
+            try:
+                page.wait_for_function(f"(want) => ({same})(want, {owners})", arg=expected, timeout=15_000)
+                page.wait_for_function(f"(want) => ({same})(want, {services})", arg=counts, timeout=15_000)
+            finally:
+                assert page.evaluate(owners) == expected
+            tiles = page.evaluate(
+                "Object.fromEntries([...document.querySelectorAll('#robots li')].map(li => [li.dataset.robot, li.querySelector('.owner').textContent]))"
+            )
+            assert tiles == {r: o[:8] for r, o in expected.items()}  # the short form, on the tile itself
+            assert page.get_attribute('#robots li[data-robot="r03"]', "title").endswith(f"served by {expected['r03']}")
+            assert page.inner_text("#services").split() == [
+                word
+                for x in sorted((a, b), key=lambda x: (-int(counts[x]), x))
+                for word in (x[:8], counts[x], "robots")
+            ]
+            page.wait_for_function(f"document.querySelector('#owner').dataset.owner === '{expected['r03']}'")
+            assert page.inner_text("#owner") == f"served by {expected['r03'][:8]}"
+            assert "sharing the robots" in (page.get_attribute("#owner", "title") or "")
+
+            shared[b].undeclare()  # b stops: a serves every robot
+            page.wait_for_function(f"(want) => ({same})(want, {owners})", arg=dict.fromkeys(robots, a), timeout=15_000)
+            page.wait_for_function(f"(want) => ({same})(want, {services})", arg={a: "20"}, timeout=15_000)
+            page.wait_for_function(f"document.querySelector('#owner').dataset.owner === '{a}'")
+            shot = tmp_path / "view-owners.png"
+            page.screenshot(path=str(shot), full_page=True)
+            print(f"\nscreenshot of the owners in the view: {shot}")  # noqa: T201 - for a person to look at
+        for token in [*tokens, shared[a]]:
+            token.undeclare()
+    finally:
+        view.stop()
+        probe.close()
