@@ -13,7 +13,15 @@ Metrics (all counters since start, except the gauge):
   (heard, not served for want of room), ``pepper_pomdp_robots_bridged``
   (served with their bridge up), all gauges, and
   ``pepper_pomdp_robots_evicted_total`` (robots with no bridge let go for one
-  with a bridge); refusals for want of room are ``refused_total{reason="robot_cap"}``.
+  with a bridge); refusals for want of room are ``refused_total{reason="robot_cap"}``;
+- sharing the robots (``[fleet] share``): ``pepper_pomdp_robots_owned``
+  (gauge), the robots this instance serves, those rendezvous hashing gives
+  it (``schemas.ownership``; every robot it serves when it does not share),
+  and ``pepper_pomdp_services_sharing`` (gauge), the services holding a
+  sharing token that this instance sees, itself included (0 when it does not
+  share). The latter is read from the fleet the endpoint is given
+  (``fleet``: its ``share`` and ``members``), and left out while it has none;
+  summed over the instances, ``robots_owned`` is every robot served once.
 
 Only robot ids the service serves become label values, so a flood of made-up
 ids cannot grow the endpoint. A scrape reads the latest ``Snapshot`` the event
@@ -29,14 +37,28 @@ address (``runtime.access.Gate``): 429 with ``Retry-After``, checked no more.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Iterator
-from typing import Any
+from collections.abc import Callable, Collection, Iterable, Iterator
+from typing import Any, Protocol
 
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.access import Gate, check_exposure
 from pepper_pomdp.runtime.health import Snapshot
 
-__all__ = ["MetricsEndpoint", "parse_listen"]
+__all__ = ["MetricsEndpoint", "Sharing", "parse_listen"]
+
+
+class Sharing(Protocol):
+    """What the endpoint reads of the fleet (``dialogue.fleet.Fleet``) about sharing the robots.
+
+    Read from the endpoint's thread: a bool and the size of a set, each one read of a
+    reference the loop replaces or a length it changes in one step.
+    """
+
+    @property
+    def share(self) -> bool: ...
+
+    @property
+    def members(self) -> Collection[str]: ...
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -52,10 +74,18 @@ class MetricsEndpoint:
     """An HTTP server thread answering ``/metrics`` from the latest snapshot.
 
     ``credentials`` (user → password): every request needs one of them. Beyond
-    loopback without credentials, ConfigError unless ``allow_open``.
+    loopback without credentials, ConfigError unless ``allow_open``. ``fleet``
+    (or the attribute, set later): where ``pepper_pomdp_services_sharing`` comes from.
     """
 
-    def __init__(self, listen: str, *, credentials: dict[str, str] | None = None, allow_open: bool = False) -> None:
+    def __init__(
+        self,
+        listen: str,
+        *,
+        credentials: dict[str, str] | None = None,
+        allow_open: bool = False,
+        fleet: Sharing | None = None,
+    ) -> None:
         self.host, self.port = parse_listen(listen)
         check_exposure(
             "--metrics-listen",
@@ -67,6 +97,7 @@ class MetricsEndpoint:
         )
         self.gate = Gate(credentials) if credentials else None
         self.snapshot = Snapshot()
+        self.fleet = fleet
         self._server: Any = None
 
     def start(self) -> None:
@@ -134,6 +165,25 @@ class MetricsEndpoint:
         yield CounterMetricFamily(
             "pepper_pomdp_robots_evicted", "Robots with no bridge let go for one with a bridge", value=cap.evicted
         )
+        yield from self._sharing(snap)
+
+    def _sharing(self, snap: Snapshot) -> Iterator[Any]:
+        from prometheus_client.core import GaugeMetricFamily
+
+        # The robots it serves are the ones it holds pepper/{robot}/alive/service for: with
+        # [fleet] share, exactly those the rendezvous hashing over the sharing services gives it.
+        yield GaugeMetricFamily(
+            "pepper_pomdp_robots_owned",
+            "Robots this instance serves: with [fleet] share, those rendezvous hashing over the sharing services gives it",
+            value=len(snap.robots),
+        )
+        fleet = self.fleet
+        if fleet is not None:
+            yield GaugeMetricFamily(
+                "pepper_pomdp_services_sharing",
+                "Services sharing the robots that this instance sees, itself included (0 when it does not share)",
+                value=len(fleet.members) if fleet.share else 0,
+            )
 
 
 WSGIApp = Callable[[dict[str, Any], Callable[..., Any]], Iterable[bytes]]

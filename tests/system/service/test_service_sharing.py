@@ -1,9 +1,11 @@
-"""Two `serve` processes sharing the robots: one is killed (SIGKILL) mid-dialogue, the other goes on."""
+"""Two `serve` processes sharing the robots: one is killed (SIGKILL) mid-dialogue, the other goes on;
+and each one's metrics say how many robots it serves and how many services share them."""
 
 from __future__ import annotations
 
 import sys
 import time
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,7 +22,9 @@ ROBOTS = [f"r{i}" for i in range(1, 7)]
 IDS = ("a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0", "b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1")
 
 
-def serve(tmp_path: Path, zid: str, probe_at: int, port: int, also: int | None = None) -> Process:
+def serve(
+    tmp_path: Path, zid: str, probe_at: int, port: int, also: int | None = None, metrics: int | None = None
+) -> Process:
     config = tmp_path / f"{zid[:2]}.toml"
     connect = [f"tcp/127.0.0.1:{probe_at}"] + ([f"tcp/127.0.0.1:{also}"] if also else [])
     config.write_text(
@@ -28,10 +32,24 @@ def serve(tmp_path: Path, zid: str, probe_at: int, port: int, also: int | None =
         f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\nconnect = [' + ", ".join(f'"{c}"' for c in connect) + "]\n"
         '[turns]\nwindow = 0.3\ncommand_timeout = 5.0\n[fleet]\nshare = true\n[log]\nformat = "json"\n'
     )
+    listen = ["--metrics-listen", f"127.0.0.1:{metrics}"] if metrics else []
     return Process(
-        [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config), "--cfg", f'id:"{zid}"'],
+        [sys.executable, "-m", "pepper_pomdp", "serve", "--config", str(config), "--cfg", f'id:"{zid}"', *listen],
         ready="service ready",
     )
+
+
+def scrape(port: int) -> dict[str, float]:
+    """The endpoint's samples, by name (with their labels), and its HELP lines as ``HELP name`` keys."""
+    out: dict[str, float] = {}
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as response:
+        for line in response.read().decode().splitlines():
+            if line.startswith("# HELP "):
+                out["HELP " + line.split()[2]] = 1.0
+            elif line and not line.startswith("#"):
+                name, value = line.rsplit(" ", 1)
+                out[name] = float(value)
+    return out
 
 
 def wait(check: object, timeout: float, what: str) -> float:
@@ -95,3 +113,70 @@ def test_a_killed_service_has_its_robots_continued_by_the_other(tmp_path: Path, 
     finally:
         a.stop()
         b.stop()
+
+
+def test_each_sharing_services_metrics_show_the_robots_it_serves(tmp_path: Path, probe: tuple[Probe, int]) -> None:
+    """pepper_pomdp_robots_owned: the robots rendezvous hashing gives each instance, together every robot
+    once; and when one stops, the other serves them all."""
+    bus, probe_at = probe
+    owned = {zid: sum(owner(r, IDS) == zid for r in ROBOTS) for zid in IDS}
+    assert all(owned.values())  # each gets some of the six: the test sees a split
+    port_a, port_b, metrics_a, metrics_b = free_port(), free_port(), free_port(), free_port()
+    b = serve(tmp_path, IDS[1], probe_at, port_b, metrics=metrics_b)
+    a = serve(tmp_path, IDS[0], probe_at, port_a, also=port_b, metrics=metrics_a)
+    endpoints = {IDS[0]: metrics_a, IDS[1]: metrics_b}
+    scraped: dict[str, dict[str, float]] = {}
+
+    def shown(want: dict[str, int]) -> bool:
+        scraped.update({zid: scrape(endpoints[zid]) for zid in want})
+        return all(scraped[zid].get("pepper_pomdp_robots_owned") == n for zid, n in want.items())
+
+    try:
+        b.wait_line(lambda line: "services sharing the robots changed" in line, 10, what="a seen by b")
+        try:
+            wait(lambda: shown(owned), 10, "each instance's robots in its metrics")
+        finally:
+            print(scraped)  # noqa: T201 - what the endpoints said, should it fail
+        for zid in IDS:
+            metrics = scraped[zid]
+            assert metrics["HELP pepper_pomdp_robots_owned"] and metrics["pepper_pomdp_robots"] == owned[zid]
+            # Given the fleet (``MetricsEndpoint.fleet``), the endpoint also says how many services share.
+            if "pepper_pomdp_services_sharing" in metrics:
+                assert metrics["pepper_pomdp_services_sharing"] == 2
+                assert metrics["HELP pepper_pomdp_services_sharing"]
+        assert sum(scraped[zid]["pepper_pomdp_robots_owned"] for zid in IDS) == len(ROBOTS)
+        a.stop()
+        wait(lambda: shown({IDS[1]: len(ROBOTS)}), 10, "every robot served by the one left")
+        if "pepper_pomdp_services_sharing" in scraped[IDS[1]]:
+            assert scraped[IDS[1]]["pepper_pomdp_services_sharing"] == 1
+    finally:
+        a.stop()
+        b.stop()
+
+
+def test_the_metrics_count_the_sharing_services_the_fleet_knows() -> None:
+    """The endpoint reads the fleet's ``share`` and ``members`` (from its own thread): the gauge follows them."""
+    from dataclasses import dataclass, field
+
+    from pepper_pomdp.runtime.health import RobotSnapshot, Snapshot
+    from pepper_pomdp.runtime.metrics import MetricsEndpoint
+
+    @dataclass
+    class Fleet:
+        share: bool = True
+        members: set[str] = field(default_factory=lambda: set(IDS))
+
+    def gauges(endpoint: MetricsEndpoint) -> dict[str, float]:
+        return {f.name: f.samples[0].value for f in endpoint.collect() if f.type == "gauge"}
+
+    fleet = Fleet()
+    endpoint = MetricsEndpoint("127.0.0.1:9", fleet=fleet)
+    endpoint.snapshot = Snapshot(robots=tuple(RobotSnapshot(r, {}, 0, 0, 0) for r in ROBOTS[:2]))
+    assert gauges(endpoint)["pepper_pomdp_robots_owned"] == 2
+    assert gauges(endpoint)["pepper_pomdp_services_sharing"] == 2
+    fleet.members.discard(IDS[1])
+    assert gauges(endpoint)["pepper_pomdp_services_sharing"] == 1
+    fleet.share = False
+    assert gauges(endpoint)["pepper_pomdp_services_sharing"] == 0
+    endpoint.fleet = None  # not given one: the gauge is left out rather than guessed
+    assert "pepper_pomdp_services_sharing" not in gauges(endpoint)
