@@ -25,7 +25,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,19 @@ import zenoh
 
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.zenoh_config import DEFAULT_ENDPOINT
-from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas import (
+    OBSERVATION_TYPES,
+    ActionCommand,
+    ActionResult,
+    BeliefSnapshot,
+    DistanceObservation,
+    EmotionObservation,
+    Observation,
+    TouchObservation,
+    decode_observation,
+    decoder_for,
+    keys,
+)
 
 __all__ = ["PAPER_ACTIONS", "add_arguments", "run"]
 
@@ -149,35 +161,36 @@ def _port_free(port: int) -> bool:
     return True
 
 
-def _observed(modality: str, body: dict[str, Any]) -> str:
-    if modality == "distance":
-        where = f"{body['metres']:.1f} m" if "metres" in body else f"band {body.get('band')}"
-        return f"distance {where} ({body.get('sensor', '?')})"
-    if modality == "emotion":
-        scores = body.get("scores")
-        if scores:
-            top = max(scores, key=scores.get)
+def _observed(obs: Observation) -> str:
+    if isinstance(obs, DistanceObservation):
+        where = f"{obs.metres:.1f} m" if obs.metres is not None else f"band {obs.band}"
+        return f"distance {where} ({obs.sensor if obs.sensor is not None else '?'})"
+    if isinstance(obs, EmotionObservation):
+        if obs.scores is not None:
+            scores = obs.scores.as_dict()
+            top = max(scores, key=lambda name: scores[name])
             return (
                 f"face: {top} {scores[top]:.2f} ("
                 + ", ".join(f"{k} {v:.2f}" for k, v in scores.items() if k != top)
                 + ")"
             )
-        return f"face: {body.get('label')}"
-    if modality == "touch":
-        return f"touch: {body.get('part')} ({body.get('sensor', '?')})"
-    if modality == "speech":
-        return f"speech: {body.get('text')!r} (confidence {body.get('confidence', 1.0):.2f})"
-    return f"{modality}: {body}"
+        return f"face: {obs.label}"
+    if isinstance(obs, TouchObservation):
+        return f"touch: {obs.part} ({obs.sensor if obs.sensor is not None else '?'})"
+    return f"speech: {obs.text!r} (confidence {obs.confidence:.2f})"
 
 
-def _belief_line(snapshot: dict[str, Any]) -> str:
+def _belief_line(snapshot: BeliefSnapshot) -> str:
     parts = []
-    for stratum in snapshot["strata"]:
-        if stratum.get("updated"):
-            belief = "  ".join(f"{s} {p:.2f}" for s, p in stratum["belief"].items())
-            parts.append(f"{stratum['name']}: {belief}")
-    action = snapshot.get("action")
-    decision = f"-> {action} ({snapshot['value']:.2f})" if action is not None else "-> (no action)"
+    for stratum in snapshot.strata:
+        if stratum.updated:
+            belief = "  ".join(f"{s} {p:.2f}" for s, p in stratum.belief.items())
+            parts.append(f"{stratum.name}: {belief}")
+    action, value = snapshot.action, snapshot.value
+    if action is None:
+        decision = "-> (no action)"
+    else:
+        decision = f"-> {action} ({value:.2f})" if value is not None else f"-> {action}"
     return f"{' | '.join(parts)}   {decision}"
 
 
@@ -375,12 +388,6 @@ def _view_url(log: Path) -> str | None:
     return match[1] if match else None
 
 
-def _stamp_of(message: dict[str, Any]) -> float | None:
-    """When a message says it happened (Unix seconds), if it says so in a usable way."""
-    stamp = message.get("stamp")
-    return float(stamp) if isinstance(stamp, int | float) and not isinstance(stamp, bool) else None
-
-
 def _watch_config(endpoint: str) -> zenoh.Config:
     config = zenoh.Config()
     for key, value in {
@@ -393,35 +400,65 @@ def _watch_config(endpoint: str) -> zenoh.Config:
     return config
 
 
+def observation_line(key: str, payload: bytes) -> tuple[str, float | None]:
+    """What the demo shows of an observation put on ``key``, and when it happened.
+
+    ValueError (``msgspec.DecodeError`` is one) for a key that is not an
+    observation's or a payload that does not fit its modality's schema.
+    """
+    parsed = keys.parse(key)
+    if parsed.channel != "obs" or parsed.name not in OBSERVATION_TYPES:
+        raise ValueError(f"{key!r} is not an observation's key")
+    obs = decode_observation(parsed.name, payload)
+    return _observed(obs), obs.stamp
+
+
 def _watch(
     session: zenoh.Session, say: _Printer, commands: list[str], end_seen: threading.Event
 ) -> list[zenoh.Subscriber]:
-    def on_obs(sample: zenoh.Sample) -> None:
-        body = json.loads(sample.payload.to_bytes())
-        say("observed", _observed(str(sample.key_expr).rsplit("/", 1)[1], body), _stamp_of(body))
+    def guarded(handle: Callable[[str, bytes], None]) -> Callable[[zenoh.Sample], None]:
+        """``handle(key, payload)`` for each sample; a payload that fits no schema is said, not fatal."""
 
-    def on_belief(sample: zenoh.Sample) -> None:
-        snapshot = json.loads(sample.payload.to_bytes())
-        say(f"turn {snapshot['turn']}", _belief_line(snapshot), _stamp_of(snapshot))
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                handle(key, sample.payload.to_bytes())
+            except ValueError as exc:  # msgspec.DecodeError included
+                say("bus", f"ignored on {key}: {_short(str(exc))}")
+
+        return on_sample
+
+    def on_obs(key: str, payload: bytes) -> None:
+        line, stamp = observation_line(key, payload)
+        say("observed", line, stamp)
+
+    def on_belief(_key: str, payload: bytes) -> None:
+        snapshot = decoder_for(BeliefSnapshot).decode(payload)
+        say(f"turn {snapshot.turn}", _belief_line(snapshot), snapshot.stamp)
 
     pending: dict[str, str] = {}
 
-    def on_command(sample: zenoh.Sample) -> None:
-        command = json.loads(sample.payload.to_bytes())
-        commands.append(command["action"])
-        pending[command["id"]] = command["action"]
+    def on_command(_key: str, payload: bytes) -> None:
+        command = decoder_for(ActionCommand).decode(payload)
+        commands.append(command.action)
+        pending[command.id] = command.action
 
-    def on_result(sample: zenoh.Sample) -> None:
-        result = json.loads(sample.payload.to_bytes())
-        action = pending.get(result["id"], "?")
-        if result["status"] in ("failed", "rejected"):
-            say("pepper", f"{action}: {result['status']} ({result.get('reason', '')})")
-        if action == "End" and result["status"] in ("done", "failed", "rejected"):
+    def on_result(_key: str, payload: bytes) -> None:
+        result = decoder_for(ActionResult).decode(payload)
+        action = pending.get(result.id, "?")
+        if result.status in ("failed", "rejected"):
+            say("pepper", f"{action}: {result.status} ({result.reason})")
+        if action == "End" and result.status in ("done", "failed", "rejected"):
             end_seen.set()
 
     return [
-        session.declare_subscriber(keys.observation(ROBOT, "*"), on_obs),
-        session.declare_subscriber(keys.belief(ROBOT), on_belief),
-        session.declare_subscriber(keys.command(ROBOT), on_command),
-        session.declare_subscriber(keys.result(ROBOT), on_result),
+        session.declare_subscriber(keys.observation(ROBOT, "*"), guarded(on_obs)),
+        session.declare_subscriber(keys.belief(ROBOT), guarded(on_belief)),
+        session.declare_subscriber(keys.command(ROBOT), guarded(on_command)),
+        session.declare_subscriber(keys.result(ROBOT), guarded(on_result)),
     ]
+
+
+def _short(text: str, limit: int = 200) -> str:
+    """``text`` cut for one line on the terminal: a peer decides how long a decoding error is."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
