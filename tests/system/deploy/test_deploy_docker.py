@@ -236,3 +236,90 @@ def test_demo_commands_are_ones_the_programs_accept() -> None:
     assert "tcp://virtual-pepper:9559" in commands["pepper-bridge"]
     for config in ("service-client.json5", "bridge-client.json5"):
         assert "tcp/zenoh-router:7447" in (REPO / "deploy" / "zenoh" / config).read_text()
+
+
+# --- more than one service: compose.fleet.yaml, scaled, no robot --------------------------------
+
+FLEET = DOCKER / "compose.fleet.yaml"
+FLEET_SERVICES = (
+    "zenoh-router",
+    "pepper-pomdp",
+    "view",
+    "virtual-pepper-r1",
+    "virtual-pepper-r2",
+    "pepper-bridge-r1",
+    "pepper-bridge-r2",
+)
+
+
+def _blocks(text: str) -> dict[str, str]:
+    """The services' blocks of a compose file, by name, without their comment lines."""
+    services = "\n".join(
+        line for line in text.split("\nservices:\n", 1)[1].splitlines() if not line.lstrip().startswith("#")
+    )
+    return dict(re.findall(r"^  ([\w-]+):\n((?:    .*\n|\n)+)", services + "\n", re.MULTILINE))
+
+
+@pytest.mark.timeout(60)
+def test_fleet_compose_config_needs_no_robot_and_publishes_the_view_on_loopback(
+    compose: list[str], tmp_path: Path
+) -> None:
+    result = _compose_config(compose, tmp_path, FLEET)
+    assert result.returncode == 0, result.stderr
+    for service in FLEET_SERVICES:
+        assert re.search(rf"^  {re.escape(service)}:$", result.stdout, re.MULTILINE), service
+    assert "live view: http://127.0.0.1:8470/" in result.stdout
+    assert "127.0.0.1:8470:8470" in result.stdout
+    assert ":?" not in FLEET.read_text()  # no variable required, whichever service is asked for
+    other = _compose_config(compose, tmp_path, FLEET, PEPPER_VIEW_PORT="18470")
+    assert other.returncode == 0 and "127.0.0.1:18470:8470" in other.stdout
+
+
+def test_fleet_service_scales() -> None:
+    """``--scale pepper-pomdp=N`` needs a service with no name or host port of its own, that restarts."""
+    block = _blocks(FLEET.read_text())["pepper-pomdp"]
+    assert "container_name" not in block and "ports:" not in block and "hostname" not in block
+    assert "restart: unless-stopped" in block
+    assert "--scale pepper-pomdp=2" in FLEET.read_text()
+
+
+def _fleet_commands() -> dict[str, list[str]]:
+    """Each fleet service's command line (a shell's last ``exec``, or entrypoint then command)."""
+    commands = {}
+    for name, block in _blocks(FLEET.read_text()).items():
+        shell = re.findall(r"exec (pepper-pomdp .*?)\n    \S", block, re.DOTALL)
+        if shell:
+            commands[name] = shell[0].split()
+            continue
+        entry = re.search(r"entrypoint: (\[.*?\])", block)
+        command = re.search(r"command: (\[.*?\])", block, re.DOTALL)
+        argv = (json.loads(entry[1]) if entry else ["pepper-pomdp"]) + (json.loads(command[1]) if command else [])
+        commands[name] = argv
+    return commands
+
+
+def test_fleet_commands_are_ones_the_programs_accept_and_the_services_share(tmp_path: Path) -> None:
+    from pepper_pomdp.bridge_naoqi.cli import build_parser as bridge_parser
+    from pepper_pomdp.cli import build_parser
+    from pepper_pomdp.config import load_config
+
+    commands = _fleet_commands()
+    assert set(commands) == set(FLEET_SERVICES)
+    for argv in commands.values():
+        if argv[0] == "pepper-pomdp":
+            build_parser(argv[1:]).parse_args(argv[1:])
+        else:
+            assert argv[0] == "pepper-bridge"
+            bridge_parser().parse_args(argv[1:])
+    assert commands["zenoh-router"][:2] == ["pepper-pomdp", "router"]
+    assert commands["view"][:2] == ["pepper-pomdp", "view"]
+    for robot in ("r1", "r2"):
+        bridge = commands[f"pepper-bridge-{robot}"]
+        assert f"tcp://virtual-pepper-{robot}:9559" in bridge and bridge[bridge.index("--robot") + 1] == robot
+    # The configuration every service container writes, then serves: it shares the robots.
+    (written,) = re.findall(r"printf '(.*?)' > /tmp/service.toml", _blocks(FLEET.read_text())["pepper-pomdp"])
+    config = tmp_path / "service.toml"
+    config.write_text(written.replace("\\n", "\n"))
+    loaded = load_config(config)
+    assert loaded.fleet.share is True and loaded.robots == ["*"]
+    assert commands["pepper-pomdp"][commands["pepper-pomdp"].index("--config") + 1] == "/tmp/service.toml"

@@ -23,6 +23,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[3]
 SYSTEMD = REPO / "deploy" / "systemd"
 UNITS = ("pepper-pomdp.service", "pepper-bridge.service", "pepper-router.service")
+#: One service per configuration, for several sharing the robots: pepper-pomdp@a reads service-a.toml.
+TEMPLATE = "pepper-pomdp@.service"
 INSTALL_BIN = "/opt/pepper-pomdp/venv/bin/"
 
 
@@ -108,7 +110,39 @@ def test_systemd_analyze_verify(systemd_analyze: str, tmp_path: Path, name: str,
     assert ours == [], "systemd-analyze verify complained:\n" + "\n".join(ours)
 
 
-@pytest.mark.parametrize("name", UNITS)
+@pytest.mark.parametrize("dropin", [None, "pepper-pomdp-acl.conf", "pepper-pomdp-mtls.conf"])
+@pytest.mark.timeout(60)
+def test_systemd_analyze_verify_the_template_as_an_instance(
+    systemd_analyze: str, tmp_path: Path, dropin: str | None
+) -> None:
+    """``pepper-pomdp@a.service``, from the template beside it, with the service's drop-ins where they
+    go for it (``pepper-pomdp@.service.d/``): systemd accepts them all."""
+    text = (SYSTEMD / TEMPLATE).read_text()
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    for exe in _executables(text):
+        stub = bindir / exe
+        stub.write_text("#!/bin/sh\nexit 0\n")
+        stub.chmod(0o755)
+    (tmp_path / TEMPLATE).write_text(text.replace(INSTALL_BIN, f"{bindir}/"))
+    if dropin is not None:
+        conf_dir = tmp_path / f"{TEMPLATE}.d"
+        conf_dir.mkdir()
+        (conf_dir / dropin).write_text((SYSTEMD / "dropins" / dropin).read_text())
+    result = subprocess.run(
+        [systemd_analyze, "verify", "--man=no", str(tmp_path / "pepper-pomdp@a.service")],
+        capture_output=True,
+        text=True,
+        timeout=50,
+        env={**os.environ, "SYSTEMD_LOG_COLOR": "0", "SYSTEMD_PAGER": ""},
+    )
+    output = result.stdout + result.stderr
+    ours = [line for line in output.splitlines() if "pepper-pomdp@" in line or (dropin and dropin in line)]
+    assert result.returncode == 0, output
+    assert ours == [], "systemd-analyze verify complained:\n" + "\n".join(ours)
+
+
+@pytest.mark.parametrize("name", [*UNITS, TEMPLATE])
 def test_unit_runs_from_the_documented_venv(name: str) -> None:
     unit = _parse_unit(SYSTEMD / name)
     (exec_start,) = [v for v in _values(unit, "Service", "ExecStart") if v]
@@ -117,7 +151,7 @@ def test_unit_runs_from_the_documented_venv(name: str) -> None:
     assert command.removeprefix(INSTALL_BIN) in {"pepper-pomdp", "pepper-bridge"}
 
 
-@pytest.mark.parametrize("name", UNITS)
+@pytest.mark.parametrize("name", [*UNITS, TEMPLATE])
 def test_notify_watchdog_restart(name: str) -> None:
     unit = _parse_unit(SYSTEMD / name)
     assert _one(unit, "Service", "Type") == "notify"
@@ -147,7 +181,7 @@ HARDENING = {
 }
 
 
-@pytest.mark.parametrize("name", UNITS)
+@pytest.mark.parametrize("name", [*UNITS, TEMPLATE])
 def test_hardening(name: str) -> None:
     unit = _parse_unit(SYSTEMD / name)
     for key, value in HARDENING.items():
@@ -182,6 +216,44 @@ def test_dropin_credentials_are_where_the_zenoh_configs_look(dropin: str) -> Non
         config = zenoh.Config.from_file(str(REPO / "deploy" / "zenoh" / f"{who}-client-mtls.json5"))
         assert json.loads(config.get_json("transport/link/tls/connect_private_key")) == landed
         assert source == f"/etc/pepper-pomdp/tls/{name}"
+
+
+#: What an instance of the template has of its own; everything else is the service unit's.
+PER_INSTANCE = {"Description", "ExecStart", "EnvironmentFile", "StateDirectory", "WorkingDirectory"}
+
+
+def test_the_template_is_the_service_unit_but_for_its_configuration() -> None:
+    """Hardening, watchdog, restarts and ordering as pepper-pomdp.service; per instance only its
+    configuration (service-%i.toml), its flags (/etc/default/pepper-pomdp-%i) and its state directory."""
+    single, template = _parse_unit(SYSTEMD / "pepper-pomdp.service"), _parse_unit(SYSTEMD / TEMPLATE)
+    assert single.keys() == template.keys()
+    for section in single:
+        shared = [(k, v) for k, v in single[section] if k not in PER_INSTANCE]
+        assert [(k, v) for k, v in template[section] if k not in PER_INSTANCE] == shared, section
+    assert _one(template, "Service", "ExecStart") == _one(single, "Service", "ExecStart").replace(
+        "/etc/pepper-pomdp/service.toml", "/etc/pepper-pomdp/service-%i.toml"
+    )
+    assert _values(template, "Service", "EnvironmentFile") == [
+        "-/etc/default/pepper-pomdp",
+        "-/etc/default/pepper-pomdp-%i",  # read last: an instance's own flags win
+    ]
+    # Each instance a state directory of its own: a dynamic user per instance, none handed another's files.
+    assert _one(template, "Service", "StateDirectory") == "pepper-pomdp-%i"
+    assert _one(template, "Service", "WorkingDirectory") == "/var/lib/pepper-pomdp-%i"
+    assert "%i" in _one(template, "Unit", "Description")
+
+
+def test_an_instances_command_is_one_serve_accepts() -> None:
+    """``pepper-pomdp@a``'s ExecStart, %i expanded and with the flags an instance's file may add."""
+    import shlex
+
+    from pepper_pomdp.cli import build_parser
+
+    exec_start = _one(_parse_unit(SYSTEMD / TEMPLATE), "Service", "ExecStart")
+    flags = "--metrics-listen 127.0.0.1:9465"
+    argv = shlex.split(exec_start.replace("%i", "a").replace("$PEPPER_SERVICE_ARGS", flags))
+    args = build_parser(argv[1:]).parse_args(argv[1:])
+    assert args.config == "/etc/pepper-pomdp/service-a.toml" and args.metrics_listen == "127.0.0.1:9465"
 
 
 def test_only_the_service_has_a_state_directory() -> None:
