@@ -26,6 +26,7 @@ import json
 import re
 import socket
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import zenoh
@@ -38,6 +39,7 @@ __all__ = [
     "DEFAULT_ENDPOINT",
     "TX_QUEUE_BATCHES",
     "Role",
+    "ZenohFlags",
     "ZenohSpec",
     "add_zenoh_arguments",
     "check_credential_files",
@@ -118,6 +120,29 @@ _JSON5_MESSAGE = re.compile(r'msg: "((?:[^"\\]|\\.)*)"')
 _JSON5_POSITION = re.compile(r"-->\s*(\d+):(\d+)")
 
 
+@dataclass(frozen=True, kw_only=True)
+class ZenohFlags:
+    """What the flags of ``add_zenoh_arguments`` said, for code below the command line."""
+
+    mode: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    zenoh_config: str | None = None
+    no_multicast_scouting: bool = False
+    cfg: tuple[str, ...] = ()
+
+    @classmethod
+    def from_arguments(cls, args: argparse.Namespace) -> ZenohFlags:
+        return cls(
+            mode=args.mode,
+            connect=tuple(args.connect),
+            listen=tuple(args.listen),
+            zenoh_config=args.zenoh_config,
+            no_multicast_scouting=args.no_multicast_scouting,
+            cfg=tuple(args.cfg),
+        )
+
+
 def zenoh_reason(exc: BaseException) -> str:
     """zenoh's error text for a person, on one line: no Rust source locations, no parse diagrams."""
     text = _RUST_LOCATION.sub("", str(exc))
@@ -143,7 +168,7 @@ def _insert(config: zenoh.Config, key: str, value: str, where: str) -> None:
 def zenoh_config(
     role: Role,
     spec: ZenohSpec | None = None,
-    args: argparse.Namespace | None = None,
+    args: argparse.Namespace | ZenohFlags | None = None,
 ) -> zenoh.Config:
     """The zenoh configuration for a program of the given ``role``."""
     # zenoh says why a connection was refused (credentials, certificates) only
@@ -177,7 +202,7 @@ def zenoh_config(
     return config
 
 
-def _apply_flags(config: zenoh.Config, args: argparse.Namespace) -> None:
+def _apply_flags(config: zenoh.Config, args: argparse.Namespace | ZenohFlags) -> None:
     if getattr(args, "mode", None):
         _insert(config, "mode", json.dumps(args.mode), "--mode")
     connect: Sequence[str] = getattr(args, "connect", []) or []
