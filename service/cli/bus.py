@@ -6,18 +6,13 @@ import argparse
 import sys
 import threading
 import time
-from collections.abc import Callable, Coroutine
-from typing import TYPE_CHECKING, Any
 
-import anyio
 import msgspec
 import zenoh
 
-from pepper_pomdp.cli.view import add_view_arguments, make_view, run_unwrapped
-from pepper_pomdp.config import load_config
+from pepper_pomdp.cli.view import add_view_arguments, view_settings
 from pepper_pomdp.errors import ConfigError, EvidenceError
-from pepper_pomdp.runtime.logs import configure_logging
-from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, open_session, zenoh_config
+from pepper_pomdp.runtime.zenoh_config import ZenohFlags, add_zenoh_arguments, open_session, zenoh_config
 from pepper_pomdp.schemas import (
     MODALITIES,
     ActionCommand,
@@ -28,9 +23,7 @@ from pepper_pomdp.schemas import (
     encode,
     keys,
 )
-
-if TYPE_CHECKING:
-    from pepper_pomdp.runtime.metrics import MetricsEndpoint
+from pepper_pomdp.serving import RunningService, ServeSettings
 
 __all__ = ["add_commands"]
 
@@ -104,62 +97,23 @@ def add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
 
 
 def serve_command(args: argparse.Namespace) -> int:
-    from pepper_pomdp.app import DialogueService, load_brain, serve
-
-    config = load_config(args.config)
-    configure_logging(
-        config.log.format if args.log_format == "auto" else args.log_format,
-        args.log_level if args.log_level_given else config.log.level,
-    )
-    zconf = zenoh_config("listen", config.zenoh, args)
-    view = None
-    if args.view_listen:  # its flags are checked before the model loads
-        from pepper_pomdp.view import beside
-
-        view = make_view(beside(zconf), args)
-    metrics = _metrics_endpoint(args)  # checked before the model loads, like the view's flags
-    model, policy = load_brain(config)
-    service = DialogueService(config, zconf, model, policy)
-    if metrics is not None:
-        # Listening from here, so that a bad or taken address is refused in one line before anything starts.
-        metrics.start()
-        service.metrics, service.metrics_listen = metrics, args.metrics_listen
-    recorder = None
-    if args.record:
-        from pepper_pomdp.cli.data import start_service_recorder
-
-        recorder = start_service_recorder(args.record, zconf, config)
-    try:
-        if view is None:
-            anyio.run(serve, service)
-        else:
-            run_unwrapped(lambda: _service_and_view(service.run, view.run_in_thread))
-    finally:
-        if recorder is not None:
-            recorder.stop()
+    RunningService.prepare(serve_settings(args)).run()
     return 0
 
 
-def _metrics_endpoint(args: argparse.Namespace) -> MetricsEndpoint | None:
-    if not args.metrics_listen:
-        if args.metrics_credentials:
-            raise ConfigError("--metrics-credentials goes with --metrics-listen")
-        return None
-    from pepper_pomdp.runtime.access import load_credentials
-    from pepper_pomdp.runtime.metrics import MetricsEndpoint
-
-    users = load_credentials(args.metrics_credentials) if args.metrics_credentials else None
-    return MetricsEndpoint(args.metrics_listen, credentials=users, allow_open=args.allow_open)
-
-
-async def _service_and_view(
-    service: Callable[..., Coroutine[Any, Any, None]], view: Callable[..., Coroutine[Any, Any, None]]
-) -> None:
-    """The service, then the live view beside it once the service listens (it logs "view ready");
-    the view on a thread and an event loop of its own (``View.run_in_thread``)."""
-    async with anyio.create_task_group() as tg:
-        await tg.start(service)
-        await tg.start(view)
+def serve_settings(args: argparse.Namespace) -> ServeSettings:
+    """``serve``'s command line as the settings the running service is made from."""
+    return ServeSettings(
+        config=args.config,
+        log_format=args.log_format,
+        log_level=args.log_level if args.log_level_given else None,
+        zenoh=ZenohFlags.from_arguments(args),
+        record=args.record,
+        metrics_listen=args.metrics_listen,
+        metrics_credentials=args.metrics_credentials,
+        allow_open=args.allow_open,
+        view=view_settings(args) if args.view_listen else None,
+    )
 
 
 # --- inject -----------------------------------------------------------------

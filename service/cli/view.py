@@ -3,23 +3,14 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Awaitable, Callable
-from typing import TYPE_CHECKING
 
 import anyio
-import structlog
-import zenoh
 
-from pepper_pomdp.errors import ConfigError, PepperPomdpError
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
 from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
+from pepper_pomdp.serving import ViewSettings, make_view
 
-if TYPE_CHECKING:
-    from pepper_pomdp.view import View
-
-__all__ = ["DEFAULT_LISTEN", "add_commands", "add_view_arguments", "make_view", "run_unwrapped"]
-
-log = structlog.get_logger("pepper_pomdp.cli")
+__all__ = ["DEFAULT_LISTEN", "add_commands", "add_view_arguments", "view_settings"]
 
 DEFAULT_LISTEN = "127.0.0.1:8470"  # pepper_pomdp.view.DEFAULT_PORT, without importing aiohttp here
 
@@ -85,91 +76,30 @@ def add_view_arguments(parser: argparse.ArgumentParser, *, default: str | None) 
     )
 
 
-def make_view(zconf: zenoh.Config, args: argparse.Namespace) -> View:
-    """The ``View`` these flags ask for; one clear error when aiohttp is missing or a flag is wrong."""
-    from pepper_pomdp.runtime.access import check_exposure, is_loopback, load_credentials
-    from pepper_pomdp.view import View, parse_listen, require_aiohttp, tls_context
-
-    require_aiohttp()
-    host, port = parse_listen(args.view_listen)
-    for flag, value in (
-        ("--view-history", args.view_history),
-        ("--view-max-robots", args.view_max_robots),
-        ("--view-max-memory", args.view_max_memory),
-    ):
-        if value < 1:
-            raise ConfigError(f"{flag} {value}: must be at least 1")
-    if args.view_max_payload < 1024:
-        raise ConfigError(
-            f"--view-max-payload {args.view_max_payload}: must be at least 1024 (a belief snapshot "
-            "of the paper's model is about 1 KB)"
-        )
-    if (args.view_certificate is None) != (args.view_private_key is None):
-        raise ConfigError("--view-certificate and --view-private-key go together")
-    tls = tls_context(args.view_certificate, args.view_private_key) if args.view_certificate else None
-    users = load_credentials(args.view_credentials) if args.view_credentials else None
-    check_exposure(
-        "--view-listen",
-        args.view_listen,
-        host,
-        credentials=users,
-        credentials_flag="--view-credentials",
-        allow_open=args.allow_open,
-    )
-    if not is_loopback(host):
-        if users is None:
-            log.warning(
-                "the view listens beyond loopback without credentials (--allow-open): whoever reaches it "
-                "sees every robot",
-                listen=args.view_listen,
-            )
-        elif tls is None:
-            log.warning(
-                "the view asks for credentials without TLS: they cross the network in clear", listen=args.view_listen
-            )
-    return View(
-        zconf,
-        host,
-        port,
+def view_settings(args: argparse.Namespace) -> ViewSettings:
+    """The view's flags as the settings the view is made from."""
+    return ViewSettings(
+        listen=args.view_listen,
         history=args.view_history,
-        credentials=users,
-        tls=tls,
+        credentials=args.view_credentials,
+        certificate=args.view_certificate,
+        private_key=args.view_private_key,
         max_payload=args.view_max_payload,
         max_robots=args.view_max_robots,
-        max_bytes=args.view_max_memory * 1024 * 1024,
+        max_memory=args.view_max_memory,
+        allow_open=args.allow_open,
     )
-
-
-def run_unwrapped(main: Callable[[], Awaitable[None]]) -> None:
-    """``anyio.run(run_until_signalled, main)``, with an expected error raised as itself, not
-    inside the task groups' exception group, so that the command line reports it in one line."""
-    try:
-        anyio.run(run_until_signalled, main)
-    except Exception as exc:
-        expected = _expected_in(exc)
-        if expected is None:
-            raise
-        raise expected from None
-
-
-def _expected_in(exc: BaseException) -> PepperPomdpError | None:
-    if isinstance(exc, PepperPomdpError):
-        return exc
-    for inner in getattr(exc, "exceptions", ()):  # an exception group
-        if (found := _expected_in(inner)) is not None:
-            return found
-    return None
 
 
 def view_command(args: argparse.Namespace) -> int:
-    view = make_view(zenoh_config("connect", None, args), args)
+    view = make_view(zenoh_config("connect", None, args), view_settings(args))
 
     async def main() -> None:
         async with anyio.create_task_group() as tg:
             url = await tg.start(view.run)
             print(f"view on {url}  (Ctrl-C to stop)", flush=True)
 
-    run_unwrapped(main)
+    anyio.run(run_until_signalled, main)  # an expected failure inside is said by the command's edge
     return 0
 
 

@@ -3,6 +3,10 @@
 A ``PepperPomdpError`` (every expected failure) is printed as one line on
 stderr, ``PROG: error: MESSAGE``, with exit status 1; Ctrl-C is 130; anything
 else is a bug and keeps its traceback.
+
+This is the one place an exception group is taken apart: the long-lived
+commands (``serve``, ``view``, ``record``, the bridge) let the groups of
+their task groups come up to here as they are.
 """
 
 from __future__ import annotations
