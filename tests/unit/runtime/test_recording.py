@@ -153,7 +153,7 @@ def test_not_a_recording_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_the_services_settings_are_kept_in_every_file_and_read_back(tmp_path: Path) -> None:
-    from pepper_pomdp.cli.data import _recorded_settings
+    from pepper_pomdp.cli.replay import recorded_settings
     from pepper_pomdp.config import parse_config
     from pepper_pomdp.runtime.recording import SERVICE_METADATA
 
@@ -166,9 +166,9 @@ def test_the_services_settings_are_kept_in_every_file_and_read_back(tmp_path: Pa
         writer.write(speech(2))
     recordings = [read_recording(path) for path in writer.files]
     assert len(recordings) == 2 and all(r.metadata[SERVICE_METADATA] == meta for r in recordings)
-    again = _recorded_settings(recordings[1:])
+    again = recorded_settings(recordings[1:])
     assert again is not None and again.turns.window == {"default": 0.25, "speech": 0.75}
     assert again.source == "demo.toml"
     with RecordingWriter(tmp_path / "plain") as plain:  # as `pepper-pomdp record` writes: no settings
         plain.write(speech(3))
-    assert _recorded_settings([read_recording(p) for p in plain.files]) is None
+    assert recorded_settings([read_recording(p) for p in plain.files]) is None
