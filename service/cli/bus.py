@@ -120,7 +120,7 @@ def serve_settings(args: argparse.Namespace) -> ServeSettings:
 
 
 def _open(args: argparse.Namespace) -> zenoh.Session:
-    return open_session(zenoh_config("connect", None, args))
+    return open_session(zenoh_config("connect", None, ZenohFlags.from_arguments(args)))
 
 
 def _matching(status: object) -> bool:

@@ -13,7 +13,7 @@ from pepper_pomdp.cli.recording_arguments import robot_argument
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
 from pepper_pomdp.runtime.recorder import Recorder
 from pepper_pomdp.runtime.rotation import DEFAULT_MAX_DURATION, DEFAULT_MAX_SIZE, FileRotation
-from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
+from pepper_pomdp.runtime.zenoh_config import ZenohFlags, add_zenoh_arguments, zenoh_config
 from pepper_pomdp.schemas import keys
 
 __all__ = ["add_record_command", "add_rotation_arguments", "file_rotation"]
@@ -102,7 +102,7 @@ def record_command(args: argparse.Namespace) -> int:
 def _recorder_config(args: argparse.Namespace) -> zenoh.Config:
     """A zenoh client by default: the peer it connects to (the service, a router) serves it everything
     that passes through it, and no other peer needs a link to the recorder."""
-    config = zenoh_config("connect", None, args)
+    config = zenoh_config("connect", None, ZenohFlags.from_arguments(args))
     if not args.mode and not args.zenoh_config:
         config.insert_json5("mode", '"client"')
     return config

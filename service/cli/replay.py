@@ -24,7 +24,7 @@ from pepper_pomdp.cli.recording_arguments import (
 )
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.recording import SERVICE_METADATA, Entry, Recording, RecordingError
-from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, open_session, zenoh_config
+from pepper_pomdp.runtime.zenoh_config import ZenohFlags, add_zenoh_arguments, open_session, zenoh_config
 from pepper_pomdp.schemas import keys
 
 if TYPE_CHECKING:
@@ -152,7 +152,7 @@ def replay_command(args: argparse.Namespace) -> int:
 
 
 def _session(args: argparse.Namespace) -> zenoh.Session:
-    return open_session(zenoh_config("connect", None, args))
+    return open_session(zenoh_config("connect", None, ZenohFlags.from_arguments(args)))
 
 
 def _check(args: argparse.Namespace, recordings: list[Recording], recorded: ServiceConfig | None) -> int:

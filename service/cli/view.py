@@ -7,7 +7,7 @@ import argparse
 import anyio
 
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
-from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
+from pepper_pomdp.runtime.zenoh_config import ZenohFlags, add_zenoh_arguments, zenoh_config
 from pepper_pomdp.serving import ViewSettings, make_view
 
 __all__ = ["DEFAULT_LISTEN", "add_commands", "add_view_arguments", "view_settings"]
@@ -92,7 +92,7 @@ def view_settings(args: argparse.Namespace) -> ViewSettings:
 
 
 def view_command(args: argparse.Namespace) -> int:
-    view = make_view(zenoh_config("connect", None, args), view_settings(args))
+    view = make_view(zenoh_config("connect", None, ZenohFlags.from_arguments(args)), view_settings(args))
 
     async def main() -> None:
         async with anyio.create_task_group() as tg:
