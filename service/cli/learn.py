@@ -1,4 +1,4 @@
-"""The ``learn`` subcommand: a model's transition and observation tables (and the turn timing) learned from recordings."""
+"""The ``learn`` subcommand: the tables of a model (T, Z) and the turn timing, learned from recordings."""
 
 from __future__ import annotations
 

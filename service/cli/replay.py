@@ -1,4 +1,4 @@
-"""The ``replay`` subcommand: a recording played into a running service or onto the bus, or checked against a fresh service.
+"""The ``replay`` subcommand: a recording played into a running service or onto the bus, or checked afresh.
 
 ``--check`` needs no bus: a fresh dialogue on a simulated clock gets what the
 recorded service got, and every turn decided otherwise is printed, so that a
