@@ -344,6 +344,31 @@ def test_d_services_sharing_the_robots_see_each_other_and_the_bridges_see_them(a
         token.undeclare()
 
 
+def test_d_several_service_instances_with_the_one_service_user_see_each_other_and_no_watcher_does(
+    acl_sessions, acl_configs
+) -> None:
+    """deploy/README.md (f): every instance authenticates as pepper-service; each holds its sharing token
+    and sees the others', and the bridges see them all. A watcher is given none of them (so a live
+    view through this router shows no owners)."""
+    s = acl_sessions
+    with zenoh.open(acl_configs["service"]) as second:  # another instance, the same user and password
+        by_first, by_second, by_bridge, by_watcher = Inbox(), Inbox(), Inbox(), Inbox()
+        for session, inbox in ((s["service"], by_first), (second, by_second), (s["bridge"], by_bridge)):
+            session.liveliness().declare_subscriber("pepper/@service/*/shared", inbox, history=True)
+        s["watch"].liveliness().declare_subscriber("pepper/@service/*/shared", by_watcher, history=True)
+        first_token = s["service"].liveliness().declare_token("pepper/@service/aaaa0001/shared")
+        second_token = second.liveliness().declare_token("pepper/@service/bbbb0002/shared")
+        both = {"pepper/@service/aaaa0001/shared", "pepper/@service/bbbb0002/shared"}
+        try:
+            for inbox in (by_first, by_second, by_bridge):
+                assert inbox.wait_for(lambda items: both <= {i.key for i in items}, 10), inbox.items
+            time.sleep(MARGIN)
+            assert by_watcher.items == []
+        finally:
+            first_token.undeclare()
+            second_token.undeclare()
+
+
 def test_d_a_sharing_service_reads_every_robots_beliefs(acl_sessions, acl_configs) -> None:
     s, c = acl_sessions, acl_configs
     beliefs = Inbox()

@@ -323,3 +323,31 @@ def test_fleet_commands_are_ones_the_programs_accept_and_the_services_share(tmp_
     loaded = load_config(config)
     assert loaded.fleet.share is True and loaded.robots == ["*"]
     assert commands["pepper-pomdp"][commands["pepper-pomdp"].index("--config") + 1] == "/tmp/service.toml"
+
+
+def test_the_guides_fleet_commands_scale_the_service_of_the_fleet_file() -> None:
+    """deploy/README.md's compose.fleet.yaml commands (and the file's own): ``up`` with ``--scale`` of a
+    service the file has, the file given by its path from the checkout."""
+    import shlex
+
+    from tests.support.docs_blocks import page_blocks
+
+    lines = [
+        line
+        for block in page_blocks("deploy/README.md")
+        if block.options.get("by") == "tests/system/deploy/test_deploy_docker.py"
+        for line in block.commands()
+    ]
+    lines += [line.lstrip("# ").split("   #")[0] for line in FLEET.read_text().splitlines() if "--scale" in line]
+    assert len(lines) >= 5
+    scales = set()
+    for line in lines:
+        argv = shlex.split(line)
+        assert argv[:4] == ["docker", "compose", "-f", "deploy/docker/compose.fleet.yaml"], line
+        assert (REPO / argv[3]).is_file() and argv[4] == "up"
+        (scale,) = [a for a in argv if a.startswith("pepper-pomdp=")]
+        assert argv[argv.index(scale) - 1] == "--scale"
+        service, _, count = scale.partition("=")
+        assert service in _blocks(FLEET.read_text()) and int(count) >= 1
+        scales.add(int(count))
+    assert {1, 2, 3} <= scales  # up, one more, and down to one

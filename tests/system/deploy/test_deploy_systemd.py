@@ -383,3 +383,104 @@ def test_router_dropins_point_the_router_at_its_credential(dropin: str) -> None:
     config, _ = build_router_config(args)
     key = "transport/auth/usrpwd/dictionary_file" if topology == "acl" else "transport/link/tls/listen_private_key"
     assert json.loads(config.get_json(key)) == f"/run/credentials/pepper-router.service/{name}"
+
+
+# --- deploy/README.md, (f) more than one service: its commands, run against a scratch /etc ---------
+
+README = REPO / "deploy" / "README.md"
+
+
+def _fleet_blocks() -> list[str]:
+    """The shell blocks of section (f) that this file runs (the ones it is named to run)."""
+    from tests.support.docs_blocks import page_blocks
+
+    section = README.read_text().split("### (f) More than one service", 1)[1].split("\n## ", 1)[0]
+    return [
+        b.text
+        for b in page_blocks("deploy/README.md")
+        if b.options.get("by") == "tests/system/deploy/test_deploy_systemd.py" and b.text in section
+    ]
+
+
+def _run_as_root_on(root: Path, text: str) -> list[list[str]]:
+    """A block's commands with /etc under ``root``, the checkout for /opt/pepper-pomdp/src, sudo running
+    the command as it is and systemctl recording what it was asked; the systemctl calls."""
+    bindir = root / "bin"
+    bindir.mkdir(exist_ok=True)
+    (bindir / "sudo").write_text('#!/bin/sh\nexec "$@"\n')
+    (bindir / "systemctl").write_text(f'#!/bin/sh\necho "$@" >> {root}/systemctl.log\n')
+    for stub in ("sudo", "systemctl"):
+        (bindir / stub).chmod(0o755)
+    script = text.replace("/opt/pepper-pomdp/src/", f"{REPO}/").replace("/etc/", f"{root}/etc/")
+    result = subprocess.run(
+        ["bash", "-euo", "pipefail", "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env={**os.environ, "PATH": f"{bindir}:{os.environ['PATH']}"},
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    log = root / "systemctl.log"
+    return [line.split() for line in log.read_text().splitlines()] if log.exists() else []
+
+
+def test_the_guides_commands_for_more_than_one_service_install_instances_that_share(tmp_path: Path) -> None:
+    """Section (f) of deploy/README.md, run: the template installed, one configuration per instance that
+    shares the robots, a metrics port each, and the instances enabled; then (d)'s drop-in where the
+    template reads it and each configuration naming where its instance gets the client file; then (e)'s
+    client file per instance, naming where its instance gets the key."""
+    import shlex
+
+    import msgspec
+    import zenoh
+
+    from pepper_pomdp.cli import build_parser
+    from pepper_pomdp.config import load_config
+
+    install, acl, mtls = _fleet_blocks()
+    etc = tmp_path / "etc"
+    for folder in ("pepper-pomdp/zenoh", "default", "systemd/system"):
+        (etc / folder).mkdir(parents=True)
+    shutil.copy(REPO / "deploy" / "config" / "service.toml", etc / "pepper-pomdp" / "service.toml")
+    shutil.copy(REPO / "deploy" / "zenoh" / "service-client-mtls.json5", etc / "pepper-pomdp" / "zenoh")
+
+    calls = _run_as_root_on(tmp_path, install)
+    assert (etc / "systemd" / "system" / TEMPLATE).read_text() == (SYSTEMD / TEMPLATE).read_text()
+    assert ["enable", "--now", "pepper-pomdp@a.service", "pepper-pomdp@b.service"] in calls
+    assert ["disable", "--now", "pepper-pomdp.service"] in calls  # the single service does not run beside them
+    exec_start = _one(_parse_unit(SYSTEMD / TEMPLATE), "Service", "ExecStart")
+    ports = set()
+    for name in ("a", "b"):
+        config = etc / "pepper-pomdp" / f"service-{name}.toml"
+        assert f"/etc/pepper-pomdp/service-{name}.toml" == exec_start.split("--config ")[1].split()[0].replace(
+            "%i", name
+        )
+        assert load_config(config).fleet.share is True
+        (line,) = (etc / "default" / f"pepper-pomdp-{name}").read_text().splitlines()
+        variable, _, flags = line.partition("=")
+        assert variable == "PEPPER_SERVICE_ARGS" and "-/etc/default/pepper-pomdp-%i" in _values(
+            _parse_unit(SYSTEMD / TEMPLATE), "Service", "EnvironmentFile"
+        )
+        argv = shlex.split(exec_start.replace("%i", name).replace("$PEPPER_SERVICE_ARGS", flags))
+        ports.add(build_parser(argv[1:]).parse_args(argv[1:]).metrics_listen)
+    assert len(ports) == 2  # one metrics port each
+
+    _run_as_root_on(tmp_path, acl)
+    dropin = etc / "systemd" / "system" / f"{TEMPLATE}.d" / "zenoh-acl.conf"
+    assert dropin.read_text() == (SYSTEMD / "dropins" / "pepper-pomdp-acl.conf").read_text()
+    (credential,) = _values(_parse_unit(dropin), "Service", "LoadCredential")
+    for name in ("a", "b"):
+        settings = msgspec.toml.decode((etc / "pepper-pomdp" / f"service-{name}.toml").read_bytes())
+        # systemd puts an instance's credentials in /run/credentials/<its unit's full name>/
+        assert settings["zenoh"]["config"] == f"/run/credentials/pepper-pomdp@{name}.service/{credential.split(':')[0]}"
+        assert settings["fleet"]["share"] is True
+
+    _run_as_root_on(tmp_path, mtls)
+    (key,) = _values(_parse_unit(SYSTEMD / "dropins" / "pepper-pomdp-mtls.conf"), "Service", "LoadCredential")
+    for name in ("a", "b"):
+        client = etc / "pepper-pomdp" / "zenoh" / f"service-client-mtls-{name}.json5"
+        config = zenoh.Config.from_file(str(client))
+        landed = f"/run/credentials/pepper-pomdp@{name}.service/{key.split(':')[0]}"
+        assert json.loads(config.get_json("transport/link/tls/connect_private_key")) == landed
+        settings = msgspec.toml.decode((etc / "pepper-pomdp" / f"service-{name}.toml").read_bytes())
+        assert settings["zenoh"]["config"] == str(client)  # /etc/... on the host: here, the scratch /etc
