@@ -479,8 +479,8 @@ def test_the_guides_commands_for_more_than_one_service_install_instances_that_sh
     (key,) = _values(_parse_unit(SYSTEMD / "dropins" / "pepper-pomdp-mtls.conf"), "Service", "LoadCredential")
     for name in ("a", "b"):
         client = etc / "pepper-pomdp" / "zenoh" / f"service-client-mtls-{name}.json5"
-        config = zenoh.Config.from_file(str(client))
+        zconf = zenoh.Config.from_file(str(client))
         landed = f"/run/credentials/pepper-pomdp@{name}.service/{key.split(':')[0]}"
-        assert json.loads(config.get_json("transport/link/tls/connect_private_key")) == landed
+        assert json.loads(zconf.get_json("transport/link/tls/connect_private_key")) == landed
         settings = msgspec.toml.decode((etc / "pepper-pomdp" / f"service-{name}.toml").read_bytes())
         assert settings["zenoh"]["config"] == str(client)  # /etc/... on the host: here, the scratch /etc

@@ -8,6 +8,7 @@ import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -180,3 +181,61 @@ def test_the_metrics_count_the_sharing_services_the_fleet_knows() -> None:
     assert gauges(endpoint)["pepper_pomdp_services_sharing"] == 0
     endpoint.fleet = None  # not given one: the gauge is left out rather than guessed
     assert "pepper_pomdp_services_sharing" not in gauges(endpoint)
+
+
+def test_the_live_view_shows_which_sharing_service_serves_each_robot(tmp_path: Path, probe: tuple[Probe, int]) -> None:
+    """Two real sharing services and `pepper-pomdp view` on the same bus: /api/fleet gives each robot the
+    owner rendezvous hashing gives it (the one whose commands it gets), and when one service stops, the
+    other for every robot."""
+    import json
+
+    pytest.importorskip("aiohttp", reason="the view needs aiohttp (the view extra)")
+    bus, probe_at = probe
+    for robot in ROBOTS:
+        bus.bridge(robot, answer="done")
+    port_a, port_b, page = free_port(), free_port(), free_port()
+    b = serve(tmp_path, IDS[1], probe_at, port_b)
+    a = serve(tmp_path, IDS[0], probe_at, port_a, also=port_b)
+    view = Process(
+        [
+            sys.executable,
+            "-m",
+            "pepper_pomdp",
+            "view",
+            "--view-listen",
+            f"127.0.0.1:{page}",
+            "--connect",
+            f"tcp/127.0.0.1:{probe_at}",
+        ],
+        ready="view on",
+        stream="stdout",
+    )
+    fleet: dict[str, Any] = {}
+
+    def shows(owners: dict[str, str], counts: dict[str, int]) -> bool:
+        with urllib.request.urlopen(f"http://127.0.0.1:{page}/api/fleet", timeout=5) as response:
+            fleet.update(json.loads(response.read()))
+        robots = {r["robot"]: r["owner"] for r in fleet["robots"]}
+        services = {s["service"]: s["robots"] for s in fleet["services"]}
+        return robots == owners and services == counts
+
+    try:
+        b.wait_line(lambda line: "services sharing the robots changed" in line, 10, what="a seen by b")
+        owners = {r: str(owner(r, IDS)) for r in ROBOTS}
+        counts = {zid: sum(o == zid for o in owners.values()) for zid in IDS}
+        try:
+            wait(lambda: shows(owners, counts), 10, "each robot's owner in the view")
+        finally:
+            print(fleet)  # noqa: T201 - what the view said, should it fail
+        for modality, body in PAPER_TURNS[:1]:
+            for robot in ROBOTS:
+                bus.put(robot, modality, body)
+        wait(lambda: all(bus.of(r, "cmd") for r in ROBOTS), 10, "a command for every robot")
+        for robot in ROBOTS:
+            assert {c["service"] for c in bus.of(robot, "cmd")} == {owners[robot]}  # the owner shown sends them
+        a.stop()
+        wait(lambda: shows(dict.fromkeys(ROBOTS, IDS[1]), {IDS[1]: len(ROBOTS)}), 10, "the one left serves all")
+    finally:
+        view.stop()
+        a.stop()
+        b.stop()
