@@ -98,11 +98,14 @@ class Owners:
         if cached is not None and cached[0] == inputs:
             return cached[1]
         found: Found = (None, None)
-        if robot.service is not False:  # a robot whose service token went is served by nobody
-            if self.sharing:
-                found = (rendezvous_owner(robot.robot, self.sharing), "shared")
-            elif robot.commanded_by is not None:
-                found = (robot.commanded_by, "command")
+        # Served: its service token is up, or (not seen either way) a command was sent to it. A robot
+        # whose token went is served by nobody, and one seen only by its bridge's report may be
+        # waiting for room: the rule would give it an owner that does not serve it.
+        served = robot.service is True or (robot.service is None and robot.commanded_by is not None)
+        if served and self.sharing:
+            found = (rendezvous_owner(robot.robot, self.sharing), "shared")
+        elif served and robot.commanded_by is not None:
+            found = (robot.commanded_by, "command")
         robot.owner_cache = (inputs, found)
         return found
 
@@ -120,8 +123,8 @@ class Owners:
                 counts[found] = counts.get(found, 0) + 1
         ranked = sorted(counts.items(), key=lambda item: (-item[1], item[0]))[:MAX_SERVICES]
         listed = [
-            {"service": service, "short": short_id(service), "robots": robots, "shared": service in self.sharing}
-            for service, robots in ranked
+            {"service": service, "short": short_id(service), "robots": count, "shared": service in self.sharing}
+            for service, count in ranked
         ]
         self._services = (self.version, listed)
         return listed

@@ -78,6 +78,20 @@ def test_a_robot_whose_service_token_went_is_served_by_nobody() -> None:
     fleet.on_alive(keys.alive("r1", "service"), False, now=2.0)
     assert fleet.owner(fleet.robots["r1"]) == (None, None)
     assert fleet.services() == [{"service": A, "short": A[:8], "robots": 0, "shared": True}]
+    fleet.on_alive(keys.alive("r1", "service"), True, now=3.0)
+    assert fleet.owner(fleet.robots["r1"]) == (A, "shared")
+    assert fleet.services()[0]["robots"] == 1
+
+
+def test_a_robot_seen_only_by_its_bridges_report_has_no_owner_however_many_share() -> None:
+    """Waiting for room, say: the rule would give it an owner, but nobody serves it yet. Once a command
+    is sent to it, someone does, token seen or not."""
+    fleet = Fleet()
+    fleet.on_member(keys.service_member(A), True)
+    assert fleet.on_sample(keys.bridge_state("r1"), b'{"robot": "r1", "asr": "listening"}', now=1.0) == "r1"
+    assert fleet.robots["r1"].service is None and fleet.owner(fleet.robots["r1"]) == (None, None)
+    fleet.on_sample(keys.command("r1"), command("r1", "c1", A), now=2.0)
+    assert fleet.owner(fleet.robots["r1"]) == (A, "shared")
 
 
 def test_a_flood_of_forged_service_ids_is_bounded() -> None:
