@@ -23,10 +23,13 @@
 - Services that share the robots (``[fleet] share``) hold
   ``pepper/@service/{id}/shared`` and put their id in each command
   (``ActionCommand.service``). A command that names a service is carried out
-  only if that service is the one rendezvous hashing over the sharing services
-  the bridge sees gives its robot (``schemas.ownership``), so a service that
-  lost the robot, or thinks it got it too early, is not obeyed: such a command
-  is dropped, counted (``not_owner``) and logged at most once a minute. A
+  only if that service is the one that serves the robot now by the rule the
+  services follow (``schemas.ownership.Owners``: rendezvous hashing over the
+  sharing services the bridge sees, and a robot changing hands stays with the
+  service finishing its turn until its ``Handover`` on
+  ``pepper/{robot}/state/owner``), so a service that lost the robot, or thinks
+  it got it too early, is not obeyed: such a command is dropped, counted
+  (``not_owner``) and logged at most once a minute. A
   command id already seen (of the last ``RECENT_COMMAND_IDS``) is dropped and
   counted (``duplicate``). A command that names no service is taken as before.
 - When no service is up for this robot for ``service_wait`` seconds, the
@@ -68,11 +71,12 @@ from pepper_pomdp.schemas import (
     OBSERVATION_TYPES,
     ActionCommand,
     ActionResult,
+    Handover,
     decoder_for,
     encode,
     keys,
 )
-from pepper_pomdp.schemas.ownership import owner
+from pepper_pomdp.schemas.ownership import Owners
 
 from .catalogue import animation_allowed
 from .config import BridgeConfig
@@ -88,7 +92,7 @@ _SERVICE_WARNING_PERIOD_S = 60.0
 #: The service's own liveliness tokens (``pepper_pomdp.app.SERVICE_TOKEN_PREFIX``).
 _SERVICE_TOKENS = f"{keys.PREFIX}/@service/*"
 #: The tokens of the services that share the robots.
-_SHARING_TOKENS = keys.service_member("*")
+_SHARING_TOKENS = (keys.service_member("*"), keys.service_leaving("*"))
 #: Ids of the commands carried out lately, remembered to drop one that comes again.
 RECENT_COMMAND_IDS = 1024
 
@@ -143,8 +147,8 @@ class Bridge(Hearing):
             "not_owner": 0,
             "duplicate": 0,
         }
-        #: The services that share the robots, as their tokens say, and the ids of recent commands.
-        self.sharing: set[str] = set()
+        #: Who serves the robot when services share the robots, and the ids of recent commands.
+        self.owners = Owners(assume_before=False)
         self._recent: dict[str, None] = {}
         self._not_owner_logged = float("-inf")
         self.log = log.bind(robot=self.robot)
@@ -172,7 +176,9 @@ class Bridge(Hearing):
             on_matching(presence.matching_status)
             bus.subscribe(keys.catalogue(self.robot), "catalogue")
             bus.watch_liveliness(_SERVICE_TOKENS)
-            bus.watch_liveliness(_SHARING_TOKENS)
+            for pattern in _SHARING_TOKENS:
+                bus.watch_liveliness(pattern)
+            bus.subscribe(keys.handover(self.robot), "handover")
             self._fetch_wanted = anyio.Event()
             self._fetch_wanted.set()  # at start
             self._give_vocabulary(self.in_use.vocabulary)
@@ -223,13 +229,12 @@ class Bridge(Hearing):
             self._command(bus, item.payload)
         elif item.kind == "catalogue":  # a service announces its catalogue: fetch it (the query's reply is used)
             self._want_catalogue()
+        elif item.kind == "handover":
+            self._handover(item.payload)
         elif item.kind == "alive":
-            member = keys.service_member_id(item.key)
-            if member is not None:
-                if item.alive:
-                    self.sharing.add(member)
-                else:
-                    self.sharing.discard(member)
+            token = keys.service_token(item.key)
+            if token is not None:
+                self.owners.token(token[0], token[1], item.alive, time.monotonic())
                 return
             if item.key.startswith(_SERVICE_TOKENS[:-1]):
                 if item.alive:  # a service started: it may serve this robot from its first input on
@@ -338,7 +343,7 @@ class Bridge(Hearing):
     def _obeyed(self, command: ActionCommand) -> bool:
         """False for a command from a service that does not serve this robot now, or one carried out before."""
         if command.service is not None:
-            serving = owner(self.robot, self.sharing)
+            serving = self.owners.owner(self.robot, time.monotonic())
             if command.service != serving:
                 self.counts["not_owner"] += 1
                 now = time.monotonic()
@@ -359,7 +364,20 @@ class Bridge(Hearing):
                 "command already carried out: dropped", id=short(command.id), dropped=self.counts["duplicate"]
             )
             return False
+        if command.service is not None:
+            self.owners.serving(self.robot, command.service)  # the one it obeys, for the next change
         return True
+
+    def _handover(self, payload: bytes) -> None:
+        """A service handed this robot to another, at a turn boundary: the other is obeyed from now on."""
+        try:
+            handover = decoder_for(Handover).decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            self.log.warning("hand-over not readable: ignored", error=short(str(exc), 200))
+            return
+        if handover.robot == self.robot:
+            self.owners.handed_over(self.robot, handover.previous, handover.service)
+            self.log.info("robot handed over", service=short(handover.service), previous=short(handover.previous))
 
     def _carried_out(self, command_id: str) -> None:
         """Remember ``command_id``: the same command coming again is not carried out twice."""

@@ -191,6 +191,21 @@ MESSAGES: tuple[MessageSpec, ...] = (
         ),
     ),
     MessageSpec(
+        "handover",
+        m.Handover,
+        (keys.handover("{robot}"),),
+        (
+            {
+                "robot": "r1",
+                "service": "8d2f0c7a1b3e4d5f",
+                "previous": "1c9e8b7a6d5f4e3d",
+                "turn": 4,
+                "taken_until": 1700000003.25,
+                "stamp": 1700000003.4,
+            },
+        ),
+    ),
+    MessageSpec(
         "liveliness",
         m.Liveliness,
         (keys.alive("{robot}", "service"), keys.alive("{robot}", "bridge")),

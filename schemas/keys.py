@@ -41,8 +41,11 @@ __all__ = [
     "robot_of",
     "service",
     "service_health",
+    "handover",
+    "service_leaving",
     "service_member",
     "service_member_id",
+    "service_token",
 ]
 
 PREFIX = "pepper"
@@ -123,12 +126,30 @@ def service_member(zid: str) -> str:
     return f"{service(zid)}/shared"
 
 
+def service_leaving(zid: str) -> str:
+    """The liveliness token of a sharing service that is stopping: it hands its robots over,
+    each at a turn boundary, and takes none (``schemas.ownership``)."""
+    return f"{service(zid)}/leaving"
+
+
+def service_token(key: str) -> tuple[str, str] | None:
+    """(zenoh id, "shared" or "leaving") for a ``service_member`` or ``service_leaving`` key; None otherwise."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == PREFIX and parts[1] == "@service" and parts[3] in ("shared", "leaving"):
+        if parts[2]:
+            return parts[2], parts[3]
+    return None
+
+
 def service_member_id(key: str) -> str | None:
     """The zenoh id in a ``service_member`` key; None if ``key`` is not one."""
-    parts = key.split("/")
-    if len(parts) == 4 and parts[0] == PREFIX and parts[1] == "@service" and parts[3] == "shared" and parts[2]:
-        return parts[2]
-    return None
+    token = service_token(key)
+    return token[0] if token is not None and token[1] == "shared" else None
+
+
+def handover(robot: str) -> str:
+    """Where a sharing service says it has handed ``robot`` to another (``Handover``)."""
+    return f"{PREFIX}/{robot}/state/owner"
 
 
 def catalogue(robot: str) -> str:

@@ -27,6 +27,7 @@ __all__ = [
     "DistanceObservation",
     "EmotionObservation",
     "ExpressionScores",
+    "Handover",
     "Liveliness",
     "Message",
     "Observation",
@@ -190,6 +191,23 @@ class BeliefSnapshot(Message):
     value: float | None = None
     command_id: str | None = None
     evidence: dict[str, str | dict[str, float]] = msgspec.field(default_factory=dict)
+
+
+class Handover(Message):
+    """A sharing service hands a robot to the one that now gets it, at a turn boundary.
+
+    ``previous`` served ``robot`` up to ``turn`` (its last turn, whose snapshot is
+    ``snapshot``); ``service`` serves it from now on, from that snapshot, and skips
+    the readings stamped up to ``taken_until`` (the previous service weighed them).
+    Bridges obey ``previous`` until this comes (``schemas.ownership.Owners``).
+    """
+
+    robot: NonEmpty
+    service: NonEmpty
+    previous: NonEmpty
+    turn: Annotated[int, msgspec.Meta(ge=0)]
+    snapshot: BeliefSnapshot | None = None
+    taken_until: float | None = None
 
 
 # --- the bridge's own state ----------------------------------------------------

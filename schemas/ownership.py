@@ -9,14 +9,30 @@ each instance gets a weight per robot (a hash of both ids) and the heaviest
 serves it (highest random weight, Thaler and Ravishankar 1998). The split is
 even in expectation, and when an instance joins or leaves only the robots it
 takes or held change hands; every other robot stays where it is.
+
+``Owners`` adds time: a robot that changes hands between two live services
+stays with the one serving it until that one hands it over at a turn
+boundary (``Handover``), or for ``HANDOVER_WAIT`` seconds at most (a service
+that hangs, or is cut off, hands nothing over). Services and bridges follow it
+alike, so a bridge obeys the service that still finishes a turn, not the one
+that will serve the next.
 """
 
 from __future__ import annotations
 
 import hashlib
+from collections import OrderedDict
 from collections.abc import Iterable
 
-__all__ = ["owner", "weight"]
+__all__ = ["HANDOVER_WAIT", "HAND_OVER_BY", "Owners", "owner", "weight"]
+
+#: Seconds a robot stays with the live service that served it after it changed hands, at most.
+HANDOVER_WAIT = 3.0
+#: Seconds after a change by which a service hands over what it no longer gets, turn finished or not:
+#: before anyone stops waiting for it (``HANDOVER_WAIT``), so that two never serve one robot.
+HAND_OVER_BY = 2.0
+#: Robots whose current service is remembered, at most (the least recently told forgotten).
+OWNERS_REMEMBERED = 4096
 
 
 def weight(instance: str, robot: str) -> int:
@@ -36,3 +52,92 @@ def owner(robot: str, instances: Iterable[str]) -> str | None:
         if best is None or candidate > best:
             best = candidate
     return None if best is None else best[1]
+
+
+class Owners:
+    """Who serves each robot now, hand-overs included: one rule for services and bridges.
+
+    ``token`` feeds it the liveliness of the services' ``shared`` and ``leaving``
+    tokens (``schemas.keys.service_token``): the services that share and are not
+    leaving are the *members*, and rendezvous hashing over them gives each
+    robot's next owner. A robot's current owner is the service last known to
+    serve it (``serving``, ``handed_over``), else (``assume_before``) the owner
+    before the last change of members. While that one is alive and ``wait``
+    seconds have not passed since the change, it keeps the robot; then, or once
+    it hands the robot over, or when it is gone, the next owner has it.
+
+    A bridge passes ``assume_before=False``: the tokens it finds on starting
+    come one by one, and are no change of hands; it learns who serves its robot
+    from the commands it obeys.
+    """
+
+    def __init__(self, wait: float = HANDOVER_WAIT, *, assume_before: bool = True) -> None:
+        self.wait = wait
+        self.assume_before = assume_before
+        self._shared: set[str] = set()
+        self._leaving: set[str] = set()
+        self.members: frozenset[str] = frozenset()
+        self._before: frozenset[str] = frozenset()
+        self.changed_at = float("-inf")
+        self._current: OrderedDict[str, str] = OrderedDict()
+
+    def token(self, service: str, kind: str, alive: bool, now: float) -> bool:
+        """A ``shared`` or ``leaving`` token of ``service`` came or went; True when the members changed."""
+        if kind == "shared":
+            if alive:
+                self._shared.add(service)
+            else:  # gone: a service that left never comes back under the same id
+                self._shared.discard(service)
+                self._leaving.discard(service)
+        elif alive:
+            self._leaving.add(service)
+        # A leaving token that goes while its sharing token stays is a session closing token by token.
+        members = frozenset(self._shared - self._leaving)
+        if members == self.members:
+            return False
+        self._before, self.members, self.changed_at = self.members, members, now
+        return True
+
+    def alive(self, service: str) -> bool:
+        """Whether ``service`` holds its sharing token (leaving or not)."""
+        return service in self._shared
+
+    def next_owner(self, robot: str) -> str | None:
+        """The member rendezvous hashing gives ``robot``: its owner once any hand-over is done."""
+        return owner(robot, self.members)
+
+    def owner(self, robot: str, now: float) -> str | None:
+        """The service that serves ``robot`` at ``now``."""
+        after = owner(robot, self.members)
+        current = self._current.get(robot)
+        if current is None and self.assume_before:
+            current = owner(robot, self._before)
+        if current is None or current == after:
+            return after
+        if current in self._shared and now < self.changed_at + self.wait:
+            return current  # still finishing its turn
+        return after
+
+    def handing_over(self, robot: str, now: float) -> bool:
+        """Whether ``robot`` is between two services: still with one, already given to the other."""
+        return self.owner(robot, now) != self.next_owner(robot)
+
+    def serving(self, robot: str, service: str) -> None:
+        """``service`` serves ``robot`` (it said so, or it is this one)."""
+        current = self._current
+        current.pop(robot, None)
+        current[robot] = service
+        if len(current) > OWNERS_REMEMBERED:
+            current.popitem(last=False)
+
+    def handed_over(self, robot: str, previous: str, service: str) -> None:
+        """``previous`` gave ``robot`` to ``service`` (a ``Handover``); from one that did not serve it, ignored."""
+        current = self._current.get(robot)
+        if current is None and self.assume_before:
+            current = owner(robot, self._before)
+        if current in (None, previous):
+            self.serving(robot, service)
+
+    def deadline(self) -> float | None:
+        """When the hand-overs of the last change are over, whatever was handed."""
+        return self.changed_at + self.wait if self.changed_at > float("-inf") else None

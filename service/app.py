@@ -49,9 +49,10 @@ import zenoh
 
 from pepper_pomdp import __version__
 from pepper_pomdp.config import ServiceConfig
+from pepper_pomdp.dialogue.actions import Action, Expect, Hold, Release
 from pepper_pomdp.dialogue.catalogue import catalogue_of
 from pepper_pomdp.dialogue.evidence import check_against_model
-from pepper_pomdp.dialogue.fleet import Action, Expect, Fleet, Hold, Release
+from pepper_pomdp.dialogue.fleet import Fleet
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
 from pepper_pomdp.errors import PepperPomdpError
@@ -65,6 +66,7 @@ from pepper_pomdp.runtime.bus import Bus, Inbound
 from pepper_pomdp.runtime.health import CapSnapshot, RobotSnapshot, Snapshot, status_line
 from pepper_pomdp.runtime.lifecycle import run_until_signalled
 from pepper_pomdp.schemas import encode, keys
+from pepper_pomdp.schemas.ownership import HAND_OVER_BY
 
 if TYPE_CHECKING:
     from pepper_pomdp.runtime.metrics import MetricsEndpoint
@@ -188,6 +190,7 @@ class DialogueService:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = float("inf")
+        self._gone: asyncio.Event | None = None  # set once every robot is handed over, when stopping
         self._overflow: dict[str, int] = {}  # filled on zenoh's threads (under _overflow_lock)
         self._overflow_lock = threading.Lock()
         self._status = ""
@@ -262,6 +265,9 @@ class DialogueService:
                         tg.start_soon(sdnotify.watchdog_loop)
                         await anyio.sleep_forever()
                 finally:
+                    if self.fleet.share:
+                        with anyio.CancelScope(shield=True):
+                            await self._hand_over_all()
                     if self._housekeeping_handle is not None:
                         self._housekeeping_handle.cancel()
                     if self._timer is not None:
@@ -274,6 +280,17 @@ class DialogueService:
             if metrics is not None:
                 metrics.stop()
 
+    async def _hand_over_all(self) -> None:
+        """Stopping while sharing: every robot handed to the others at a turn boundary, within a bound."""
+        sdnotify.stopping()
+        gone = self._gone = asyncio.Event()
+        with self._state:
+            self._carry_out(self.fleet.leave(self._now()))
+            self._arm()
+        with anyio.move_on_after(HAND_OVER_BY + 0.5):
+            await gone.wait()
+        log.info("robots handed over", handed_over=self.fleet.handed_over, left=len(self.fleet.robots))
+
     def _subscribe(self, bus: Bus[Inbound]) -> None:
         if self.any_robot or len(self.listed) > OWN_SUBSCRIPTIONS_UP_TO:
             patterns = ["*"]  # one subscription per kind for every robot
@@ -285,7 +302,9 @@ class DialogueService:
             bus.watch_liveliness(keys.alive(robot, "bridge"))
         if self.fleet.share:
             bus.watch_liveliness(keys.service_member("*"))
+            bus.watch_liveliness(keys.service_leaving("*"))
             bus.subscribe(keys.belief("*"), "belief")
+            bus.subscribe(keys.handover("*"), "handover")
 
     def _serve_catalogue(self, bus: Bus[Inbound]) -> None:
         """A queryable for the catalogue of every robot served, and one put of it now."""
@@ -400,6 +419,8 @@ class DialogueService:
         bus = self._bus
         if bus is None:
             return
+        if self._gone is not None and self.fleet.gone and self._loop is not None:
+            self._loop.call_soon_threadsafe(self._gone.set)  # may be on a zenoh thread
         for action in actions:
             if type(action) is Publish:
                 bus.put(action.key, action.payload, urgent=action.urgent)

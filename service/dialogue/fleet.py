@@ -31,45 +31,37 @@ Who is served:
   per minute.
 
 Shared (``share``): the services that hold ``pepper/@service/{id}/shared``
-split the robots by rendezvous hashing over their ids (``schemas.ownership``),
-and each serves, by the rules above, only the robots it gets; the others'
-inputs are refused as ``not_served``. It learns who shares from the liveliness
-of those tokens (``alive`` inputs on them); when one comes or goes, it lets go
-of the robots it no longer gets and takes those it now gets: a listed robot at
-once, one served on the fly when its bridge is up or on its next input. It keeps
-the last ``BeliefSnapshot`` of every robot (``belief`` inputs, at most
-``SNAPSHOTS_REMEMBERED``) and a robot it takes continues from it, not from b0.
-Its commands carry its id (``ActionCommand.service``), so that a bridge obeys
-only the service that serves its robot.
+split the robots by rendezvous hashing over their ids, and each serves, by the
+rules above, only the robots it gets; the others' inputs are refused as
+``not_served``. It learns who shares from the liveliness of those tokens
+(``alive`` inputs on them), keeps every robot's last ``BeliefSnapshot``
+(``belief`` inputs) and hands robots over at turn boundaries (``handover``
+inputs): see ``dialogue.sharing``. Its commands carry its id
+(``ActionCommand.service``), so that a bridge obeys only the service that
+serves its robot.
 """
 
 from __future__ import annotations
 
-import hashlib
 import heapq
 import itertools
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Protocol
 
-import msgspec
 import structlog
 
-from pepper_pomdp.dialogue.robot import Publish, RobotDialogue
+from pepper_pomdp.dialogue.actions import Action, Expect, Hold, Publish, Release
+from pepper_pomdp.dialogue.fleet_reports import FleetReports
+from pepper_pomdp.dialogue.robot import RobotDialogue
 from pepper_pomdp.dialogue.settings import DialogueSettings, LimitSpec
-from pepper_pomdp.errors import PepperPomdpError
+from pepper_pomdp.dialogue.sharing import Sharing
 from pepper_pomdp.pomdp.model import Model
 from pepper_pomdp.pomdp.policy import Policy
 from pepper_pomdp.schemas import (
     OBSERVATION_TYPES,
-    BeliefSnapshot,
-    RobotHealth,
-    ServiceHealth,
-    decoder_for,
-    encode,
     keys,
 )
-from pepper_pomdp.schemas.ownership import owner
 
 __all__ = ["REFUSALS", "Action", "Expect", "Fleet", "Hold", "Input", "Publish", "Release"]
 
@@ -77,22 +69,18 @@ log = structlog.get_logger("pepper_pomdp.service")
 
 #: Reasons an input is refused before any robot takes it.
 REFUSALS = ("invalid_key", "robot_cap", "not_served", "overflow")
-#: Invalid keys remembered for "once per key per minute"; beyond, they are only counted.
-INVALID_KEYS_REMEMBERED = 4096
 #: A robot refused for want of room counts as waiting for this long after it was last heard.
 WAITING_MEMORY = 60.0
 #: Robots remembered as waiting, and bridges remembered as up while not served, at most
 #: (beyond, they are counted and not remembered: a flood of ids does not grow the service).
 WAITING_REMEMBERED = 4096
-#: Robots whose last belief snapshot is kept when shared, at most (the least recently updated go).
-SNAPSHOTS_REMEMBERED = 4096
 
 
 class Input(Protocol):
     """What the fleet needs of a sample or liveliness change (``runtime.bus.Inbound`` is one)."""
 
     @property
-    def kind(self) -> str: ...  # "obs", "result", "alive" or (shared) "belief"
+    def kind(self) -> str: ...  # "obs", "result", "alive" or (shared) "belief" and "handover"
     @property
     def key(self) -> str: ...
     @property
@@ -107,34 +95,12 @@ class Input(Protocol):
     def size(self) -> int: ...
 
 
-class Hold(msgspec.Struct, frozen=True):
-    """Declare a liveliness token on ``key`` and hold it until released."""
-
-    key: str
-
-
-class Expect(msgspec.Struct, frozen=True):
-    """Samples will arrive on these concrete keys (through a wildcard subscription)."""
-
-    keys: tuple[str, ...]
-
-
-class Release(msgspec.Struct, frozen=True):
-    """Undeclare whatever is held on these keys: publishers, tokens, expected keys."""
-
-    keys: tuple[str, ...]
-
-
-#: What the fleet asks its caller to do.
-Action = Publish | Hold | Expect | Release
-
-
 def input_keys(robot_id: str) -> tuple[str, ...]:
     """The keys a robot's input arrives on: one per modality, and its results."""
     return (*(keys.observation(robot_id, m) for m in OBSERVATION_TYPES), keys.result(robot_id))
 
 
-class Fleet:
+class Fleet(FleetReports, Sharing):
     """The robots served: admission, dispatch, deadlines, expiry, health.
 
     ``clock`` gives Unix time for the stamps written; every other time is the
@@ -177,25 +143,14 @@ class Fleet:
         self._deadlines: list[tuple[float, int, str]] = []
         self._due: dict[str, float] = {}  # robot → the deadline its valid heap entry carries
         self._tiebreak = itertools.count()
-        self._invalid_logged: dict[str, float] = {}
         #: Keys already taken apart, of robots served (a key is parsed once, not per sample).
         self._parsed: dict[str, keys.BusKey] = {}
         self._parsed_of: dict[str, list[str]] = defaultdict(list)  # robot → its keys in ``_parsed``
         self._parsed_cap = 8 * (len(self.listed) + (self.limits.robots if self.any_robot else 0)) + 64
-        self._refusal_logged: dict[str, float] = {}
-        self._overflow_since = 0
-        self._overflow_robots: set[str] = set()
-        self._health_sent: dict[str, tuple[int, float]] = {}
         self._service_health_key: str | None = None
-        self._service_id = ""
-        self._service_sent: tuple[tuple[int, ...], float] = ((), float("-inf"))
         self.share = share
-        #: The ids of the services sharing the robots (this one's included), when shared.
-        self.members: set[str] = set()
-        self._snapshots: dict[str, bytes] = {}  # robot → its last BeliefSnapshot, oldest first
-        #: Robots let go because another service now gets them, and robots taken from a snapshot.
-        self.handed_over = 0
-        self.restored = 0
+        self._init_sharing()
+        self._init_reports()
 
     # -- the caller's verbs -------------------------------------------------------
 
@@ -208,22 +163,21 @@ class Fleet:
             self._service_id = service_id
             self._service_health_key = keys.service_health(service_id)
         if self.share:
-            self.members = {self._service_id, *members}
+            self._join(self._service_id, members, now)
         out: list[Action] = []
         for robot_id in sorted(self.listed):
-            if self.owns(robot_id):
+            if self.owns(robot_id, now):
                 self._serve(robot_id, now, out)
         return out
-
-    def owns(self, robot_id: str) -> bool:
-        """Whether this service gets ``robot_id`` (always, unless shared)."""
-        return not self.share or owner(robot_id, self.members) == self._service_id
 
     def handle(self, batch: Iterable[Input], now: float) -> list[Action]:
         """Dispatch one batch, and close what it made due."""
         out, touched = self._dispatch(batch, now)
         if touched:
             self._poll(touched, now, out)
+        if self._handing:  # robots another service now gets, let go once their turn is over
+            for robot_id in list(self._handing):
+                self._hand_over_if_ready(robot_id, now, out)
         return out
 
     def restart(self, robot_id: str, now: float) -> list[Action]:
@@ -245,6 +199,8 @@ class Fleet:
                 due.add(robot_id)
         out: list[Action] = []
         self._poll(due, now, out)
+        if self.share:
+            self._sharing_tick(now, out)
         return out
 
     def next_deadline(self) -> float | None:
@@ -252,7 +208,12 @@ class Fleet:
         heap = self._deadlines
         while heap and self._due.get(heap[0][2]) != heap[0][0]:
             heapq.heappop(heap)  # superseded: that robot's deadline moved or went
-        return heap[0][0] if heap else None
+        deadline = heap[0][0] if heap else None
+        if self.share:
+            shared = self._sharing_deadline()
+            if shared is not None and (deadline is None or shared < deadline):
+                return shared
+        return deadline
 
     def housekeep(self, now: float, overflow: Mapping[str, int] | None = None) -> list[Action]:
         """About once a second: count what the hand-off dropped (by robot id), forget idle
@@ -265,50 +226,28 @@ class Fleet:
         self._health(now, out)
         return out
 
-    # -- what the fleet is, for health and metrics -------------------------------
-
-    @property
-    def waiting(self) -> int:
-        """Robots heard in the last ``WAITING_MEMORY`` seconds, or with a bridge up, not served."""
-        return len(self._waiting.keys() | self._bridges.keys())
-
-    @property
-    def bridged(self) -> int:
-        return sum(1 for r in self.robots.values() if r.bridge_alive)
-
-    def dropped(self) -> dict[str, int]:
-        """Drops summed over every robot served, by cause."""
-        total: dict[str, int] = defaultdict(int)
-        for robot in self.robots.values():
-            for cause, n in robot.drops.counts.items():
-                total[cause] += n
-        return dict(total)
-
-    def service_health(self) -> ServiceHealth:
-        return ServiceHealth(
-            service=self._service_id or "-",
-            served=len(self.robots),
-            listed=len(self.listed),
-            bridged=self.bridged,
-            cap=self.limits.robots if self.any_robot else 0,
-            waiting=self.waiting,
-            refused=dict(self.refused),
-            evicted=self.evicted,
-            expired=self.expired,
-            stamp=self.clock(),
-        )
-
     # -- admission -----------------------------------------------------------------
 
-    def _robot(self, robot_id: str, now: float, out: list[Action], bridged: bool = False) -> RobotDialogue | None:
-        """The robot's dialogue, made on its input if it may be served; None if not."""
+    def _robot(
+        self,
+        robot_id: str,
+        now: float,
+        out: list[Action],
+        bridged: bool = False,
+        keep: tuple[str, Input] | None = None,
+    ) -> RobotDialogue | None:
+        """The robot's dialogue, made on its input if it may be served; None if not.
+
+        Shared, ``keep`` (an observation) is kept for the hand-over of a robot another
+        service still finishes a turn of, rather than refused."""
         robot = self.robots.get(robot_id)
         if robot is not None:
             if robot_id in self._last_input:
                 self._last_input[robot_id] = now
             return robot
-        if self.share and not self.owns(robot_id):
-            self.refused["not_served"] += 1  # another service's robot
+        if self.share and not self.owns(robot_id, now):
+            if keep is None or not self._wait_for_handover(robot_id, *keep, now, out):
+                self.refused["not_served"] += 1  # another service's robot
             return None
         if robot_id in self.listed:
             return self._serve(robot_id, now, out)
@@ -333,6 +272,7 @@ class Fleet:
         )
         if self.share:
             robot.service = self._service_id
+            self.owners.serving(robot_id, self._service_id)
             self._restore(robot)
         listed = robot_id in self.listed
         if not listed:
@@ -385,7 +325,7 @@ class Fleet:
     def _admit_bridged(self, now: float, out: list[Action]) -> None:
         """Robots whose bridge is up and who waited: admitted while there is room (oldest first)."""
         if self.share:  # only those this service gets; a listed one whatever the room
-            for robot_id in [r for r in self._bridges if self.owns(r)]:
+            for robot_id in [r for r in self._bridges if self.owns(r, now)]:
                 if robot_id in self.listed or (self.any_robot and len(self._last_input) < self.limits.robots):
                     self._serve(robot_id, now, out)
             return
@@ -394,6 +334,7 @@ class Fleet:
             self._serve(robot_id, now, out)
 
     def _forget(self, robot_id: str, out: list[Action]) -> None:
+        self._handing.discard(robot_id)
         for key in self._parsed_of.pop(robot_id, ()):
             del self._parsed[key]
         robot = self.robots.pop(robot_id, None)
@@ -435,66 +376,6 @@ class Fleet:
         if any(t < limit for t in self._waiting.values()):
             self._waiting = {r: t for r, t in self._waiting.items() if t >= limit}
 
-    # -- refusals ----------------------------------------------------------------
-
-    def _refuse(self, reason: str, now: float, **why: object) -> None:
-        """Count an input no robot takes; one log line per reason per ``limits.log_interval``."""
-        self.refused[reason] += 1
-        last = self._refusal_logged.get(reason)
-        if last is None or now >= last + self.limits.log_interval:
-            self._refusal_logged[reason] = now
-            log.warning(
-                f"input refused: {reason.replace('_', ' ')}",
-                reason=reason,
-                total=self.refused[reason],
-                **why,
-            )
-
-    def _invalid_key(self, key: str, now: float) -> None:
-        self.refused["invalid_key"] += 1
-        shown = key if len(key) <= 120 else key[:117] + "..."
-        memo = hashlib.blake2b(key.encode(errors="replace"), digest_size=16).hexdigest()
-        last = self._invalid_logged.get(memo)
-        if last is not None and now < last + 60.0:
-            return
-        if last is None and len(self._invalid_logged) >= INVALID_KEYS_REMEMBERED:
-            self._invalid_logged = {k: t for k, t in self._invalid_logged.items() if now < t + 60.0}
-            if len(self._invalid_logged) >= INVALID_KEYS_REMEMBERED:
-                return  # a flood of distinct keys: counted, not each logged
-        self._invalid_logged[memo] = now
-        log.warning(
-            "sample on a key with no valid robot id: ignored",
-            key=shown,
-            total=self.refused["invalid_key"],
-        )
-
-    def _count_overflow(self, counts: Mapping[str, int], now: float) -> None:
-        """Overflow drops, counted per robot; logged as one line for them all per ``log_interval``.
-
-        An overload is the service's, not a robot's: a thousand robots behind one
-        full queue make one line, not a thousand.
-        """
-        for robot_id, n in counts.items():
-            robot = self.robots.get(robot_id)
-            if robot is not None:
-                robot.drops.note("overflow", now, n)
-                self._overflow_since += n
-                self._overflow_robots.add(robot_id)
-            else:
-                self.refused["overflow"] += n
-        last = self._refusal_logged.get("overflow drops")
-        if self._overflow_since and (last is None or now >= last + self.limits.log_interval):
-            self._refusal_logged["overflow drops"] = now
-            log.warning(
-                "input dropped: overflow",
-                cause="overflow",
-                dropped=self._overflow_since,
-                robots=len(self._overflow_robots),
-                example=min(self._overflow_robots),
-                queue_size=self.config.turns.queue_size,
-            )
-            self._overflow_since, self._overflow_robots = 0, set()
-
     # -- dispatch ----------------------------------------------------------------
 
     def _dispatch(self, batch: Iterable[Input], now: float) -> tuple[list[Action], set[str]]:
@@ -515,9 +396,9 @@ class Fleet:
                 try:
                     key = keys.parse(item.key)
                 except ValueError:
-                    member = keys.service_member_id(item.key) if self.share else None
-                    if member is not None and item.kind == "alive":
-                        self._on_member(member, item.alive, now, out)
+                    token = keys.service_token(item.key) if self.share else None
+                    if token is not None and item.kind == "alive":
+                        self._on_member(token[0], token[1], item.alive, now, out)
                     else:
                         self._invalid_key(item.key, now)
                     continue
@@ -525,10 +406,13 @@ class Fleet:
             if kind == "belief":
                 self._keep_snapshot(key.robot, item)
                 continue
+            if kind == "handover":
+                self._on_handover(key.robot, item, now, out)
+                continue
             if kind == "alive":
                 robot = self._on_liveliness(key, item.alive, now, out)
             else:
-                robot = self._robot(key.robot, now, out)
+                robot = self._robot(key.robot, now, out, keep=(key.name, item) if kind == "obs" else None)
             if robot is None:
                 continue
             if fresh and len(parsed) < self._parsed_cap:  # keys of robots served only: bounded
@@ -591,92 +475,3 @@ class Fleet:
         """A bug met while handling one robot's input is logged; the service goes on."""
         self.internal_errors += 1
         log.exception("internal error; the service goes on", robot=robot, key=key)
-
-    # -- sharing the robots with other services ---------------------------------
-
-    def _on_member(self, member: str, alive: bool, now: float, out: list[Action]) -> None:
-        """A service sharing the robots came or went: let go of, and take, what changed hands."""
-        if member == self._service_id or (member in self.members) == alive:
-            return
-        if alive:
-            self.members.add(member)
-        else:
-            self.members.discard(member)
-        gone = [r for r in self.robots if not self.owns(r)]
-        for robot_id in gone:
-            self._forget(robot_id, out)
-            self.handed_over += 1
-        served = len(self.robots)
-        for robot_id in sorted(self.listed - self.robots.keys()):
-            if self.owns(robot_id):
-                self._serve(robot_id, now, out)
-        self._admit_bridged(now, out)
-        log.info(
-            "services sharing the robots changed",
-            service=member,
-            alive=alive,
-            services=len(self.members),
-            let_go=len(gone),
-            taken=len(self.robots) - served,
-            served=len(self.robots),
-        )
-
-    def _keep_snapshot(self, robot_id: str, item: Input) -> None:
-        """The robot's latest belief snapshot, kept for the service that may take it over."""
-        snapshots = self._snapshots
-        if item.size > len(item.payload):  # over the bus's payload cap: not kept whole
-            return
-        snapshots.pop(robot_id, None)
-        snapshots[robot_id] = item.payload
-        if len(snapshots) > SNAPSHOTS_REMEMBERED:
-            del snapshots[next(iter(snapshots))]
-
-    def _restore(self, robot: RobotDialogue) -> None:
-        """A robot taken over continues from its last snapshot, when one is kept and fits."""
-        payload = self._snapshots.get(robot.robot)
-        if payload is None:
-            return
-        try:
-            snapshot = decoder_for(BeliefSnapshot).decode(payload)
-            robot.controller.restore(snapshot)
-        except (msgspec.DecodeError, msgspec.ValidationError, PepperPomdpError) as exc:
-            log.warning("belief snapshot not usable: the dialogue starts from b0", robot=robot.robot, error=str(exc))
-            return
-        self.restored += 1
-        self._say("dialogue continued from its last belief snapshot", robot=robot.robot, turn=snapshot.turn)
-
-    # -- health ------------------------------------------------------------------
-
-    def _health(self, now: float, out: list[Action]) -> None:
-        """Each robot's counters when they changed, and the fleet's, at most once per ``health_interval``."""
-        interval = self.limits.health_interval
-        for robot_id, robot in self.robots.items():
-            version = robot.drops.version + robot.counts["lost"]
-            sent = self._health_sent.get(robot_id, (0, float("-inf")))
-            if sent[0] == version or now < sent[1] + interval:
-                continue  # nothing new to say (a robot that never dropped anything says nothing)
-            self._health_sent[robot_id] = (version, now)
-            health = RobotHealth(
-                robot=robot_id,
-                dropped=dict(robot.drops.counts),
-                observations=robot.counts["observations"],
-                commands=robot.counts["commands"],
-                lost=robot.counts["lost"],
-                bridge_alive=robot.bridge_alive,
-                stamp=self.clock(),
-            )
-            out.append(Publish(keys.health(robot_id), encode(health)))
-        if self._service_health_key is None:
-            return
-        state = (
-            len(self.robots),
-            self.bridged,
-            self.waiting,
-            *self.refused.values(),
-            self.evicted,
-            self.expired,
-        )
-        sent_state, sent_at = self._service_sent
-        if state != sent_state and now >= sent_at + interval:
-            self._service_sent = (state, now)
-            out.append(Publish(self._service_health_key, encode(self.service_health())))

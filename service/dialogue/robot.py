@@ -143,6 +143,11 @@ class RobotDialogue:
         self.bridge_alive = False
         #: Written into each command: the id of the service sending it, when services share the robots.
         self.service: str | None = None
+        #: The last snapshot published, and the latest stamp of a reading taken: what a hand-over carries.
+        self.last_snapshot: BeliefSnapshot | None = None
+        self.taken_until: float | None = None
+        #: Readings stamped up to this were weighed by the service that served the robot before.
+        self._skip_until = float("-inf")
         self.counts = {
             "observations": 0,
             "invalid": 0,
@@ -174,6 +179,8 @@ class RobotDialogue:
                 self.counts["unmapped"] += 1
                 self.log.debug("observation gives no evidence", key=d.key, reason=mapped.reason)
                 continue
+            if d.stamp <= self._skip_until:
+                continue  # the service before this one weighed it (a hand-over)
             reading = Reading(mapped.modality, mapped.value, mapped.label, d.stamp, d.identity)
             hold = (
                 self.pending is not None
@@ -185,6 +192,8 @@ class RobotDialogue:
                 self.drop(outcome, now, key=d.key, stamp=d.stamp)
                 continue
             self.mapper.commit(mapped)  # only a reading taken moves the hysteresis
+            if self.taken_until is None or d.stamp > self.taken_until:
+                self.taken_until = d.stamp
             if outcome == "held":
                 self.log.debug("observation held while the robot acts", key=d.key)
             # A turn may be complete after any reading: decide before the next one.
@@ -382,7 +391,7 @@ class RobotDialogue:
         if command is not None:
             out.append(Publish(self._command_key, encode(command), urgent=True))
         if self.aligner.close_if_over(turn, now):  # nothing can join it: committed with its decision
-            out.append(Publish(self._belief_key, encode(self._snapshot(outcome, evidence, command))))
+            out.append(self._publish_snapshot(outcome, evidence, command))
         else:
             self._deciding = (turn, outcome, evidence, command)
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
@@ -414,7 +423,25 @@ class RobotDialogue:
                 evidence = {**evidence, **late}
                 if self.log.is_enabled_for(logging.DEBUG):
                     self.log.debug("turn amended", turn=outcome.turn, late=_evidence_json(late))
-        return [Publish(self._belief_key, encode(self._snapshot(outcome, evidence, command)))]
+        return [self._publish_snapshot(outcome, evidence, command)]
+
+    def _publish_snapshot(
+        self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None
+    ) -> Publish:
+        snapshot = self.last_snapshot = self._snapshot(outcome, evidence, command)
+        return Publish(self._belief_key, encode(snapshot))
+
+    # -- changing hands --------------------------------------------------------
+
+    def at_turn_boundary(self) -> bool:
+        """No turn open, no act waiting and no command under way: the dialogue may change hands."""
+        return self.pending is None and self._deciding is None and self.aligner.idle
+
+    def continue_after(self, taken_until: float | None) -> None:
+        """Taken over: readings stamped up to ``taken_until`` were the previous service's."""
+        if taken_until is not None:
+            self._skip_until = taken_until
+            self.taken_until = taken_until
 
     def _command(self, outcome: TurnOutcome, now: float) -> ActionCommand | None:
         if outcome.action is None or outcome.stratum is None:

@@ -390,6 +390,11 @@ class TurnAligner:
         return {r.modality for r in self._held} | {m for act in self._acts for m in act}
 
     @property
+    def idle(self) -> bool:
+        """No turn open and no act waiting: a turn boundary, where the dialogue may change hands."""
+        return self._open is None and not self._held and not self._acts
+
+    @property
     def held_acts(self) -> int:
         """Acts released from the hold and still waiting for the robot to be free."""
         return len(self._acts)

@@ -18,6 +18,7 @@ from pepper_pomdp.schemas import (
     DistanceObservation,
     EmotionObservation,
     ExpressionScores,
+    Handover,
     Liveliness,
     RobotHealth,
     ServiceHealth,
@@ -86,6 +87,7 @@ def test_render_covers_every_message_type() -> None:
         "belief-snapshot.schema.json",
         "bridge-health.schema.json",
         "catalogue.schema.json",
+        "handover.schema.json",
         "liveliness.schema.json",
         "robot-health.schema.json",
         "service-health.schema.json",
@@ -196,6 +198,19 @@ def test_unknown_modality() -> None:
 
 ROUND_TRIP = [
     ("liveliness", Liveliness(alive=True)),
+    ("handover-minimal", Handover(robot="r1", service="b", previous="a", turn=0)),
+    (
+        "handover-full",
+        Handover(
+            robot="r1",
+            service="b",
+            previous="a",
+            turn=4,
+            snapshot=BeliefSnapshot(robot="r1", turn=4, strata=[StratumBelief(name="distance", belief={"Near": 1.0})]),
+            taken_until=1.7e9,
+            stamp=1.7e9,
+        ),
+    ),
     ("distance-band", DistanceObservation(band="far")),
     ("distance-full", DistanceObservation(metres=0.8, sensor="sonar", seq=4, stamp=1.7e9)),
     ("emotion-label", EmotionObservation(label="sad", confidence=0.6, person=2)),

@@ -1,0 +1,283 @@
+"""Sharing the robots with other services: who gets which, hand-overs at turn boundaries, snapshots kept.
+
+The part of ``Fleet`` that only a service with ``[fleet] share = true`` uses,
+without I/O like the rest. The services holding ``pepper/@service/{id}/shared``
+split the robots by rendezvous hashing (``schemas.ownership.Owners``); a robot
+that changes hands between two live services does so at a turn boundary:
+
+- the one that served it (*leaving* it) goes on serving it until no turn is
+  open, no act waits and no command is under way, then publishes a
+  ``Handover`` (its last snapshot, the latest stamp of a reading it took) on
+  ``pepper/{robot}/state/owner`` and lets go; ``HAND_OVER_BY`` seconds after
+  the change it lets go whatever the turn;
+- the one that gets it (*arriving*) holds the robot's service token at once
+  (so its bridge never sees the robot unserved), keeps the robot's
+  observations meanwhile (at most ``ARRIVING_KEPT``), and takes the robot when
+  the ``Handover`` comes: from its snapshot, skipping the readings the other
+  weighed, then the observations kept. When the other is gone, or
+  ``HANDOVER_WAIT`` seconds passed, it takes the robot from the last snapshot
+  it kept.
+
+A service that stops cleanly holds ``pepper/@service/{id}/leaving`` first
+(``leave``): the others stop counting it, and it hands every robot over so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Protocol
+
+import msgspec
+import structlog
+
+from pepper_pomdp.dialogue.actions import Action, Hold, Publish, Release
+from pepper_pomdp.dialogue.robot import RobotDialogue
+from pepper_pomdp.errors import PepperPomdpError
+from pepper_pomdp.schemas import BeliefSnapshot, Handover, decoder_for, encode, keys
+from pepper_pomdp.schemas.ownership import HAND_OVER_BY, Owners
+
+__all__ = ["ARRIVING_KEPT", "SNAPSHOTS_REMEMBERED", "Sharing"]
+
+log = structlog.get_logger("pepper_pomdp.service")
+
+#: Robots whose last belief snapshot is kept when shared, at most (the least recently updated go).
+SNAPSHOTS_REMEMBERED = 4096
+#: Observations of an arriving robot kept until it is taken, at most (the oldest go).
+ARRIVING_KEPT = 32
+#: Arriving robots whose observations are kept, at most (beyond, they are refused as not served).
+ARRIVING_REMEMBERED = 4096
+
+
+class _Item(Protocol):
+    @property
+    def kind(self) -> str: ...
+    @property
+    def payload(self) -> bytes: ...
+    @property
+    def size(self) -> int: ...
+
+
+class Sharing:
+    """Mixed into ``Fleet``: the robots it shares with other services (see the module)."""
+
+    # What the fleet provides.
+    robots: dict[str, RobotDialogue]
+    listed: frozenset[str]
+    share: bool
+    clock: Callable[[], float]
+    _say: Callable[..., object]
+
+    if TYPE_CHECKING:
+
+        def _serve(self, robot_id: str, now: float, out: list[Action]) -> RobotDialogue: ...
+        def _forget(self, robot_id: str, out: list[Action]) -> None: ...
+        def _admit_bridged(self, now: float, out: list[Action]) -> None: ...
+        def _note_deadline(self, robot_id: str) -> None: ...
+
+    def _init_sharing(self) -> None:
+        self.owners = Owners()
+        self._service_id = ""
+        self._snapshots: dict[str, bytes] = {}  # robot → its last BeliefSnapshot, oldest first
+        self._arriving: dict[str, list[tuple[str, _Item]]] = {}  # robot → (modality, observation) kept
+        self._leaving = False
+        self._handing: set[str] = set()  # robots served that another service now gets
+        #: Robots handed to another service, taken from a snapshot, and taken from a hand-over.
+        self.handed_over = 0
+        self.restored = 0
+        self.taken_over = 0
+
+    @property
+    def members(self) -> frozenset[str]:
+        """The ids of the services sharing the robots now (this one's included, unless it is leaving)."""
+        return self.owners.members
+
+    def owns(self, robot_id: str, now: float) -> bool:
+        """Whether this service serves ``robot_id`` at ``now`` (always, unless shared)."""
+        return not self.share or self.owners.owner(robot_id, now) == self._service_id
+
+    def _join(self, service_id: str, members: Iterable[str], now: float) -> None:
+        owners = self.owners
+        for member in {service_id, *members}:
+            owners.token(member, "shared", True, now)
+        owners.changed_at = float("-inf")  # those already there served before this one came
+
+    def leave(self, now: float) -> list[Action]:
+        """Stop cleanly: count out of the sharing, and hand every robot over, each at a turn boundary."""
+        out: list[Action] = []
+        if not self.share or self._leaving:
+            return out
+        self._leaving = True
+        out.append(Hold(keys.service_leaving(self._service_id)))
+        self._on_member(self._service_id, "leaving", True, now, out)
+        return out
+
+    @property
+    def gone(self) -> bool:
+        """Left (``leave``) with every robot handed over."""
+        return self._leaving and not self.robots
+
+    def _sharing_deadline(self) -> float | None:
+        """When what waits on the last change of members is due: hand-overs to make, robots to take."""
+        changed = self.owners.changed_at
+        if changed == float("-inf"):
+            return None
+        if self._handing:
+            return changed + HAND_OVER_BY
+        deadline = self.owners.deadline()
+        if self._arriving and deadline is not None:
+            return deadline
+        return None
+
+    def _sharing_tick(self, now: float, out: list[Action]) -> None:
+        """Hand over, and take, what is due by ``now``."""
+        changed = self.owners.changed_at
+        for robot_id in list(self._handing):
+            self._hand_over_if_ready(robot_id, now, out, force=now >= changed + HAND_OVER_BY)
+        for robot_id in list(self._arriving):
+            if self.owns(robot_id, now):
+                self._take(robot_id, None, now, out)
+
+    # -- inputs ------------------------------------------------------------------
+
+    def _on_member(self, member: str, kind: str, alive: bool, now: float, out: list[Action]) -> None:
+        """A service's sharing or leaving token came or went: hand over, and take, what changed hands."""
+        if member == self._service_id and kind == "shared":
+            return
+        if not self.owners.token(member, kind, alive, now):
+            return
+        before = set(self.robots)
+        self._handing = {r for r in self.robots if self.owners.next_owner(r) != self._service_id}
+        for robot_id in list(self._handing):
+            self._hand_over_if_ready(robot_id, now, out)
+        for robot_id in list(self._arriving):
+            if self.owners.next_owner(robot_id) != self._service_id:
+                self._stop_arriving(robot_id, out)
+        if not self._leaving:
+            for robot_id in sorted(self.listed - self.robots.keys()):
+                if self.owns(robot_id, now):
+                    self._take(robot_id, None, now, out)
+                elif self.owners.next_owner(robot_id) == self._service_id:
+                    self._arrive(robot_id, out)
+            self._admit_bridged(now, out)
+        log.info(
+            "services sharing the robots changed",
+            service=member,
+            token=kind,
+            alive=alive,
+            services=len(self.owners.members),
+            handed_over=len(before - self.robots.keys()),
+            handing_over=len(self._handing),
+            taken=len(self.robots.keys() - before),
+            arriving=len(self._arriving),
+            served=len(self.robots),
+        )
+
+    def _arrive(self, robot_id: str, out: list[Action]) -> bool:
+        """``robot_id`` is this service's once another hands it over: hold its token now; False if full."""
+        if robot_id in self._arriving:
+            return True
+        if len(self._arriving) >= ARRIVING_REMEMBERED:
+            return False
+        self._arriving[robot_id] = []
+        out.append(Hold(keys.alive(robot_id, "service")))  # no moment unserved for its bridge
+        return True
+
+    def _stop_arriving(self, robot_id: str, out: list[Action]) -> None:
+        del self._arriving[robot_id]
+        if robot_id not in self.robots:
+            out.append(Release((keys.alive(robot_id, "service"),)))
+
+    def _wait_for_handover(self, robot_id: str, modality: str, item: _Item, now: float, out: list[Action]) -> bool:
+        """An observation of a robot another service still finishes a turn of: kept for the hand-over."""
+        if self._leaving or self.owners.next_owner(robot_id) != self._service_id:
+            return False
+        if not self._arrive(robot_id, out):
+            return False
+        kept = self._arriving[robot_id]
+        kept.append((modality, item))
+        if len(kept) > ARRIVING_KEPT:
+            del kept[0]
+        return True
+
+    def _on_handover(self, robot_id: str, item: _Item, now: float, out: list[Action]) -> None:
+        try:
+            handover = decoder_for(Handover).decode(item.payload)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            log.warning("hand-over not readable: ignored", robot=robot_id, error=str(exc)[:200])
+            return
+        if handover.robot != robot_id or handover.previous == self._service_id:
+            return  # its own, come back
+        self.owners.handed_over(robot_id, handover.previous, handover.service)
+        if handover.snapshot is not None and handover.snapshot.robot == robot_id:
+            self._keep(robot_id, encode(handover.snapshot))
+        if handover.service == self._service_id and robot_id not in self.robots and not self._leaving:
+            self._take(robot_id, handover, now, out)
+
+    def _keep_snapshot(self, robot_id: str, item: _Item) -> None:
+        """The robot's latest belief snapshot, kept for the service that may take it over."""
+        if item.size > len(item.payload):  # over the bus's payload cap: not kept whole
+            return
+        self._keep(robot_id, item.payload)
+
+    def _keep(self, robot_id: str, payload: bytes) -> None:
+        snapshots = self._snapshots
+        snapshots.pop(robot_id, None)
+        snapshots[robot_id] = payload
+        if len(snapshots) > SNAPSHOTS_REMEMBERED:
+            del snapshots[next(iter(snapshots))]
+
+    # -- changing hands ----------------------------------------------------------
+
+    def _hand_over_if_ready(self, robot_id: str, now: float, out: list[Action], force: bool = False) -> None:
+        """Let a robot another service now gets go, at a turn boundary (or at once with ``force``)."""
+        robot = self.robots[robot_id]
+        if not (force or robot.at_turn_boundary()):
+            return
+        to = self.owners.next_owner(robot_id)
+        if to is not None:
+            handover = Handover(
+                robot=robot_id,
+                service=to,
+                previous=self._service_id,
+                turn=robot.controller.turn,
+                snapshot=robot.last_snapshot,
+                taken_until=robot.taken_until,
+                stamp=self.clock(),
+            )
+            out.append(Publish(keys.handover(robot_id), encode(handover), urgent=True))
+            self.owners.handed_over(robot_id, self._service_id, to)
+            self.handed_over += 1
+            self._say("robot handed over", robot=robot_id, to=to, turn=robot.controller.turn, forced=force)
+        else:
+            self._say("robot let go: no other service shares the robots", robot=robot_id, turn=robot.controller.turn)
+        self._forget(robot_id, out)
+
+    def _take(self, robot_id: str, handover: Handover | None, now: float, out: list[Action]) -> None:
+        """Serve a robot this service now gets: from the hand-over's snapshot, or the last one kept,
+        then the observations kept meanwhile that the service before did not weigh."""
+        kept = self._arriving.pop(robot_id, [])
+        if robot_id in self.robots:
+            return
+        robot = self._serve(robot_id, now, out)
+        self.owners.serving(robot_id, self._service_id)
+        if handover is not None:
+            robot.continue_after(handover.taken_until)
+            self.taken_over += 1
+        if kept:
+            out += robot.observe_batch(kept, now)  # type: ignore[arg-type]
+            self._note_deadline(robot_id)
+
+    def _restore(self, robot: RobotDialogue) -> None:
+        """A robot taken over continues from its last snapshot, when one is kept and fits."""
+        payload = self._snapshots.get(robot.robot)
+        if payload is None:
+            return
+        try:
+            snapshot = decoder_for(BeliefSnapshot).decode(payload)
+            robot.controller.restore(snapshot)
+        except (msgspec.DecodeError, msgspec.ValidationError, PepperPomdpError) as exc:
+            log.warning("belief snapshot not usable: the dialogue starts from b0", robot=robot.robot, error=str(exc))
+            return
+        robot.last_snapshot = snapshot
+        self.restored += 1
+        self._say("dialogue continued from its last belief snapshot", robot=robot.robot, turn=snapshot.turn)
