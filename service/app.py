@@ -245,6 +245,7 @@ class DialogueService:
                 self.snapshot = self._snapshot()  # the metrics are right from the start
                 if metrics is not None:
                     metrics.snapshot = self.snapshot
+                    metrics.fleet = self.fleet  # who shares the robots, read live
                 self._loop_thread = threading.get_ident()
                 bus.handoff.deliver_to(
                     self._on_batch, inline=self._state if self.decide_in_callback else None, idle_gap=INLINE_IDLE_GAP
