@@ -30,6 +30,8 @@ __all__ = ["Instances", "fleet_throughput"]
 
 #: Seconds the instances have to start and settle the robots' split.
 SETTLE_TIMEOUT = 90.0
+#: Seconds of lead per robot, beyond one instance's, for the warm-up to be answered.
+WARM_UP_PER_ROBOT = 0.005
 
 
 class Instances:
@@ -121,14 +123,20 @@ class Instances:
 
     def _tokens_held_once(self) -> bool:
         """Whether each robot's ``alive/service`` token is held, by one instance only."""
+        import zenoh
+
         from pepper_pomdp.schemas import keys
 
         with peer(self.endpoints) as session:
             time.sleep(0.3)
-            shared = list(session.liveliness().get(keys.service_member("*"), timeout=5.0))
-            held = [
-                str(r.ok.key_expr) for r in session.liveliness().get(keys.alive("*", "service"), timeout=5.0) if r.ok
+            # A channel with room for every reply: a full one stalls the query (zenoh's default holds 256).
+            room = 2 * len(self.robots) + 64
+            replies = [
+                list(session.liveliness().get(key, handler=zenoh.handlers.FifoChannel(room), timeout=5.0))
+                for key in (keys.service_member("*"), keys.alive("*", "service"))
             ]
+        shared = [r for r in replies[0] if r.ok is not None]
+        held = [str(r.ok.key_expr) for r in replies[1] if r.ok is not None]
         ours = {keys.alive(r, "service") for r in self.robots}
         mine = [k for k in held if k in ours]
         return len(shared) == len(self.procs) and len(mine) == len(set(mine)) == len(ours)
@@ -151,7 +159,10 @@ def fleet_throughput(args: argparse.Namespace, folder: Path) -> list[dict[str, A
 
 def _step(args: argparse.Namespace, fleet: Instances, count: int, robots: int, rate: int) -> dict[str, Any]:
     before = [scrape(url, robots) for url in fleet.metrics]
-    result = load(fleet.endpoints, robots, rate, args.duration, service_pids=fleet.pids)
+    # The warm-up (an observation per robot at once) answered before the start, or its commands
+    # would be taken for the load's: several instances take longer over many robots.
+    lead = 2.5 + (WARM_UP_PER_ROBOT * robots if count > 1 else 0.0)
+    result = load(fleet.endpoints, robots, rate, args.duration, service_pids=fleet.pids, lead=lead)
     rss = [proc_stats(pid)[1] for pid in fleet.pids]
     after = _settled(fleet, robots)
     drops: dict[str, int] = {}

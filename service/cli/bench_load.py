@@ -160,14 +160,15 @@ def load(
     duration: float,
     prefix: str = "b",
     service_pids: Sequence[int] = (),
+    lead: float = 2.5,
 ) -> dict[str, Any]:
     """Offer ``rate`` observations/s over ``robots`` robots for ``duration`` s to the services at
-    ``endpoints``; what came back.
+    ``endpoints``, ``lead`` s from now; what came back.
 
     With ``service_pids``, also each one's CPU seconds while the load was offered (``cpu_seconds``)
     and, for the first, its CPU in cores (``cpu_cores``).
     """
-    start = time.time() + 2.5  # both processes connected and warmed up by then
+    start = time.time() + lead  # both processes connected, and the warm-up answered, by then
     listed = [endpoints] if isinstance(endpoints, str) else list(endpoints)
     args = [json.dumps(listed), str(robots), str(rate), str(duration), prefix, repr(start)]
     receiver = subprocess.Popen(
