@@ -168,6 +168,8 @@ class Fleet(FleetReports, Sharing):
         for robot_id in sorted(self.listed):
             if self.owns(robot_id, now):
                 self._serve(robot_id, now, out)
+            elif self.share and self.owners.next_owner(robot_id) == self._service_id:
+                self._arrive(robot_id, out)  # once the service serving it hands it over
         return out
 
     def handle(self, batch: Iterable[Input], now: float) -> list[Action]:

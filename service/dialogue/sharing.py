@@ -96,10 +96,11 @@ class Sharing:
         return not self.share or self.owners.owner(robot_id, now) == self._service_id
 
     def _join(self, service_id: str, members: Iterable[str], now: float) -> None:
+        """Start sharing: those already there served every robot before this one came (a change)."""
         owners = self.owners
-        for member in {service_id, *members}:
+        for member in sorted(set(members) - {service_id}):
             owners.token(member, "shared", True, now)
-        owners.changed_at = float("-inf")  # those already there served before this one came
+        owners.token(service_id, "shared", True, now)
 
     def leave(self, now: float) -> list[Action]:
         """Stop cleanly: count out of the sharing, and hand every robot over, each at a turn boundary."""

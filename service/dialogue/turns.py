@@ -296,6 +296,8 @@ class TurnAligner:
         end so (a distance band, a turn every modality reported in): one step, not two."""
         if self._open is not turn or turn.decided is None or now < self._commit_at(turn):
             return False
+        if len(turn.readings) > len(turn.decided):  # one joined after the decision: weighed at commit
+            return False
         self.counts["turns"] += 1
         self._open = None
         return True

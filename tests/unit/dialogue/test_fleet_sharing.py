@@ -11,7 +11,7 @@ from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish, Release
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.schemas import keys
-from pepper_pomdp.schemas.ownership import owner
+from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, owner
 from tests.unit.dialogue.test_fleet import STAMP0, Item, bridge, obs
 
 ROBOTS = [f"r{i}" for i in range(1, 9)]
@@ -40,7 +40,9 @@ def sharing(brain, zid: str, robots: list[str] | str, members: tuple[str, ...] =
         limits=config.limits,
         share=True,
     )
-    return fleet, fleet.start(0.0, service_id=zid, members=members)
+    # Started beside the others 10 s ago: those robots nobody handed over it took when the wait ended.
+    out = fleet.start(-10.0, service_id=zid, members=members)
+    return fleet, out + fleet.tick(-10.0 + HANDOVER_WAIT)
 
 
 def test_listed_robots_are_split_and_the_others_inputs_refused(brain) -> None:

@@ -1,0 +1,141 @@
+"""Robots changing hands between sharing services at a turn boundary, without a bus.
+
+Two fleets see the same inputs, as two services on one bus do; what one publishes
+(snapshots, hand-overs) is given to the other as the bus would.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pepper_pomdp.app import load_brain
+from pepper_pomdp.config import parse_config
+from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish
+from pepper_pomdp.dialogue.ids import CommandIds
+from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas.ownership import HAND_OVER_BY, HANDOVER_WAIT, owner
+from tests.unit.dialogue.test_fleet import STAMP0, Item
+
+A, B = "a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0", "b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1"
+ROBOTS = [f"r{i}" for i in range(1, 13)]
+MOVING = next(r for r in ROBOTS if owner(r, (A, B)) == B)  # A's alone, B's once B shares
+
+
+@pytest.fixture(scope="module")
+def brain():
+    return load_brain(parse_config(b'robots = ["*"]\n', "test.toml"))
+
+
+def fleet(brain, zid: str, members: tuple[str, ...] = ()) -> Fleet:
+    config = parse_config(f"robots = {json.dumps(ROBOTS)}\n[fleet]\nshare = true\n".encode(), "test.toml")
+    f = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0, new_id=CommandIds(zid[:4]),
+              limits=config.limits, share=True)  # fmt: skip
+    f.start(0.0, service_id=zid, members=members)
+    return f
+
+
+def reading(robot: str, modality: str, body: dict[str, object], stamp: float, seq: int) -> Item:
+    payload = json.dumps({**body, "stamp": stamp, "seq": seq}).encode()
+    return Item("obs", keys.observation(robot, modality), payload, arrival=stamp, size=len(payload))
+
+
+def member(zid: str, kind: str = "shared", alive: bool = True) -> Item:
+    key = keys.service_member(zid) if kind == "shared" else keys.service_leaving(zid)
+    return Item("alive", key, alive=alive)
+
+
+def bus(out: list) -> list[Item]:
+    """What the other service receives of ``out``: snapshots and hand-overs."""
+    kinds = {"belief": "belief", "owner": "handover"}
+    return [
+        Item(kinds[p.key.rsplit("/", 1)[1]], p.key, p.payload, size=len(p.payload))
+        for p in out
+        if isinstance(p, Publish) and p.key.rsplit("/", 1)[1] in kinds
+    ]
+
+
+def commands(out: list, robot: str) -> list[dict]:
+    return [json.loads(p.payload) for p in out if isinstance(p, Publish) and p.key == keys.command(robot)]
+
+
+def test_a_robot_mid_act_changes_hands_once_its_turn_is_over_and_no_reading_is_lost_or_weighed_twice(brain) -> None:
+    a = fleet(brain, A)
+    assert MOVING in a.robots
+    t = STAMP0
+    a_out = a.handle([reading(MOVING, "distance", {"band": "near"}, t, 1)], 1.0)  # Speak to
+    # "Hello." opens a turn; B starts sharing while A has not yet decided it.
+    a_out += a.handle([reading(MOVING, "speech", {"text": "hello"}, t + 1.0, 2)], 2.0)
+    b = fleet(brain, B, members=(A,))
+    a_out += a.handle([member(B)], 2.1)
+    assert MOVING in a.robots and MOVING not in b.robots  # A finishes the act first
+    # a pat 0.5 s after the words joins A's act; B keeps it, not knowing yet whose it is
+    pat = reading(MOVING, "touch", {"part": "head"}, t + 1.5, 3)
+    a_out += a.handle([pat], 2.5)
+    b_out = b.handle([pat], 2.5)
+    assert commands(b_out, MOVING) == [] and b.refused["not_served"] == 0
+    a_out += a.tick(2.6)  # decided (Greet ...), then committed once nothing can join
+    a_out += a.tick(5.0)
+    handover = next(json.loads(p.payload) for p in a_out if isinstance(p, Publish) and p.key == keys.handover(MOVING))
+    assert handover["service"] == B and handover["previous"] == A and handover["taken_until"] == t + 1.5
+    assert MOVING not in a.robots and a.handed_over == sum(1 for r in ROBOTS if owner(r, (A, B)) == B)
+    said_by_a = commands(a_out, MOVING)
+    # a face after the hand-over reaches both: only B answers it, from A's last belief
+    face = reading(MOVING, "emotion", {"label": "sad"}, t + 4.0, 4)
+    b_out = b.handle(bus(a_out), 5.1) + b.handle([face], 5.2)
+    assert a.handle([face], 5.2) == [] and a.refused["not_served"] == 1
+    b_out += b.tick(6.0) + b.tick(9.0)
+    assert MOVING in b.robots and b.taken_over == a.handed_over
+    said_by_b = commands(b_out, MOVING)
+    assert [c["action"] for c in said_by_a] == ["Speak to", "Greet"]
+    # the pat joined A's act after its decision: weighed into the snapshot B continues from
+    assert "touch" in handover["snapshot"]["evidence"]
+    assert [c["action"] for c in said_by_b] == ["Cheer"]
+    assert said_by_b[0]["turn"] == said_by_a[-1]["turn"] + 1 and said_by_b[0]["service"] == B
+
+
+def test_a_robot_changes_hands_at_once_between_turns_and_by_force_when_its_turn_does_not_end(brain) -> None:
+    a = fleet(brain, A)
+    out = a.handle([member(B)], 1.0)
+    assert MOVING not in a.robots and a.handed_over == len([r for r in ROBOTS if owner(r, (A, B)) == B])
+    assert any(isinstance(p, Publish) and p.key == keys.handover(MOVING) for p in out)
+    # back to A alone (B died), then B again while a command is under way: let go by force
+    a.handle([member(B, alive=False)], 2.0)
+    assert MOVING in a.robots
+    a.handle([Item("alive", keys.alive(MOVING, "bridge"))], 2.0)
+    a.handle([reading(MOVING, "distance", {"band": "far"}, STAMP0 + 3.0, 1)], 3.0)  # Call, no result comes
+    a.handle([member(B)], 3.0)
+    assert MOVING in a.robots
+    assert a.next_deadline() == pytest.approx(3.0 + HAND_OVER_BY)
+    a.tick(3.0 + HAND_OVER_BY)
+    assert MOVING not in a.robots
+
+
+def test_a_service_that_stops_hands_everything_over_and_the_other_takes_each_robot_once(brain) -> None:
+    a = fleet(brain, A)
+    b = fleet(brain, B, members=(A,))
+    b.handle(bus(a.handle([member(B)], 0.5)), 0.6)
+    mine = sorted(b.robots)
+    assert mine and not set(mine) & a.robots.keys()
+    out = b.leave(1.0)
+    assert Hold(keys.service_leaving(B)) in out and b.gone
+    a.handle([member(B, "leaving")], 1.01)
+    assert not set(mine) & a.robots.keys()  # B still serves them until it says so
+    a.handle(bus(out), 1.02)
+    a.handle([member(B, "leaving", alive=False), member(B, alive=False)], 1.05)  # B's session closes
+    assert sorted(a.robots) == sorted(ROBOTS) and a.taken_over == len(mine)
+
+
+def test_robots_a_hung_service_never_hands_over_are_taken_when_the_wait_is_over(brain) -> None:
+    b = fleet(brain, B)
+    assert sorted(b.robots) == sorted(ROBOTS)
+    a = fleet(brain, A, members=(B,))  # starts beside B, which will hand nothing over
+    assert not a.robots
+    mine = sorted(r for r in ROBOTS if owner(r, (A, B)) == A)
+    robot = mine[0]
+    a.handle([reading(robot, "distance", {"band": "far"}, STAMP0 + 0.2, 1)], 0.2)  # kept meanwhile
+    assert a.next_deadline() == pytest.approx(HANDOVER_WAIT)
+    out = a.tick(HANDOVER_WAIT)
+    assert sorted(a.robots) == mine
+    assert [c["action"] for c in commands(out, robot)] == ["Call"]  # the reading kept is answered

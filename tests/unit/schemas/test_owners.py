@@ -1,0 +1,73 @@
+"""Who serves a robot while services come and go: ``schemas.ownership.Owners``, the rule services and bridges share."""
+
+from __future__ import annotations
+
+from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, Owners, owner
+
+A, B, C = "a" * 32, "b" * 32, "c" * 32
+ROBOTS = [f"r{i}" for i in range(40)]
+
+
+def with_members(*members: str, now: float = 0.0, **kw: object) -> Owners:
+    owners = Owners(**kw)  # type: ignore[arg-type]
+    for m in members:
+        owners.token(m, "shared", True, now)
+    return owners
+
+
+def test_without_a_change_the_owner_is_rendezvous_hashing_over_the_members() -> None:
+    owners = with_members(A, B, now=-100.0)
+    assert all(owners.owner(r, 0.0) == owner(r, (A, B)) for r in ROBOTS)
+    assert not any(owners.handing_over(r, 0.0) for r in ROBOTS)
+
+
+def test_a_robot_moving_to_a_new_service_stays_with_the_old_one_until_its_handover() -> None:
+    owners = with_members(A, now=-100.0)
+    moving = [r for r in ROBOTS if owner(r, (A, B)) == B]
+    staying = [r for r in ROBOTS if owner(r, (A, B)) == A]
+    assert moving and staying
+    assert owners.token(B, "shared", True, 10.0)
+    assert all(owners.owner(r, 10.5) == A and owners.handing_over(r, 10.5) for r in moving)
+    assert all(owners.owner(r, 10.5) == A and not owners.handing_over(r, 10.5) for r in staying)
+    owners.handed_over(moving[0], A, B)
+    assert owners.owner(moving[0], 10.6) == B and owners.owner(moving[1], 10.6) == A
+    # one that does not serve it cannot give it away
+    owners.handed_over(moving[1], C, B)
+    assert owners.owner(moving[1], 10.6) == A
+    # nobody waits for ever: a service that hangs hands nothing over
+    assert owners.owner(moving[1], 10.0 + HANDOVER_WAIT) == B
+
+
+def test_a_service_that_dies_has_its_robots_at_once_with_the_others() -> None:
+    owners = with_members(A, B, now=-100.0)
+    theirs = [r for r in ROBOTS if owner(r, (A, B)) == B]
+    owners.token(B, "shared", False, 5.0)
+    assert all(owners.owner(r, 5.0) == A for r in theirs)
+
+
+def test_a_service_leaving_keeps_its_robots_until_it_hands_them_over_and_never_comes_back() -> None:
+    owners = with_members(A, B, now=-100.0)
+    theirs = [r for r in ROBOTS if owner(r, (A, B)) == B]
+    owners.token(B, "leaving", True, 5.0)
+    assert owners.members == {A}
+    assert all(owners.owner(r, 5.1) == B and owners.next_owner(r) == A for r in theirs)
+    owners.handed_over(theirs[0], B, A)
+    assert owners.owner(theirs[0], 5.2) == A
+    # its session closing drops the leaving token before the sharing one: it stays out
+    assert not owners.token(B, "leaving", False, 5.3)
+    assert owners.members == {A}
+    owners.token(B, "shared", False, 5.4)
+    assert all(owners.owner(r, 5.4) == A for r in theirs)
+
+
+def test_a_bridge_learns_who_serves_its_robot_from_what_it_obeys() -> None:
+    """Tokens found on starting come one at a time: for a bridge they are no change of hands."""
+    robot = next(r for r in ROBOTS if owner(r, (A, B)) == B)
+    bridge = with_members(A, B, now=0.0, assume_before=False)
+    assert bridge.owner(robot, 0.1) == B  # not A, the owner before B's token came
+    bridge.serving(robot, B)
+    bridge.token(C, "shared", True, 1.0)
+    if owner(robot, (A, B, C)) == C:
+        assert bridge.owner(robot, 1.1) == B  # B finishes its turn
+        bridge.handed_over(robot, B, C)
+    assert bridge.owner(robot, 1.2) == owner(robot, (A, B, C))
