@@ -80,6 +80,7 @@ class Owners:
         self._before: frozenset[str] = frozenset()
         self.changed_at = float("-inf")
         self._current: OrderedDict[str, str] = OrderedDict()
+        self._unknown_until = float("-inf")
 
     def token(self, service: str, kind: str, alive: bool, now: float) -> bool:
         """A ``shared`` or ``leaving`` token of ``service`` came or went; True when the members changed."""
@@ -98,6 +99,12 @@ class Owners:
         self._before, self.members, self.changed_at = self.members, members, now
         return True
 
+    def joining(self, now: float) -> None:
+        """This one starts beside others: until ``wait`` seconds have passed, a robot it has not been
+        told about is another's, still (the tokens it sees arrive one by one, and say nothing of who
+        served what before)."""
+        self._unknown_until = now + self.wait
+
     def alive(self, service: str) -> bool:
         """Whether ``service`` holds its sharing token (leaving or not)."""
         return service in self._shared
@@ -110,6 +117,8 @@ class Owners:
         """The service that serves ``robot`` at ``now``."""
         after = owner(robot, self.members)
         current = self._current.get(robot)
+        if current is None and now < self._unknown_until:
+            return None  # served by one of the others, not known which
         if current is None and self.assume_before:
             current = owner(robot, self._before)
         if current is None or current == after:
@@ -139,5 +148,6 @@ class Owners:
             self.serving(robot, service)
 
     def deadline(self) -> float | None:
-        """When the hand-overs of the last change are over, whatever was handed."""
-        return self.changed_at + self.wait if self.changed_at > float("-inf") else None
+        """When the hand-overs of the last change (or of joining) are over, whatever was handed."""
+        latest = max(self.changed_at + self.wait, self._unknown_until)
+        return latest if latest > float("-inf") else None

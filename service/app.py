@@ -234,13 +234,15 @@ class DialogueService:
                 self.token_key = keys.service(zid)
                 bus.token(self.token_key)  # at once, whoever is served
                 bus.handoff.on_drop = self._on_overflow
-                members: list[str] = []
+                # Subscribed before the others can see it share: a robot another hands over at
+                # once is heard from that moment on (what comes before the start waits in the hand-off).
+                self._subscribe(bus)
+                members: list[str] | None = []
                 if self.fleet.share:
                     bus.token(keys.service_member(zid))
                     members = await _members_now(bus)
                 with self._state:
                     self._carry_out(self.fleet.start(self._now(), service_id=zid, members=members))
-                self._subscribe(bus)
                 self._serve_catalogue(bus)
                 self.snapshot = self._snapshot()  # the metrics are right from the start
                 if metrics is not None:
@@ -482,8 +484,8 @@ class DialogueService:
         )
 
 
-async def _members_now(bus: Bus[Inbound]) -> list[str]:
-    """The ids of the services holding their sharing token now, asked once, within a bound."""
+async def _members_now(bus: Bus[Inbound]) -> list[str] | None:
+    """The ids of the services holding their sharing token now, asked once, within a bound (None: no answer)."""
     session = bus.session
     assert session is not None
 
@@ -494,8 +496,8 @@ async def _members_now(bus: Bus[Inbound]) -> list[str]:
 
     with anyio.move_on_after(MEMBERS_QUERY_TIMEOUT + 1.0):
         return await anyio.to_thread.run_sync(ask, abandon_on_cancel=True)
-    log.warning("no answer in time to who shares the robots: starting as if alone")
-    return []
+    log.warning("no answer in time to who shares the robots: waiting for the others' hand-overs")
+    return None
 
 
 async def serve(service: DialogueService) -> None:

@@ -154,10 +154,10 @@ class Fleet(FleetReports, Sharing):
 
     # -- the caller's verbs -------------------------------------------------------
 
-    def start(self, now: float, service_id: str | None = None, members: Iterable[str] = ()) -> list[Action]:
+    def start(self, now: float, service_id: str | None = None, members: Iterable[str] | None = ()) -> list[Action]:
         """Serve the listed robots; ``service_id`` (a zenoh id) names the service's health key.
 
-        Shared: ``members`` are the other services known to share the robots now.
+        Shared: ``members`` are the other services known to share the robots now (None: not known).
         """
         if service_id is not None:
             self._service_id = service_id

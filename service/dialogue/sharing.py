@@ -95,12 +95,16 @@ class Sharing:
         """Whether this service serves ``robot_id`` at ``now`` (always, unless shared)."""
         return not self.share or self.owners.owner(robot_id, now) == self._service_id
 
-    def _join(self, service_id: str, members: Iterable[str], now: float) -> None:
-        """Start sharing: those already there served every robot before this one came (a change)."""
+    def _join(self, service_id: str, members: Iterable[str] | None, now: float) -> None:
+        """Start sharing beside ``members`` (None: nobody answered in time, there may be some): they
+        served the robots before this one came, and hand over, each at a turn boundary, what it gets."""
         owners = self.owners
-        for member in sorted(set(members) - {service_id}):
+        others = sorted(set(members or ()) - {service_id})
+        for member in others:
             owners.token(member, "shared", True, now)
         owners.token(service_id, "shared", True, now)
+        if others or members is None:
+            owners.joining(now)
 
     def leave(self, now: float) -> list[Action]:
         """Stop cleanly: count out of the sharing, and hand every robot over, each at a turn boundary."""
