@@ -306,7 +306,9 @@ class DialogueService:
         if self.fleet.share:
             bus.watch_liveliness(keys.service_member("*"))
             bus.watch_liveliness(keys.service_leaving("*"))
-            bus.subscribe(keys.belief("*"), "belief")
+            # Every robot's snapshots, many: drained like the observations, not called back on
+            # zenoh's thread (a snapshot lost to an overflow is superseded by the next one).
+            bus.subscribe(keys.belief("*"), "belief", droppable=True)
             bus.subscribe(keys.handover("*"), "handover")
 
     def _serve_catalogue(self, bus: Bus[Inbound]) -> None:
@@ -348,6 +350,8 @@ class DialogueService:
 
     def _on_overflow(self, item: Inbound) -> None:
         """The hand-off dropped ``item`` (on a zenoh thread, under its lock): count it by robot."""
+        if item.kind != "obs":
+            return  # another service's belief snapshot: the next one supersedes it
         parts = item.key.split("/", 2)
         robot = parts[1] if len(parts) > 2 and keys.is_robot_id(parts[1]) else ""
         with self._overflow_lock:

@@ -165,6 +165,10 @@ class Fleet(FleetReports, Sharing):
         if self.share:
             self._join(self._service_id, members, now)
         out: list[Action] = []
+        if self.share:
+            # Every listed robot's inputs and snapshots reach every sharing service: declared, their
+            # routes are cached, not matched afresh against every key per sample (``runtime.bus.expect``).
+            out.extend(Expect((*input_keys(r), keys.belief(r), keys.handover(r))) for r in sorted(self.listed))
         for robot_id in sorted(self.listed):
             if self.owns(robot_id, now):
                 self._serve(robot_id, now, out)
@@ -345,6 +349,9 @@ class Fleet(FleetReports, Sharing):
         self._health_sent.pop(robot_id, None)
         if robot is not None and robot.bridge_alive:
             self._bridges[robot_id] = None
+        if self.share and robot_id in self.listed:  # its keys stay expected: it may come back (``start``)
+            out.append(Release((keys.alive(robot_id, "service"), keys.command(robot_id), keys.health(robot_id))))
+            return
         out.append(
             Release(
                 (
