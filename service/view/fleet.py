@@ -22,7 +22,8 @@ Bounds (a hostile peer on the bus cannot grow the view):
   with at most ``MAX_COMMANDS`` commands remembered;
 - at most ``MAX_SERVICES`` services sharing the robots (``owners``).
 
-Who serves each robot (its owner) and the count of robots per service: ``owners``.
+Who serves each robot (its owner, hand-overs included: ``Handover`` on
+``pepper/{robot}/state/owner``) and the count of robots per service: ``owners``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from pepper_pomdp.schemas import (
     ActionResult,
     BeliefSnapshot,
     BridgeHealth,
+    Handover,
     decoder_for,
     keys,
 )
@@ -296,14 +298,17 @@ class Fleet:
         view.add("alive", now, who=parsed.name, up=alive)
         return view.robot
 
-    def on_member(self, key: str, alive: bool) -> bool:
-        """A service's sharing token came or went; whether the services sharing the robots changed
-        (then any robot's owner may have, and every robot's summary is due again)."""
-        if not self.owners.on_member(key, alive):
+    def on_member(self, key: str, alive: bool, now: float) -> bool:
+        """A service's sharing or leaving token came or went; whether the services sharing the robots
+        changed (then any robot's owner may have, and every robot's summary is due again)."""
+        if not self.owners.on_member(key, alive, now):
             return False
+        self._owners_changed()
+        return True
+
+    def _owners_changed(self) -> None:
         for view in self.robots.values():
             view.version += 1  # its summary names its owner
-        return True
 
     def owner(self, view: RobotView) -> tuple[str | None, str | None]:
         """(owner, where it comes from) of one robot (``Owners.owner``)."""
@@ -316,12 +321,17 @@ class Fleet:
     def detail(self, view: RobotView) -> dict[str, Any]:
         """What a page shows of one robot beside its events: liveliness, health, hearing, owner."""
         found, source = self.owner(view)
-        return view.detail(found, source)
+        detail = view.detail(found, source)
+        detail["handing_over"] = self.owners.handing_over(view)
+        return detail
 
     def tick(self, now: float) -> list[str]:
         """Commands past their timeout become lost; the robots that changed (that too, or
         whose trouble is now old enough to be forgotten)."""
-        changed = []
+        changed: list[str] = []
+        if self.owners.tick(now):  # a hand-over's wait ended: a robot still with its old service has the new one
+            self._owners_changed()
+            changed.extend(self.robots)
         since, self._last_tick = self._last_tick, now
         for view in self.robots.values():
             if view.last_status in TROUBLE and since < view.last_status_at + TROUBLE_MEMORY <= now:
@@ -362,6 +372,8 @@ class Fleet:
             if hearing != view.hearing:  # the bridge says it again now and then
                 view.hearing = hearing
                 view.add("hearing", now, **hearing)
+        elif (channel, name) == ("state", "owner"):
+            self._handover(view, decoder_for(Handover).decode(payload), now)
         elif (channel, name) == ("cmd", "action"):
             self._command(view, decoder_for(ActionCommand).decode(payload), now)
         elif (channel, name) == ("evt", "action"):
@@ -390,8 +402,18 @@ class Fleet:
             strata=[msgspec.to_builtins(s) for s in snap.strata if s.active],
         )
 
+    def _handover(self, view: RobotView, handover: Handover, now: float) -> None:
+        if handover.robot != view.robot:
+            raise ValueError(f"a hand-over of robot {handover.robot[:80]!r} on {view.robot!r}'s key")
+        self.owners.on_handover(view.robot, handover, now)
+        view.version += 1  # its summary names its owner
+        previous, service = handover.previous[:MAX_SERVICE_ID], handover.service[:MAX_SERVICE_ID]
+        view.add("handover", now, previous=previous, service=service, turn=handover.turn)
+
     def _command(self, view: RobotView, cmd: ActionCommand, now: float) -> None:
-        if cmd.service is not None and cmd.service != view.commanded_by:
+        if cmd.service is not None:
+            self.owners.on_command(view.robot, cmd.service[:MAX_SERVICE_ID], now)
+        if cmd.service is not None and cmd.service[:MAX_SERVICE_ID] != view.commanded_by:
             view.commanded_by = cmd.service[:MAX_SERVICE_ID]
             self.owners.version += 1
             view.version += 1  # its summary may name another owner

@@ -1,22 +1,31 @@
 """Who serves each robot the view shows (its owner), and how many robots each service serves.
 
-Who serves a robot (its *owner*, shown on its tile and in its detail) comes
-from the services' sharing tokens (``pepper/@service/{id}/shared``) through
-``schemas.ownership.owner``, the rule the services split the robots by and the
-bridges obey: known before a robot's first command, and changed the moment a
-service comes or goes, where a command's ``service`` field would name the
-previous one until the next command. When the view sees no sharing token (a
-single service, or a router whose rules keep the tokens from the view), the
-owner is the ``service`` of the robot's last command, when it has one. The
-detail also shows that last sender, so that a command from a service other
-than the owner (during a hand-over, or across a split bus) is seen.
+Who serves a robot (its *owner*, shown on its tile and in its detail) follows
+the rule the services split the robots by and the bridges obey,
+``schemas.ownership.Owners``, fed as a bridge feeds it: the services' sharing
+and leaving tokens (``pepper/@service/{id}/shared``, ``…/leaving``), the
+hand-overs (``Handover`` on ``pepper/{robot}/state/owner``), and the
+``service`` of each command a bridge would obey (it serves that robot). A robot
+changing hands is shown with the service still finishing its turn until that
+one hands it over (or ``HANDOVER_WAIT`` seconds have passed), then with the
+next one. When the view sees no sharing token (a single service, or a router
+whose rules keep the tokens from the view), the owner is the ``service`` of
+the robot's last command, when it has one. The detail also shows that last
+sender, so that a command from a service other than the owner (across a split
+bus, say) is seen.
 
-Bounds: at most ``MAX_SERVICES`` services sharing the robots, by ids of at
-most ``MAX_SERVICE_ID`` characters (``services_refused`` counts the rest), and
-one sender per robot (its last command's ``service``, cut to
-``MAX_SERVICE_ID``): a flood of forged ids grows the view no further than
-its robots do, and the list of services a page is sent is at most
-``MAX_SERVICES`` long.
+The rule has time in it: a hand-over nobody finished ends ``HANDOVER_WAIT``
+seconds after the change, with no message on the bus. ``tick`` tells the
+view's robots when that moment has passed, so that their owners are worked
+out again.
+
+Bounds: at most ``MAX_SERVICES`` services sharing the robots and as many
+leaving, by ids of at most ``MAX_SERVICE_ID`` characters (``services_refused``
+counts the rest); one sender per robot (its last command's ``service``, cut to
+``MAX_SERVICE_ID``), and the rule remembers one current service per robot, at
+most ``schemas.ownership.OWNERS_REMEMBERED``: a flood of forged ids grows the
+view no further than its robots do, and the list of services a page is sent
+is at most ``MAX_SERVICES`` long.
 """
 
 from __future__ import annotations
@@ -24,8 +33,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any, Protocol
 
-from pepper_pomdp.schemas import keys
-from pepper_pomdp.schemas.ownership import owner as rendezvous_owner
+from pepper_pomdp.schemas import Handover, keys, ownership
 
 __all__ = ["MAX_SERVICES", "MAX_SERVICE_ID", "SHORT_ID", "Owned", "Owners", "short_id"]
 
@@ -57,43 +65,94 @@ class Owners:
     """The services sharing the robots, and who serves each robot by them (no I/O here).
 
     ``counters`` is the fleet's: ``unexpected_keys`` and ``services_refused`` are counted in it.
+    Times are the fleet's (``now`` of the messages folded in).
     """
 
     def __init__(self, counters: dict[str, int]) -> None:
         self.counters = counters
         counters.setdefault("services_refused", 0)
+        #: The rule itself, fed as a bridge feeds it: a service's token found on starting is no change of hands.
+        self.rule = ownership.Owners(assume_before=False)
         #: The services holding a sharing token (``pepper/@service/{id}/shared``), at most ``MAX_SERVICES``.
         self.sharing: set[str] = set()
-        self.sharing_version = 0
+        #: The services holding a leaving token (``…/leaving``): stopping, they take no robot.
+        self.leaving: set[str] = set()
         #: Changes whenever who serves a robot may have: the sharing services, a robot seen or its
-        #: service token, or its last command's sender (the fleet counts the last three).
+        #: service token, its last command's sender, a hand-over, or the end of a hand-over's wait.
         self.version = 0
+        #: The latest time the view was told (what the rule's answers are worked out for).
+        self.now = float("-inf")
+        self._waited: float | None = None  # the end of the last hand-over's wait told by ``tick``
         self._services: tuple[int, list[dict[str, Any]]] | None = None
 
-    def on_member(self, key: str, alive: bool) -> bool:
-        """A service's sharing token came or went; whether the services sharing the robots changed."""
-        member = keys.service_member_id(key)
-        if member is None:
+    def on_member(self, key: str, alive: bool, now: float) -> bool:
+        """A service's sharing or leaving token came or went; whether who serves the robots may have changed."""
+        token = keys.service_token(key)
+        if token is None:
             self.counters["unexpected_keys"] += 1
             return False
-        if (member in self.sharing) == alive:
+        service, kind = token
+        self.now = max(self.now, now)
+        held = self.sharing if kind == "shared" else self.leaving
+        if (service in held) == alive:
             return False
-        if alive and (len(member) > MAX_SERVICE_ID or len(self.sharing) >= MAX_SERVICES):
+        if alive and (len(service) > MAX_SERVICE_ID or len(held) >= MAX_SERVICES):
             self.counters["services_refused"] += 1
             return False
         if alive:
-            self.sharing.add(member)
+            held.add(service)
+            self.rule.token(service, kind, True, now)
+        elif kind == "shared":  # gone, and its leaving token with it (the rule forgets both)
+            self.sharing.discard(service)
+            self.leaving.discard(service)
+            self.rule.token(service, "shared", False, now)
         else:
-            self.sharing.discard(member)
-        self.sharing_version += 1
+            self.leaving.discard(service)
+            if service not in self.sharing:
+                # A leaving token with no sharing token: forgotten by the rule too (it took no robot).
+                self.rule.token(service, "shared", False, now)
+            # One that still shares stays leaving (its session closing token by token), as the rule has it.
         self.version += 1
         return True
+
+    def on_handover(self, robot: str, handover: Handover, now: float) -> None:
+        """``handover.previous`` handed ``robot`` to ``handover.service``: the new one has it from now on."""
+        self.now = max(self.now, now)
+        self.rule.handed_over(robot, handover.previous[:MAX_SERVICE_ID], handover.service[:MAX_SERVICE_ID])
+        self.version += 1
+
+    def on_command(self, robot: str, service: str, now: float) -> None:
+        """A command for ``robot`` from ``service``: if it is one its bridge obeys, that service serves it.
+
+        So is one that came before any sharing token (zenoh hands each key expression to a thread
+        of its own: a service's first commands may overtake its token)."""
+        self.now = max(self.now, now)
+        if self.rule.owner(robot, now) in (service, None):
+            self.rule.serving(robot, service)
+
+    def tick(self, now: float) -> bool:
+        """Time passes; True when a hand-over's wait ended since the last tick (any owner may be another)."""
+        self.now = max(self.now, now)
+        deadline = self.rule.deadline()
+        if deadline is None or deadline > self.now or deadline == self._waited:
+            return False
+        self._waited = deadline
+        self.version += 1
+        return True
+
+    def handing_over(self, robot: Owned) -> str | None:
+        """The service ``robot`` goes to once the service still finishing its turn hands it over; else None."""
+        found, source = self.owner(robot)
+        if source != "shared":
+            return None
+        following = self.rule.next_owner(robot.robot)
+        return following if following != found else None
 
     def owner(self, robot: Owned) -> Found:
         """(owner, where it comes from): ``"shared"`` when worked out from the sharing tokens (as
         the bridges do), ``"command"`` when it is the sender of the robot's last command;
         (None, None) when no service is known to serve it. Worked out once per change."""
-        inputs = (self.sharing_version, robot.service, robot.commanded_by)
+        inputs = (self.version, robot.service, robot.commanded_by)
         cached = robot.owner_cache
         if cached is not None and cached[0] == inputs:
             return cached[1]
@@ -103,7 +162,9 @@ class Owners:
         # waiting for room: the rule would give it an owner that does not serve it.
         served = robot.service is True or (robot.service is None and robot.commanded_by is not None)
         if served and self.sharing:
-            found = (rendezvous_owner(robot.robot, self.sharing), "shared")
+            serving = self.rule.owner(robot.robot, self.now)
+            if serving is not None:
+                found = (serving, "shared")
         elif served and robot.commanded_by is not None:
             found = (robot.commanded_by, "command")
         robot.owner_cache = (inputs, found)
@@ -123,7 +184,13 @@ class Owners:
                 counts[found] = counts.get(found, 0) + 1
         ranked = sorted(counts.items(), key=lambda item: (-item[1], item[0]))[:MAX_SERVICES]
         listed = [
-            {"service": service, "short": short_id(service), "robots": count, "shared": service in self.sharing}
+            {
+                "service": service,
+                "short": short_id(service),
+                "robots": count,
+                "shared": service in self.sharing,
+                "leaving": service in self.leaving,
+            }
             for service, count in ranked
         ]
         self._services = (self.version, listed)

@@ -134,12 +134,14 @@ class View:
         # over the cap are not even copied out of zenoh.
         capacity = max(256, min(QUEUE, QUEUE_BYTES // max(1, self.fleet.max_payload)))
         async with Bus[Inbound](self.zenoh_config, capacity=capacity, max_payload=self.fleet.max_payload) as bus:
+            # Beliefs, health reports, and the hand-overs (``Handover`` on pepper/*/state/owner).
             bus.subscribe(f"{keys.PREFIX}/*/state/*", "obs", droppable=True)
             bus.subscribe(keys.command("*"), "cmd", droppable=True)
             bus.subscribe(keys.result("*"), "result", droppable=True)
             bus.watch_liveliness(keys.alive("*", "*"))
-            # The services sharing the robots: who serves each robot follows from them (``fleet``).
+            # The services sharing the robots, and those leaving: who serves each robot follows from them (``owners``).
             bus.watch_liveliness(keys.service_member("*"))
+            bus.watch_liveliness(keys.service_leaving("*"))
             runner = web.AppRunner(
                 self._app(), access_log=None, handle_signals=False, logger=ServerLog(self._throttled, self.refused)
             )
@@ -192,8 +194,8 @@ class View:
             started = time.perf_counter()
             now = time.time()
             for item in batch:
-                if item.kind == "alive" and keys.service_member_id(item.key) is not None:
-                    if fleet.on_member(item.key, item.alive):  # any robot may have another owner now
+                if item.kind == "alive" and keys.service_token(item.key) is not None:
+                    if fleet.on_member(item.key, item.alive, now):  # any robot may have another owner now
                         changed |= fleet.robots.keys()
                     continue
                 if item.kind == "alive":

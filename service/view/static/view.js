@@ -200,14 +200,18 @@ function renderState(state) {
   }
 }
 
-// Who serves the robot: from the sharing services' tokens, or else its last command's sender.
+// Who serves the robot: from the sharing services' tokens, or else its last command's sender;
+// during a hand-over, the service finishing its turn, and the one it hands the robot to.
 function renderOwner(state) {
   const badge = $("#owner");
-  badge.textContent = state.owner ? `served by ${short(state.owner)}` : "served by ?";
+  const next = state.handing_over;
+  badge.textContent = (state.owner ? `served by ${short(state.owner)}` : "served by ?") + (next ? ` → ${short(next)}` : "");
   badge.className = "badge owner" + (state.owner ? " up" : "");
   badge.dataset.owner = state.owner || "";
+  badge.dataset.handingOver = next || "";
   badge.title = state.owner
     ? `${state.owner}, ` + (state.owner_from === "shared" ? "by the services sharing the robots" : "the sender of its last command")
+      + (next ? `; finishing its turn, then handing the robot over to ${next}` : "")
     : "no service known to serve this robot";
   const sender = $("#commanded-by");
   const other = state.commanded_by && state.commanded_by !== state.owner;
