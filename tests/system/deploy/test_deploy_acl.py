@@ -3,15 +3,16 @@
 The router runs router-acl.json5 (or router-mtls.json5) as shipped, with the
 listen endpoint moved to a free loopback port and file paths pointed at test
 files: for (d) the shipped credentials.txt.example itself, whose example
-passwords the shipped client configs carry; for (e) certificates made by
-deploy/make-test-ca.sh.
+passwords the shipped client configs carry (``acl_router`` in this folder's
+conftest.py); for (e) certificates made by deploy/make-test-ca.sh.
 
 Publications go through the programs' own Bus (declared publishers, as the
 service and the bridge publish; tests/support/bus_publish.py), and an
 allowed path must carry every message, not only the first: a declared
 publisher that is never told of its subscriber gets its first message
 through and none after it. The whole dialogue through these routers, with
-the real programs, is in test_deploy_dialogue.py.
+the real programs, is in test_deploy_dialogue.py; what several services sharing
+the robots need of them, in test_deploy_acl_sharing.py.
 
 What zenoh does, and what these tests hold it to:
   - a denied put is dropped at the router, silently: put() returns, nothing
@@ -35,34 +36,21 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.bus_publish import deliver as deliver_through_bus
-from tests.support.bus_publish import publish
-from tests.support.zenoh_router_proc import (
-    DEPLOY_ZENOH,
-    REPO,
-    Inbox,
-    ZenohProcess,
-    deploy_config,
-    free_port,
-    json5_str,
+from tests.support.zenoh_router_proc import REPO, Inbox, ZenohProcess, deploy_config, free_port, json5_str
+from tests.system.deploy.acl_support import (
+    CREDENTIALS,
+    MARGIN,
+    acl_client,
+    credentials,
+    deliver_through_bus,
+    denied_then_allowed,
 )
 
 zenoh = pytest.importorskip("zenoh")
 
 pytestmark = pytest.mark.timeout(60)
 
-MARGIN = 0.4  # seconds to wait, after a later allowed message arrived, for a denied one
 REFUSAL_BOUND = 5.0  # zenoh.open() of a refused client must fail within this (measured: ~1-100 ms)
-
-CREDENTIALS = DEPLOY_ZENOH / "credentials.txt.example"
-
-
-def _credentials() -> dict[str, str]:
-    pairs = {}
-    for line in CREDENTIALS.read_text().splitlines():
-        user, _, password = line.partition(":")
-        pairs[user] = password
-    return pairs
 
 
 def _assert_refused(config) -> float:
@@ -74,25 +62,6 @@ def _assert_refused(config) -> float:
     elapsed = time.monotonic() - start
     assert elapsed < REFUSAL_BOUND, elapsed
     return elapsed
-
-
-def _denied_then_allowed(
-    inbox: Inbox,
-    denied: list[tuple[object, str]],
-    allowed: tuple[object, str],
-    tag: str,
-) -> None:
-    """Publish as each denied (config, key), then as the allowed one until it arrives; no denied one may.
-
-    Every publication goes through the programs' Bus (declared publishers), as
-    the service and the bridge publish.
-    """
-    for n, (config, key) in enumerate(denied):
-        publish(config, key, [f"denied-{tag}-{n}"] * 3)
-    deliver_through_bus(*allowed, inbox, f"allowed-{tag}")
-    time.sleep(MARGIN)
-    leaked = [p for p in inbox.payloads() if p.startswith(f"denied-{tag}-")]
-    assert leaked == [], f"denied publications arrived: {leaked}"
 
 
 # --- the shipped files agree with each other ------------------------------------------------------
@@ -111,7 +80,7 @@ def test_credentials_example_is_plain_user_password_lines() -> None:
     assert lines, "empty credentials example"
     for line in lines:
         assert re.fullmatch(r"[A-Za-z0-9_.-]+:\S+", line), line
-    users = set(_credentials())
+    users = set(credentials())
     assert _subject_usernames("router-acl.json5") <= users
     assert "pepper-watch" in users
 
@@ -141,62 +110,18 @@ def test_acl_client_configs_match_the_example_credentials(name: str, user: str) 
 
     usrpwd = json.loads(deploy_config(name).get_json("transport/auth/usrpwd"))
     assert usrpwd["user"] == user
-    assert usrpwd["password"] == _credentials()[user]
+    assert usrpwd["password"] == credentials()[user]
     assert usrpwd["password"].startswith("CHANGE-ME")
 
 
 # --- (d) user names and passwords -----------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def acl_router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
-    directory = tmp_path_factory.mktemp("acl")
-    dictionary = directory / "credentials.txt"
-    shutil.copyfile(CREDENTIALS, dictionary)
-    dictionary.chmod(0o600)
-    port = free_port()
-    overrides = {
-        "listen/endpoints": f'["tcp/127.0.0.1:{port}"]',
-        "transport/auth/usrpwd/dictionary_file": json5_str(str(dictionary)),
-    }
-    with ZenohProcess("router-acl.json5", overrides):
-        yield port
-
-
-def _acl_client(port: int, name: str, user: str | None = None, password: str | None = None):
-    overrides = {"connect/endpoints": f'["tcp/127.0.0.1:{port}"]'}
-    if user is not None:
-        overrides["transport/auth/usrpwd/user"] = json5_str(user)
-        overrides["transport/auth/usrpwd/password"] = json5_str(
-            password if password is not None else _credentials()[user]
-        )
-    return deploy_config(name, overrides)
-
-
-@pytest.fixture
-def acl_configs(acl_router: int) -> dict[str, object]:
-    """Client configs of the service, bridge (r1), bridge2 (r2's user) and a watcher."""
-    port = acl_router
-    return {
-        "service": _acl_client(port, "service-client-acl.json5"),
-        "bridge": _acl_client(port, "bridge-client-acl.json5"),
-        "bridge2": _acl_client(port, "bridge-client-acl.json5", "pepper-bridge-r2"),
-        "watch": _acl_client(port, "bridge-client-acl.json5", "pepper-watch"),
-    }
-
-
-@pytest.fixture
-def acl_sessions(acl_configs: dict[str, object]) -> Iterator[dict[str, object]]:
-    """service, bridge (r1), bridge2 (r2's user) and watch sessions, all authenticated."""
-    with ExitStack() as stack:
-        yield {name: stack.enter_context(zenoh.open(config)) for name, config in acl_configs.items()}
-
-
 def test_d_only_the_service_commands_the_robot(acl_sessions, acl_configs) -> None:
     s, c = acl_sessions, acl_configs
     commands = Inbox()
     s["bridge"].declare_subscriber("pepper/r1/cmd/action", commands)
-    _denied_then_allowed(
+    denied_then_allowed(
         commands,
         denied=[
             (c["bridge2"], "pepper/r1/cmd/action"),
@@ -212,13 +137,13 @@ def test_d_each_bridge_publishes_its_own_robots_observations_and_events_only(acl
     observations, events = Inbox(), Inbox()
     s["service"].declare_subscriber("pepper/*/obs/*", observations)  # as the service subscribes
     s["service"].declare_subscriber("pepper/*/evt/action", events)
-    _denied_then_allowed(
+    denied_then_allowed(
         observations,
         denied=[(c["watch"], "pepper/r1/obs/touch"), (c["bridge2"], "pepper/r1/obs/touch")],
         allowed=(c["bridge"], "pepper/r1/obs/touch"),
         tag="obs",
     )
-    _denied_then_allowed(
+    denied_then_allowed(
         events,
         denied=[(c["watch"], "pepper/r1/evt/action"), (c["bridge"], "pepper/r2/evt/action")],
         allowed=(c["bridge2"], "pepper/r2/evt/action"),
@@ -232,7 +157,7 @@ def test_d_a_watcher_reads_the_beliefs_only(acl_sessions, acl_configs) -> None:
     s["watch"].declare_subscriber("pepper/*/state/**", beliefs)
     s["watch"].declare_subscriber("pepper/*/obs/**", snooped)  # refused by the router
     s["bridge2"].declare_subscriber("pepper/r1/state/belief", other_robot)  # refused: r1 is not r2's
-    _denied_then_allowed(
+    denied_then_allowed(
         beliefs,
         denied=[(c["bridge"], "pepper/r1/state/belief")],
         allowed=(c["service"], "pepper/r1/state/belief"),
@@ -254,7 +179,7 @@ def test_d_a_subscription_must_fit_inside_one_allowed_key(acl_router: int, acl_s
     s["service"].declare_subscriber("pepper/r1/obs/*", narrow)
     # A session of its own: within one session, a sample that came in for an
     # allowed subscriber is also handed to the session's other matching ones.
-    with zenoh.open(_acl_client(acl_router, "service-client-acl.json5")) as other:
+    with zenoh.open(acl_client(acl_router, "service-client-acl.json5")) as other:
         other.declare_subscriber("pepper/r1/**", wide)
         deliver_through_bus(acl_configs["bridge"], "pepper/r1/obs/touch", narrow, "wide")
         time.sleep(MARGIN)
@@ -307,7 +232,7 @@ def test_d_each_bridge_gets_its_own_robots_catalogue_and_reports_its_own_health(
     # The bridge's health: its own robot's key only; the watchers read it.
     health = Inbox()
     s["watch"].declare_subscriber("pepper/*/state/**", health)
-    _denied_then_allowed(
+    denied_then_allowed(
         health,
         denied=[(c["bridge2"], "pepper/r1/state/bridge"), (c["bridge"], "pepper/r1/state/belief")],
         allowed=(c["bridge"], "pepper/r1/state/bridge"),
@@ -319,76 +244,12 @@ def test_d_the_services_fleet_health_reaches_the_watchers_from_the_service_only(
     s, c = acl_sessions, acl_configs
     health = Inbox()
     s["watch"].declare_subscriber("pepper/@service/*/health", health)
-    _denied_then_allowed(
+    denied_then_allowed(
         health,
         denied=[(c["bridge"], "pepper/@service/0123abcd/health"), (c["watch"], "pepper/@service/0123abcd/health")],
         allowed=(c["service"], "pepper/@service/0123abcd/health"),
         tag="fleet",
     )
-
-
-def test_d_services_sharing_the_robots_see_each_other_and_the_bridges_see_them(acl_sessions) -> None:
-    s = acl_sessions
-    by_bridge, by_service = Inbox(), Inbox()
-    s["bridge"].liveliness().declare_subscriber("pepper/@service/*/shared", by_bridge, history=True)
-    s["service"].liveliness().declare_subscriber("pepper/@service/*/shared", by_service, history=True)
-    token = s["service"].liveliness().declare_token("pepper/@service/0123abcd/shared")
-    forged = s["bridge2"].liveliness().declare_token("pepper/@service/forged/shared")  # a bridge shares nothing
-    try:
-        for inbox in (by_bridge, by_service):
-            assert inbox.wait_for(lambda items: any(i.key == "pepper/@service/0123abcd/shared" for i in items), 10)
-        time.sleep(MARGIN)
-        assert {i.key for i in by_bridge.items} == {"pepper/@service/0123abcd/shared"}
-    finally:
-        forged.undeclare()
-        token.undeclare()
-
-
-def test_d_several_service_instances_with_the_one_service_user_see_each_other_and_no_watcher_does(
-    acl_sessions, acl_configs
-) -> None:
-    """deploy/README.md (f): every instance authenticates as pepper-service; each holds its sharing token
-    and sees the others', and the bridges see them all. A watcher is given none of them (so a live
-    view through this router shows no owners)."""
-    s = acl_sessions
-    with zenoh.open(acl_configs["service"]) as second:  # another instance, the same user and password
-        by_first, by_second, by_bridge, by_watcher = Inbox(), Inbox(), Inbox(), Inbox()
-        for session, inbox in ((s["service"], by_first), (second, by_second), (s["bridge"], by_bridge)):
-            session.liveliness().declare_subscriber("pepper/@service/*/shared", inbox, history=True)
-        s["watch"].liveliness().declare_subscriber("pepper/@service/*/shared", by_watcher, history=True)
-        first_token = s["service"].liveliness().declare_token("pepper/@service/aaaa0001/shared")
-        second_token = second.liveliness().declare_token("pepper/@service/bbbb0002/shared")
-        both = {"pepper/@service/aaaa0001/shared", "pepper/@service/bbbb0002/shared"}
-        try:
-            for inbox in (by_first, by_second, by_bridge):
-                assert inbox.wait_for(lambda items: both <= {i.key for i in items}, 10), inbox.items
-            time.sleep(MARGIN)
-            assert by_watcher.items == []
-        finally:
-            first_token.undeclare()
-            second_token.undeclare()
-
-
-def test_d_a_sharing_service_reads_every_robots_beliefs(acl_sessions, acl_configs) -> None:
-    s, c = acl_sessions, acl_configs
-    beliefs = Inbox()
-    s["service"].declare_subscriber("pepper/*/state/belief", beliefs)  # where a take-over resumes
-    deliver_through_bus(c["service"], "pepper/r1/state/belief", beliefs, "belief")
-
-
-def test_d_bridges_see_the_services_own_token(acl_sessions) -> None:
-    s = acl_sessions
-    seen = Inbox()
-    s["bridge"].liveliness().declare_subscriber("pepper/@service/*", seen, history=True)
-    token = s["service"].liveliness().declare_token("pepper/@service/0123abcd")
-    forged = s["bridge2"].liveliness().declare_token("pepper/@service/forged")  # a bridge is no service
-    try:
-        assert seen.wait_for(lambda items: any(i.key == "pepper/@service/0123abcd" for i in items), 10), seen.items
-        time.sleep(MARGIN)
-        assert {i.key for i in seen.items} == {"pepper/@service/0123abcd"}
-    finally:
-        token.undeclare()
-        forged.undeclare()
 
 
 @pytest.mark.parametrize(
@@ -490,13 +351,13 @@ def test_e_mtls_only_the_service_certificate_commands(mtls_router: int, test_ca:
             config("bridge-client-mtls.json5", "pepper-watch"),
             config("bridge-client-mtls.json5", "pepper-bridge-r2"),
         )
-        _denied_then_allowed(
+        denied_then_allowed(
             commands,
             denied=[(watcher, "pepper/r1/cmd/action"), (other_bridge, "pepper/r1/cmd/action")],
             allowed=(config("service-client-mtls.json5", "pepper-service"), "pepper/r1/cmd/action"),
             tag="mtls-cmd",
         )
-        _denied_then_allowed(
+        denied_then_allowed(
             observations,
             denied=[(watcher, "pepper/r1/obs/touch"), (other_bridge, "pepper/r1/obs/touch")],
             allowed=(config("bridge-client-mtls.json5", "pepper-bridge-r1"), "pepper/r1/obs/touch"),
