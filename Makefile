@@ -39,8 +39,12 @@ lint: $(STAMP) view
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest tests/unit -q -n auto
 
+# The unit tier's line coverage may not fall below COVERAGE (the other tiers run the code
+# in child processes, which coverage does not follow here).
+COVERAGE = 68
+
 test: $(STAMP) lint
-	$(BIN)/python -m pytest tests/unit -q -n auto
+	$(BIN)/python -m pytest tests/unit -q -n auto --cov=pepper_pomdp --cov-report= --cov-fail-under=$(COVERAGE)
 	$(BIN)/python -m pytest tests/integration tests/system -n 2 --dist loadfile
 
 bench: $(STAMP)
