@@ -170,9 +170,19 @@ async def test_a_page_is_told_who_serves_each_robot_and_how_many_robots_each_ser
                 fleet = [m for m in g if m["type"] == "fleet"]
                 return {s["service"]: s["robots"] for s in fleet[-1]["services"]} if fleet else {}
 
-            got = await messages(ws, lambda g: owners(g) == expected and listed(g) == counts)
-            state = [m for m in got if m["type"] == "detail" and m["state"]][-1]["state"]
-            assert state["owner"] == expected["r0"] and state["owner_from"] == "shared"
+            def detail(g: list[dict[str, Any]]) -> dict[str, Any] | None:
+                states = [m["state"] for m in g if m["type"] == "detail" and m["state"]]
+                return states[-1] if states else None
+
+            # The fleet list and the selected robot's detail are sent apart: either may come first.
+            got = await messages(
+                ws,
+                lambda g: (
+                    owners(g) == expected and listed(g) == counts and (detail(g) or {}).get("owner") == expected["r0"]
+                ),
+            )
+            state = detail(got)
+            assert state is not None and state["owner"] == expected["r0"] and state["owner_from"] == "shared"
             async with http.get(view.url + "api/fleet") as response:
                 body = await response.json()
             assert {s["robot"]: s["owner"] for s in body["robots"]} == expected
