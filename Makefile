@@ -58,4 +58,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/human_pace.py
 
 clean:
-	rm -rf $(VENV) build .pytest_cache .ruff_cache .mypy_cache .hypothesis
+	rm -rf $(VENV) build .pytest_cache .ruff_cache .mypy_cache .hypothesis .coverage
