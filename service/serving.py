@@ -185,7 +185,8 @@ class RunningService:
         """Every part built, in the order their errors are said: the configuration, the view's and the
         metrics' settings (before the model loads, which takes a while), the model and policy, then the
         metrics' address (taken or not) and the recorder."""
-        from pepper_pomdp.app import DialogueService, load_brain
+        from pepper_pomdp.app import DialogueService
+        from pepper_pomdp.brain import load_brain
 
         config = load_config(settings.config)
         configure_logging(

@@ -312,7 +312,8 @@ def stages(samples: int) -> dict[str, float]:
 
     import zenoh
 
-    from pepper_pomdp.app import DialogueService, load_brain
+    from pepper_pomdp.app import DialogueService
+    from pepper_pomdp.brain import load_brain
     from pepper_pomdp.config import ServiceConfig
     from pepper_pomdp.runtime.bus import Handoff, Inbound
     from pepper_pomdp.schemas import keys

@@ -156,7 +156,7 @@ def _session(args: argparse.Namespace) -> zenoh.Session:
 
 
 def _check(args: argparse.Namespace, recordings: list[Recording], recorded: ServiceConfig | None) -> int:
-    from pepper_pomdp.app import load_brain
+    from pepper_pomdp.brain import load_brain
     from pepper_pomdp.config import load_config
     from pepper_pomdp.dialogue.replay_check import check
 

@@ -34,7 +34,7 @@ def add_simulate_users_command(sub: argparse._SubParsersAction[argparse.Argument
 
 
 def simulate_users_command(args: argparse.Namespace) -> int:
-    from pepper_pomdp.app import load_brain
+    from pepper_pomdp.brain import load_brain
     from pepper_pomdp.cli.progress import Progress
     from pepper_pomdp.config import load_config
     from pepper_pomdp.dialogue.sessions import write_labels

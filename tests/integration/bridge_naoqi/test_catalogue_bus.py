@@ -17,7 +17,8 @@ from typing import Any
 import msgspec
 import pytest
 
-from pepper_pomdp.app import DialogueService, load_brain
+from pepper_pomdp.app import DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.bridge_naoqi.bridge import Bridge
 from pepper_pomdp.bridge_naoqi.config import BridgeConfig
 from pepper_pomdp.bridge_naoqi.robot.link import RobotLink

@@ -17,7 +17,8 @@ from typing import Any
 import pytest
 from structlog.testing import capture_logs
 
-from pepper_pomdp.app import DialogueService, load_brain
+from pepper_pomdp.app import DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.ros2 import Adapter, BagWriter, load_ros2_config
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec, zenoh_config

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from pepper_pomdp.app import DialogueService, load_brain
+from pepper_pomdp.app import DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import ServiceConfig, parse_config
 from pepper_pomdp.dialogue.replay_check import check
 from pepper_pomdp.runtime.recorder import BackgroundRecorder, Recorder, service_recorder_config

@@ -11,7 +11,8 @@ from typing import Any
 import pytest
 from structlog.testing import capture_logs
 
-from pepper_pomdp.app import DialogueService, load_brain
+from pepper_pomdp.app import DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.robot import Publish
 from pepper_pomdp.runtime.zenoh_config import zenoh_config

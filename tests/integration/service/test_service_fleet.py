@@ -9,7 +9,8 @@ from collections.abc import AsyncIterator
 
 import pytest
 
-from pepper_pomdp.app import DialogueService, load_brain
+from pepper_pomdp.app import DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.runtime.zenoh_config import zenoh_config
 from pepper_pomdp.schemas.ownership import owner

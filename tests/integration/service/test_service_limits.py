@@ -15,7 +15,8 @@ import pytest
 import zenoh
 from structlog.testing import capture_logs
 
-from pepper_pomdp.app import SERVICE_TOKEN_PREFIX, DialogueService, load_brain
+from pepper_pomdp.app import SERVICE_TOKEN_PREFIX, DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.runtime.zenoh_config import zenoh_config
 from pepper_pomdp.schemas import keys

@@ -14,7 +14,8 @@ import pytest
 import zenoh
 from structlog.testing import capture_logs
 
-from pepper_pomdp.app import DialogueService, load_brain
+from pepper_pomdp.app import DialogueService
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Action, Publish
 from pepper_pomdp.dialogue.simulation import Simulation, observation

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from pepper_pomdp.app import load_brain
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish, Release
 from pepper_pomdp.dialogue.ids import CommandIds

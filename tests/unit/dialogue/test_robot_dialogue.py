@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from pepper_pomdp.app import load_brain
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.dialogue.robot import Publish, RobotDialogue

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import numpy as np
 import pytest
 
-from pepper_pomdp.app import load_brain
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.timing import Act, acts_of, fit_turn_timing
 from pepper_pomdp.dialogue.turns import Kind, TurnAligner

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from pepper_pomdp.app import load_brain
+from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.replay_check import check
 from pepper_pomdp.dialogue.users import SyntheticSession, simulate
