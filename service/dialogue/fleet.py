@@ -278,6 +278,7 @@ class Fleet(FleetReports, Sharing):
         )
         if self.share:
             robot.service = self._service_id
+            self._lingering.pop(robot_id, None)  # back before its token went: it stays held
             self.owners.serving(robot_id, self._service_id)
             self._restore(robot)
         listed = robot_id in self.listed
@@ -339,7 +340,8 @@ class Fleet(FleetReports, Sharing):
             robot_id = next(iter(self._bridges))
             self._serve(robot_id, now, out)
 
-    def _forget(self, robot_id: str, out: list[Action]) -> None:
+    def _forget(self, robot_id: str, out: list[Action], keep_token: bool = False) -> None:
+        """Let the robot go: its keys released (its service token too, unless ``keep_token``)."""
         self._handing.discard(robot_id)
         for key in self._parsed_of.pop(robot_id, ()):
             del self._parsed[key]
@@ -349,18 +351,13 @@ class Fleet(FleetReports, Sharing):
         self._health_sent.pop(robot_id, None)
         if robot is not None and robot.bridge_alive:
             self._bridges[robot_id] = None
+        token = () if keep_token else (keys.alive(robot_id, "service"),)
         if self.share and robot_id in self.listed:  # its keys stay expected: it may come back (``start``)
-            out.append(Release((keys.alive(robot_id, "service"), keys.command(robot_id), keys.health(robot_id))))
+            out.append(Release((*token, keys.command(robot_id), keys.health(robot_id))))
             return
         out.append(
             Release(
-                (
-                    keys.alive(robot_id, "service"),
-                    keys.command(robot_id),
-                    keys.belief(robot_id),
-                    keys.health(robot_id),
-                    *input_keys(robot_id),
-                )
+                (*token, keys.command(robot_id), keys.belief(robot_id), keys.health(robot_id), *input_keys(robot_id))
             )
         )
 

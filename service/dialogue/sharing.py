@@ -46,6 +46,10 @@ SNAPSHOTS_REMEMBERED = 4096
 ARRIVING_KEPT = 32
 #: Arriving robots whose observations are kept, at most (beyond, they are refused as not served).
 ARRIVING_REMEMBERED = 4096
+#: Seconds a robot's service token is still held after its hand-over: the next service holds its
+#: own by then (its Handover and the token come by different ways), so the bridge never sees
+#: the robot unserved and sends it to its idle posture.
+TOKEN_LINGER = 1.0
 
 
 class _Item(Protocol):
@@ -70,7 +74,7 @@ class Sharing:
     if TYPE_CHECKING:
 
         def _serve(self, robot_id: str, now: float, out: list[Action]) -> RobotDialogue: ...
-        def _forget(self, robot_id: str, out: list[Action]) -> None: ...
+        def _forget(self, robot_id: str, out: list[Action], keep_token: bool = False) -> None: ...
         def _admit_bridged(self, now: float, out: list[Action]) -> None: ...
         def _note_deadline(self, robot_id: str) -> None: ...
 
@@ -81,6 +85,7 @@ class Sharing:
         self._arriving: dict[str, list[tuple[str, _Item]]] = {}  # robot → (modality, observation) kept
         self._leaving = False
         self._handing: set[str] = set()  # robots served that another service now gets
+        self._lingering: dict[str, float] = {}  # robots handed over → when their token is released
         #: Robots handed to another service, taken from a snapshot, and taken from a hand-over.
         self.handed_over = 0
         self.restored = 0
@@ -126,12 +131,13 @@ class Sharing:
         changed = self.owners.changed_at
         if changed == float("-inf"):
             return None
-        if self._handing:
-            return changed + HAND_OVER_BY
+        due = [changed + HAND_OVER_BY] if self._handing else []
         deadline = self.owners.deadline()
         if self._arriving and deadline is not None:
-            return deadline
-        return None
+            due.append(deadline)
+        if self._lingering:
+            due.append(min(self._lingering.values()))
+        return min(due, default=None)
 
     def _sharing_tick(self, now: float, out: list[Action]) -> None:
         """Hand over, and take, what is due by ``now``."""
@@ -141,6 +147,11 @@ class Sharing:
         for robot_id in list(self._arriving):
             if self.owns(robot_id, now):
                 self._take(robot_id, None, now, out)
+        for robot_id, at in list(self._lingering.items()):
+            if at <= now:
+                del self._lingering[robot_id]
+                if robot_id not in self.robots and robot_id not in self._arriving:
+                    out.append(Release((keys.alive(robot_id, "service"),)))
 
     # -- inputs ------------------------------------------------------------------
 
@@ -253,9 +264,11 @@ class Sharing:
             self.owners.handed_over(robot_id, self._service_id, to)
             self.handed_over += 1
             self._say("robot handed over", robot=robot_id, to=to, turn=robot.controller.turn, forced=force)
+            self._lingering[robot_id] = now + TOKEN_LINGER
+            self._forget(robot_id, out, keep_token=True)
         else:
             self._say("robot let go: no other service shares the robots", robot=robot_id, turn=robot.controller.turn)
-        self._forget(robot_id, out)
+            self._forget(robot_id, out)
 
     def _take(self, robot_id: str, handover: Handover | None, now: float, out: list[Action]) -> None:
         """Serve a robot this service now gets: from the hand-over's snapshot, or the last one kept,

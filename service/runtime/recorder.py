@@ -34,7 +34,7 @@ import zenoh
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.recording import Entry, RecordingWriter
 from pepper_pomdp.runtime.zenoh_config import check_credential_files
-from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas import Liveliness, encode, keys
 
 __all__ = ["HEALTH_PREFIX", "BackgroundRecorder", "Recorder", "RecorderHealth", "service_recorder_config"]
 
@@ -119,7 +119,7 @@ class Recorder:
         alive_changes, clock = self._alive, time.time
 
         def on_alive(sample: zenoh.Sample) -> None:
-            alive = b'{"alive": true}' if sample.kind == zenoh.SampleKind.PUT else b'{"alive": false}'
+            alive = encode(Liveliness(alive=sample.kind == zenoh.SampleKind.PUT))
             now = clock()
             alive_changes.append(Entry(now, now, str(sample.key_expr), alive))
 

@@ -23,7 +23,6 @@ which MCAP allows readers to do without).
 from __future__ import annotations
 
 import io
-import json
 import math
 import os
 import struct
@@ -36,6 +35,7 @@ from pathlib import Path
 from typing import IO, NamedTuple
 
 from pepper_pomdp.errors import PepperPomdpError
+from pepper_pomdp.schemas import keys
 
 __all__ = [
     "SERVICE_METADATA",
@@ -50,15 +50,6 @@ __all__ = [
 
 PROFILE = ""  # no ROS profile: plain JSON messages
 SERVICE_METADATA = "pepper-pomdp/service"
-ALIVE_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "Liveliness",
-    "description": "A zenoh liveliness token appearing (alive) or vanishing, on pepper/{robot}/alive/{who}.",
-    "type": "object",
-    "properties": {"alive": {"type": "boolean"}},
-    "required": ["alive"],
-    "additionalProperties": False,
-}
 _INSTALL = "the mcap package is needed to record and replay: pip install mcap (or pip install pepper-pomdp)"
 
 
@@ -75,22 +66,35 @@ class Entry(NamedTuple):
     payload: bytes
 
 
+#: The schema file of each robot key's messages, by (channel, name); "*" for any name.
+_SCHEMA_FILES = {
+    ("state", "belief"): "belief-snapshot",
+    ("state", "bridge"): "bridge-health",
+    ("state", "health"): "robot-health",
+    ("state", "owner"): "handover",
+    ("cfg", "catalogue"): "catalogue",
+    ("cmd", "*"): "action-command",
+    ("evt", "*"): "action-result",
+}
+
+
 def schema_name(key: str) -> str | None:
     """The schema file (without ``.schema.json``) of a key's messages, None for liveliness."""
-    parts = key.split("/")
-    channel, name = (parts[2], parts[3]) if len(parts) == 4 else ("", "")
-    if channel == "obs":
-        return f"{name}-observation"
-    if channel == "state":  # the belief snapshots and the bridge's health; the service's health has no schema file
-        return {"belief": "belief-snapshot", "bridge": "bridge-health"}.get(name, f"robot-{name}")
-    if channel == "cfg":
-        return name  # the catalogue
-    return {"cmd": "action-command", "evt": "action-result"}.get(channel)
+    try:
+        parsed = keys.parse(key)
+    except ValueError:
+        return ""  # not a robot's key: recorded without a schema
+    if parsed.channel == "alive":
+        return None
+    if parsed.channel == "obs":
+        return f"{parsed.name}-observation"
+    found = _SCHEMA_FILES.get((parsed.channel, parsed.name)) or _SCHEMA_FILES.get((parsed.channel, "*"))
+    return found if found is not None else f"{parsed.channel}-{parsed.name}"
 
 
 def _schema(name: str | None) -> tuple[str, bytes]:
-    if name is None:
-        return "Liveliness", json.dumps(ALIVE_SCHEMA).encode()
+    if name is None:  # a token's changes, as the recorder writes them (schemas.Liveliness)
+        return "Liveliness", resources.files("pepper_pomdp.schemas").joinpath("liveliness.schema.json").read_bytes()
     try:
         data = resources.files("pepper_pomdp.schemas").joinpath(f"{name}.schema.json").read_bytes()
     except FileNotFoundError:

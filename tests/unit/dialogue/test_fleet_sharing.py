@@ -10,6 +10,7 @@ from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish, Release
 from pepper_pomdp.dialogue.ids import CommandIds
+from pepper_pomdp.dialogue.sharing import TOKEN_LINGER
 from pepper_pomdp.schemas import keys
 from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, owner
 from tests.unit.dialogue.test_fleet import STAMP0, Item, bridge, obs
@@ -75,7 +76,13 @@ def test_a_service_leaving_hands_its_robots_over_with_their_last_belief(brain) -
     # and when b is back, it gets its robots again: a lets them go
     out = a.handle([member(B)], 7.0)
     assert robot not in a.robots and a.handed_over == len(b.robots)
-    assert any(isinstance(x, Release) and keys.alive(robot, "service") in x.keys for x in out)
+
+    # its service token is held a moment longer, until the next service surely holds its own
+    def token_released(actions: list) -> bool:
+        return any(isinstance(x, Release) and keys.alive(robot, "service") in x.keys for x in actions)
+
+    assert not token_released(out)
+    assert not token_released(a.tick(7.0 + TOKEN_LINGER / 2)) and token_released(a.tick(7.0 + TOKEN_LINGER))
 
 
 def test_robots_taken_on_the_fly_are_shared_too(brain) -> None:
