@@ -107,7 +107,8 @@ def test_a_robot_changes_hands_at_once_between_turns_and_by_force_when_its_turn_
     a.handle([reading(MOVING, "distance", {"band": "far"}, STAMP0 + 3.0, 1)], 3.0)  # Call, no result comes
     a.handle([member(B)], 3.0)
     assert MOVING in a.robots
-    assert (a.next_deadline() or 0.0) <= 3.0 + HAND_OVER_BY  # (the tokens of the robots handed over go before)
+    deadline = a.next_deadline()
+    assert deadline is not None and deadline <= 3.0 + HAND_OVER_BY  # (the tokens of those handed over go before)
     a.tick(3.0 + HAND_OVER_BY / 2)
     assert MOVING in a.robots
     assert a.next_deadline() == pytest.approx(3.0 + HAND_OVER_BY)
