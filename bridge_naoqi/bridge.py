@@ -463,7 +463,7 @@ class Bridge(Hearing):
             return []
         try:
             replies = bus.session.liveliness().get(keys.alive("*", "service"), timeout=_QUERY_TIMEOUT_S)
-            seen = {str(reply.ok.key_expr).split("/")[1] for reply in replies if reply.ok is not None}
+            seen = {keys.robot_of(str(reply.ok.key_expr)) for reply in replies if reply.ok is not None}
         except Exception:  # a closing session, or a query the router refuses: nothing to say
             return []
         return sorted(short(robot, 70) for robot in seen)

@@ -75,6 +75,10 @@ class BusKey(NamedTuple):
     channel: str  # obs, cmd, evt, state, cfg, alive
     name: str  # the modality, "action", "belief", "bridge", "catalogue", or who is alive
 
+    def key(self) -> str:
+        """The key again (with another robot: ``parse(key)._replace(robot=...).key()``)."""
+        return f"{PREFIX}/{self.robot}/{self.channel}/{self.name}"
+
 
 def parse(key: str) -> BusKey:
     """``key`` taken apart; ValueError if it is not ``pepper/{robot id}/{channel}/{name}``."""

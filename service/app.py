@@ -293,10 +293,13 @@ class DialogueService:
             asked = zenoh.KeyExpr(key)
         except Exception:  # not a key expression zenoh takes: nothing to say
             return []
-        parts = key.split("/")
-        if len(parts) > 1 and keys.is_robot_id(parts[1]):
-            robots = [parts[1]] if parts[1] in self.listed or self.any_robot else []
-        else:
+        try:
+            robot = keys.robot_of(key)
+        except ValueError:
+            robot = "*"
+        if keys.is_robot_id(robot):
+            robots = [robot] if robot in self.listed or self.any_robot else []
+        else:  # a wildcard asks for every robot
             robots = sorted(self.listed)
         return [
             (keys.catalogue(r), self._catalogue_payload)

@@ -327,7 +327,7 @@ def stages(samples: int) -> dict[str, float]:
         t0 = time.perf_counter()
         out = service.handle([item], time.monotonic())
         dispatch.append(time.perf_counter() - t0)
-        assert any(p.key.endswith("/cmd/action") for p in out) or i == 0
+        assert any(keys.parse(p.key).channel == "cmd" for p in out) or i == 0
     handoff_times: list[float] = []
 
     async def hop() -> None:

@@ -39,17 +39,18 @@ def export_recordings(
     outputs = {name: topic for name, topic in msgspec.structs.asdict(config.outputs).items() if topic}
 
     def outputs_of(key: str) -> list[str]:
-        parts = key.split("/")
-        if len(parts) != 4 or not keys.is_robot_id(parts[1]):
+        try:
+            parsed = keys.parse(key)
+        except ValueError:
             return []
-        return [n for n in outputs if SOURCES[n][0] == parts[2] and (parts[2] != "state" or parts[3] == "belief")]
+        channel = parsed.channel
+        return [n for n in outputs if SOURCES[n][0] == channel and (channel != "state" or parsed.name == "belief")]
 
     entries = [entry for path in files for entry in read_recording(path, limits).entries]
-    robots = sorted({entry.key.split("/")[1] for entry in entries if outputs_of(entry.key)})
+    robots = sorted({keys.robot_of(entry.key) for entry in entries if outputs_of(entry.key)})
     counts.robots = robots
     for entry in entries:
         names = outputs_of(entry.key)
-        parts = entry.key.split("/")
         if not names:
             counts.skipped += 1
             continue
@@ -58,7 +59,7 @@ def export_recordings(
         except (msgspec.DecodeError, ValueError):
             counts.invalid += 1
             continue
-        namespace = config.namespace or (rmw.namespace_for(parts[1]) if len(robots) > 1 else "")
+        namespace = config.namespace or (rmw.namespace_for(keys.robot_of(entry.key)) if len(robots) > 1 else "")
         for name in names:
             topic = rmw.qualify(outputs[name], namespace)
             cdr = types.encode(to_ros(name, message, entry.log_time), OUTPUT_TYPES[name])

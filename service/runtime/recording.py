@@ -341,11 +341,14 @@ class _Reading:
                 f"({CHANNELS_PER_ROBOT} per robot allowed)",
                 "--max-robots lifts it",
             )
-        parts = topic.split("/")
-        if len(parts) > 2 and parts[1] not in self.robots:
+        try:
+            robot = keys.robot_of(topic)
+        except ValueError:
+            robot = None  # not a robot's key
+        if robot is not None and robot not in self.robots:
             if len(self.robots) >= self.limits.robots:
                 raise self.over(f"more than {self.limits.robots} robots", "--max-robots lifts it")
-            self.robots.add(parts[1])
+            self.robots.add(robot)
         self.topics[channel_id] = topic
 
     def message(self, channel_id: int, log_time: int, publish_time: int, payload: bytes) -> None:

@@ -105,9 +105,10 @@ def _parsed(key: str) -> keys.BusKey | None:
 def _rename(key: str, robot: str | None) -> str:
     if robot is None:
         return key
-    parts = key.split("/")
-    parts[1] = robot
-    return "/".join(parts)
+    try:
+        return keys.parse(key)._replace(robot=robot).key()
+    except ValueError:
+        return key  # not a robot's key: played as recorded
 
 
 def _observation(modality: str, payload: bytes) -> Observation | None:
