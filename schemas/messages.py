@@ -178,6 +178,9 @@ class StratumBelief(msgspec.Struct, forbid_unknown_fields=True, omit_defaults=Tr
     #: The stratum's next best action under this belief, and its value.
     runner_up: str | None = None
     runner_up_value: float | None = None
+    #: The last action this stratum took, when it is not ``action`` (it did not act on this
+    #: turn): what its next prediction starts from, and what a service taking the robot over needs.
+    last_action: str | None = None
 
 
 class BeliefSnapshot(Message):

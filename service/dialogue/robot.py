@@ -473,6 +473,7 @@ class RobotDialogue:
     def _snapshot(
         self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None
     ) -> BeliefSnapshot:
+        last_action = self.controller.last_action
         return BeliefSnapshot(
             robot=self.robot,
             turn=outcome.turn,
@@ -486,6 +487,7 @@ class RobotDialogue:
                     impossible=r.impossible,
                     runner_up=r.runner_up,
                     runner_up_value=r.runner_up_value,
+                    last_action=last if (last := last_action(r.stratum)) != r.action else None,
                 )
                 for r in outcome.reports
             ],

@@ -75,6 +75,8 @@ class _StratumLike(Protocol):
     def name(self) -> str: ...
     @property
     def belief(self) -> Mapping[str, float]: ...
+    @property
+    def last_action(self) -> str | None: ...
 
 
 class SnapshotLike(Protocol):
@@ -176,9 +178,10 @@ class StrataController:
 
         Takes the chain of strata it lists (top first) with their beliefs, the
         stratum that acted and its action (entering a child, as the turn did), and
-        the turn number. A stratum with an active child is taken to have last
-        done the child's ``enter`` action; a stratum that did not act on that turn
-        starts as if on its first step. Late evidence for that turn cannot be
+        the turn number. A stratum's ``last_action``, when the snapshot gives it,
+        is the action it predicts from next; without it, a stratum with an active
+        child is taken to have last done the child's ``enter`` action, and one
+        that did not act on that turn starts as if on its first step. Late evidence for that turn cannot be
         weighed in after it. Checked before anything changes: a snapshot that does
         not fit the model raises ``EvidenceError`` and leaves everything as it was.
         """
@@ -215,6 +218,9 @@ class StrataController:
                 enter = child.stratum.enter
                 node.last_action = node.stratum.action_index(enter) if enter in node.stratum.actions else None
         last.last_action = acted
+        for (node, _values), entry in zip(beliefs, listed, strict=True):
+            if entry.last_action is not None and entry.last_action in node.stratum.actions:
+                node.last_action = node.stratum.action_index(entry.last_action)  # said outright: it stands
         if acted is not None:
             entered = self._entered[last.stratum.name].get(last.stratum.actions[acted])
             if entered is not None:
@@ -246,6 +252,11 @@ class StrataController:
         while node.active_child is not None:
             node = node.active_child
         return node.modalities
+
+    def last_action(self, stratum: str) -> str | None:
+        """The last action ``stratum`` took (None before its first step)."""
+        node = self._nodes[stratum]
+        return None if node.last_action is None else node.stratum.actions[node.last_action]
 
     def belief(self, stratum: str) -> FloatArray:
         return self._nodes[stratum].belief.copy()  # writeable, the caller's own

@@ -55,6 +55,45 @@ def test_a_restored_dialogue_goes_on_as_the_one_that_stopped(paper, stopped_afte
             np.testing.assert_allclose(b.belief, a.belief, atol=1e-9)
 
 
+def test_a_stratum_that_did_not_act_on_the_last_turn_goes_on_from_its_own_last_action(paper) -> None:
+    """A band read again while the dialogue runs: only the distance stratum weighs it, and the
+    dialogue's last action (Greet) is in the snapshot, as the service writes it, not lost."""
+    scenario = [{"distance": "far"}, {"distance": "near"}, {"speech": "greet"}, {"distance": "near"}]
+    first = StrataController(*paper)
+    outcomes = [first.step(e) for e in scenario]
+    assert outcomes[-1].stratum != "dialogue"
+    last = outcomes[-1]
+    snapshot = BeliefSnapshot(
+        robot="r1",
+        turn=last.turn,
+        action=last.action,
+        acting_stratum=last.stratum,
+        strata=[
+            StratumBelief(
+                name=r.stratum,
+                belief=r.belief_dict(),
+                action=r.action,
+                last_action=la if (la := first.last_action(r.stratum)) != r.action else None,
+            )
+            for r in last.reports
+        ],
+    )
+    snapshot = decoder_for(BeliefSnapshot).decode(encode(snapshot))
+    assert {s.name: s.last_action for s in snapshot.strata}["dialogue"] == "Greet"
+    second = StrataController(*paper)
+    second.restore(snapshot)
+    # every stratum predicts from the action it last took (the paper's tables happen not to depend
+    # on it, a model's may)
+    assert {s.name: second.last_action(s.name) for s in second.active_strata()} == {
+        s.name: first.last_action(s.name) for s in first.active_strata()
+    }
+    for evidence in [{"emotion": "sad"}, {"speech": "happy", "touch": "head"}]:
+        want, got = first.step(evidence), second.step(evidence)
+        assert (got.action, got.stratum) == (want.action, want.stratum)
+        for a, b in zip(want.reports, got.reports, strict=True):
+            np.testing.assert_allclose(b.belief, a.belief, atol=1e-9)
+
+
 def test_a_snapshot_that_does_not_fit_the_model_changes_nothing(paper) -> None:
     controller = StrataController(*paper)
     controller.step(SCENARIO[0])
