@@ -1,0 +1,75 @@
+"""A bridge obeys only the sharing service that serves its robot, over a real zenoh bus on loopback.
+
+The bridge runs as in production (``Bridge``, its own zenoh session); the sharing
+services are a probe session holding their tokens and publishing their commands
+and hand-overs as a ``serve`` would (``ActionCommand.service``, ``Handover``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+import zenoh
+
+from pepper_pomdp.schemas import ActionCommand, Handover, encode, keys
+from pepper_pomdp.schemas.ownership import owner
+from tests.integration.bridge_naoqi.test_catalogue_bus import bridging, until
+from tests.support.zenoh_probe import Probe, free_port
+
+pytestmark = pytest.mark.asyncio
+
+A, B = "a0" * 16, "b1" * 16
+ROBOT = "r1"
+
+
+def command(probe: Probe, cid: str, service: str, action: str = "Call") -> None:
+    body = ActionCommand(id=cid, robot=ROBOT, turn=1, stratum="distance", action=action, say="", service=service)
+    probe.session.put(keys.command(ROBOT), encode(body), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+
+async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_until_it_is_handed_the_robot() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    async with bridging(ROBOT, endpoint, rate_limit=100.0, burst=100) as (bridge, link):
+        probe = Probe(endpoint)
+        try:
+            # Two sharing services: one serves the robot (it holds the robot's token and hears it).
+            tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in (A, B)]
+            tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
+            hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
+            serving = owner(ROBOT, (A, B))
+            other = B if serving == A else A
+            await until(lambda: bridge.owners.members == {A, B} and bridge.service_token, 10, "the services seen")
+            await until(lambda: bridge.observed, 10, "the service's subscription seen")
+            await asyncio.sleep(0.2)
+            command(probe, "c-other", other)
+            command(probe, "c-serving", serving)
+            await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
+            assert bridge.counts["not_owner"] == 1
+            command(probe, "c-serving", serving)  # the same command again: carried out once
+            await until(lambda: bridge.counts["duplicate"] == 1, 5, "the repeat dropped")
+
+            # A third service starts and gets the robot: the one serving it finishes its turn
+            # first, and is obeyed until its Handover; then only the new one is.
+            joining = next(
+                f"c{n:02d}" * 8 for n in range(100) if owner(ROBOT, (A, B, f"c{n:02d}" * 8)) == f"c{n:02d}" * 8
+            )
+            tokens.append(probe.session.liveliness().declare_token(keys.service_member(joining)))
+            await until(lambda: joining in bridge.owners.members, 10, "the third service seen")
+            command(probe, "c-too-early", joining, "Speak to")
+            command(probe, "c-finishing", serving, "Speak to")
+            await until(lambda: [c["id"] for c in link.commands][-1:] == ["c-finishing"], 5, "the turn finished")
+            handover = Handover(robot=ROBOT, service=joining, previous=serving, turn=2)
+            probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
+            await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == joining, 5, "the hand-over taken")
+            command(probe, "c-after-serving", serving, "Greet")
+            command(probe, "c-after-joining", joining, "Greet")
+            await until(lambda: [c["id"] for c in link.commands][-1:] == ["c-after-joining"], 5, "the new one obeyed")
+            assert [c["id"] for c in link.commands] == ["c-serving", "c-finishing", "c-after-joining"]
+            assert bridge.counts["not_owner"] == 3  # the other's, the newcomer's too early, the old one's after
+            hearing.undeclare()
+            for token in tokens:
+                token.undeclare()
+        finally:
+            probe.close()
