@@ -38,7 +38,7 @@ async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_u
             tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in (A, B)]
             tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
             hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
-            serving = owner(ROBOT, (A, B))
+            serving = A if owner(ROBOT, (A, B)) == A else B
             other = B if serving == A else A
             await until(lambda: bridge.owners.members == {A, B} and bridge.service_token, 10, "the services seen")
             await until(lambda: bridge.observed, 10, "the service's subscription seen")
