@@ -81,6 +81,9 @@ class Owners:
         self.changed_at = float("-inf")
         self._current: OrderedDict[str, str] = OrderedDict()
         self._unknown_until = float("-inf")
+        #: Rendezvous over the members, by robot: asked for every sample a sharing service
+        #: receives, its own robots' and the others' (cleared when the members change).
+        self._next: dict[str, str | None] = {}
 
     def token(self, service: str, kind: str, alive: bool, now: float) -> bool:
         """A ``shared`` or ``leaving`` token of ``service`` came or went; True when the members changed."""
@@ -97,6 +100,7 @@ class Owners:
         if members == self.members:
             return False
         self._before, self.members, self.changed_at = self.members, members, now
+        self._next = {}
         return True
 
     def joining(self, now: float) -> None:
@@ -111,11 +115,17 @@ class Owners:
 
     def next_owner(self, robot: str) -> str | None:
         """The member rendezvous hashing gives ``robot``: its owner once any hand-over is done."""
-        return owner(robot, self.members)
+        cache = self._next
+        found = cache.get(robot, "")
+        if found == "":
+            if len(cache) >= OWNERS_REMEMBERED:
+                cache.clear()  # a flood of ids: computed afresh, never grown without bound
+            found = cache[robot] = owner(robot, self.members)
+        return found
 
     def owner(self, robot: str, now: float) -> str | None:
         """The service that serves ``robot`` at ``now``."""
-        after = owner(robot, self.members)
+        after = self.next_owner(robot)
         current = self._current.get(robot)
         if current is None and now < self._unknown_until:
             return None  # served by one of the others, not known which
