@@ -80,6 +80,8 @@ INLINE_IDLE_GAP = 0.0002
 #: Seconds the services already sharing the robots are asked for at start (the query is bounded:
 #: a liveliness query was seen to hang inside zenoh).
 MEMBERS_QUERY_TIMEOUT = 1.0
+#: Seconds a sharing service waits between subscribing and showing it shares (see ``run``).
+SUBSCRIPTIONS_SETTLE = 0.5
 
 # -- the service ------------------------------------------------------------------------
 
@@ -195,6 +197,10 @@ class DialogueService:
                 self._subscribe(bus)
                 members: list[str] | None = []
                 if self.fleet.share:
+                    # On a mesh of peers the subscriptions reach the robots' publishers by other
+                    # links than the token reaches the other services by: give them a moment, or a
+                    # reading sent just as a robot is handed over reaches the one letting it go only.
+                    await anyio.sleep(SUBSCRIPTIONS_SETTLE)
                     bus.token(keys.service_member(zid))
                     members = await _members_now(bus)
                 with self._state:
