@@ -109,10 +109,6 @@ class Owners:
         served what before)."""
         self._unknown_until = now + self.wait
 
-    def alive(self, service: str) -> bool:
-        """Whether ``service`` holds its sharing token (leaving or not)."""
-        return service in self._shared
-
     def next_owner(self, robot: str) -> str | None:
         """The member rendezvous hashing gives ``robot``: its owner once any hand-over is done."""
         cache = self._next

@@ -418,7 +418,9 @@ class Fleet(FleetReports, Sharing):
             if kind == "alive":
                 robot = self._on_liveliness(key, item.alive, now, out)
             else:
-                robot = self._robot(key.robot, now, out, keep=(key.name, item) if kind == "obs" else None)
+                robot = self._robot(
+                    key.robot, now, out, keep=(key.name, item) if self.share and kind == "obs" else None
+                )
             if robot is None:
                 continue
             if fresh and len(parsed) < self._parsed_cap:  # keys of robots served only: bounded
