@@ -9,6 +9,7 @@ from types import FrameType
 from typing import TYPE_CHECKING
 
 from pepper_pomdp.cli.options import non_negative_int, positive_float
+from pepper_pomdp.cli.stopping import wait_until_set
 from pepper_pomdp.errors import ConfigError
 from pepper_pomdp.runtime.zenoh_config import add_zenoh_arguments, zenoh_config
 
@@ -113,7 +114,7 @@ def ros2_command(args: argparse.Namespace) -> int:
         with Adapter(
             config, zenoh_config("connect", None, args), domain=domain_id(config, args.domain), bag=bag
         ) as adapter:
-            stop.wait(args.duration)
+            wait_until_set(stop, args.duration)
         refused = {cause: n for cause, n in adapter.counts.items() if n}
         from pepper_pomdp.ros2.adapter import log
 

@@ -266,6 +266,7 @@ def router_command(args: argparse.Namespace) -> int:
 
 def _wait(stop: threading.Event) -> None:
     """Until SIGINT or SIGTERM, pinging systemd's watchdog (or touching the heartbeat file)."""
+    from pepper_pomdp.cli.stopping import wait_until_set
     from pepper_pomdp.runtime import sdnotify
 
     interval = sdnotify.watchdog_interval()
@@ -279,7 +280,7 @@ def _wait(stop: threading.Event) -> None:
             sdnotify.watchdog_ping()
         if heartbeat is not None:
             sdnotify.touch_heartbeat(heartbeat)
-        if stop.wait(period):
+        if wait_until_set(stop, period):
             return
 
 

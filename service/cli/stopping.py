@@ -4,18 +4,44 @@
 solver to stop at its next step; the command then writes the best policy it
 has, says where, and exits with the conventional status (128 + the signal's
 number: 130 for SIGINT, 143 for SIGTERM). A second signal stops at once.
+
+Commands that only wait for a signal (``router``, ``ros2``) wait with
+``wait_until_set``, never with an unbounded ``Event.wait()``.
 """
 
 from __future__ import annotations
 
 import signal
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
 
-__all__ = ["StopRequest", "stop_on_signals"]
+__all__ = ["StopRequest", "stop_on_signals", "wait_until_set"]
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+#: How long the main thread may sleep before it looks for a signal's handler to run.
+SIGNAL_POLL_S = 0.2
+
+
+def wait_until_set(event: threading.Event, timeout: float | None = None) -> bool:
+    """``event.wait(timeout)``, waking at least every ``SIGNAL_POLL_S`` so that signal handlers run.
+
+    The kernel gives a signal to any thread that does not block it: to one of
+    zenoh's threads when the main thread has a signal pending already (a
+    SIGCONT just before the SIGTERM, say). Python then runs the handler only
+    once the main thread is back in the interpreter, which an unbounded wait
+    on a lock never is: the process ignored SIGTERM until it was killed.
+    """
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while True:
+        left = SIGNAL_POLL_S if deadline is None else min(SIGNAL_POLL_S, deadline - time.monotonic())
+        if left <= 0:
+            return event.is_set()
+        if event.wait(left):
+            return True
 
 
 class StopRequest:
