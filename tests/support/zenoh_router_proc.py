@@ -251,7 +251,8 @@ def main(argv: list[str]) -> int:
         declared = [session.liveliness().declare_token(token) for token in tokens]
         sys.stdout.write(f"READY {session.zid()}\n")
         sys.stdout.flush()
-        stop.wait()
+        while not stop.wait(0.2):  # bounded: a SIGTERM given to a zenoh thread runs its handler only here
+            pass
         for token in declared:
             token.undeclare()
     finally:
