@@ -148,7 +148,7 @@ class Bridge(Hearing):
             "duplicate": 0,
         }
         #: Who serves the robot when services share the robots, and the ids of recent commands.
-        self.owners = Owners(assume_before=False)
+        self.owners = Owners(assume_before=False, left_grace=0.0)
         self._recent: dict[str, None] = {}
         self._not_owner_logged = float("-inf")
         self.log = log.bind(robot=self.robot)

@@ -24,13 +24,16 @@ import hashlib
 from collections import OrderedDict
 from collections.abc import Iterable
 
-__all__ = ["HANDOVER_WAIT", "HAND_OVER_BY", "Owners", "owner", "weight"]
+__all__ = ["HANDOVER_WAIT", "HAND_OVER_BY", "LEFT_GRACE", "Owners", "owner", "weight"]
 
 #: Seconds a robot stays with the live service that served it after it changed hands, at most.
 HANDOVER_WAIT = 3.0
 #: Seconds after a change by which a service hands over what it no longer gets, turn finished or not:
 #: before anyone stops waiting for it (``HANDOVER_WAIT``), so that two never serve one robot.
 HAND_OVER_BY = 2.0
+#: Seconds a robot stays with a service that left cleanly, after its session closed: its
+#: hand-overs were sent before, but need not arrive before its tokens are seen to go.
+LEFT_GRACE = 0.25
 #: Robots whose current service is remembered, at most (the least recently told forgotten).
 OWNERS_REMEMBERED = 4096
 
@@ -64,22 +67,35 @@ class Owners:
     serve it (``serving``, ``handed_over``), else (``assume_before``) the owner
     before the last change of members. While that one is alive and ``wait``
     seconds have not passed since the change, it keeps the robot; then, or once
-    it hands the robot over, or when it is gone, the next owner has it.
+    it hands the robot over, or when it is gone, the next owner has it. One that
+    was leaving when it went keeps it ``LEFT_GRACE`` seconds more: its
+    ``Handover`` is on the way.
+
+    A service sets ``me`` to its own id: it knows which robots it serves, so a
+    guess never makes it the one that served a robot it does not (it was the
+    owner before the last change only on paper: the one before it, still
+    finishing a turn, never handed that robot over to it).
 
     A bridge passes ``assume_before=False``: the tokens it finds on starting
     come one by one, and are no change of hands; it learns who serves its robot
-    from the commands it obeys.
+    from the commands it obeys. It also passes ``left_grace=0``: the next owner
+    commands only once it has the hand-over, or its own grace is over.
     """
 
-    def __init__(self, wait: float = HANDOVER_WAIT, *, assume_before: bool = True) -> None:
+    def __init__(
+        self, wait: float = HANDOVER_WAIT, *, assume_before: bool = True, left_grace: float = LEFT_GRACE
+    ) -> None:
         self.wait = wait
         self.assume_before = assume_before
+        self.left_grace = left_grace
+        self.me: str | None = None
         self._shared: set[str] = set()
         self._leaving: set[str] = set()
         self.members: frozenset[str] = frozenset()
         self._before: frozenset[str] = frozenset()
         self.changed_at = float("-inf")
         self._current: OrderedDict[str, str] = OrderedDict()
+        self._left: dict[str, float] = {}  # services gone after their leaving token → when
         self._unknown_until = float("-inf")
         #: Rendezvous over the members, by robot: asked for every sample a sharing service
         #: receives, its own robots' and the others' (cleared when the members change).
@@ -92,7 +108,11 @@ class Owners:
                 self._shared.add(service)
             else:  # gone: a service that left never comes back under the same id
                 self._shared.discard(service)
-                self._leaving.discard(service)
+                if service in self._leaving:
+                    self._leaving.discard(service)
+                    self.forget_left(now)
+                    if self.left_grace > 0:
+                        self._left[service] = now
         elif alive:
             self._leaving.add(service)
         # A leaving token that goes while its sharing token stays is a session closing token by token.
@@ -126,11 +146,13 @@ class Owners:
         if current is None and now < self._unknown_until:
             return None  # served by one of the others, not known which
         if current is None and self.assume_before:
-            current = owner(robot, self._before)
+            current = self._guess(robot)
         if current is None or current == after:
             return after
         if current in self._shared and now < self.changed_at + self.wait:
             return current  # still finishing its turn
+        if current in self._left and now < self._left[current] + self.left_grace:
+            return current  # gone, its hand-over still on the way
         return after
 
     def handing_over(self, robot: str, now: float) -> bool:
@@ -149,11 +171,28 @@ class Owners:
         """``previous`` gave ``robot`` to ``service`` (a ``Handover``); from one that did not serve it, ignored."""
         current = self._current.get(robot)
         if current is None and self.assume_before:
-            current = owner(robot, self._before)
+            current = self._guess(robot)
         if current in (None, previous):
             self.serving(robot, service)
 
+    def forget_left(self, now: float) -> None:
+        """Forget the services whose ``left_grace`` is over by ``now`` (``deadline`` no longer names it)."""
+        if self._left:
+            self._left = {s: at for s, at in self._left.items() if at + self.left_grace > now}
+
+    def _guess(self, robot: str) -> str | None:
+        """Who served ``robot`` when nobody said: its owner before the last change, never ``me``."""
+        before = self._before
+        if self.me is not None and self.me in before:
+            before = before - {self.me}
+        return owner(robot, before)
+
     def deadline(self) -> float | None:
-        """When the hand-overs of the last change (or of joining) are over, whatever was handed."""
+        """When the hand-overs of the last change (or of joining) are over, whatever was handed;
+        sooner, when what a service that left kept is the next owner's."""
         latest = max(self.changed_at + self.wait, self._unknown_until)
+        if self._left:
+            left = max(self._left.values()) + self.left_grace
+            if left < latest:
+                return left  # then, asked again: the last change's end
         return latest if latest > float("-inf") else None

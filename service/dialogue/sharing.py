@@ -104,6 +104,7 @@ class Sharing:
         """Start sharing beside ``members`` (None: nobody answered in time, there may be some): they
         served the robots before this one came, and hand over, each at a turn boundary, what it gets."""
         owners = self.owners
+        owners.me = service_id
         others = sorted(set(members or ()) - {service_id})
         for member in others:
             owners.token(member, "shared", True, now)
@@ -142,6 +143,7 @@ class Sharing:
     def _sharing_tick(self, now: float, out: list[Action]) -> None:
         """Hand over, and take, what is due by ``now``."""
         changed = self.owners.changed_at
+        self.owners.forget_left(now)
         for robot_id in list(self._handing):
             self._hand_over_if_ready(robot_id, now, out, force=now >= changed + HAND_OVER_BY)
         for robot_id in list(self._arriving):

@@ -72,7 +72,7 @@ class Owners:
         self.counters = counters
         counters.setdefault("services_refused", 0)
         #: The rule itself, fed as a bridge feeds it: a service's token found on starting is no change of hands.
-        self.rule = ownership.Owners(assume_before=False)
+        self.rule = ownership.Owners(assume_before=False, left_grace=0.0)
         #: The services holding a sharing token (``pepper/@service/{id}/shared``), at most ``MAX_SERVICES``.
         self.sharing: set[str] = set()
         #: The services holding a leaving token (``…/leaving``): stopping, they take no robot.

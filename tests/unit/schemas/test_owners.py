@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, Owners, owner
+from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, LEFT_GRACE, Owners, owner
 
 A, B, C = "a" * 32, "b" * 32, "c" * 32
 ROBOTS = [f"r{i}" for i in range(40)]
@@ -57,7 +57,9 @@ def test_a_service_leaving_keeps_its_robots_until_it_hands_them_over_and_never_c
     assert not owners.token(B, "leaving", False, 5.3)
     assert owners.members == {A}
     owners.token(B, "shared", False, 5.4)
-    assert all(owners.owner(r, 5.4) == A for r in theirs)
+    # gone: the robots it did not hand over stay with it a moment (its hand-overs may come later)
+    assert owners.owner(theirs[1], 5.4) == B and owners.owner(theirs[0], 5.4) == A
+    assert all(owners.owner(r, 5.4 + LEFT_GRACE) == A for r in theirs)
 
 
 def test_a_bridge_learns_who_serves_its_robot_from_what_it_obeys() -> None:
@@ -71,3 +73,45 @@ def test_a_bridge_learns_who_serves_its_robot_from_what_it_obeys() -> None:
         assert bridge.owner(robot, 1.1) == B  # B finishes its turn
         bridge.handed_over(robot, B, C)
     assert bridge.owner(robot, 1.2) == owner(robot, (A, B, C))
+
+
+def test_a_service_never_guesses_itself_the_owner_of_a_robot_it_was_never_handed() -> None:
+    """B joined beside A, then C beside both, before A handed B anything: the robot B would have had
+    among A and B is still A's, and A's hand-over of it to C is heeded."""
+    owners = with_members(A, now=-100.0)
+    owners.me = B
+    owners.token(B, "shared", True, 0.0)
+    robot = next(r for r in ROBOTS if owner(r, (A, B)) == B and owner(r, (A, B, C)) == C)
+    owners.token(C, "shared", True, 1.0)
+    assert owners.owner(robot, 1.5) == A  # not B: it never served it
+    owners.handed_over(robot, A, C)
+    assert owners.owner(robot, 1.6) == C
+    # without ``me`` (a guess on paper), the hand-over from A was refused
+    blind = with_members(A, now=-100.0)
+    blind.token(B, "shared", True, 0.0)
+    blind.token(C, "shared", True, 1.0)
+    blind.handed_over(robot, A, C)
+    assert blind.owner(robot, 1.6) == B
+
+
+def test_a_robot_stays_a_moment_with_a_service_that_left_cleanly_its_handover_on_the_way() -> None:
+    owners = with_members(A, B, now=-100.0)
+    mine = next(r for r in ROBOTS if owner(r, (A, B)) == A)
+    owners.serving(mine, A)
+    owners.token(A, "leaving", True, 10.0)
+    assert owners.owner(mine, 10.1) == A  # finishing its turn
+    owners.token(A, "shared", False, 10.2)  # its session closed
+    assert owners.owner(mine, 10.2) == A and owners.deadline() == 10.2 + LEFT_GRACE
+    assert owners.owner(mine, 10.2 + LEFT_GRACE) == B
+    owners.forget_left(10.2 + LEFT_GRACE)
+    assert owners.deadline() == 10.0 + HANDOVER_WAIT
+    # one that died (no leaving token) is not waited for; nor, for a bridge, one that left
+    died = with_members(A, B, now=-100.0)
+    died.serving(mine, A)
+    died.token(A, "shared", False, 10.2)
+    assert died.owner(mine, 10.2) == B
+    bridge = with_members(A, B, now=-100.0, assume_before=False, left_grace=0.0)
+    bridge.serving(mine, A)
+    bridge.token(A, "leaving", True, 10.0)
+    bridge.token(A, "shared", False, 10.2)
+    assert bridge.owner(mine, 10.2) == B
