@@ -194,6 +194,9 @@ class BeliefSnapshot(Message):
     value: float | None = None
     command_id: str | None = None
     evidence: dict[str, str | dict[str, float]] = msgspec.field(default_factory=dict)
+    #: The latest stamp of a reading weighed by this turn or one before: a service that continues
+    #: the dialogue from this snapshot skips the readings stamped up to it.
+    taken_until: float | None = None
 
 
 class Handover(Message):

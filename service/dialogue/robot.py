@@ -146,6 +146,8 @@ class RobotDialogue:
         #: The last snapshot published, and the latest stamp of a reading taken: what a hand-over carries.
         self.last_snapshot: BeliefSnapshot | None = None
         self.taken_until: float | None = None
+        #: The latest stamp of a reading weighed into a decided turn: what a snapshot carries.
+        self._weighed_until: float | None = None
         #: Readings stamped up to this were weighed by the service that served the robot before.
         self._skip_until = float("-inf")
         self.counts = {
@@ -376,6 +378,7 @@ class RobotDialogue:
             self.aligner.listen_on(turn, ())
             return []
         self.aligner.listen_on(turn, self.controller.weighed_modalities())
+        self._weighed(turn)
         if outcome.left:
             dropped = self.aligner.drop_held()
             if dropped:
@@ -394,6 +397,10 @@ class RobotDialogue:
             out.append(self._publish_snapshot(outcome, evidence, command))
         else:
             self._deciding = (turn, outcome, evidence, command)
+            if self.service is not None:
+                # Shared: its snapshot goes out with the decision too, and again once committed, so
+                # that a service taking the robot over from one that died knows what was decided.
+                out.append(self._publish_snapshot(outcome, evidence, command))
         if self.log.is_enabled_for(logging.DEBUG):  # not even its fields are made otherwise
             self.log.debug(
                 "turn",
@@ -413,6 +420,7 @@ class RobotDialogue:
         if deciding is None or deciding[0] is not turn:
             return []  # its decision was refused
         _turn, outcome, evidence, command = deciding
+        self._weighed(turn)
         late = self.aligner.late_evidence(turn)
         if late:
             try:
@@ -424,6 +432,11 @@ class RobotDialogue:
                 if self.log.is_enabled_for(logging.DEBUG):
                     self.log.debug("turn amended", turn=outcome.turn, late=_evidence_json(late))
         return [self._publish_snapshot(outcome, evidence, command)]
+
+    def _weighed(self, turn: Turn) -> None:
+        latest = max((r.stamp for r in turn.readings.values()), default=None)
+        if latest is not None and (self._weighed_until is None or latest > self._weighed_until):
+            self._weighed_until = latest
 
     def _publish_snapshot(
         self, outcome: TurnOutcome, evidence: Mapping[str, object], command: ActionCommand | None
@@ -441,7 +454,7 @@ class RobotDialogue:
         """Taken over: readings stamped up to ``taken_until`` were the previous service's."""
         if taken_until is not None:
             self._skip_until = taken_until
-            self.taken_until = taken_until
+            self.taken_until = self._weighed_until = taken_until
 
     def _command(self, outcome: TurnOutcome, now: float) -> ActionCommand | None:
         if outcome.action is None or outcome.stratum is None:
@@ -496,5 +509,6 @@ class RobotDialogue:
             value=outcome.value,
             command_id=command.id if command else None,
             evidence=_evidence_json(evidence),
+            taken_until=self._weighed_until,
             stamp=self.clock(),
         )

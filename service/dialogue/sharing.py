@@ -16,7 +16,17 @@ that changes hands between two live services does so at a turn boundary:
   the ``Handover`` comes: from its snapshot, skipping the readings the other
   weighed, then the observations kept. When the other is gone, or
   ``HANDOVER_WAIT`` seconds passed, it takes the robot from the last snapshot
-  it kept.
+  it kept;
+- every service keeps the last few observations of each robot it neither
+  serves nor awaits (``OVERHEARD_KEPT``, for ``OVERHEARD_FOR`` seconds): a
+  reading can reach it before it learns that the robot comes its way (the
+  other one left, and its hand-over was quicker than its token), and reach
+  the one letting the robot go only after it did, or not at all (it died).
+  Taking the robot, it weighs those stamped after what the other weighed
+  (the hand-over's ``taken_until``, else the last snapshot's: a sharing
+  service publishes a turn's snapshot at its decision as well as at its
+  commit, so that one taking over from a service that died knows what it
+  decided).
 
 A service that stops cleanly holds ``pepper/@service/{id}/leaving`` first
 (``leave``): the others stop counting it, and it hands every robot over so.
@@ -46,6 +56,11 @@ SNAPSHOTS_REMEMBERED = 4096
 ARRIVING_KEPT = 32
 #: Arriving robots whose observations are kept, at most (beyond, they are refused as not served).
 ARRIVING_REMEMBERED = 4096
+#: Observations kept of each robot neither served nor awaited, at most, and for how long (seconds).
+OVERHEARD_KEPT = 8
+OVERHEARD_FOR = 2.0
+#: Robots whose observations are overheard so, at most (the first heard go first).
+OVERHEARD_REMEMBERED = 4096
 #: Seconds a robot's service token is still held after its hand-over: the next service holds its
 #: own by then (its Handover and the token come by different ways), so the bridge never sees
 #: the robot unserved and sends it to its idle posture.
@@ -83,6 +98,7 @@ class Sharing:
         self._service_id = ""
         self._snapshots: dict[str, bytes] = {}  # robot → its last BeliefSnapshot, oldest first
         self._arriving: dict[str, list[tuple[str, _Item]]] = {}  # robot → (modality, observation) kept
+        self._overheard: dict[str, list[tuple[float, str, _Item]]] = {}  # robot → (when, modality, observation)
         self._leaving = False
         self._handing: set[str] = set()  # robots served that another service now gets
         self._lingering: dict[str, float] = {}  # robots handed over → when their token is released
@@ -200,14 +216,29 @@ class Sharing:
         out.append(Hold(keys.alive(robot_id, "service")))  # no moment unserved for its bridge
         return True
 
+    def _overhear(self, robot_id: str, modality: str, item: _Item, now: float) -> None:
+        heard = self._overheard.get(robot_id)
+        if heard is None:
+            if self._leaving:
+                return
+            if len(self._overheard) >= OVERHEARD_REMEMBERED:
+                del self._overheard[next(iter(self._overheard))]
+            heard = self._overheard[robot_id] = []
+        heard.append((now, modality, item))
+        if len(heard) > OVERHEARD_KEPT:
+            del heard[0]
+
     def _stop_arriving(self, robot_id: str, out: list[Action]) -> None:
         del self._arriving[robot_id]
         if robot_id not in self.robots:
             out.append(Release((keys.alive(robot_id, "service"),)))
 
     def _wait_for_handover(self, robot_id: str, modality: str, item: _Item, now: float, out: list[Action]) -> bool:
-        """An observation of a robot another service still finishes a turn of: kept for the hand-over."""
+        """An observation of a robot another service still finishes a turn of: kept for the hand-over.
+
+        False when the robot is not this service's to get: then it is only overheard."""
         if self._leaving or self.owners.next_owner(robot_id) != self._service_id:
+            self._overhear(robot_id, modality, item, now)
             return False
         if not self._arrive(robot_id, out):
             return False
@@ -276,6 +307,7 @@ class Sharing:
         """Serve a robot this service now gets: from the hand-over's snapshot, or the last one kept,
         then the observations kept meanwhile that the service before did not weigh."""
         kept = self._arriving.pop(robot_id, [])
+        heard = self._overheard.pop(robot_id, [])
         if robot_id in self.robots:
             return
         robot = self._serve(robot_id, now, out)
@@ -283,6 +315,9 @@ class Sharing:
         if handover is not None:
             robot.continue_after(handover.taken_until)
             self.taken_over += 1
+        # Heard before this service knew the robot came its way (kept ones come after): those
+        # stamped after what the other weighed (the hand-over's, or the snapshot's) are weighed.
+        kept = [(modality, item) for at, modality, item in heard if at >= now - OVERHEARD_FOR] + kept
         if kept:
             out += robot.observe_batch(kept, now)  # type: ignore[arg-type]
             self._note_deadline(robot_id)
@@ -299,5 +334,6 @@ class Sharing:
             log.warning("belief snapshot not usable: the dialogue starts from b0", robot=robot.robot, error=str(exc))
             return
         robot.last_snapshot = snapshot
+        robot.continue_after(snapshot.taken_until)
         self.restored += 1
         self._say("dialogue continued from its last belief snapshot", robot=robot.robot, turn=snapshot.turn)

@@ -5,13 +5,7 @@ a third start while the people talk (each takes its share, at a turn boundary of
 each robot), and the first stops cleanly (it hands its robots over). The people
 act at human pace, each on a schedule of their own: 0.8 to 1.6 s between acts, a
 pat 0.1 to 0.6 s after "thank you", as the bridge sends them (stamped and
-numbered).
-
-Known defect, measured: in about one run in eight under the full suite's load,
-one dialogue of the hundred misses one act sent within a few milliseconds of its
-robot's hand-over (the service letting it go refuses it, the next one never
-weighs it). The test allows that one case, and names it; any other difference
-fails it.
+numbered). Any dialogue that differs from the paper's fails it.
 """
 
 from __future__ import annotations
@@ -64,7 +58,7 @@ def schedule(seed: int) -> list[tuple[float, str, str, dict[str, Any]]]:
     return sorted(acts, key=lambda a: a[0])
 
 
-def play(bus: Probe, acts: list[tuple[float, str, str, dict[str, Any]]], start: float, sent: dict) -> None:
+def play(bus: Probe, acts: list[tuple[float, str, str, dict[str, Any]]], start: float) -> None:
     seq = dict.fromkeys(ROBOTS, 0)
     queue = list(acts)
     heapq.heapify(queue)
@@ -72,28 +66,7 @@ def play(bus: Probe, acts: list[tuple[float, str, str, dict[str, Any]]], start: 
         at, robot, modality, body = heapq.heappop(queue)
         time.sleep(max(0.0, start + at - time.monotonic()))
         seq[robot] += 1
-        sent.setdefault(robot, []).append(time.time())
         bus.put(robot, modality, {**body, "stamp": time.time(), "seq": seq[robot]})
-
-
-def handed_over_at(services: list[Process], robot: str) -> list[float]:
-    """When the services said they handed ``robot`` over (Unix seconds, from their log lines)."""
-    import datetime
-    import json
-
-    out = []
-    for service in services:
-        for line in list(service.lines):
-            if f'"{robot}"' in line and "robot handed over" in line:
-                stamp = json.loads(line)["timestamp"].replace("Z", "+00:00")
-                out.append(datetime.datetime.fromisoformat(stamp).timestamp())
-    return out
-
-
-def one_act_lost_at_a_hand_over(actions: list[str], sent: list[float], handovers: list[float]) -> bool:
-    """The known defect (see the module): the paper's actions but one, and an act sent as the robot changed hands."""
-    dropped_one = any(actions == PAPER_ACTIONS[:i] + PAPER_ACTIONS[i + 1 :] for i in range(len(PAPER_ACTIONS)))
-    return dropped_one and any(abs(s - h) < 0.05 for s in sent for h in handovers)
 
 
 def test_services_that_start_and_stop_mid_dialogue_lose_no_turn_and_repeat_none(tmp_path: Path) -> None:
@@ -108,8 +81,7 @@ def test_services_that_start_and_stop_mid_dialogue_lose_no_turn_and_repeat_none(
         time.sleep(1.0)  # its subscriptions reach the probe
         acts = schedule(seed=23)
         start = time.monotonic()
-        sent: dict[str, list[float]] = {}
-        player = threading.Thread(target=play, args=(bus, acts, start, sent), daemon=True)
+        player = threading.Thread(target=play, args=(bus, acts, start), daemon=True)
         player.start()
         # While they talk: a second service, a third, then the first one stops.
         services.append(serve(tmp_path, IDS[1], ports[1], [probe_at, ports[0]]))
@@ -127,9 +99,6 @@ def test_services_that_start_and_stop_mid_dialogue_lose_no_turn_and_repeat_none(
             time.sleep(0.1)
         time.sleep(1.0)  # nothing more comes: a command sent twice would show now
         wrong = {r: bus.actions(r) for r in ROBOTS if bus.actions(r) != PAPER_ACTIONS}
-        known = [r for r, a in wrong.items() if one_act_lost_at_a_hand_over(a, sent[r], handed_over_at(services, r))]
-        if len(known) == 1 and len(wrong) == 1:
-            print(f"known defect: {known[0]} lost one act sent as it changed hands: {wrong.pop(known[0])}")  # noqa: T201
         if wrong:
             robot = next(iter(wrong))
             said = [f"{IDS.index(s.args[-1].split(':')[1].strip(chr(34)))}: {line}" for s in services

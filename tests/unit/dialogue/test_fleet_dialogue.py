@@ -87,7 +87,17 @@ def test_each_robots_dialogue_is_the_same_alone_and_among_1000(brain) -> None:
     actions = [b["action"] for k, b in served_alone if k.endswith("/cmd/action")]
     assert actions == ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
     assert among["r0"] == served_alone
-    assert [{**b, "robot": "r0"} for _, b in among["r7"]] == [b for _, b in served_alone]
+
+    # the same publications, but for the readings' stamps: r7's come 0.31 s later
+    def unshifted(body: dict) -> dict:
+        if "taken_until" in body:
+            body = {**body, "taken_until": round(body["taken_until"] - 0.31, 6)}
+        return {**body, "robot": "r0"}
+
+    def rounded(body: dict) -> dict:
+        return {**body, "taken_until": round(body["taken_until"], 6)} if "taken_until" in body else body
+
+    assert [(k.replace("r7", "r0"), unshifted(b)) for k, b in among["r7"]] == [(k, rounded(b)) for k, b in served_alone]
 
 
 def test_an_overflow_across_many_robots_is_counted_per_robot_and_said_once_per_interval() -> None:

@@ -1,0 +1,78 @@
+"""Sharing services come, go and die while people talk: every dialogue gets the paper's six actions, once each.
+
+Fleets on a simulated bus (``tests.support.fleet_sim``): order kept only per
+sender, receiver and lane, latencies drawn, the people's acts at human pace.
+Each scenario runs over many draws; any robot whose commands differ from the
+paper's (one missing: an act lost at a hand-over; one twice: two services
+answered it) fails it, with the draw named.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from pepper_pomdp.brain import load_brain
+from pepper_pomdp.config import parse_config
+from tests.support.fleet_sim import PAPER_ACTIONS, Sim
+
+A, B, C = "a0" * 16, "b1" * 16, "c2" * 16
+ROBOTS = [f"p{i:03d}" for i in range(40)]
+DRAWS = range(30)
+
+
+@pytest.fixture(scope="module")
+def brain():
+    return load_brain(parse_config(b'robots = ["*"]\n', "test.toml"))[:2]
+
+
+def differences(sim: Sim) -> dict[str, list[str]]:
+    return {r: sim.actions(r) for r in ROBOTS if sim.actions(r) != PAPER_ACTIONS}
+
+
+def test_two_services_join_and_the_first_leaves_mid_dialogue(brain) -> None:
+    """A serves all; B and C start while the people talk, then A stops cleanly: each robot
+    changes hands once or twice, at turn boundaries, some just as a reading is on its way."""
+    failed = {}
+    for draw in DRAWS:
+        sim = Sim(brain, ROBOTS, draw)
+        sim.people(start=(0.8, 2.3))
+        sim.start(A)
+        joined, joined_too, stops = (
+            2.0 + sim.draw.uniform(0, 1),
+            3.5 + sim.draw.uniform(0, 1),
+            5.0 + sim.draw.uniform(0, 1.5),
+        )
+        sim.run(14.0, [(joined, "start", B), (joined_too, "start", C), (stops, "stop", A)])
+        assert not sim.services[A].fleet.robots  # handed every robot over
+        if differences(sim):
+            failed[draw] = differences(sim)
+    assert not failed, f"dialogues that differ from the paper's, by draw: {failed}"
+
+
+def test_a_service_killed_mid_dialogue_loses_no_act_and_repeats_none(brain) -> None:
+    """A and B share; A dies (no hand-over, its tokens go once zenoh's lease runs out) while the
+    people talk: B continues A's dialogues from their last snapshots and the readings it overheard."""
+    failed = {}
+    for draw in DRAWS:
+        sim = Sim(brain, ROBOTS, draw)
+        sim.people(start=(4.0, 5.5))
+        sim.start(A)
+        dies = 6.0 + sim.draw.uniform(0, 3)
+        sim.run(20.0, [(0.3, "start", B), (dies, "kill", A)])
+        taken = sim.services[B].fleet
+        assert taken.restored >= 10  # A's share, continued from snapshots
+        if differences(sim):
+            failed[draw] = differences(sim)
+    assert not failed, f"dialogues that differ from the paper's, by draw: {failed}"
+
+
+def test_the_simulation_sees_a_lost_act(brain) -> None:
+    """The check above can fail: a service that drops what it overhears loses acts when another dies."""
+    sim = Sim(brain, ROBOTS, 0)
+    sim.people(start=(4.0, 5.5))
+    sim.start(A)
+    sim.run(0.31, [(0.3, "start", B)])
+    sim.services[B].fleet._overhear = lambda *args: None  # type: ignore[method-assign]
+    sim.run(20.0, [(7.0, "kill", A)])
+    lost = differences(sim)
+    assert lost and all(len(actions) == len(PAPER_ACTIONS) - 1 for actions in lost.values())
