@@ -27,6 +27,7 @@ import heapq
 import json
 import random
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,36 +37,16 @@ from pepper_pomdp.dialogue.fleet import Fleet
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.schemas import keys
 from pepper_pomdp.schemas.ownership import HAND_OVER_BY
+from tests.support.paper import PAPER_ACTIONS, PAPER_TURNS
+from tests.support.samples import STAMP0, Item
 
-STAMP0 = 1_700_000_000.0
+__all__ = ["PAPER_ACTIONS", "STAMP0", "Item", "Sim"]
+
 #: As service.app: between subscribing and showing the sharing token.
 SUBSCRIPTIONS_SETTLE = 0.5
 #: How long zenoh takes to see a killed session's tokens go (its lease, about).
 LEASE = 0.5
 STEP = 0.002
-
-PAPER_TURNS: list[tuple[str, dict[str, Any]]] = [
-    ("distance", {"band": "far"}),
-    ("distance", {"metres": 0.8}),
-    ("speech", {"text": "Hello.", "confidence": 0.9}),
-    ("emotion", {"label": "sad"}),
-    ("speech", {"text": "thank you"}),  # with a pat on the head, just after
-    ("distance", {"band": "none"}),
-]
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
-
-
-@dataclass(frozen=True)
-class Item:
-    """A sample as the bus hands it over (``runtime.bus.Inbound`` is one)."""
-
-    kind: str
-    key: str
-    payload: bytes = b""
-    bus_stamp: float | None = None
-    arrival: float = STAMP0
-    alive: bool = True
-    size: int = 0
 
 
 def _kind(key: str) -> str | None:
@@ -230,7 +211,7 @@ class Sim:
 
     # -- time ---------------------------------------------------------------------
 
-    def run(self, until: float, events: list[tuple[float, str, str]] = ()) -> None:
+    def run(self, until: float, events: Sequence[tuple[float, str, str]] = ()) -> None:
         """Step the clock to ``until``: the people act, the bus delivers, each service handles
         what came in one batch per step and what fell due; ``events`` are (time, "start"|"stop"|"kill", id)."""
         pending = sorted(events)

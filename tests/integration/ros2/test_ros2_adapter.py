@@ -22,6 +22,7 @@ from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.ros2 import Adapter, BagWriter, load_ros2_config
 from pepper_pomdp.runtime.zenoh_config import ZenohSpec, zenoh_config
+from tests.support.paper import PAPER_ACTIONS
 from tests.support.ros2_peer import STORE, RosPeer, header
 from tests.support.zenoh_probe import Probe, free_port
 
@@ -35,7 +36,6 @@ listen = ["{endpoint}"]
 window = 0.3
 command_timeout = 5.0
 """
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 T = {  # the types the peer publishes and subscribes to
     "expression": "hri_msgs/msg/Expression",
     "speech": "hri_msgs/msg/LiveSpeech",

@@ -16,6 +16,7 @@ from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.robot import Publish
 from pepper_pomdp.runtime.zenoh_config import zenoh_config
+from tests.support.paper import PAPER_ACTIONS, PAPER_TURNS
 from tests.support.zenoh_probe import Probe, free_port
 
 pytestmark = pytest.mark.asyncio
@@ -48,17 +49,6 @@ async def running(
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
-
-
-PAPER_TURNS: list[tuple[str, dict[str, Any]]] = [
-    ("distance", {"band": "far"}),
-    ("distance", {"metres": 0.8}),
-    ("speech", {"text": "Hello.", "confidence": 0.9}),
-    ("emotion", {"label": "sad"}),
-    ("speech", {"text": "thank you"}),  # with a pat on the head, just after
-    ("distance", {"band": "none"}),
-]
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 
 
 async def play_paper(probe: Probe, robot: str, *, pause: float = 0.45) -> None:

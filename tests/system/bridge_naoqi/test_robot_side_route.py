@@ -24,13 +24,13 @@ from pathlib import Path
 import pytest
 
 from tests.support.naoqi_robot import python27, require_qi
+from tests.support.paper import PAPER_ACTIONS
 from tests.support.paths import REPO
 from tests.support.processes import SCALE, Process, robot_calls, said, service_config
 from tests.support.zenoh_probe import Probe, free_port
 
 pytestmark = pytest.mark.timeout(180)
 
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 PAPER_SAYS = [
     "Come on, here!",
     "Let's talk with me.",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 
 import pytest
 
@@ -12,21 +11,7 @@ from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Action, Expect, Fleet, Hold, Publish, Release
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.schemas import RobotHealth, ServiceHealth, decoder_for, keys
-
-STAMP0 = 1_700_000_000.0
-
-
-@dataclass(frozen=True)
-class Item:
-    """A sample as the bus hands it over (``runtime.bus.Inbound`` is one)."""
-
-    kind: str
-    key: str
-    payload: bytes = b""
-    bus_stamp: float | None = None
-    arrival: float = STAMP0
-    alive: bool = True
-    size: int = 0
+from tests.support.samples import STAMP0, Item
 
 
 def obs(robot: str, body: dict[str, object] | None = None, modality: str = "distance") -> Item:
