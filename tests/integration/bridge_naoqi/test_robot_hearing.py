@@ -80,7 +80,8 @@ def test_an_empty_vocabulary_is_deaf_until_one_comes(pepper_class, caplog):
             assert wait_for(lambda: asr_methods()[-3:] == ["pause", "setVocabulary", "pause"]), asr_methods()
             methods = asr_methods()
             assert methods.count("subscribe") == 1
-            assert rec.last("listening")["words"] == 1
+            # its status comes after the robot's calls: wait for it, not for the "listening" of before
+            assert wait_for(lambda: rec.asr[-1]["state"] == "listening" and rec.asr[-1]["words"] == 1), rec.asr[-3:]
             with pytest.raises(ValueError, match="a vocabulary phrase must be a string"):
                 link.set_vocabulary(["hello", 3])
             with pytest.raises(ValueError, match="a vocabulary is a list of phrases"):
@@ -286,7 +287,8 @@ def test_the_line_protocol_carries_the_vocabulary_and_the_asr_status(pepper_clas
             client.set_vocabulary([])  # the bus side's word is the robot side's law
             assert rec.last("deaf")["words"] == 0
             client.set_vocabulary(["goodbye"])
-            assert rec.last("listening")["words"] == 1
+            # its status comes after the robot's calls: wait for it, not for the "listening" of before
+            assert wait_for(lambda: rec.asr[-1]["state"] == "listening" and rec.asr[-1]["words"] == 1), rec.asr[-3:]
 
             for bad in ("hello", [1, 2], None):  # refused, with an error line; the words stay
                 client._send({"type": "vocabulary", "words": bad})
@@ -303,7 +305,8 @@ def test_the_line_protocol_carries_the_vocabulary_and_the_asr_status(pepper_clas
             server.listen(host, port)
             server.start()
             threading.Thread(target=server.serve_tcp, daemon=True).start()
-            assert rec.last("listening")["words"] == 1
+            # its status comes after the robot's calls: wait for it, not for the "listening" of before
+            assert wait_for(lambda: rec.asr[-1]["state"] == "listening" and rec.asr[-1]["words"] == 1), rec.asr[-3:]
             assert server.link.sensing.recognition.words == ["goodbye"]
         finally:
             client.close()
