@@ -249,17 +249,23 @@ async def test_malformed_cdr_unknown_types_and_bad_attachments_are_counted_and_r
             # Still taking good input: the next good message is an observation, and a turn.
             peer.publish("/humans/persons/p1/engagement_status", T["engagement"], msg("engagement", level=3))
             await probe.wait_for("r1", "cmd", 1)
+            expected = {
+                "over_cap": 1,
+                "attachment": 2,
+                "unknown_type": 2,
+                "malformed": 12,
+                "invalid": 1,
+                "too_many_topics": 0,
+                "overflow": 0,
+                "service_invalid": 1,
+            }
+            # zenoh keeps no order across keys: the 70 kB sample may come after the good one
+            for _ in range(200):  # 10 s at most
+                if a.counts == expected:
+                    break
+                await asyncio.sleep(0.05)
         assert probe.actions("r1") == ["Speak to"]
-        assert a.counts == {
-            "over_cap": 1,
-            "attachment": 2,
-            "unknown_type": 2,
-            "malformed": 12,
-            "invalid": 1,
-            "too_many_topics": 0,
-            "overflow": 0,
-            "service_invalid": 1,
-        }
+        assert a.counts == expected
         assert a.sent == {"distance": 1}
         # One line per cause (a minute has not passed), each naming the key and the fault.
         lines = [e for e in logs if e["event"] == "ros2 input refused"]

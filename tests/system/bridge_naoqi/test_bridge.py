@@ -118,10 +118,9 @@ def test_losing_the_service_stops_the_robot_and_it_resumes(rig: tuple[Probe, Pro
     assert results_for(probe, "c1")[-1]["status"] == "failed"
     send(probe, command(2))
     assert results_for(probe, "c2")[-1]["status"] == "rejected"  # nobody to take commands from
+    seen = len(bridge.lines)  # the first "service is up" may be among the last few lines
     probe.service_token("r1")  # the service is back
-    bridge.wait_line(
-        lambda line: "dialogue service is up" in line, 10, what="the service back", start=len(bridge.lines) - 5
-    )
+    bridge.wait_line(lambda line: "dialogue service is up" in line, 10, what="the service back", start=seen)
     send(probe, command(3))
     assert results_for(probe, "c3")[-1]["status"] == "done"
 
