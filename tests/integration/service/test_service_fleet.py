@@ -100,7 +100,13 @@ async def test_a_service_that_stops_has_its_robots_taken_over_with_their_beliefs
                 assert commands[-1]["action"] == "Cheer", robot
                 assert commands[-1]["service"] == IDS[1]
                 assert commands[-1]["turn"] == last[robot]["turn"] + 1
-                belief = (await probe.wait_for(robot, "belief", 4))[-1]
+
+                # a sharing service publishes a turn's snapshot at its decision and at its commit
+                def next_turn(robot: str = robot) -> list[dict]:
+                    return [b for b in probe.of(robot, "belief") if b["turn"] == last[robot]["turn"] + 1]
+
+                await until(next_turn, 4.0)
+                belief = next_turn()[-1]
                 assert belief["turn"] == last[robot]["turn"] + 1
                 assert [s["name"] for s in belief["strata"]] == ["distance", "dialogue"]
                 assert len({c["id"] for c in commands}) == 4
