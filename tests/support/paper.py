@@ -14,3 +14,12 @@ PAPER_TURNS: list[tuple[str, dict[str, Any]]] = [
     ("distance", {"band": "none"}),
 ]
 PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
+#: What Pepper says for each of them (the default configuration's lines).
+PAPER_SAYS = [
+    "Come on, here!",
+    "Let's talk with me.",
+    "Hello.",
+    "You look so sad! I will encourage you!",
+    "I am shy",
+    "Goodbye.",
+]

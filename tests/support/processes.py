@@ -78,7 +78,21 @@ def said(pepper: Process) -> list[str]:
     return [str(args[0]) for name, args in robot_calls(pepper) if name.endswith(".say")]
 
 
-def virtual_pepper(port: int, *, start_from: float = 0.0, subscriber_fails: bool = False) -> Process:
+def serve(*args: str, ready: str = "service ready") -> Process:
+    """``pepper-pomdp --log-format json serve ARGS``, once it says ``ready``."""
+    return Process([sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", *args], ready=ready)
+
+
+def virtual_pepper(
+    port: int,
+    *,
+    scenario: str | Path | None = "paper",
+    time_scale: float = SCALE,
+    start_from: float = 0.0,
+    subscriber_fails: bool = False,
+) -> Process:
+    """A virtual Pepper on ``tcp://127.0.0.1:port`` playing ``scenario`` (None: no user), once it is ready."""
+    played = ["--scenario", str(scenario), "--from", str(start_from)] if scenario is not None else []
     extra = ["--subscriber-fails"] if subscriber_fails else []
     return Process(
         [
@@ -87,12 +101,9 @@ def virtual_pepper(port: int, *, start_from: float = 0.0, subscriber_fails: bool
             "pepper_pomdp.bridge_naoqi.virtual",
             "--listen",
             f"tcp://127.0.0.1:{port}",
-            "--scenario",
-            "paper",
+            *played,
             "--time-scale",
-            str(SCALE),
-            "--from",
-            str(start_from),
+            str(time_scale),
             *extra,
         ],
         ready="ready tcp://",

@@ -16,7 +16,7 @@ import pytest
 
 from pepper_pomdp.schemas import keys
 from tests.support.naoqi_robot import require_qi
-from tests.support.processes import Process, robot_calls
+from tests.support.processes import Process, robot_calls, serve, virtual_pepper
 from tests.support.zenoh_probe import Probe, free_port
 
 require_qi()  # the virtual Pepper runs on libqi
@@ -35,19 +35,7 @@ def rig(tmp_path: Path) -> Iterator[tuple[Probe, Process, Process]]:
     probe = Probe.listening(endpoint)
     pepper = bridge = None
     try:
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--time-scale",
-                "0.2",
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        pepper = virtual_pepper(qi_port, scenario=None, time_scale=0.2)
         bridge = Process(
             [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(config), "--connect", endpoint],
             ready="robot connected",
@@ -210,26 +198,9 @@ def test_a_forged_service_token_does_not_keep_the_robot_acting(tmp_path: Path) -
     config.write_text(f'robot = "r1"\nrobot_url = "tcp://127.0.0.1:{qi_port}"\n[log]\nformat = "json"\n')
     started: list[Process] = []
     try:
-        service = Process(
-            [sys.executable, "-m", "pepper_pomdp", "--log-format", "json", "serve", "--listen", endpoint],
-            ready="service ready",
-        )
+        service = serve("--listen", endpoint)
         started.append(service)
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--scenario",
-                "paper",
-                "--time-scale",
-                "0.5",
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        pepper = virtual_pepper(qi_port, time_scale=0.5)
         started.append(pepper)
         bridge = Process(
             [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(config), "--connect", endpoint],
@@ -269,23 +240,7 @@ def test_a_robot_id_nobody_serves_is_said_with_what_is_served(tmp_path: Path) ->
     )
     started: list[Process] = []
     try:
-        started.append(
-            Process(
-                [
-                    sys.executable,
-                    "-m",
-                    "pepper_pomdp",
-                    "--log-format",
-                    "json",
-                    "serve",
-                    "--config",
-                    str(service_config),
-                    "--listen",
-                    endpoint,
-                ],
-                ready="service ready",
-            )
-        )
+        started.append(serve("--config", str(service_config), "--listen", endpoint))
         bridge = Process(
             [sys.executable, "-m", "pepper_pomdp.bridge_naoqi", "--config", str(bridge_config), "--connect", endpoint],
             ready="bridge ready",

@@ -19,7 +19,7 @@ from pepper_pomdp.schemas import keys
 from tests.support.browser import chromium_page, chromium_path
 from tests.support.naoqi_robot import require_qi
 from tests.support.paths import REPO
-from tests.support.processes import SCALE, Process, robot_calls
+from tests.support.processes import Process, robot_calls, serve, virtual_pepper
 from tests.support.processes import bridge_config as write_bridge_config
 from tests.support.processes import service_config as write_service_config
 from tests.support.zenoh_probe import Probe, free_port
@@ -32,24 +32,6 @@ pytestmark = [
         not hasattr(NaoqiLink, "set_vocabulary"), reason="the robot link cannot be given a vocabulary after it is made"
     ),
 ]
-
-
-def serve(endpoint: str, config: Path) -> Process:
-    return Process(
-        [
-            sys.executable,
-            "-m",
-            "pepper_pomdp",
-            "--log-format",
-            "json",
-            "serve",
-            "--config",
-            str(config),
-            "--listen",
-            endpoint,
-        ],
-        ready="service ready",
-    )
 
 
 def bridge(endpoint: str, config: Path) -> Process:
@@ -76,22 +58,8 @@ def test_a_phrase_and_a_line_set_only_in_the_services_configuration_reach_the_ro
     scenario.write_text(paper.replace('value = ["Hello.", 0.5]', 'value = ["Howdy!", 0.5]'), encoding="utf-8")
     started: list[Process] = []
     try:
-        started.append(serve(endpoint, config))
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--scenario",
-                str(scenario),
-                "--time-scale",
-                str(SCALE),
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        started.append(serve("--config", str(config), "--listen", endpoint))
+        pepper = virtual_pepper(qi_port, scenario=str(scenario))
         started.append(pepper)
         if route == "qi":
             bridge_toml = write_bridge_config(tmp_path / "bridge.toml", qi_port)
@@ -146,23 +114,9 @@ def test_a_bridge_given_an_empty_vocabulary_says_so_on_its_health_key(tmp_path: 
     started: list[Process] = []
     probe: Probe | None = None
     try:
-        started.append(serve(endpoint, config))
+        started.append(serve("--config", str(config), "--listen", endpoint))
         probe = Probe(endpoint)
-        started.append(
-            Process(
-                [
-                    sys.executable,
-                    "-m",
-                    "pepper_pomdp.bridge_naoqi.virtual",
-                    "--listen",
-                    f"tcp://127.0.0.1:{qi_port}",
-                    "--time-scale",
-                    str(SCALE),
-                ],
-                ready="ready tcp://",
-                timeout=30,
-            )
-        )
+        started.append(virtual_pepper(qi_port, scenario=None))
         the_bridge = bridge(endpoint, write_bridge_config(tmp_path / "bridge.toml", qi_port))
         started.append(the_bridge)
         line = the_bridge.wait_line(

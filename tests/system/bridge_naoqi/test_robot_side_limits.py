@@ -33,7 +33,8 @@ from tests.support.naoqi_robot import (
     require_qi,
     wait_for,
 )
-from tests.support.processes import SCALE, Process, service_config
+from tests.support.paper import PAPER_ACTIONS
+from tests.support.processes import SCALE, Process, serve, service_config, virtual_pepper
 from tests.support.zenoh_probe import Probe
 
 pytestmark = pytest.mark.timeout(120)
@@ -419,9 +420,6 @@ def test_the_bus_side_sends_no_line_longer_than_the_robot_side_reads(start_robot
         pc.close()
 
 
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
-
-
 def test_the_pc_side_gets_in_through_a_flood_and_plays_the_paper(tmp_path, record_property):
     """300 connections made before the PC side: the place kept for it lets ``pepper-bridge
     --robot-side`` in (once the connection in it has not claimed it), and the paper's six
@@ -436,37 +434,9 @@ def test_the_pc_side_gets_in_through_a_flood_and_plays_the_paper(tmp_path, recor
     peers: list[LinePeer] = []
     try:
         config = service_config(tmp_path / "service.toml")
-        started.append(
-            Process(
-                [
-                    sys.executable,
-                    "-m",
-                    "pepper_pomdp",
-                    "--log-format",
-                    "json",
-                    "serve",
-                    "--config",
-                    str(config),
-                    "--listen",
-                    endpoint,
-                ],
-                ready="service ready",
-            )
-        )
+        started.append(serve("--config", str(config), "--listen", endpoint))
         probe = Probe(endpoint)
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--time-scale",
-                str(SCALE),
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        pepper = virtual_pepper(qi_port, scenario=None)
         started.append(pepper)
         side = RobotSide(sys.executable, f"tcp://127.0.0.1:{qi_port}")
         side.process.wait_line(lambda line: "robot connected" in line, 20, what="the robot side connected")

@@ -24,21 +24,12 @@ from pathlib import Path
 import pytest
 
 from tests.support.naoqi_robot import python27, require_qi
-from tests.support.paper import PAPER_ACTIONS
+from tests.support.paper import PAPER_ACTIONS, PAPER_SAYS
 from tests.support.paths import REPO
-from tests.support.processes import SCALE, Process, robot_calls, said, service_config
+from tests.support.processes import SCALE, Process, robot_calls, said, serve, service_config, virtual_pepper
 from tests.support.zenoh_probe import Probe, free_port
 
 pytestmark = pytest.mark.timeout(180)
-
-PAPER_SAYS = [
-    "Come on, here!",
-    "Let's talk with me.",
-    "Hello.",
-    "You look so sad! I will encourage you!",
-    "I am shy",
-    "Goodbye.",
-]
 
 
 def readme_robot_commands() -> tuple[list[str], list[str]]:
@@ -111,37 +102,9 @@ def route(tmp_path: Path) -> Iterator[dict[str, object]]:
     probe = None
     try:
         config = service_config(tmp_path / "service.toml")  # turn windows for a user played at SCALE
-        started.append(
-            Process(
-                [
-                    sys.executable,
-                    "-m",
-                    "pepper_pomdp",
-                    "--log-format",
-                    "json",
-                    "serve",
-                    "--config",
-                    str(config),
-                    "--listen",
-                    endpoint,
-                ],
-                ready="service ready",
-            )
-        )
+        started.append(serve("--config", str(config), "--listen", endpoint))
         probe = Probe(endpoint)
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--time-scale",
-                str(SCALE),
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        pepper = virtual_pepper(qi_port, scenario=None)
         started.append(pepper)
         yield {
             "endpoint": endpoint,

@@ -31,7 +31,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.processes import Process, said
+from tests.support.paper import PAPER_SAYS
+from tests.support.processes import Process, said, virtual_pepper
 from tests.support.processes import bridge_config as write_bridge_config
 from tests.support.zenoh_router_proc import DEPLOY_ZENOH, REPO, ZenohProcess, free_port, json5_str
 
@@ -40,14 +41,6 @@ pytest.importorskip("qi")
 
 pytestmark = pytest.mark.timeout(150)
 
-PAPER_SAYS = [
-    "Come on, here!",
-    "Let's talk with me.",
-    "Hello.",
-    "You look so sad! I will encourage you!",
-    "I am shy",
-    "Goodbye.",
-]
 CREDENTIALS = DEPLOY_ZENOH / "credentials.txt.example"
 FORGE_SECONDS = 2.0
 
@@ -194,21 +187,7 @@ def test_the_dialogue_goes_through_and_other_credentials_get_nothing(topology: T
         started.append(snooper)
         # At the scenario's own pace (not twice as fast as elsewhere): five processes
         # and a router share the machine here, and a late turn would merge two of the user's.
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--scenario",
-                "paper",
-                "--time-scale",
-                "1.0",
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        pepper = virtual_pepper(qi_port, time_scale=1.0)
         started.append(pepper)
         bridge = Process(
             [

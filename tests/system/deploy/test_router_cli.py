@@ -26,7 +26,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.processes import Process, said
+from tests.support.paper import PAPER_SAYS
+from tests.support.processes import Process, said, virtual_pepper
 from tests.support.processes import service_config as scaled_service_config
 from tests.support.zenoh_router_proc import free_port
 
@@ -35,14 +36,6 @@ pytest.importorskip("qi")
 
 pytestmark = pytest.mark.timeout(120)
 
-PAPER_SAYS = [
-    "Come on, here!",
-    "Let's talk with me.",
-    "Hello.",
-    "You look so sad! I will encourage you!",
-    "I am shy",
-    "Goodbye.",
-]
 PEPPER_POMDP = [sys.executable, "-m", "pepper_pomdp"]
 
 
@@ -144,21 +137,7 @@ def test_the_paper_dialogue_goes_through_the_router(topology: Topology) -> None:
     try:
         service = Process([*PEPPER_POMDP, "--log-format", "json", "serve", *topology.service], ready="service ready")
         started.append(service)
-        pepper = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp.bridge_naoqi.virtual",
-                "--listen",
-                f"tcp://127.0.0.1:{qi_port}",
-                "--scenario",
-                "paper",
-                "--time-scale",
-                str(topology.time_scale),
-            ],
-            ready="ready tcp://",
-            timeout=30,
-        )
+        pepper = virtual_pepper(qi_port, time_scale=topology.time_scale)
         started.append(pepper)
         bridge = Process(
             [

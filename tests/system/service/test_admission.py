@@ -23,7 +23,7 @@ import zenoh
 from pepper_pomdp.bridge_naoqi.demo import service_config
 from pepper_pomdp.schemas import keys
 from tests.support.naoqi_robot import require_qi
-from tests.support.processes import SCALE, Process, bridge_config, said, virtual_pepper
+from tests.support.processes import SCALE, Process, bridge_config, said, serve, virtual_pepper
 from tests.support.zenoh_probe import Probe, free_port
 
 require_qi()  # the virtual Pepper runs on libqi
@@ -72,25 +72,7 @@ def test_a_real_robot_gets_its_call_after_2000_made_up_ids(tmp_path: Path) -> No
             return health[-1] if health else {}
 
     try:
-        started.append(
-            Process(
-                [
-                    sys.executable,
-                    "-m",
-                    "pepper_pomdp",
-                    "--log-format",
-                    "json",
-                    "serve",
-                    "--config",
-                    str(config),
-                    "--listen",
-                    endpoint,
-                    "--metrics-listen",
-                    metrics,
-                ],
-                ready="service ready",
-            )
-        )
+        started.append(serve("--config", str(config), "--listen", endpoint, "--metrics-listen", metrics))
         probe = Probe(endpoint)
         sub = probe.session.declare_subscriber(keys.service_health("*"), on_health)
         for n in range(FLOOD):

@@ -19,11 +19,13 @@ import pytest
 
 from pepper_pomdp.schemas import keys
 from tests.support.naoqi_robot import require_qi
+from tests.support.paper import PAPER_SAYS
 from tests.support.processes import (
     SCALE,
     Process,
     robot_calls,
     said,
+    serve,
     service_config,
     virtual_pepper,
 )
@@ -33,15 +35,6 @@ from tests.support.zenoh_probe import Probe, free_port
 require_qi()  # the virtual Pepper runs on libqi
 
 pytestmark = pytest.mark.timeout(180)
-
-PAPER_SAYS = [
-    "Come on, here!",
-    "Let's talk with me.",
-    "Hello.",
-    "You look so sad! I will encourage you!",
-    "I am shy",
-    "Goodbye.",
-]
 
 
 @pytest.fixture
@@ -53,21 +46,7 @@ def loop(tmp_path: Path) -> Iterator[dict[str, object]]:
     started: list[Process] = []
     try:
         config = service_config(tmp_path / "service.toml")  # turn windows for a user played at SCALE
-        service = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp",
-                "--log-format",
-                "json",
-                "serve",
-                "--config",
-                str(config),
-                "--listen",
-                endpoint,
-            ],
-            ready="service ready",
-        )
+        service = serve("--config", str(config), "--listen", endpoint)
         started.append(service)
         probe = Probe(endpoint)
         parts: dict[str, object] = {

@@ -19,11 +19,11 @@ from typing import Any
 import pytest
 
 from tests.support.naoqi_robot import require_qi
+from tests.support.paper import PAPER_ACTIONS
 
 require_qi()  # the virtual Pepper runs on libqi
 
 SCRIPT = Path(__file__).resolve().parents[3] / "benchmarks" / "human_pace.py"
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 ACTS = ("far", "near", "hello", "face", "thanks", "pat", "leave")
 
 

@@ -17,12 +17,12 @@ from typing import Any
 import pytest
 
 from tests.support.browser import chromium_page, chromium_path
-from tests.support.processes import Process, service_config, virtual_pepper
+from tests.support.paper import PAPER_ACTIONS
+from tests.support.processes import Process, serve, service_config, virtual_pepper
 from tests.support.zenoh_probe import Probe, free_port
 
 pytestmark = pytest.mark.timeout(180)
 
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 
 # Records, as the page changes: every turn row added, every status trail shown,
 # and the belief bars each time they change (with the turn they belong to).
@@ -64,22 +64,8 @@ def loop(tmp_path: Path) -> Iterator[dict[str, Any]]:
     probe: Probe | None = None
     config = service_config(tmp_path / "service.toml")  # turn windows for the user the virtual Pepper plays
     try:
-        service = Process(
-            [
-                sys.executable,
-                "-m",
-                "pepper_pomdp",
-                "--log-format",
-                "json",
-                "serve",
-                "--config",
-                str(config),
-                "--listen",
-                endpoint,
-                "--view-listen",
-                "127.0.0.1:0",
-            ],
-            ready='"view ready"',
+        service = serve(
+            "--config", str(config), "--listen", endpoint, "--view-listen", "127.0.0.1:0", ready='"view ready"'
         )
         started.append(service)
         url = json.loads(next(line for line in service.lines if '"view ready"' in line))["url"]

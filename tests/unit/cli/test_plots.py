@@ -14,6 +14,7 @@ from pepper_pomdp.pomdp.io.model_file import load_model
 from pepper_pomdp.pomdp.solvers import train
 from pepper_pomdp.pomdp.strata import StrataController
 from pepper_pomdp.schemas import BeliefSnapshot, StratumBelief
+from tests.support.paper import PAPER_ACTIONS
 
 pytest.importorskip("matplotlib", reason="plots need matplotlib (the plot extra)")
 from pepper_pomdp.plots import belief_trajectories, solver_bounds  # noqa: E402
@@ -27,7 +28,6 @@ PAPER_TURNS = [
     "speech=happy+touch=head",
     "distance=none",
 ]
-PAPER_ACTIONS = ["Call", "Speak to", "Greet", "Cheer", "Shy", "End"]
 
 
 def drawn(svg: Path) -> dict[str, ET.Element]:
