@@ -24,7 +24,19 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pepper_pomdp.cli.bench_load import free_port, load, peer, proc_stats, scrape
+from pepper_pomdp.cli.bench_load import (
+    METRICS_REFRESH,
+    drops_during,
+    free_port,
+    load,
+    metrics_up,
+    passed,
+    peer,
+    proc_stats,
+    scrape,
+    settled,
+    step_outcome,
+)
 
 __all__ = ["Instances", "fleet_throughput"]
 
@@ -87,16 +99,9 @@ class Instances:
                 proc.wait(timeout=10)
 
     def _wait_for_metrics(self, i: int) -> None:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                scrape(self.metrics[i])
-                return
-            except OSError:
-                if time.monotonic() > deadline or self.procs[i].poll() is not None:
-                    said = (self.folder / f"instance-{i + 1}.log").read_text(errors="replace").strip()[-500:]
-                    raise RuntimeError(f"sharing instance {i + 1} did not start: {said or 'nothing said'}") from None
-                time.sleep(0.1)
+        if not metrics_up(self.metrics[i], self.procs[i]):
+            said = (self.folder / f"instance-{i + 1}.log").read_text(errors="replace").strip()[-500:]
+            raise RuntimeError(f"sharing instance {i + 1} did not start: {said or 'nothing said'}")
 
     def served(self) -> list[frozenset[str]]:
         """The robots each instance serves, from its metrics."""
@@ -119,7 +124,7 @@ class Instances:
                     f"within {SETTLE_TIMEOUT:.0f} s (they serve {counts})"
                 )
             last = served if whole else None
-            time.sleep(1.1)
+            time.sleep(METRICS_REFRESH + 0.1)
 
     def _tokens_held_once(self) -> bool:
         """Whether each robot's ``alive/service`` token is held, by one instance only."""
@@ -164,29 +169,20 @@ def _step(args: argparse.Namespace, fleet: Instances, count: int, robots: int, r
     lead = 2.5 + (WARM_UP_PER_ROBOT * robots if count > 1 else 0.0)
     result = load(fleet.endpoints, robots, rate, args.duration, service_pids=fleet.pids, lead=lead)
     rss = [proc_stats(pid)[1] for pid in fleet.pids]
-    after = _settled(fleet, robots)
+    after = settled(lambda: [scrape(url, robots) for url in fleet.metrics])
     drops: dict[str, int] = {}
     made = []
     for (drops0, made0, _), (drops1, made1, _) in zip(before, after, strict=True):
-        for cause, value in drops1.items():
-            if value - drops0.get(cause, 0.0):
-                drops[cause] = drops.get(cause, 0) + int(value - drops0.get(cause, 0.0))
+        for cause, n in drops_during(drops0, drops1).items():
+            drops[cause] = drops.get(cause, 0) + n
         made.append(int(made1 - made0))
     load_robots = {f"b{i}" for i in range(robots)}
-    lost = result["sent"] - result["received"]
-    unseen = sum(made) - result["received"] - result["early"] - result["duplicated"]
-    ok = lost == 0 and result["p99"] is not None and result["p99"] <= args.max_lag
+    outcome = step_outcome(result, sum(made))
     return {
         "instances": count,
         "robots": robots,
         "rate": rate,
-        "sent": result["sent"],
-        "received": result["received"],
-        "sustained": result["received"] / result["send_seconds"],
-        "p50": result["p50"],
-        "p99": result["p99"],
-        "lost": lost,
-        "unseen": unseen,
+        **outcome,
         "duplicated": result["duplicated"],
         "drops": drops,
         "cpu_us_per_observation": sum(result["cpu_seconds"]) / result["sent"] * 1e6 if result["sent"] else None,
@@ -199,17 +195,5 @@ def _step(args: argparse.Namespace, fleet: Instances, count: int, robots: int, r
             }
             for (_, _, served), n, cpu, r in zip(after, made, result["cpu_seconds"], rss, strict=True)
         ],
-        "pass": ok,
+        "pass": passed(outcome, args.max_lag),
     }
-
-
-def _settled(fleet: Instances, robots: int) -> list[tuple[dict[str, float], float, frozenset[str]]]:
-    """Every instance's ``scrape`` once their metrics have caught up: the same in two refreshes running."""
-    last = None
-    for _ in range(5):
-        time.sleep(1.1)
-        now = [scrape(url, robots) for url in fleet.metrics]
-        if now == last:
-            break
-        last = now
-    return now

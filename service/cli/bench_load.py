@@ -22,17 +22,20 @@ import sys
 import threading
 import time
 import urllib.request
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 __all__ = [
     "ECHO",
     "LIGHT_ROBOTS",
     "counters",
+    "drops_during",
     "free_port",
     "light_load",
     "load",
+    "metrics_up",
+    "passed",
     "peer",
     "proc_stats",
     "quantile",
@@ -40,8 +43,11 @@ __all__ = [
     "scrape",
     "settled",
     "stages",
+    "step_outcome",
     "throughput",
 ]
+
+T = TypeVar("T")
 
 #: Seconds between two refreshes of the service's metrics (its housekeeping period).
 METRICS_REFRESH = 1.0
@@ -227,16 +233,56 @@ def proc_stats(pid: int) -> tuple[float, int]:
     return cpu, rss
 
 
-def settled(url: str, robots: int) -> tuple[dict[str, float], float]:
-    """``counters`` once the service's metrics have caught up: the same in two refreshes running."""
+def settled(read: Callable[[], T]) -> T:
+    """``read()`` once the metrics it reads have caught up: the same in two refreshes running."""
     last = None
     for _ in range(5):
         time.sleep(METRICS_REFRESH + 0.1)
-        now = counters(url, robots)
+        now = read()
         if now == last:
             break
         last = now
     return now
+
+
+def metrics_up(url: str, proc: subprocess.Popen[Any], timeout: float = 60.0) -> bool:
+    """Whether the metrics at ``url`` answer within ``timeout`` (False: ``proc`` exited, or no answer)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            scrape(url)
+            return True
+        except OSError:
+            if time.monotonic() > deadline or proc.poll() is not None:
+                return False
+            time.sleep(0.1)
+
+
+def step_outcome(result: dict[str, Any], made: int) -> dict[str, Any]:
+    """What a load step gives, whatever serves it: received, lags, lost and unseen.
+
+    ``made`` is the commands the services say they made for the load's robots during the step."""
+    lost = result["sent"] - result["received"]
+    return {
+        "sent": result["sent"],
+        "received": result["received"],
+        "sustained": result["received"] / result["send_seconds"],
+        "p50": result["p50"],
+        "p99": result["p99"],
+        "lost": lost,
+        # Commands a service made that never reached the load: lost in zenoh, counted by nobody.
+        "unseen": made - result["received"] - result["early"] - result["duplicated"],
+    }
+
+
+def passed(outcome: dict[str, Any], max_lag: float) -> bool:
+    """A step passes when nothing was lost and the p99 lag is within ``max_lag``."""
+    return outcome["lost"] == 0 and outcome["p99"] is not None and outcome["p99"] <= max_lag
+
+
+def drops_during(before: dict[str, float], after: dict[str, float]) -> dict[str, int]:
+    """The drops and refusals by cause between two readings of ``counters``, those that moved."""
+    return {k: int(v - before.get(k, 0.0)) for k, v in after.items() if v - before.get(k, 0.0)}
 
 
 def counters(url: str, robots: int = 0, prefix: str = "b") -> tuple[dict[str, float], float]:
@@ -386,26 +432,15 @@ def throughput(args: argparse.Namespace, endpoint: str, service_pid: int, metric
             before_drops, before_made = counters(metrics_url, robots)
             result = load(endpoint, robots, rate, args.duration, service_pids=[service_pid])
             rss = proc_stats(service_pid)[1]
-            after_drops, after_made = settled(metrics_url, robots)
-            drops = {
-                k: int(v - before_drops.get(k, 0.0)) for k, v in after_drops.items() if v - before_drops.get(k, 0.0)
-            }
-            lost = result["sent"] - result["received"]
-            # Commands the service made that never reached the load: lost in zenoh, counted by nobody.
-            unseen = int(after_made - before_made) - result["received"] - result["early"] - result["duplicated"]
-            ok = lost == 0 and result["p99"] is not None and result["p99"] <= args.max_lag
+            after_drops, after_made = settled(lambda: counters(metrics_url, robots))  # noqa: B023
+            outcome = step_outcome(result, int(after_made - before_made))
+            ok = passed(outcome, args.max_lag)
             rows.append(
                 {
                     "robots": robots,
                     "rate": rate,
-                    "sent": result["sent"],
-                    "received": result["received"],
-                    "sustained": result["received"] / result["send_seconds"],
-                    "p50": result["p50"],
-                    "p99": result["p99"],
-                    "lost": lost,
-                    "unseen": unseen,
-                    "drops": drops,
+                    **outcome,
+                    "drops": drops_during(before_drops, after_drops),
                     "cpu_cores": result["cpu_cores"],
                     "rss_mb": rss / 2**20,
                     "pass": ok,
