@@ -142,6 +142,8 @@ class Owners:
     def owner(self, robot: str, now: float) -> str | None:
         """The service that serves ``robot`` at ``now``."""
         after = self.next_owner(robot)
+        if not self._left and now >= self.changed_at + self.wait and now >= self._unknown_until:
+            return after  # no hand-over under way: asked for every sample of the others' robots
         current = self._current.get(robot)
         if current is None and now < self._unknown_until:
             return None  # served by one of the others, not known which

@@ -46,7 +46,7 @@ from __future__ import annotations
 import heapq
 import itertools
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, KeysView, Mapping, Sequence
 from typing import Protocol
 
 import structlog
@@ -162,10 +162,9 @@ class Fleet(FleetReports, Sharing):
         if service_id is not None:
             self._service_id = service_id
             self._service_health_key = keys.service_health(service_id)
-        if self.share:
-            self._join(self._service_id, members, now)
         out: list[Action] = []
         if self.share:
+            self._join(self._service_id, members, now)
             # Every listed robot's inputs and snapshots reach every sharing service: declared, their
             # routes are cached, not matched afresh against every key per sample (``runtime.bus.expect``).
             out.extend(Expect((*input_keys(r), keys.belief(r), keys.handover(r))) for r in sorted(self.listed))
@@ -178,11 +177,12 @@ class Fleet(FleetReports, Sharing):
 
     def handle(self, batch: Iterable[Input], now: float) -> list[Action]:
         """Dispatch one batch, and close what it made due."""
-        out, touched = self._dispatch(batch, now)
+        out, touched, observed = self._dispatch(batch, now)
         if touched:
-            self._poll(touched, now, out)
+            self._poll(touched - observed, now, out)
         if self._handing:  # robots another service now gets, let go once their turn is over
-            for robot_id in list(self._handing):
+            # (only its own input ends a robot's turn here; the others' are polled by ``tick``)
+            for robot_id in self._handing & (touched | observed):
                 self._hand_over_if_ready(robot_id, now, out)
         return out
 
@@ -384,11 +384,11 @@ class Fleet(FleetReports, Sharing):
 
     # -- dispatch ----------------------------------------------------------------
 
-    def _dispatch(self, batch: Iterable[Input], now: float) -> tuple[list[Action], set[str]]:
+    def _dispatch(self, batch: Iterable[Input], now: float) -> tuple[list[Action], set[str], KeysView[str]]:
         """Results and liveliness first, then each robot's observations in stamp order.
 
-        Returns what to do and the robots still to be polled: those the batch
-        touched but whose observations did not end in a poll already.
+        Returns what to do, the robots the batch touched otherwise, and those it gave
+        observations (whose ``observe_batch`` ended in a poll already).
         """
         out: list[Action] = []
         observations: dict[str, list[tuple[str, Input]]] = defaultdict(list)
@@ -457,7 +457,7 @@ class Fleet(FleetReports, Sharing):
                 touched.add(robot_id)
             else:
                 self._note_deadline(robot_id)
-        return out, (touched - observations.keys()) if touched else touched
+        return out, touched, observations.keys()
 
     def _poll(self, robot_ids: Iterable[str], now: float, out: list[Action]) -> None:
         """Close what is due for these robots, and note their next deadlines."""

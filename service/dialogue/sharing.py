@@ -153,7 +153,7 @@ class Sharing:
         if self._arriving and deadline is not None:
             due.append(deadline)
         if self._lingering:
-            due.append(min(self._lingering.values()))
+            due.append(next(iter(self._lingering.values())))  # the first one is due first
         return min(due, default=None)
 
     def _sharing_tick(self, now: float, out: list[Action]) -> None:
@@ -297,6 +297,7 @@ class Sharing:
             self.owners.handed_over(robot_id, self._service_id, to)
             self.handed_over += 1
             self._say("robot handed over", robot=robot_id, to=to, turn=robot.controller.turn, forced=force)
+            self._lingering.pop(robot_id, None)  # kept in the order they are due
             self._lingering[robot_id] = now + TOKEN_LINGER
             self._forget(robot_id, out, keep_token=True)
         else:
@@ -311,7 +312,6 @@ class Sharing:
         if robot_id in self.robots:
             return
         robot = self._serve(robot_id, now, out)
-        self.owners.serving(robot_id, self._service_id)
         if handover is not None:
             robot.continue_after(handover.taken_until)
             self.taken_over += 1
