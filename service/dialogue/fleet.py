@@ -256,7 +256,7 @@ class Fleet(FleetReports, Sharing):
                 self.refused["not_served"] += 1  # another service's robot
             return None
         if robot_id in self.listed:
-            return self._serve(robot_id, now, out)
+            return self._start_serving(robot_id, now, out)
         if not self.any_robot:
             self.refused["not_served"] += 1  # another service's robot on a shared wildcard: not ours
             return None
@@ -264,6 +264,14 @@ class Fleet(FleetReports, Sharing):
         if len(self._last_input) >= self.limits.robots and not (bridged and self._evict(now, out)):
             self._wait(robot_id, now)
             return None
+        return self._start_serving(robot_id, now, out)
+
+    def _start_serving(self, robot_id: str, now: float, out: list[Action]) -> RobotDialogue:
+        """Serve a robot now this service's: shared, as taken over (what was kept or overheard of it
+        weighed), however it came (a reading, a bridge, the timer)."""
+        if self.share:
+            self._take(robot_id, None, now, out)
+            return self.robots[robot_id]
         return self._serve(robot_id, now, out)
 
     def _serve(self, robot_id: str, now: float, out: list[Action]) -> RobotDialogue:
@@ -334,7 +342,7 @@ class Fleet(FleetReports, Sharing):
         if self.share:  # only those this service gets; a listed one whatever the room
             for robot_id in [r for r in self._bridges if self.owns(r, now)]:
                 if robot_id in self.listed or (self.any_robot and len(self._last_input) < self.limits.robots):
-                    self._serve(robot_id, now, out)
+                    self._start_serving(robot_id, now, out)
             return
         while self._bridges and len(self._last_input) < self.limits.robots:
             robot_id = next(iter(self._bridges))

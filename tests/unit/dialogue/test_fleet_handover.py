@@ -143,3 +143,16 @@ def test_robots_a_hung_service_never_hands_over_are_taken_when_the_wait_is_over(
     out = a.tick(HANDOVER_WAIT)
     assert sorted(a.robots) == mine
     assert [c["action"] for c in commands(out, robot)] == ["Call"]  # the reading kept is answered
+
+
+@pytest.mark.parametrize("timer_first", [True, False], ids=["the timer first", "a reading first"])
+def test_what_was_kept_for_a_robot_is_weighed_however_its_wait_ends(brain, timer_first: bool) -> None:
+    """The wait for a hung service's hand-over ends with the timer or with the robot's next reading,
+    whichever the loop runs first: either way the reading kept meanwhile is answered."""
+    a = fleet(brain, A, members=(B,))  # B serves every robot, hangs, and hands nothing over
+    robot = sorted(r for r in ROBOTS if owner(r, (A, B)) == A)[0]
+    a.handle([reading(robot, "distance", {"band": "far"}, STAMP0 + 0.2, 1)], 0.2)  # kept meanwhile
+    out = a.tick(HANDOVER_WAIT) if timer_first else []
+    out += a.handle([reading(robot, "distance", {"metres": 0.8}, STAMP0 + HANDOVER_WAIT, 2)], HANDOVER_WAIT)
+    out += a.tick(HANDOVER_WAIT + 0.1)
+    assert [c["action"] for c in commands(out, robot)] == ["Call", "Speak to"]
