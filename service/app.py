@@ -391,8 +391,6 @@ class DialogueService:
         bus = self._bus
         if bus is None:
             return
-        if self._gone is not None and self.fleet.gone and self._loop is not None:
-            self._loop.call_soon_threadsafe(self._gone.set)  # may be on a zenoh thread
         for action in actions:
             if type(action) is Publish:
                 bus.put(action.key, action.payload, urgent=action.urgent)
@@ -402,6 +400,9 @@ class DialogueService:
                 bus.expect(list(action.keys))
             elif isinstance(action, Release):
                 bus.release(list(action.keys))
+        if self._gone is not None and self.fleet.gone and self._loop is not None:
+            # Once the last hand-overs are put (this may run on a zenoh thread).
+            self._loop.call_soon_threadsafe(self._gone.set)
 
     # -- housekeeping: expiry, health, status, metrics ----------------------------------
 
