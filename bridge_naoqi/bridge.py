@@ -95,6 +95,9 @@ _SERVICE_TOKENS = f"{keys.PREFIX}/@service/*"
 _SHARING_TOKENS = (keys.service_member("*"), keys.service_leaving("*"))
 #: Ids of the commands carried out lately, remembered to drop one that comes again.
 RECENT_COMMAND_IDS = 1024
+#: Seconds a command from a service that does not serve the robot yet is kept, in case it gets
+#: the robot (its Handover, or the end of the one serving it, still on the way here).
+HANDOVER_HOLD_S = 0.5
 
 log = structlog.get_logger("pepper_pomdp.bridge")
 
@@ -150,6 +153,8 @@ class Bridge(Hearing):
         #: Who serves the robot when services share the robots, and the ids of recent commands.
         self.owners = Owners(assume_before=False, left_grace=0.0)
         self._recent: dict[str, None] = {}
+        #: A command from the service the robot goes to next, kept for its Handover, and since when.
+        self._held: tuple[ActionCommand, float] | None = None
         self._not_owner_logged = float("-inf")
         self.log = log.bind(robot=self.robot)
         self._service_changed = time.monotonic()
@@ -230,11 +235,12 @@ class Bridge(Hearing):
         elif item.kind == "catalogue":  # a service announces its catalogue: fetch it (the query's reply is used)
             self._want_catalogue()
         elif item.kind == "handover":
-            self._handover(item.payload)
+            self._handover(bus, item.payload)
         elif item.kind == "alive":
             token = keys.service_token(item.key)
             if token is not None:
                 self.owners.token(token[0], token[1], item.alive, time.monotonic())
+                self._carry_out_held(bus)  # the one it serves may have gone
                 return
             if item.key.startswith(_SERVICE_TOKENS[:-1]):
                 if item.alive:  # a service started: it may serve this robot from its first input on
@@ -317,8 +323,14 @@ class Bridge(Hearing):
             if command_id:
                 self._publish_result(bus, command_id, "rejected", f"malformed command: {exc}")
             return
+        self._act_on(bus, command)
+
+    def _act_on(self, bus: Bus, command: ActionCommand) -> None:
+        """Carry out a command read, unless this robot's service did not send it, or it is refused."""
         if not self._obeyed(command):
+            self._hold_for_handover(command)
             return
+        self._held = None  # the robot's service acts: what the next one sent meanwhile came too early
         reason = self._refusal(command)
         if reason:
             self._publish_result(bus, command.id, "rejected", reason, command.action)
@@ -368,7 +380,20 @@ class Bridge(Hearing):
             self.owners.serving(self.robot, command.service)  # the one it obeys, for the next change
         return True
 
-    def _handover(self, payload: bytes) -> None:
+    def _hold_for_handover(self, command: ActionCommand) -> None:
+        """Keep a command from a service that does not serve the robot yet, for a moment: the service
+        takes the robot when the Handover reaches it, or when it sees the one serving it die, and its
+        command may come before this bridge has either. Carried out if that service gets the robot
+        within ``HANDOVER_HOLD_S``; dropped as soon as the service serving it acts."""
+        now = time.monotonic()
+        if (
+            command.service is not None
+            and command.service != self.owners.owner(self.robot, now)
+            and command.id not in self._recent
+        ):
+            self._held = (command, now)
+
+    def _handover(self, bus: Bus, payload: bytes) -> None:
         """A service handed this robot to another, at a turn boundary: the other is obeyed from now on."""
         try:
             handover = decoder_for(Handover).decode(payload)
@@ -376,8 +401,23 @@ class Bridge(Hearing):
             self.log.warning("hand-over not readable: ignored", error=short(str(exc), 200))
             return
         if handover.robot == self.robot:
-            self.owners.handed_over(self.robot, handover.previous, handover.service)
+            now = time.monotonic()
+            self.owners.handed_over(self.robot, handover.previous, handover.service, now)
             self.log.info("robot handed over", service=short(handover.service), previous=short(handover.previous))
+            self._carry_out_held(bus)
+
+    def _carry_out_held(self, bus: Bus) -> None:
+        """The command kept for a hand-over, once its service serves the robot (within ``HANDOVER_HOLD_S``)."""
+        held = self._held
+        if held is None:
+            return
+        now = time.monotonic()
+        if now >= held[1] + HANDOVER_HOLD_S:
+            self._held = None
+        elif held[0].service == self.owners.owner(self.robot, now):
+            self._held = None
+            self.log.info("command kept for the hand-over carried out", id=short(held[0].id))
+            self._act_on(bus, held[0])
 
     def _carried_out(self, command_id: str) -> None:
         """Remember ``command_id``: the same command coming again is not carried out twice."""

@@ -96,6 +96,7 @@ class Owners:
         self.changed_at = float("-inf")
         self._current: OrderedDict[str, str] = OrderedDict()
         self._left: dict[str, float] = {}  # services gone after their leaving token → when
+        self._named: dict[str, float] = {}  # services handed a robot before their token came → when
         self._unknown_until = float("-inf")
         #: Rendezvous over the members, by robot: asked for every sample a sharing service
         #: receives, its own robots' and the others' (cleared when the members change).
@@ -104,6 +105,7 @@ class Owners:
     def token(self, service: str, kind: str, alive: bool, now: float) -> bool:
         """A ``shared`` or ``leaving`` token of ``service`` came or went; True when the members changed."""
         if kind == "shared":
+            self._named.pop(service, None)
             if alive:
                 self._shared.add(service)
             else:  # gone: a service that left never comes back under the same id
@@ -142,7 +144,7 @@ class Owners:
     def owner(self, robot: str, now: float) -> str | None:
         """The service that serves ``robot`` at ``now``."""
         after = self.next_owner(robot)
-        if not self._left and now >= self.changed_at + self.wait and now >= self._unknown_until:
+        if not (self._left or self._named) and now >= self.changed_at + self.wait and now >= self._unknown_until:
             return after  # no hand-over under way: asked for every sample of the others' robots
         current = self._current.get(robot)
         if current is None and now < self._unknown_until:
@@ -155,6 +157,8 @@ class Owners:
             return current  # still finishing its turn
         if current in self._left and now < self._left[current] + self.left_grace:
             return current  # gone, its hand-over still on the way
+        if current in self._named and now < self._named[current] + self.wait:
+            return current  # handed the robot, its token still on the way
         return after
 
     def handing_over(self, robot: str, now: float) -> bool:
@@ -169,13 +173,19 @@ class Owners:
         if len(current) > OWNERS_REMEMBERED:
             current.popitem(last=False)
 
-    def handed_over(self, robot: str, previous: str, service: str) -> None:
-        """``previous`` gave ``robot`` to ``service`` (a ``Handover``); from one that did not serve it, ignored."""
+    def handed_over(self, robot: str, previous: str, service: str, now: float | None = None) -> None:
+        """``previous`` gave ``robot`` to ``service`` (a ``Handover``); from one that did not serve it, ignored.
+
+        A hand-over and the sharing token of the service it names come by different ways: until
+        that token comes (``wait`` seconds after ``now`` at most) the robot is that service's."""
         current = self._current.get(robot)
         if current is None and self.assume_before:
             current = self._guess(robot)
         if current in (None, previous):
             self.serving(robot, service)
+            if now is not None and service not in self._shared:
+                self._named = {s: at for s, at in self._named.items() if at + self.wait > now}
+                self._named[service] = now
 
     def forget_left(self, now: float) -> None:
         """Forget the services whose ``left_grace`` is over by ``now`` (``deadline`` no longer names it)."""

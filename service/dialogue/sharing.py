@@ -256,7 +256,7 @@ class Sharing:
             return
         if handover.robot != robot_id or handover.previous == self._service_id:
             return  # its own, come back
-        self.owners.handed_over(robot_id, handover.previous, handover.service)
+        self.owners.handed_over(robot_id, handover.previous, handover.service, now)
         if handover.snapshot is not None and handover.snapshot.robot == robot_id:
             self._keep(robot_id, encode(handover.snapshot))
         if handover.service == self._service_id and robot_id not in self.robots and not self._leaving:

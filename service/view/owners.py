@@ -118,7 +118,7 @@ class Owners:
     def on_handover(self, robot: str, handover: Handover, now: float) -> None:
         """``handover.previous`` handed ``robot`` to ``handover.service``: the new one has it from now on."""
         self.now = max(self.now, now)
-        self.rule.handed_over(robot, handover.previous[:MAX_SERVICE_ID], handover.service[:MAX_SERVICE_ID])
+        self.rule.handed_over(robot, handover.previous[:MAX_SERVICE_ID], handover.service[:MAX_SERVICE_ID], now)
         self.version += 1
 
     def on_command(self, robot: str, service: str, now: float) -> None:

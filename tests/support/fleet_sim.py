@@ -8,17 +8,21 @@ later, then ``start`` with the members a liveliness query finds; stopping,
 runs out and it sends nothing more.
 
 The bus is as zenoh keeps order: first in, first out between one sender and
-one receiver on one lane, nothing across senders, and no promise between a
-session's declarations (liveliness tokens), its data and its urgent data,
-which here are three lanes with latencies of their own. Each delivery's
-latency is drawn: mostly a fraction of a millisecond, now and then tens of
-milliseconds (a busy host).
+one receiver for one key on one lane, nothing across keys or senders, and no
+promise between a session's declarations (liveliness tokens), its data and
+its urgent data, which here are three lanes with latencies of their own.
+Each delivery's latency is drawn: mostly a fraction of a millisecond, now
+and then tens of milliseconds (a busy host).
 
 Each robot's person acts as the churn test's do: the paper's acts 0.8 to
 1.6 s apart, a pat 0.1 to 0.6 s after "thank you", stamped and numbered by
-the bridge. The bridge does every command it gets (from any service: a
-command from one that does not own the robot shows as one too many) and
-reports it done 50 to 300 ms later.
+the bridge. Each robot's bridge holds its token (every service sees it when
+it subscribes), follows the services' tokens and hand-overs with the
+bridge's rule (``Owners(assume_before=False, left_grace=0)``, as
+``bridge_naoqi.bridge`` does), drops a command from a service that does not
+serve its robot (``refused``) or one it did before, and reports each one it
+does done 50 to 300 ms later; a command from a service that does not serve
+its robot yet waits ``HANDOVER_HOLD_S`` for that service to get it, as there.
 """
 
 from __future__ import annotations
@@ -31,12 +35,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from pepper_pomdp.bridge_naoqi.bridge import HANDOVER_HOLD_S
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.actions import Expect, Hold, Publish, Release
 from pepper_pomdp.dialogue.fleet import Fleet
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.schemas import keys
-from pepper_pomdp.schemas.ownership import HAND_OVER_BY
+from pepper_pomdp.schemas.ownership import HAND_OVER_BY, Owners
 from tests.support.paper import PAPER_ACTIONS, PAPER_TURNS
 from tests.support.samples import STAMP0, Item
 
@@ -80,12 +85,15 @@ class Sim:
         self.slow = slow  # the share of deliveries a busy host delays
         self.now = 0.0
         self._queue: list[tuple[float, int, str, Item]] = []  # (when, order, to, item)
-        self._lanes: dict[tuple[str, str, str], float] = {}  # last delivery per (from, to, lane)
+        self._lanes: dict[tuple[str, str, str, str], float] = {}  # last delivery per (from, to, lane, key)
         self._order = 0
         self._later: list[tuple[float, int, Item]] = []  # the bridge's results, sent once the robot acted
         self.services: dict[str, Service] = {}
-        #: Per robot, the commands its bridge did, in order: (action, id, service).
+        #: Per robot, the commands its bridge did, in order: (action, id, service); and those it dropped.
         self.commands: dict[str, list[tuple[str, str, str]]] = defaultdict(list)
+        self.refused: dict[str, list[tuple[str, str, str]]] = defaultdict(list)
+        self._owners = {r: Owners(assume_before=False, left_grace=0.0) for r in robots}
+        self._held: dict[str, tuple[dict[str, Any], float]] = {}
         self._seq = dict.fromkeys(robots, 0)
         self.acts: list[tuple[float, str, str, dict[str, Any]]] = []
         self.config = parse_config(f"robots = {json.dumps(robots)}\n[fleet]\nshare = true\n".encode(), "sim.toml")
@@ -117,6 +125,8 @@ class Sim:
             share=True,
         )
         self.services[zid] = Service(zid, fleet, self.now)
+        for robot in self.robots:  # the bridges' tokens, found by its liveliness subscription
+            self._send(f"bridge:{robot}", zid, Item("alive", keys.alive(robot, "bridge")), "declarations")
 
     def stop(self, zid: str) -> None:
         service = self.services[zid]
@@ -153,8 +163,9 @@ class Sim:
         return self.draw.uniform(0.0001, 0.001)
 
     def _send(self, sender: str, to: str, item: Item, lane: str, extra: float = 0.0) -> None:
-        when = max(self.now + extra + self._latency(), self._lanes.get((sender, to, lane), 0.0))
-        self._lanes[(sender, to, lane)] = when
+        lane_of_key = (sender, to, lane, item.key)
+        when = max(self.now + extra + self._latency(), self._lanes.get(lane_of_key, 0.0))
+        self._lanes[lane_of_key] = when
         heapq.heappush(self._queue, (when, self._next(), to, item))
 
     def _next(self) -> int:
@@ -168,18 +179,24 @@ class Sim:
 
     def _declare(self, sender: str, key: str, alive: bool, extra: float = 0.0) -> None:
         if keys.service_token(key) is not None:
-            self._to_services(sender, Item("alive", key, alive=alive), "declarations", extra)
+            item = Item("alive", key, alive=alive)
+            self._to_services(sender, item, "declarations", extra)
+            for robot in self.robots:  # every bridge watches the services' tokens
+                self._send(sender, f"bridge:{robot}", item, "declarations", extra)
 
     def _carry_out(self, service: Service, actions: list[Any]) -> None:
         for action in actions:
             if isinstance(action, Publish):
                 kind = _kind(action.key)
+                lane = "urgent" if action.urgent else "data"
                 if action.key.endswith("/cmd/action"):
-                    self._send(service.zid, "bridge", Item("cmd", action.key, action.payload), "data")
+                    bridge = f"bridge:{keys.robot_of(action.key)}"
+                    self._send(service.zid, bridge, Item("cmd", action.key, action.payload), lane)
                 elif kind in ("belief", "handover"):
-                    lane = "urgent" if action.urgent else "data"
                     item = Item(kind, action.key, action.payload, size=len(action.payload))
                     self._to_services(service.zid, item, lane)
+                    if kind == "handover":
+                        self._send(service.zid, f"bridge:{keys.robot_of(action.key)}", item, lane)
             elif isinstance(action, Hold):
                 if keys.service_token(action.key) is not None:
                     service.tokens.add(action.key)
@@ -190,13 +207,41 @@ class Sim:
                         service.tokens.discard(key)
                         self._declare(service.zid, key, False)
             elif not isinstance(action, Expect):
-                pass
+                raise AssertionError(f"an action the simulation does not carry out: {action!r}")
 
-    def _bridge(self, item: Item) -> None:
-        """The robot does the command, and says it is done a moment later."""
-        command = json.loads(item.payload)
-        robot = keys.robot_of(item.key)
-        self.commands[robot].append((command["action"], command["id"], command.get("service", "")))
+    def _bridge(self, robot: str, item: Item) -> None:
+        """What a robot's bridge does with what reaches it: as ``bridge_naoqi.bridge.Bridge``."""
+        owners = self._owners[robot]
+        if item.kind == "alive":
+            member = keys.service_token(item.key)
+            assert member is not None
+            owners.token(member[0], member[1], item.alive, self.now)
+        elif item.kind == "handover":
+            handover = json.loads(item.payload)
+            owners.handed_over(robot, handover["previous"], handover["service"], self.now)
+        else:
+            self._obey(robot, json.loads(item.payload))
+            return
+        held = self._held.get(robot)  # the one it serves may have changed
+        if held is not None:
+            if self.now >= held[1] + HANDOVER_HOLD_S:
+                del self._held[robot]
+            elif held[0]["service"] == owners.owner(robot, self.now):
+                self._obey(robot, held[0])
+
+    def _obey(self, robot: str, command: dict[str, Any]) -> None:
+        owners = self._owners[robot]
+        said = (command["action"], command["id"], command.get("service", ""))
+        if command["id"] in {i for _, i, _ in self.commands[robot]}:
+            self.refused[robot].append(said)
+            return
+        if command["service"] != owners.owner(robot, self.now):
+            self._held[robot] = (command, self.now)  # kept, in case its service gets the robot
+            self.refused[robot].append(said)
+            return
+        self._held.pop(robot, None)
+        owners.serving(robot, command["service"])
+        self.commands[robot].append(said)
         result = json.dumps({"id": command["id"], "status": "done", "action": command["action"]}).encode()
         done = Item("result", keys.result(robot), result, size=len(result))
         heapq.heappush(self._later, (self.now + self.draw.uniform(0.05, 0.3), self._next(), done))
@@ -207,7 +252,7 @@ class Sim:
         item = Item("obs", keys.observation(robot, modality), payload, arrival=STAMP0 + self.now, size=len(payload))
         for zid, service in self.services.items():
             if service.state != "closed" and self.now >= service.started_at + 0.01:  # its subscriptions reached us
-                self._send("bridge", zid, item, "data")
+                self._send(f"bridge:{robot}", zid, item, "data")
 
     # -- time ---------------------------------------------------------------------
 
@@ -221,15 +266,16 @@ class Sim:
                 _, verb, zid = pending.pop(0)
                 getattr(self, verb)(zid)
             while self._later and self._later[0][0] <= self.now:
-                self._to_services("bridge", heapq.heappop(self._later)[2], "data")
+                done = heapq.heappop(self._later)[2]
+                self._to_services(f"bridge:{keys.robot_of(done.key)}", done, "data")
             while self.acts and self.acts[0][0] <= self.now:
                 _, robot, modality, body = heapq.heappop(self.acts)
                 self._reading(robot, modality, body)
             batches: dict[str, list[Item]] = defaultdict(list)
             while self._queue and self._queue[0][0] <= self.now:
                 _, _, to, item = heapq.heappop(self._queue)
-                if to == "bridge":
-                    self._bridge(item)
+                if to.startswith("bridge:"):
+                    self._bridge(to.removeprefix("bridge:"), item)
                 else:
                     batches[to].append(item)
             for zid, service in self.services.items():

@@ -73,3 +73,45 @@ async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_u
                 token.undeclare()
         finally:
             probe.close()
+
+
+async def test_a_command_that_comes_before_its_services_handover_is_carried_out_when_the_handover_comes() -> None:
+    """The next service takes the robot when the Handover reaches it, and its first command can reach
+    the bridge before the same Handover does (they come by different ways): it waits for it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    async with bridging(ROBOT, endpoint, rate_limit=100.0, burst=100) as (bridge, link):
+        probe = Probe(endpoint)
+        try:
+            tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in (A, B)]
+            tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
+            hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
+            serving = A if owner(ROBOT, (A, B)) == A else B
+            other = B if serving == A else A
+            await until(lambda: bridge.owners.members == {A, B} and bridge.service_token, 10, "the services seen")
+            await until(lambda: bridge.observed, 10, "the service's subscription seen")
+            await asyncio.sleep(0.2)
+            command(probe, "c-serving", serving)
+            await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
+            command(probe, "c-next", other, "Speak to")  # before the Handover
+            await until(lambda: bridge.counts["not_owner"] == 1, 5, "the early command seen")
+            assert [c["id"] for c in link.commands] == ["c-serving"]
+            handover = Handover(robot=ROBOT, service=other, previous=serving, turn=1)
+            probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
+            await until(lambda: [c["id"] for c in link.commands] == ["c-serving", "c-next"], 5, "the early one done")
+            # one that comes too late for a Handover is not kept for ever
+            command(probe, "c-stale", serving, "Greet")
+            await until(lambda: bridge.counts["not_owner"] == 2, 5, "the old service's command seen")
+            await asyncio.sleep(0.6)  # past the hold
+            probe.session.put(
+                keys.handover(ROBOT),
+                encode(Handover(robot=ROBOT, service=serving, previous=other, turn=2)),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+            )
+            await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == serving, 5, "handed back")
+            await asyncio.sleep(0.2)
+            assert [c["id"] for c in link.commands] == ["c-serving", "c-next"]
+            hearing.undeclare()
+            for token in tokens:
+                token.undeclare()
+        finally:
+            probe.close()

@@ -75,4 +75,5 @@ def test_the_simulation_sees_a_lost_act(brain) -> None:
     sim.services[B].fleet._overhear = lambda *args: None  # type: ignore[method-assign]
     sim.run(20.0, [(7.0, "kill", A)])
     lost = differences(sim)
-    assert lost and all(len(actions) == len(PAPER_ACTIONS) - 1 for actions in lost.values())
+    # acts lost (one, or the next that made sense only after it), none answered twice
+    assert lost and all(len(set(a)) == len(a) < len(PAPER_ACTIONS) for a in lost.values()), lost
