@@ -64,15 +64,14 @@ def test_a_service_leaving_keeps_its_robots_until_it_hands_them_over_and_never_c
 
 def test_a_bridge_learns_who_serves_its_robot_from_what_it_obeys() -> None:
     """Tokens found on starting come one at a time: for a bridge they are no change of hands."""
-    robot = next(r for r in ROBOTS if owner(r, (A, B)) == B)
+    robot = next(r for r in ROBOTS if owner(r, (A, B)) == B and owner(r, (A, B, C)) == C)
     bridge = with_members(A, B, now=0.0, assume_before=False)
     assert bridge.owner(robot, 0.1) == B  # not A, the owner before B's token came
     bridge.serving(robot, B)
     bridge.token(C, "shared", True, 1.0)
-    if owner(robot, (A, B, C)) == C:
-        assert bridge.owner(robot, 1.1) == B  # B finishes its turn
-        bridge.handed_over(robot, B, C)
-    assert bridge.owner(robot, 1.2) == owner(robot, (A, B, C))
+    assert bridge.owner(robot, 1.1) == B  # B finishes its turn
+    bridge.handed_over(robot, B, C)
+    assert bridge.owner(robot, 1.2) == C
 
 
 def test_a_service_never_guesses_itself_the_owner_of_a_robot_it_was_never_handed() -> None:
@@ -115,3 +114,21 @@ def test_a_robot_stays_a_moment_with_a_service_that_left_cleanly_its_handover_on
     bridge.token(A, "leaving", True, 10.0)
     bridge.token(A, "shared", False, 10.2)
     assert bridge.owner(mine, 10.2) == B
+
+
+def test_a_handover_to_a_service_whose_token_has_not_come_yet_gives_it_the_robot() -> None:
+    """The Handover and the newcomer's token come by different ways: a bridge that has the first
+    obeys the newcomer at once, for ``wait`` seconds at most if the token never comes."""
+    robot = ROBOTS[0]
+    bridge = with_members(A, now=0.0, assume_before=False, left_grace=0.0)
+    bridge.serving(robot, A)
+    bridge.handed_over(robot, A, B, 1.0)  # B's token not seen yet
+    assert bridge.owner(robot, 1.0) == B
+    assert bridge.owner(robot, 1.0 + HANDOVER_WAIT) == A  # it never came: the rule's owner again
+    bridge.token(B, "shared", True, 1.2)  # then it comes: B serves it as any member it was handed to
+    assert bridge.owner(robot, 1.3) == B
+    # without the time of the hand-over, as before: the rule's owner among the services seen
+    blind = with_members(A, now=0.0, assume_before=False, left_grace=0.0)
+    blind.serving(robot, A)
+    blind.handed_over(robot, A, B)
+    assert blind.owner(robot, 1.0) == A
