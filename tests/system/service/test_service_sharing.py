@@ -142,14 +142,16 @@ def test_each_sharing_services_metrics_show_the_robots_it_serves(tmp_path: Path,
             metrics = scraped[zid]
             assert metrics["HELP pepper_pomdp_robots_owned"] and metrics["pepper_pomdp_robots"] == owned[zid]
             # Given the fleet (``MetricsEndpoint.fleet``), the endpoint also says how many services share.
-            if "pepper_pomdp_services_sharing" in metrics:
-                assert metrics["pepper_pomdp_services_sharing"] == 2
-                assert metrics["HELP pepper_pomdp_services_sharing"]
+            assert metrics["pepper_pomdp_services_sharing"] == 2
+            assert metrics["HELP pepper_pomdp_services_sharing"]
         assert sum(scraped[zid]["pepper_pomdp_robots_owned"] for zid in IDS) == len(ROBOTS)
         a.stop()
         wait(lambda: shown({IDS[1]: len(ROBOTS)}), 10, "every robot served by the one left")
-        if "pepper_pomdp_services_sharing" in scraped[IDS[1]]:
-            assert scraped[IDS[1]]["pepper_pomdp_services_sharing"] == 1
+        wait(
+            lambda: shown({IDS[1]: len(ROBOTS)}) and scraped[IDS[1]].get("pepper_pomdp_services_sharing") == 1,
+            10,
+            "the one left counting itself alone",
+        )
     finally:
         a.stop()
         b.stop()
