@@ -156,3 +156,21 @@ def test_what_was_kept_for_a_robot_is_weighed_however_its_wait_ends(brain, timer
     out += a.handle([reading(robot, "distance", {"metres": 0.8}, STAMP0 + HANDOVER_WAIT, 2)], HANDOVER_WAIT)
     out += a.tick(HANDOVER_WAIT + 0.1)
     assert [c["action"] for c in commands(out, robot)] == ["Call", "Speak to"]
+
+
+def test_a_snapshot_carries_the_last_action_of_a_stratum_that_did_not_act_on_its_turn(brain) -> None:
+    """The person steps back while the dialogue runs: that turn gives no action, and the snapshot the
+    service publishes keeps each stratum's last action (Greet, Speak to) for a service that takes over."""
+    a = fleet(brain, A)
+    t = STAMP0
+    out = a.handle([reading(MOVING, "distance", {"band": "far"}, t, 1)], 1.0)
+    out += a.handle([reading(MOVING, "distance", {"band": "near"}, t + 1.0, 2)], 2.0)
+    out += a.handle([reading(MOVING, "speech", {"text": "hello"}, t + 2.0, 3)], 3.0)
+    out += a.tick(5.0)
+    out += a.handle([reading(MOVING, "distance", {"band": "far"}, t + 5.0, 4)], 6.0)
+    out += a.tick(9.0)
+    snapshots = [json.loads(p.payload) for p in out if isinstance(p, Publish) and p.key == keys.belief(MOVING)]
+    assert [c["action"] for c in commands(out, MOVING)] == ["Call", "Speak to", "Greet"]
+    last = snapshots[-1]
+    assert last.get("action") is None
+    assert {s["name"]: s.get("last_action") for s in last["strata"]} == {"distance": "Speak to", "dialogue": "Greet"}
