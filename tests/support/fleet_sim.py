@@ -14,9 +14,8 @@ its urgent data, which here are three lanes with latencies of their own.
 Each delivery's latency is drawn: mostly a fraction of a millisecond, now
 and then tens of milliseconds (a busy host).
 
-Each robot's person acts as the churn test's do: the paper's acts 0.8 to
-1.6 s apart, a pat 0.1 to 0.6 s after "thank you", stamped and numbered by
-the bridge. Each robot's bridge holds its token (every service sees it when
+Each robot's person plays the paper's acts at human pace (``people``),
+stamped and numbered by the bridge. Each robot's bridge holds its token (every service sees it when
 it subscribes), follows the services' tokens and hand-overs with the
 bridge's rule (``Owners(assume_before=False, left_grace=0)``, as
 ``bridge_naoqi.bridge`` does), drops a command from a service that does not
@@ -96,20 +95,28 @@ class Sim:
         self._held: dict[str, tuple[dict[str, Any], float]] = {}
         self._seq = dict.fromkeys(robots, 0)
         self.acts: list[tuple[float, str, str, dict[str, Any]]] = []
+        self._people: list[tuple[float, str, str, dict[str, Any]]] = []  # as drawn, for ``alone``
         self.config = parse_config(f"robots = {json.dumps(robots)}\n[fleet]\nshare = true\n".encode(), "sim.toml")
 
     # -- the people ---------------------------------------------------------------
 
     def people(self, start: tuple[float, float] = (0.0, 1.5)) -> None:
-        """Every robot's person plays the paper's dialogue at human pace, each on a schedule of its own."""
+        """Every robot's person plays the paper's dialogue at human pace, each on a schedule of its own:
+        0.8 to 1.6 s between acts, a pat 0.1 to 0.9 s after "thank you", and words heard with a
+        confidence of 0.5 to 0.95, so not every dialogue need be the paper's: compare with ``alone``.
+        (Lower, a barely heard "thank you" followed closely by the next act answers Shy or not by
+        milliseconds of latency, and two runs of one service alone differ.)"""
         for robot in self.robots:
             t = self.draw.uniform(*start)
             for modality, body in PAPER_TURNS:
+                if modality == "speech":
+                    body = {**body, "confidence": round(self.draw.uniform(0.5, 0.95), 2)}
                 self.acts.append((t, robot, modality, body))
                 if modality == "speech" and body["text"] == "thank you":
-                    self.acts.append((t + self.draw.uniform(0.1, 0.6), robot, "touch", {"part": "head"}))
+                    self.acts.append((t + self.draw.uniform(0.1, 0.9), robot, "touch", {"part": "head"}))
                 t += self.draw.uniform(0.8, 1.6)
         heapq.heapify(self.acts)
+        self._people = list(self.acts)
 
     # -- the services -------------------------------------------------------------
 
@@ -294,6 +301,14 @@ class Sim:
                 if service.state == "leaving" and (service.fleet.gone or self.now >= service.stop_by):
                     service.state = "closed"
                     self._close(service)
+
+    def alone(self, until: float) -> dict[str, list[str]]:
+        """Each robot's actions when the same people talk to one service that nothing disturbs."""
+        reference = Sim(self.brain, self.robots, 0, slow=self.slow)
+        reference.acts = list(self._people)
+        reference.start("f0" * 16)
+        reference.run(until)
+        return {robot: reference.actions(robot) for robot in self.robots}
 
     def actions(self, robot: str) -> list[str]:
         return [action for action, _, _ in self.commands[robot]]

@@ -1,10 +1,11 @@
-"""Sharing services come, go and die while people talk: every dialogue gets the paper's six actions, once each.
+"""Sharing services come, go and die while people talk: every dialogue goes as it would on one service.
 
 Fleets on a simulated bus (``tests.support.fleet_sim``): order kept only per
-sender, receiver and lane, latencies drawn, the people's acts at human pace.
-Each scenario runs over many draws; any robot whose commands differ from the
-paper's (one missing: an act lost at a hand-over; one twice: two services
-answered it) fails it, with the draw named.
+sender, receiver and key, latencies drawn, the people's acts at human pace
+with the confidences they happen to be heard with. Each scenario runs over
+many draws; any robot whose commands differ from those the same person gets
+from one service alone (one missing: an act lost at a hand-over; one twice:
+two services answered it) fails it, with the draw named.
 """
 
 from __future__ import annotations
@@ -25,8 +26,11 @@ def brain():
     return load_brain(parse_config(b'robots = ["*"]\n', "test.toml"))[:2]
 
 
-def differences(sim: Sim) -> dict[str, list[str]]:
-    return {r: sim.actions(r) for r in ROBOTS if sim.actions(r) != PAPER_ACTIONS}
+def differences(sim: Sim, until: float) -> dict[str, tuple[list[str], list[str]]]:
+    """The robots whose actions differ from those their person gets from one service: (shared, alone)."""
+    alone = sim.alone(until)
+    assert sum(a == PAPER_ACTIONS for a in alone.values()) >= len(ROBOTS) // 2  # mostly the paper's dialogue
+    return {r: (sim.actions(r), alone[r]) for r in ROBOTS if sim.actions(r) != alone[r]}
 
 
 def test_two_services_join_and_the_first_leaves_mid_dialogue(brain) -> None:
@@ -44,9 +48,9 @@ def test_two_services_join_and_the_first_leaves_mid_dialogue(brain) -> None:
         )
         sim.run(14.0, [(joined, "start", B), (joined_too, "start", C), (stops, "stop", A)])
         assert not sim.services[A].fleet.robots  # handed every robot over
-        if differences(sim):
-            failed[draw] = differences(sim)
-    assert not failed, f"dialogues that differ from the paper's, by draw: {failed}"
+        if wrong := differences(sim, 14.0):
+            failed[draw] = wrong
+    assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
 def test_a_service_killed_mid_dialogue_loses_no_act_and_repeats_none(brain) -> None:
@@ -61,9 +65,9 @@ def test_a_service_killed_mid_dialogue_loses_no_act_and_repeats_none(brain) -> N
         sim.run(20.0, [(0.3, "start", B), (dies, "kill", A)])
         taken = sim.services[B].fleet
         assert taken.restored >= 10  # A's share, continued from snapshots
-        if differences(sim):
-            failed[draw] = differences(sim)
-    assert not failed, f"dialogues that differ from the paper's, by draw: {failed}"
+        if wrong := differences(sim, 20.0):
+            failed[draw] = wrong
+    assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
 def test_the_simulation_sees_a_lost_act(brain) -> None:
@@ -74,6 +78,6 @@ def test_the_simulation_sees_a_lost_act(brain) -> None:
     sim.run(0.31, [(0.3, "start", B)])
     sim.services[B].fleet._overhear = lambda *args: None  # type: ignore[method-assign]
     sim.run(20.0, [(7.0, "kill", A)])
-    lost = differences(sim)
+    lost = differences(sim, 20.0)
     # acts lost (one, or the next that made sense only after it), none answered twice
-    assert lost and all(len(set(a)) == len(a) < len(PAPER_ACTIONS) for a in lost.values()), lost
+    assert lost and all(len(set(a)) == len(a) < len(alone) for a, alone in lost.values()), lost
