@@ -148,7 +148,13 @@ def build_router_config(args: argparse.Namespace) -> tuple[Any, str]:
     """The zenoh configuration ``args`` ask for, and what to call it in messages."""
     import zenoh
 
-    from pepper_pomdp.runtime.zenoh_config import zenoh_reason
+    from pepper_pomdp.runtime.zenoh_config import (
+        apply_flags,
+        config_value,
+        configured_endpoints,
+        insert_setting,
+        zenoh_reason,
+    )
 
     zenoh.try_init_log_from_env()  # silent unless RUST_LOG is set
     if args.config:
@@ -160,63 +166,34 @@ def build_router_config(args: argparse.Namespace) -> tuple[Any, str]:
         source = str(path)
     else:
         config = zenoh.Config()
-        _set(config, "mode", '"router"', "default")
-        _set(config, "listen/endpoints", json.dumps([LOOPBACK_ROUTER]), "default")
-        _set(config, "scouting/multicast/enabled", "false", "default")
+        insert_setting(config, "mode", '"router"', "default")
+        insert_setting(config, "listen/endpoints", json.dumps([LOOPBACK_ROUTER]), "default")
+        insert_setting(config, "scouting/multicast/enabled", "false", "default")
         source = "the default (loopback only)"
-    mode = _get(config, "mode")
+    mode = config_value(config, "mode")
     if mode != "router":
         raise ConfigError(
             f"{source}: a zenoh {mode or 'peer'} configuration, not a router's "
             '(mode: "router"); pepper-pomdp router runs routers only'
         )
-    if args.listen:
-        _set(config, "listen/endpoints", json.dumps(list(args.listen)), "--listen")
-    if args.connect:
-        _set(config, "connect/endpoints", json.dumps(list(args.connect)), "--connect")
-    for item in args.cfg:
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise ConfigError(f"--cfg {item!r}: expected KEY:VALUE, e.g. transport/link/tx/lease:1000")
-        _set(config, key, value, f"--cfg {item}")
-    if _get(config, "mode") != "router":
+    apply_flags(config, args)
+    if config_value(config, "mode") != "router":
         raise ConfigError("--cfg mode: pepper-pomdp router runs routers only")
-    listen = _endpoints(config, "listen/endpoints")
+    listen = configured_endpoints(config, "listen/endpoints", "router")
     fixed = _fix_ports(listen)
     if fixed != listen:
-        _set(config, "listen/endpoints", json.dumps(fixed), "--listen")
+        insert_setting(config, "listen/endpoints", json.dumps(fixed), "--listen")
     return config, source
-
-
-def _set(config: Any, key: str, value: str, where: str) -> None:
-    from pepper_pomdp.runtime.zenoh_config import zenoh_reason
-
-    try:
-        config.insert_json5(key, value)
-    except Exception as exc:  # zenoh's ZError for a bad key or value
-        raise ConfigError(f"{where}: zenoh refused {key} = {value}: {zenoh_reason(exc)}") from None
-
-
-def _get(config: Any, key: str) -> Any:
-    try:
-        return json.loads(config.get_json(key))
-    except Exception:  # unset, or not JSON
-        return None
-
-
-def _endpoints(config: Any, key: str) -> list[str]:
-    value = _get(config, key)
-    if isinstance(value, dict):  # zenoh's per-mode defaults
-        value = value.get("router", [])
-    return [str(e) for e in value] if isinstance(value, list) else []
 
 
 def _secured(config: Any) -> str:
     """How clients are let in, in a few words."""
-    acl = _get(config, "access_control/enabled") is True
-    if _get(config, "transport/auth/usrpwd/dictionary_file"):
+    from pepper_pomdp.runtime.zenoh_config import config_value
+
+    acl = config_value(config, "access_control/enabled") is True
+    if config_value(config, "transport/auth/usrpwd/dictionary_file"):
         how = "user names and passwords"
-    elif _get(config, "transport/link/tls/enable_mtls") is True:
+    elif config_value(config, "transport/link/tls/enable_mtls") is True:
         how = "mutual TLS"
     else:
         how = "no authentication"
@@ -233,13 +210,13 @@ def _list_configs() -> int:
 
 def router_command(args: argparse.Namespace) -> int:
     from pepper_pomdp.runtime import sdnotify
-    from pepper_pomdp.runtime.zenoh_config import open_session
+    from pepper_pomdp.runtime.zenoh_config import configured_endpoints, open_session
 
     if args.list:
         return _list_configs()
     config, source = build_router_config(args)
-    listen = _endpoints(config, "listen/endpoints")
-    connect = _endpoints(config, "connect/endpoints")
+    listen = configured_endpoints(config, "listen/endpoints", "router")
+    connect = configured_endpoints(config, "connect/endpoints", "router")
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda signum, frame: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -42,7 +42,11 @@ __all__ = [
     "ZenohFlags",
     "ZenohSpec",
     "add_zenoh_arguments",
+    "apply_flags",
     "check_credential_files",
+    "config_value",
+    "configured_endpoints",
+    "insert_setting",
     "open_session",
     "zenoh_config",
     "zenoh_reason",
@@ -158,7 +162,8 @@ def zenoh_reason(exc: BaseException) -> str:
     return " ".join(text.split()) or type(exc).__name__
 
 
-def _insert(config: zenoh.Config, key: str, value: str, where: str) -> None:
+def insert_setting(config: zenoh.Config, key: str, value: str, where: str) -> None:
+    """Set ``key`` to the JSON5 ``value``; a ConfigError naming ``where`` (a flag, a file) if zenoh refuses it."""
     try:
         config.insert_json5(key, value)
     except Exception as exc:  # zenoh raises its own ZError for a bad key or value
@@ -184,40 +189,42 @@ def zenoh_config(
     else:
         config = zenoh.Config()
         for key, value in _EMBEDDED.items():
-            _insert(config, key, value, "embedded default")
+            insert_setting(config, key, value, "embedded default")
         if role == "listen":
-            _insert(config, "listen/endpoints", json.dumps([DEFAULT_ENDPOINT]), "embedded default")
+            insert_setting(config, "listen/endpoints", json.dumps([DEFAULT_ENDPOINT]), "embedded default")
         else:
-            _insert(config, "connect/endpoints", json.dumps([DEFAULT_ENDPOINT]), "embedded default")
+            insert_setting(config, "connect/endpoints", json.dumps([DEFAULT_ENDPOINT]), "embedded default")
             # zenoh's own default would listen on every interface; a connecting peer
             # still listens (other peers may reach it), but on loopback only.
-            _insert(config, "listen/endpoints", json.dumps([LOOPBACK_ANY_PORT]), "embedded default")
+            insert_setting(config, "listen/endpoints", json.dumps([LOOPBACK_ANY_PORT]), "embedded default")
     if spec.mode is not None:
-        _insert(config, "mode", json.dumps(spec.mode), "[zenoh] mode")
+        insert_setting(config, "mode", json.dumps(spec.mode), "[zenoh] mode")
     for name, endpoints in (("listen", spec.listen), ("connect", spec.connect)):
         if endpoints is not None:
-            _insert(config, f"{name}/endpoints", json.dumps(endpoints), f"[zenoh] {name}")
+            insert_setting(config, f"{name}/endpoints", json.dumps(endpoints), f"[zenoh] {name}")
     if args is not None:
-        _apply_flags(config, args)
+        apply_flags(config, args)
     return config
 
 
-def _apply_flags(config: zenoh.Config, args: argparse.Namespace | ZenohFlags) -> None:
+def apply_flags(config: zenoh.Config, args: argparse.Namespace | ZenohFlags) -> None:
+    """The usual zenoh flags (``--mode``, ``--connect``, ``--listen``, ``--no-multicast-scouting``,
+    ``--cfg``) on top of ``config``; those ``args`` lacks are left alone."""
     if getattr(args, "mode", None):
-        _insert(config, "mode", json.dumps(args.mode), "--mode")
+        insert_setting(config, "mode", json.dumps(args.mode), "--mode")
     connect: Sequence[str] = getattr(args, "connect", []) or []
     listen: Sequence[str] = getattr(args, "listen", []) or []
     if connect:
-        _insert(config, "connect/endpoints", json.dumps(list(connect)), "--connect")
+        insert_setting(config, "connect/endpoints", json.dumps(list(connect)), "--connect")
     if listen:
-        _insert(config, "listen/endpoints", json.dumps(list(listen)), "--listen")
+        insert_setting(config, "listen/endpoints", json.dumps(list(listen)), "--listen")
     if getattr(args, "no_multicast_scouting", False):
-        _insert(config, "scouting/multicast/enabled", "false", "--no-multicast-scouting")
+        insert_setting(config, "scouting/multicast/enabled", "false", "--no-multicast-scouting")
     for item in getattr(args, "cfg", []) or []:
         key, sep, value = item.partition(":")
         if not sep or not key:
             raise ConfigError(f"--cfg {item!r}: expected KEY:VALUE, e.g. transport/link/tx/lease:1000")
-        _insert(config, key, value, f"--cfg {item}")
+        insert_setting(config, key, value, f"--cfg {item}")
 
 
 # --- opening a session, with a failure said in one line -------------------------------------------
@@ -240,10 +247,10 @@ CREDENTIAL_FILES = {
 
 def _endpoint_settings(config: zenoh.Config) -> list[tuple[str, str]]:
     """(key, value) of the settings written into endpoints: ``tls/host:port#root_ca_certificate=FILE;...``."""
-    mode = _json(config, "mode") or "peer"
+    mode = config_value(config, "mode") or "peer"
     found = []
     for kind in ("connect", "listen"):
-        for endpoint in _endpoints(config, f"{kind}/endpoints", mode):
+        for endpoint in configured_endpoints(config, f"{kind}/endpoints", mode):
             _, _, settings = endpoint.partition("#")
             for item in settings.split(";"):
                 key, sep, value = item.partition("=")
@@ -255,7 +262,7 @@ def _endpoint_settings(config: zenoh.Config) -> list[tuple[str, str]]:
 def check_credential_files(config: zenoh.Config) -> None:
     """ConfigError naming the first certificate, key or password file the configuration names that
     cannot be read (zenoh itself would only fail to connect, which reads as wrong credentials)."""
-    named = [(key, _json(config, key)) for key in CREDENTIAL_FILES] + _endpoint_settings(config)
+    named = [(key, config_value(config, key)) for key in CREDENTIAL_FILES] + _endpoint_settings(config)
     for key, path in named:
         if not isinstance(path, str) or not path:
             continue
@@ -281,15 +288,17 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
         raise ConfigError(describe_open_failure(config, exc)) from None
 
 
-def _json(config: zenoh.Config, key: str) -> Any:
+def config_value(config: zenoh.Config, key: str) -> Any:
+    """The value of ``key`` as JSON, None when unset."""
     try:
         return json.loads(config.get_json(key))
     except Exception:  # an unset key, or not JSON: nothing to say about it
         return None
 
 
-def _endpoints(config: zenoh.Config, key: str, mode: str) -> list[str]:
-    value = _json(config, key)
+def configured_endpoints(config: zenoh.Config, key: str, mode: str) -> list[str]:
+    """The endpoints at ``key`` (``listen/endpoints``, ...) for a program in ``mode``."""
+    value = config_value(config, key)
     if isinstance(value, dict):  # zenoh's per-mode defaults
         value = value.get(mode, [])
     return [str(e) for e in value] if isinstance(value, list) else []
@@ -325,9 +334,9 @@ def _probe(endpoint: str) -> str:
 def describe_open_failure(config: zenoh.Config, exc: BaseException) -> str:
     """One line: which session could not be opened, to or on which endpoints, and why."""
     cause = zenoh_reason(exc)
-    mode = _json(config, "mode") or "peer"
-    connect = _endpoints(config, "connect/endpoints", mode)
-    listen = _endpoints(config, "listen/endpoints", mode)
+    mode = config_value(config, "mode") or "peer"
+    connect = configured_endpoints(config, "connect/endpoints", mode)
+    listen = configured_endpoints(config, "listen/endpoints", mode)
     if "Unable to connect" in cause and connect:
         found = [(e, why) for e in connect[:3] if (why := _probe(e))]
         if len(connect) == 1 and found:
