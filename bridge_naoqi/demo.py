@@ -437,15 +437,32 @@ def _watch(
         say(f"turn {snapshot.turn}", _belief_line(snapshot), snapshot.stamp)
 
     pending: dict[str, str] = {}
+    # A result and its command come on different keys, in either order: a result whose command
+    # has not come yet waits for it (a few at most).
+    early: dict[str, ActionResult] = {}
+    matching = threading.Lock()  # the two subscriptions are called back on zenoh's threads
 
     def on_command(_key: str, payload: bytes) -> None:
         command = decoder_for(ActionCommand).decode(payload)
-        commands.append(command.action)
-        pending[command.id] = command.action
+        with matching:
+            commands.append(command.action)
+            pending[command.id] = command.action
+            result = early.pop(command.id, None)
+        if result is not None:
+            report(result, command.action)
 
     def on_result(_key: str, payload: bytes) -> None:
         result = decoder_for(ActionResult).decode(payload)
-        action = pending.get(result.id, "?")
+        with matching:
+            action = pending.get(result.id) or result.action
+            if action is None:
+                early[result.id] = result
+                if len(early) > 64:
+                    del early[next(iter(early))]
+                return
+        report(result, action)
+
+    def report(result: ActionResult, action: str) -> None:
         if result.status in ("failed", "rejected"):
             say("pepper", f"{action}: {result.status} ({result.reason})")
         if action == "End" and result.status in ("done", "failed", "rejected"):
