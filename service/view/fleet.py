@@ -45,10 +45,10 @@ from pepper_pomdp.schemas import (
     decoder_for,
     keys,
 )
-from pepper_pomdp.view.health import health_counters, nesting_within
-from pepper_pomdp.view.owners import MAX_SERVICE_ID, Owners, short_id
+from pepper_pomdp.view.health import health_counters
+from pepper_pomdp.view.owners import MAX_SERVICE_ID, Owners
 
-__all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters", "nesting_within", "short_id"]
+__all__ = ["FINAL", "Fleet", "RobotView", "Status", "health_counters"]
 
 #: A command's statuses that end it.
 FINAL = frozenset({"done", "failed", "rejected", "lost"})
