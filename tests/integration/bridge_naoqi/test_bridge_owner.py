@@ -8,7 +8,10 @@ and hand-overs as a ``serve`` would (``ActionCommand.service``, ``Handover``).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
+from collections.abc import AsyncIterator
+from typing import Any
 
 import pytest
 import zenoh
@@ -29,12 +32,14 @@ def command(probe: Probe, cid: str, service: str, action: str = "Call") -> None:
     probe.session.put(keys.command(ROBOT), encode(body), encoding=zenoh.Encoding.APPLICATION_JSON)
 
 
-async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_until_it_is_handed_the_robot() -> None:
+@contextlib.asynccontextmanager
+async def two_services() -> AsyncIterator[tuple[Any, Any, Probe, list[Any], str, str]]:
+    """A bridge on a real bus beside two sharing services (a probe holding their tokens), one of them
+    serving its robot (it holds the robot's token and hears it): (bridge, link, probe, tokens, serving, other)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     async with bridging(ROBOT, endpoint, rate_limit=100.0, burst=100) as (bridge, link):
         probe = Probe(endpoint)
         try:
-            # Two sharing services: one serves the robot (it holds the robot's token and hears it).
             tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in (A, B)]
             tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
             hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
@@ -43,75 +48,62 @@ async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_u
             await until(lambda: bridge.owners.members == {A, B} and bridge.service_token, 10, "the services seen")
             await until(lambda: bridge.observed, 10, "the service's subscription seen")
             await asyncio.sleep(0.2)
-            command(probe, "c-other", other)
-            command(probe, "c-serving", serving)
-            await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
-            assert bridge.counts["not_owner"] == 1
-            command(probe, "c-serving", serving)  # the same command again: carried out once
-            await until(lambda: bridge.counts["duplicate"] == 1, 5, "the repeat dropped")
-
-            # A third service starts and gets the robot: the one serving it finishes its turn
-            # first, and is obeyed until its Handover; then only the new one is.
-            joining = next(
-                f"c{n:02d}" * 8 for n in range(100) if owner(ROBOT, (A, B, f"c{n:02d}" * 8)) == f"c{n:02d}" * 8
-            )
-            tokens.append(probe.session.liveliness().declare_token(keys.service_member(joining)))
-            await until(lambda: joining in bridge.owners.members, 10, "the third service seen")
-            command(probe, "c-too-early", joining, "Speak to")
-            command(probe, "c-finishing", serving, "Speak to")
-            await until(lambda: [c["id"] for c in link.commands][-1:] == ["c-finishing"], 5, "the turn finished")
-            handover = Handover(robot=ROBOT, service=joining, previous=serving, turn=2)
-            probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
-            await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == joining, 5, "the hand-over taken")
-            command(probe, "c-after-serving", serving, "Greet")
-            command(probe, "c-after-joining", joining, "Greet")
-            await until(lambda: [c["id"] for c in link.commands][-1:] == ["c-after-joining"], 5, "the new one obeyed")
-            assert [c["id"] for c in link.commands] == ["c-serving", "c-finishing", "c-after-joining"]
-            assert bridge.counts["not_owner"] == 3  # the other's, the newcomer's too early, the old one's after
+            yield bridge, link, probe, tokens, serving, other
             hearing.undeclare()
             for token in tokens:
                 token.undeclare()
         finally:
             probe.close()
+
+
+async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_until_it_is_handed_the_robot() -> None:
+    async with two_services() as (bridge, link, probe, tokens, serving, other):
+        command(probe, "c-other", other)
+        command(probe, "c-serving", serving)
+        await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
+        assert bridge.counts["not_owner"] == 1
+        command(probe, "c-serving", serving)  # the same command again: carried out once
+        await until(lambda: bridge.counts["duplicate"] == 1, 5, "the repeat dropped")
+
+        # A third service starts and gets the robot: the one serving it finishes its turn
+        # first, and is obeyed until its Handover; then only the new one is.
+        joining = next(f"c{n:02d}" * 8 for n in range(100) if owner(ROBOT, (A, B, f"c{n:02d}" * 8)) == f"c{n:02d}" * 8)
+        tokens.append(probe.session.liveliness().declare_token(keys.service_member(joining)))
+        await until(lambda: joining in bridge.owners.members, 10, "the third service seen")
+        command(probe, "c-too-early", joining, "Speak to")
+        command(probe, "c-finishing", serving, "Speak to")
+        await until(lambda: [c["id"] for c in link.commands][-1:] == ["c-finishing"], 5, "the turn finished")
+        handover = Handover(robot=ROBOT, service=joining, previous=serving, turn=2)
+        probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
+        await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == joining, 5, "the hand-over taken")
+        command(probe, "c-after-serving", serving, "Greet")
+        command(probe, "c-after-joining", joining, "Greet")
+        await until(lambda: [c["id"] for c in link.commands][-1:] == ["c-after-joining"], 5, "the new one obeyed")
+        assert [c["id"] for c in link.commands] == ["c-serving", "c-finishing", "c-after-joining"]
+        assert bridge.counts["not_owner"] == 3  # the other's, the newcomer's too early, the old one's after
 
 
 async def test_a_command_that_comes_before_its_services_handover_is_carried_out_when_the_handover_comes() -> None:
     """The next service takes the robot when the Handover reaches it, and its first command can reach
     the bridge before the same Handover does (they come by different ways): it waits for it."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    async with bridging(ROBOT, endpoint, rate_limit=100.0, burst=100) as (bridge, link):
-        probe = Probe(endpoint)
-        try:
-            tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in (A, B)]
-            tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
-            hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
-            serving = A if owner(ROBOT, (A, B)) == A else B
-            other = B if serving == A else A
-            await until(lambda: bridge.owners.members == {A, B} and bridge.service_token, 10, "the services seen")
-            await until(lambda: bridge.observed, 10, "the service's subscription seen")
-            await asyncio.sleep(0.2)
-            command(probe, "c-serving", serving)
-            await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
-            command(probe, "c-next", other, "Speak to")  # before the Handover
-            await until(lambda: bridge.counts["not_owner"] == 1, 5, "the early command seen")
-            assert [c["id"] for c in link.commands] == ["c-serving"]
-            handover = Handover(robot=ROBOT, service=other, previous=serving, turn=1)
-            probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
-            await until(lambda: [c["id"] for c in link.commands] == ["c-serving", "c-next"], 5, "the early one done")
-            # one that comes too late for a Handover is not kept for ever
-            command(probe, "c-stale", serving, "Greet")
-            await until(lambda: bridge.counts["not_owner"] == 2, 5, "the old service's command seen")
-            await asyncio.sleep(0.6)  # past the hold
-            probe.session.put(
-                keys.handover(ROBOT),
-                encode(Handover(robot=ROBOT, service=serving, previous=other, turn=2)),
-                encoding=zenoh.Encoding.APPLICATION_JSON,
-            )
-            await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == serving, 5, "handed back")
-            await asyncio.sleep(0.2)
-            assert [c["id"] for c in link.commands] == ["c-serving", "c-next"]
-            hearing.undeclare()
-            for token in tokens:
-                token.undeclare()
-        finally:
-            probe.close()
+    async with two_services() as (bridge, link, probe, tokens, serving, other):
+        command(probe, "c-serving", serving)
+        await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
+        command(probe, "c-next", other, "Speak to")  # before the Handover
+        await until(lambda: bridge.counts["not_owner"] == 1, 5, "the early command seen")
+        assert [c["id"] for c in link.commands] == ["c-serving"]
+        handover = Handover(robot=ROBOT, service=other, previous=serving, turn=1)
+        probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
+        await until(lambda: [c["id"] for c in link.commands] == ["c-serving", "c-next"], 5, "the early one done")
+        # one that comes too late for a Handover is not kept for ever
+        command(probe, "c-stale", serving, "Greet")
+        await until(lambda: bridge.counts["not_owner"] == 2, 5, "the old service's command seen")
+        await asyncio.sleep(0.6)  # past the hold
+        probe.session.put(
+            keys.handover(ROBOT),
+            encode(Handover(robot=ROBOT, service=serving, previous=other, turn=2)),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+        )
+        await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == serving, 5, "handed back")
+        await asyncio.sleep(0.2)
+        assert [c["id"] for c in link.commands] == ["c-serving", "c-next"]
