@@ -427,10 +427,10 @@ class Adapter:
             cdr = types.encode(to_ros(out.name, message, now), out.type_name)
             out.sequence += 1
             stamp = time.time_ns()
+            if self.bag is not None:  # first: whatever a subscriber got is in the recording
+                self.bag.write(out.topic, out.type_name, cdr, stamp)
             out.publisher.put(cdr, attachment=rmw.Attachment(out.sequence, stamp, out.gid).encode())
             self.published[out.name] = self.published.get(out.name, 0) + 1
-            if self.bag is not None:
-                self.bag.write(out.topic, out.type_name, cdr, stamp)
 
 
 def _matches(pattern: str, topic: str) -> bool:
