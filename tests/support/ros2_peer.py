@@ -97,8 +97,14 @@ class RosPeer:
         publisher.put(bytes(STORE.serialize_cdr(msg, name)), attachment=attachment)
 
     def raw(self, topic: str, dds_type: str, type_hash: str, payload: bytes, attachment: bytes | None) -> None:
-        """A sample of anything on a topic's key: for the refusals."""
-        self.session.put(f"{self.domain}/{topic.lstrip('/')}/{dds_type}/{type_hash}", payload, attachment=attachment)
+        """A sample of anything on a topic's key: for the refusals (blocking rather than dropped when the
+        link is busy: what the test sends must arrive, or its count of refusals is short)."""
+        self.session.put(
+            f"{self.domain}/{topic.lstrip('/')}/{dds_type}/{type_hash}",
+            payload,
+            attachment=attachment,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
     def subscribe(self, topic: str, name: str) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

@@ -162,8 +162,9 @@ def test_every_command_of_the_page_runs_as_written(tmp_path: Path) -> None:
             time.sleep(0.5)
             level = STORE.types["hri_msgs/msg/EngagementLevel"](header=header(), level=1)  # far: Call
             peer.publish("/humans/persons/p1/engagement_status", "hri_msgs/msg/EngagementLevel", level)
-            peer.wait(lambda: bool(peer.received["/pepper/decision"]), timeout=15)
-            assert peer.received["/pepper/decision"][0][0].data == "Call"
+            # both adapters of domain 0 publish it (the one that records, too, once it has recorded it)
+            peer.wait(lambda: len(peer.received["/pepper/decision"]) >= 2, timeout=15)
+            assert [m.data for m, *_ in peer.received["/pepper/decision"]] == ["Call", "Call"]
         finally:
             peer.close()
             other_domain.close()
