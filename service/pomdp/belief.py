@@ -16,6 +16,7 @@ belief and flags the result instead of producing NaN.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import msgspec
@@ -33,6 +34,7 @@ __all__ = [
     "observe_resolved",
     "predict",
     "resolve_evidence",
+    "soft_list",
     "update",
     "update_resolved",
 ]
@@ -41,8 +43,9 @@ __all__ = [
 #: vector in value order or a ``{value: p}`` table (soft).
 EvidenceValue = str | int | Mapping[str, float] | Sequence[float] | npt.NDArray[np.float64]
 
-#: Evidence checked against a stratum: (modality name, value index or soft vector) pairs.
-Resolved = Sequence[tuple[str, int | FloatArray]]
+#: Evidence checked against a stratum: (modality name, value index or soft vector) pairs; a
+#: soft vector is an array, or a list of floats for a stratum kept in plain floats.
+Resolved = Sequence[tuple[str, int | FloatArray | list[float]]]
 
 
 class BeliefUpdate(msgspec.Struct, frozen=True):
@@ -71,7 +74,21 @@ def _soft_vector(values: tuple[str, ...], evidence: EvidenceValue, where: str) -
     return q / q.sum()
 
 
-def resolve_evidence(stratum: Stratum, evidence: Mapping[str, EvidenceValue]) -> Resolved:
+def soft_list(values: tuple[str, ...], evidence: Mapping[str, float]) -> list[float] | None:
+    """A ``{value: p}`` table as ``_soft_vector`` makes it, in plain floats (the same sums, in the
+    same order); None when it does not check out, for ``resolve_evidence`` to say why."""
+    if not evidence.keys() <= set(values):
+        return None
+    q = [float(evidence.get(v, 0.0)) for v in values]
+    total = sum(q)
+    if not all(0.0 <= p < math.inf for p in q) or not total > 0.0:
+        return None
+    return [p / total for p in q]
+
+
+def resolve_evidence(
+    stratum: Stratum, evidence: Mapping[str, EvidenceValue]
+) -> tuple[tuple[str, int | FloatArray], ...]:
     """Check a turn's evidence against a stratum's modalities and turn names into indices.
 
     Raises ``EvidenceError`` naming the modality and the value when either is unknown.

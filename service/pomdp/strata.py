@@ -29,7 +29,7 @@ import msgspec
 import numpy as np
 
 from pepper_pomdp.errors import EvidenceError, PolicyError
-from pepper_pomdp.pomdp.belief import EvidenceValue, Resolved, resolve_evidence
+from pepper_pomdp.pomdp.belief import EvidenceValue, Resolved, resolve_evidence, soft_list
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, FloatArray, Model, Stratum
 from pepper_pomdp.pomdp.policy import Policy, StratumPolicy
 from pepper_pomdp.pomdp.updaters import Updater, update, updater_for
@@ -160,6 +160,8 @@ class StrataController:
             s.name: {(m, v): i for m, mod in s.modalities.items() for i, v in enumerate(mod.values)}
             for s in model.strata
         }
+        #: Strata whose updater keeps beliefs in plain floats: soft evidence for them is a list too.
+        self._plain = frozenset(name for name, node in self._nodes.items() if isinstance(node.state, list))
         self.turn = 0
         #: The strata that weighed evidence on the last turn, with the action whose Z they
         #: used: what ``amend`` weighs late evidence with.
@@ -264,14 +266,21 @@ class StrataController:
     def _resolve(self, stratum: Stratum, evidence: Mapping[str, EvidenceValue]) -> Resolved:
         """``resolve_evidence`` for this stratum's part of ``evidence``; hard values by a table."""
         hard = self._hard[stratum.name]
-        out: list[tuple[str, int | FloatArray]] = []
+        plain = stratum.name in self._plain
+        out: list[tuple[str, int | FloatArray | list[float]]] = []
         for name, value in evidence.items():  # in the evidence's order, as resolve_evidence takes it
             if name not in stratum.modalities:
                 continue
-            index = hard.get((name, value)) if isinstance(value, str) else None
-            if index is None:
+            found: int | list[float] | None
+            if isinstance(value, str):
+                found = hard.get((name, value))
+            elif plain and isinstance(value, Mapping):  # a recogniser's confidence: no array made
+                found = soft_list(stratum.modalities[name].values, value)
+            else:
+                found = None
+            if found is None:
                 return resolve_evidence(stratum, {m: v for m, v in evidence.items() if m in stratum.modalities})
-            out.append((name, index))
+            out.append((name, found))
         return out
 
     def step(self, evidence: Mapping[str, EvidenceValue]) -> TurnOutcome:

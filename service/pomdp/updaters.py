@@ -25,7 +25,6 @@ controller shares it.
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
 from operator import mul
 from typing import Protocol, TypeVar
 
@@ -144,14 +143,14 @@ class PlainUpdater:
     def predict(self, belief: list[float], action: int) -> list[float]:
         return [sum(map(mul, belief, column)) for column in self._columns[action]]
 
-    def _likelihood(self, action: int, evidence: Sequence[tuple[str, int | FloatArray]]) -> list[float] | None:
+    def _likelihood(self, action: int, evidence: Resolved) -> list[float] | None:
         """P(evidence | s', a) for every s', or None with no evidence (as ``belief.likelihood``)."""
         result: list[float] | None = None
         for name, value in evidence:
             if isinstance(value, int):
                 term = self._z[name][action][value]
             else:
-                q = value.tolist()
+                q = value if isinstance(value, list) else value.tolist()
                 term = [sum(map(mul, row, q)) for row in self._z_rows[name][action]]
             result = term if result is None else list(map(mul, result, term))
         return result

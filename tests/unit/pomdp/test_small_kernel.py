@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from pepper_pomdp.errors import EvidenceError
 from pepper_pomdp.pomdp.belief import observe_resolved, update_resolved
 from pepper_pomdp.pomdp.model import FIRST_BY_POLICY, FIRST_OBSERVE, Modality, Model, Stratum
 from pepper_pomdp.pomdp.policy import AlphaVectorPolicy, Policy, QTablePolicy
@@ -77,9 +78,14 @@ def test_a_controller_decides_as_it_would_through_numpy(first_step: str) -> None
     model = Model((stratum,), source="random")
     small, plain = StrataController(model, policy), StrataController(model, policy, updater=NumpyUpdater)
     for _ in range(200):
-        evidence = (
-            {"sense": f"o{rng.integers(3)}"} if rng.random() < 0.8 else {"sense": rng.dirichlet(np.ones(3)).tolist()}
-        )
+        draw = rng.random()
+        evidence: dict[str, Any]
+        if draw < 0.6:
+            evidence = {"sense": f"o{rng.integers(3)}"}
+        elif draw < 0.8:
+            evidence = {"sense": rng.dirichlet(np.ones(3)).tolist()}
+        else:  # a recogniser's table, as speech gives it: plain floats in the small kernel, some values left out
+            evidence = {"sense": {f"o{i}": float(p) for i, p in enumerate(rng.dirichlet(np.ones(3))) if p > 0.1}}
         a, b = small.step(evidence), plain.step(evidence)
         assert (a.action, a.turn, a.impossible) == (b.action, b.turn, b.impossible)
         assert a.value == pytest.approx(b.value, rel=1e-12)
@@ -99,3 +105,20 @@ def test_big_or_sparse_strata_and_alpha_vector_policies_go_through_numpy() -> No
     assert isinstance(
         updater_for(small, QTablePolicy("s", small.states, small.actions, np.zeros((3, 2)))), PlainUpdater
     )
+
+
+@pytest.mark.parametrize(
+    "table", [{"o0": 0.5, "o9": 0.5}, {"o0": -0.1, "o1": 1.1}, {"o0": 0.0}, {"o0": float("nan"), "o1": 1.0}]
+)
+def test_a_bad_soft_table_is_refused_as_through_numpy(table: dict[str, float]) -> None:
+    rng = np.random.default_rng(4)
+    stratum = random_stratum(rng, 4, 3, FIRST_OBSERVE)
+    policy = Policy("h", "test", {"s": QTablePolicy("s", stratum.states, stratum.actions, rng.normal(size=(4, 3)))})
+    model = Model((stratum,), source="random")
+    errors = []
+    for controller in (StrataController(model, policy), StrataController(model, policy, updater=NumpyUpdater)):
+        with pytest.raises(EvidenceError) as raised:
+            controller.step({"sense": table})
+        assert controller.turn == 0
+        errors.append(str(raised.value))
+    assert errors[0] == errors[1]
