@@ -41,7 +41,9 @@ class StratumReport(msgspec.Struct, frozen=True):
     """One stratum's part in a turn."""
 
     stratum: str
-    belief: FloatArray
+    #: The belief in state order as its stratum's updater keeps it: plain floats for a small
+    #: stratum (an array is made only for whoever asks for ``belief``), else a read-only array.
+    values: Sequence[float] | FloatArray
     states: tuple[str, ...]
     updated: bool
     action: str | None
@@ -51,8 +53,17 @@ class StratumReport(msgspec.Struct, frozen=True):
     runner_up: str | None = None
     runner_up_value: float | None = None
 
+    @property
+    def belief(self) -> FloatArray:
+        """The belief as a read-only array, in state order."""
+        values = self.values
+        if isinstance(values, np.ndarray):
+            return values
+        return _read_only(np.array(values, dtype=np.float64))
+
     def belief_dict(self) -> dict[str, float]:
-        return dict(zip(self.states, self.belief.tolist(), strict=True))
+        values = self.values
+        return dict(zip(self.states, values.tolist() if isinstance(values, np.ndarray) else values, strict=True))
 
 
 class TurnOutcome(msgspec.Struct, frozen=True):
@@ -101,12 +112,12 @@ class _Node:
     """Mutable per-stratum state: belief, last executed action, active child.
 
     ``state`` is the belief as the stratum's updater keeps it, ``belief`` the
-    same as a read-only array. A belief is replaced on every update, never
-    written in place, so reports share it rather than copy it.
+    same as a read-only array, made when asked for. A belief is replaced on
+    every update, never written in place, so reports share it rather than copy it.
     """
 
-    __slots__ = ("active_child", "belief", "last_action", "modalities", "state", "stratum", "updater")
-    belief: FloatArray
+    __slots__ = ("_belief", "active_child", "last_action", "modalities", "state", "stratum", "updater")
+    _belief: FloatArray | None
     state: Any
 
     def __init__(self, stratum: Stratum, updater: Updater[Any]) -> None:
@@ -123,7 +134,14 @@ class _Node:
         self.active_child = None
 
     def set(self, state: Any) -> None:
-        self.state, self.belief = state, self.updater.array(state)
+        self.state, self._belief = state, None
+
+    @property
+    def belief(self) -> FloatArray:
+        belief = self._belief
+        if belief is None:
+            belief = self._belief = self.updater.array(self.state)
+        return belief
 
 
 class StrataController:
@@ -322,7 +340,7 @@ class StrataController:
             reports.append(
                 StratumReport(
                     stratum.name,
-                    node.belief,
+                    node.state,
                     stratum.states,
                     bool(ev),
                     stratum.actions[chosen[0]] if chosen else None,
@@ -411,15 +429,15 @@ class StrataController:
             resolved = self._resolve(node.stratum, evidence)
             if resolved:
                 targets.append((node, action, resolved))
-        amended: dict[str, tuple[FloatArray, bool]] = {}
+        amended: dict[str, tuple[Sequence[float] | FloatArray, bool]] = {}
         for node, action, resolved in targets:
             state, impossible = node.updater.weigh(node.state, action, resolved)
             node.set(state)
-            amended[node.stratum.name] = (node.belief, impossible)
+            amended[node.stratum.name] = (node.state, impossible)
         if not amended:
             return msgspec.structs.replace(outcome, ignored=(*outcome.ignored, *ignored))
         reports = tuple(
-            msgspec.structs.replace(r, belief=amended[r.stratum][0], impossible=r.impossible or amended[r.stratum][1])
+            msgspec.structs.replace(r, values=amended[r.stratum][0], impossible=r.impossible or amended[r.stratum][1])
             if r.stratum in amended
             else r
             for r in outcome.reports
