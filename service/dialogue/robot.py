@@ -124,6 +124,8 @@ class RobotDialogue:
         self._other_cap = self.limits.payload_cap("result")  # for a modality with no cap of its own
         self._command_key = keys.command(robot)
         self._belief_key = keys.belief(robot)
+        #: Each modality's observation key, made once (a decoded reading carries it for what it logs).
+        self._observation_keys = {m: keys.observation(robot, m) for m in OBSERVATION_TYPES}
         self.controller = StrataController(model, policy)
         self.mapper = EvidenceMapper(config, model)
         obs = config.observations
@@ -218,7 +220,7 @@ class RobotDialogue:
             )
 
     def _decode(self, modality: str, item: Sample, now: float) -> _Decoded | None:
-        key = keys.observation(self.robot, modality)
+        key = self._observation_keys.get(modality) or keys.observation(self.robot, modality)
         size = getattr(item, "size", None) or len(item.payload)  # an Inbound over its cap carries no payload
         cap = self._caps.get(modality, self._other_cap)
         if size > cap:
