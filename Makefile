@@ -51,6 +51,9 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/belief_update.py
 	$(BIN)/python benchmarks/startup.py
 	$(BIN)/python benchmarks/wildcard_routes.py
+	$(BIN)/python benchmarks/turn_cpu.py
+	$(BIN)/python benchmarks/put_cost.py
+	$(BIN)/python benchmarks/serve_breakdown.py
 	$(BIN)/python -m pepper_pomdp --log-level warning bench
 	$(BIN)/python benchmarks/view_latency.py
 	$(BIN)/python benchmarks/recording_overhead.py
