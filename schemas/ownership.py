@@ -128,7 +128,7 @@ class Owners:
     def joining(self, now: float) -> None:
         """This one starts beside others: until ``wait`` seconds have passed, a robot it has not been
         told about is another's, still (the tokens it sees arrive one by one, and say nothing of who
-        served what before)."""
+        served what before), while another shares: once they are all gone, it is this one's at once."""
         self._unknown_until = now + self.wait
 
     def next_owner(self, robot: str) -> str | None:
@@ -147,8 +147,8 @@ class Owners:
         if not (self._left or self._named) and now >= self.changed_at + self.wait and now >= self._unknown_until:
             return after  # no hand-over under way: asked for every sample of the others' robots
         current = self._current.get(robot)
-        if current is None and now < self._unknown_until:
-            return None  # served by one of the others, not known which
+        if current is None and now < self._unknown_until and self._shared - {self.me}:
+            return None  # served by one of the others, not known which (with none left, by nobody)
         if current is None and self.assume_before:
             current = self._guess(robot)
         if current is None or current == after:

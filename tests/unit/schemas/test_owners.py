@@ -132,3 +132,18 @@ def test_a_handover_to_a_service_whose_token_has_not_come_yet_gives_it_the_robot
     blind.serving(robot, A)
     blind.handed_over(robot, A, B)
     assert blind.owner(robot, 1.0) == A
+
+
+def test_a_joining_service_gets_at_once_the_robots_of_the_only_other_when_it_dies() -> None:
+    """B joins beside A and C: a robot it was told nothing of is someone else's until its joining
+    wait is over. Once no other service shares, nobody can be serving it: B's at once."""
+    owners = Owners()
+    owners.me = B
+    for m in (A, C, B):
+        owners.token(m, "shared", True, 0.0)
+    owners.joining(0.0)
+    assert all(owners.owner(r, 0.5) is None for r in ROBOTS)
+    owners.token(A, "shared", False, 0.6)  # killed: C may still serve any of them
+    assert all(owners.owner(r, 0.7) is None for r in ROBOTS)
+    owners.token(C, "shared", False, 0.8)  # the last other one gone
+    assert all(owners.owner(r, 0.9) == B for r in ROBOTS)
