@@ -80,6 +80,8 @@ INLINE_IDLE_GAP = 0.0002
 #: Seconds the services already sharing the robots are asked for at start (the query is bounded:
 #: a liveliness query was seen to hang inside zenoh).
 MEMBERS_QUERY_TIMEOUT = 1.0
+#: Seconds a service joining others waits for their robots' last belief snapshots.
+SNAPSHOTS_QUERY_TIMEOUT = 1.0
 #: Seconds a sharing service waits between subscribing and showing it shares (see ``run``).
 SUBSCRIPTIONS_SETTLE = 0.5
 
@@ -201,8 +203,11 @@ class DialogueService:
                     # links than the token reaches the other services by: give them a moment, or a
                     # reading sent just as a robot is handed over reaches the one letting it go only.
                     await anyio.sleep(SUBSCRIPTIONS_SETTLE)
+                    bus.answer(keys.belief("*"), self._snapshot_replies)
                     bus.token(keys.service_member(zid))
                     members = await _members_now(bus)
+                    if members is None or set(members) - {zid}:  # others serve the robots now
+                        await self._fetch_snapshots(bus)
                 with self._state:
                     self._carry_out(self.fleet.start(self._now(), service_id=zid, members=members))
                 self._serve_catalogue(bus)
@@ -272,6 +277,33 @@ class DialogueService:
             # zenoh's thread (a snapshot lost to an overflow is superseded by the next one).
             bus.subscribe(keys.belief("*"), "belief", droppable=True)
             bus.subscribe(keys.handover("*"), "handover")
+
+    async def _fetch_snapshots(self, bus: Bus[Inbound]) -> None:
+        """Joining others: the last snapshot of each robot they serve, for a take-over before its next turn."""
+        with anyio.move_on_after(SNAPSHOTS_QUERY_TIMEOUT + 1.0):
+            replies = await anyio.to_thread.run_sync(
+                bus.fetch, keys.belief("*"), SNAPSHOTS_QUERY_TIMEOUT, abandon_on_cancel=True
+            )
+            with self._state:
+                kept = self.fleet.keep_fetched(replies)
+            log.info("belief snapshots fetched from the services sharing the robots", snapshots=kept)
+            return
+        log.warning("no answer in time with the other services' belief snapshots: a take-over may start from b0")
+
+    def _snapshot_replies(self, key: str) -> list[tuple[str, bytes]]:
+        """The replies to a query of belief snapshots on ``key`` (the bus's answering thread): the last
+        one of each robot served that it covers, for a service that joins."""
+        try:
+            asked = zenoh.KeyExpr(key)
+        except Exception:  # not a key expression zenoh takes: nothing to say
+            return []
+        with self._state:
+            snapshots = self.fleet.served_snapshots()
+        return [
+            (belief_key, encode(snapshot))
+            for snapshot in snapshots
+            if asked.intersects(zenoh.KeyExpr(belief_key := keys.belief(snapshot.robot)))
+        ]
 
     def _serve_catalogue(self, bus: Bus[Inbound]) -> None:
         """A queryable for the catalogue of every robot served, and one put of it now."""

@@ -97,6 +97,9 @@ class Sharing:
         self.owners = Owners()
         self._service_id = ""
         self._snapshots: dict[str, bytes] = {}  # robot → its last BeliefSnapshot, oldest first
+        #: robot → the snapshot the service serving it gave when this one joined (``keep_fetched``);
+        #: used only while no snapshot of that robot came on the bus since.
+        self._fetched: dict[str, bytes] = {}
         self._arriving: dict[str, list[tuple[str, _Item]]] = {}  # robot → (modality, observation) kept
         self._overheard: dict[str, list[tuple[float, str, _Item]]] = {}  # robot → (when, modality, observation)
         self._leaving = False
@@ -106,6 +109,8 @@ class Sharing:
         self.handed_over = 0
         self.restored = 0
         self.taken_over = 0
+        #: Snapshots the others gave when this service joined (``keep_fetched``).
+        self.fetched = 0
 
     @property
     def members(self) -> frozenset[str]:
@@ -274,6 +279,33 @@ class Sharing:
         snapshots[robot_id] = payload
         if len(snapshots) > SNAPSHOTS_REMEMBERED:
             del snapshots[next(iter(snapshots))]
+        if self._fetched:
+            self._fetched.pop(robot_id, None)  # what the bus brings is newer
+
+    def keep_fetched(self, replies: Iterable[tuple[str, bytes]]) -> int:
+        """Joining: the last snapshots the other services give of the robots they serve (replies to
+        ``pepper/*/state/belief``), kept until that robot's next one comes on the bus. So a robot
+        whose service dies before its next turn continues from its belief, not from b0, on the one
+        taking it over. Replies of robots this service serves, or with a key that names no robot,
+        are left out; how many were kept."""
+        kept = 0
+        for key, payload in replies:
+            try:
+                robot_id = keys.parse(key).robot
+            except ValueError:
+                continue
+            if robot_id in self.robots or robot_id in self._snapshots:
+                continue
+            self._fetched[robot_id] = payload
+            kept += 1
+            self.fetched += 1
+            if len(self._fetched) > SNAPSHOTS_REMEMBERED:
+                del self._fetched[next(iter(self._fetched))]
+        return kept
+
+    def served_snapshots(self) -> list[BeliefSnapshot]:
+        """The last snapshot of each robot served that has had a turn: what a joining service asks for."""
+        return [r.last_snapshot for r in self.robots.values() if r.last_snapshot is not None]
 
     # -- changing hands ----------------------------------------------------------
 
@@ -324,7 +356,7 @@ class Sharing:
 
     def _restore(self, robot: RobotDialogue) -> None:
         """A robot taken over continues from its last snapshot, when one is kept and fits."""
-        payload = self._snapshots.get(robot.robot)
+        payload = self._snapshots.get(robot.robot) or self._fetched.pop(robot.robot, None)
         if payload is None:
             return
         try:

@@ -403,10 +403,18 @@ class Bus(Generic[T]):
                 query.drop()
 
     def fetch(self, key_expr: str, timeout: float) -> list[tuple[str, bytes]]:
-        """The replies to a query on ``key_expr`` (key, payload), within ``timeout`` s. Blocks:
-        call it from a worker thread. Error replies are left out."""
-        replies = self._open().get(key_expr, timeout=timeout)
-        return [(str(r.ok.key_expr), r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+        """Every reply of every queryable matching ``key_expr`` (key, payload), within ``timeout`` s,
+        none merged with another (two replies on one key both come). Blocks: call it from a worker
+        thread. Error replies, and payloads over ``max_payload``, are left out."""
+        replies = self._open().get(
+            key_expr, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout
+        )
+        limit = self.max_payload
+        return [
+            (str(r.ok.key_expr), r.ok.payload.to_bytes())
+            for r in replies
+            if r.ok is not None and (limit is None or len(r.ok.payload) <= limit)
+        ]
 
     def put(self, key: str, payload: bytes, *, reliable: bool = False, urgent: bool = False) -> None:
         """Publish on ``key`` through a publisher declared once and kept.

@@ -3,6 +3,7 @@ and each one's metrics say how many robots it serves and how many services share
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 import urllib.request
@@ -241,3 +242,46 @@ def test_the_live_view_shows_which_sharing_service_serves_each_robot(tmp_path: P
         view.stop()
         a.stop()
         b.stop()
+
+
+def test_a_service_killed_just_after_another_joins_has_its_robots_continued(
+    tmp_path: Path, probe: tuple[Probe, int]
+) -> None:
+    """A serves every robot; B joins and A is killed at once, before the robots A keeps have another
+    turn: B never heard their snapshots on the bus, but asked A for them on joining."""
+    bus, probe_at = probe
+    for robot in ROBOTS:
+        bus.bridge(robot, answer="done")
+    port_a, port_b = free_port(), free_port()
+    a = serve(tmp_path, IDS[0], probe_at, port_a)
+    b: Process | None = None
+    try:
+        time.sleep(0.5)
+        for modality, body in PAPER_TURNS[:3]:  # Call, Speak to, Greet, all from A
+            for robot in ROBOTS:
+                bus.put(robot, modality, body)
+            time.sleep(0.45)
+        wait(lambda: all(len(bus.of(r, "cmd")) >= 3 for r in ROBOTS), 10, "three commands for every robot")
+        assert {c["service"] for r in ROBOTS for c in bus.of(r, "cmd")} == {IDS[0]}
+        wait(lambda: all(bus.of(r, "belief") and bus.of(r, "belief")[-1]["turn"] == 3 for r in ROBOTS), 5, "turn 3")
+        b = serve(tmp_path, IDS[1], probe_at, port_b, also=port_a)
+        fetched = [json.loads(line) for line in b.lines if "belief snapshots fetched" in line]
+        staying = [r for r in ROBOTS if owner(r, IDS) == IDS[0]]  # A's after B joins: never handed over
+        assert fetched and fetched[-1]["snapshots"] >= len(staying)  # and those A had handed over already
+        a.proc.kill()
+        killed = time.monotonic()
+        wait(lambda: sum("continued from its last belief snapshot" in line for line in b.lines) == len(ROBOTS), 3,
+             "every robot continued on b")  # fmt: skip
+        time.sleep(0.3)
+        for robot in ROBOTS:
+            bus.put(robot, *PAPER_TURNS[3])  # sad: heard only by a dialogue that went on
+        wait(lambda: all(len(bus.of(r, "cmd")) >= 4 for r in ROBOTS), 10, "a fourth command for every robot")
+        assert time.monotonic() - killed < 1.5 + 0.3 + 0.3  # the pause above, and the turn's window
+        for robot in ROBOTS:
+            commands = bus.of(robot, "cmd")
+            assert [c["action"] for c in commands] == ["Call", "Speak to", "Greet", "Cheer"], robot
+            assert commands[-1]["service"] == IDS[1] and commands[-1]["turn"] == 4
+    finally:
+        a.stop()
+        if b is not None:
+            b.stop()

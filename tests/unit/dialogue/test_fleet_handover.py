@@ -14,7 +14,7 @@ from pepper_pomdp.brain import load_brain
 from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish
 from pepper_pomdp.dialogue.ids import CommandIds
-from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas import encode, keys
 from pepper_pomdp.schemas.ownership import HAND_OVER_BY, HANDOVER_WAIT, owner
 from tests.unit.dialogue.test_fleet import STAMP0, Item
 
@@ -174,3 +174,36 @@ def test_a_snapshot_carries_the_last_action_of_a_stratum_that_did_not_act_on_its
     last = snapshots[-1]
     assert last.get("action") is None
     assert {s["name"]: s.get("last_action") for s in last["strata"]} == {"distance": "Speak to", "dialogue": "Greet"}
+
+
+@pytest.mark.parametrize("fetched", [True, False], ids=["snapshots fetched on joining", "none fetched"])
+def test_a_robot_of_a_service_that_dies_just_after_another_joins_continues_from_its_belief(
+    brain, fetched: bool
+) -> None:
+    """B joins; A dies before its robot has another turn, so B never heard that robot's snapshot.
+    With the snapshots A gave when B joined, B continues the dialogue; without, it starts from b0."""
+    staying = next(r for r in ROBOTS if owner(r, (A, B)) == A)  # A's before and after B joins
+    a = fleet(brain, A)
+    t = STAMP0
+    a.handle([reading(staying, "distance", {"band": "far"}, t, 1)], 1.0)
+    out = a.handle([reading(staying, "distance", {"band": "near"}, t + 1.0, 2)], 2.0)
+    assert [c["action"] for c in commands(out, staying)] == ["Speak to"]
+    config = parse_config(f"robots = {json.dumps(ROBOTS)}\n[fleet]\nshare = true\n".encode(), "test.toml")
+    b = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0, new_id=CommandIds(B[:4]),
+              limits=config.limits, share=True)  # fmt: skip
+    if fetched:
+        replies = [(keys.belief(s.robot), encode(s)) for s in a.served_snapshots()]
+        assert b.keep_fetched([*replies, ("pepper/not a robot/state/belief", b"{}")]) == len(replies)
+    b.start(3.0, service_id=B, members=(A,))
+    b.handle(bus(a.handle([member(B)], 3.1)), 3.2)  # A hands over what B gets now; it keeps ``staying``
+    assert staying not in b.robots
+    b.handle([member(A, alive=False)], 3.5)  # A is killed, within B's joining wait
+    assert staying in b.robots  # taken at once: nobody else is left to serve it
+    out = b.handle([reading(staying, "speech", {"text": "hello"}, t + 4.0, 3)], 4.0)
+    out += b.tick(6.0)
+    if fetched:
+        assert b.robots[staying].controller.turn == 3
+        assert [c["action"] for c in commands(out, staying)] == ["Greet"]
+    else:  # from b0, turn 1: only the distance stratum listens, and words are not its evidence
+        assert b.robots[staying].controller.turn == 1
+        assert commands(out, staying) == []
