@@ -39,7 +39,7 @@ from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.actions import Expect, Hold, Publish, Release
 from pepper_pomdp.dialogue.fleet import Fleet
 from pepper_pomdp.dialogue.ids import CommandIds
-from pepper_pomdp.schemas import keys
+from pepper_pomdp.schemas import encode, keys
 from pepper_pomdp.schemas.ownership import HAND_OVER_BY, Owners
 from tests.support.paper import PAPER_ACTIONS, PAPER_TURNS
 from tests.support.samples import STAMP0, Item
@@ -151,6 +151,14 @@ class Sim:
         service.tokens.add(key)
         self._declare(service.zid, key, True)
         members = [s.zid for s in self.services.values() if key_of(s) in s.tokens and s is not service]
+        if members:  # the others' robots' last snapshots, asked for before it starts (``app``)
+            replies = [
+                (keys.belief(snapshot.robot), encode(snapshot))
+                for s in self.services.values()
+                if s.zid in members
+                for snapshot in s.fleet.served_snapshots()
+            ]
+            service.fleet.keep_fetched(replies)
         service.state = "sharing"
         self._carry_out(service, service.fleet.start(self.now, service_id=service.zid, members=members))
         held, service.inbox = service.inbox, []

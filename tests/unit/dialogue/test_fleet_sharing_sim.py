@@ -70,6 +70,23 @@ def test_a_service_killed_mid_dialogue_loses_no_act_and_repeats_none(brain) -> N
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
+def test_a_service_killed_just_after_another_joins_loses_no_dialogue(brain) -> None:
+    """A serves all while the people talk; B starts, and A dies within a second and a half of B's
+    sharing token showing, before most robots have another turn: B continues each dialogue from the
+    snapshots A gave it on joining, from those handed over, and from the readings it overheard."""
+    failed = {}
+    for draw in DRAWS:
+        sim = Sim(brain, ROBOTS, draw)
+        sim.people(start=(0.5, 2.0))
+        sim.start(A)
+        joins = 2.5 + sim.draw.uniform(0, 1)
+        dies = joins + 0.5 + sim.draw.uniform(0.05, 1.5)  # its token shows half a second after it starts
+        sim.run(16.0, [(joins, "start", B), (dies, "kill", A)])
+        if wrong := differences(sim, 16.0):
+            failed[draw] = wrong
+    assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
+
+
 def test_the_simulation_sees_a_lost_act(brain) -> None:
     """The check above can fail: a service that drops what it overhears loses acts when another dies."""
     sim = Sim(brain, ROBOTS, 0)
