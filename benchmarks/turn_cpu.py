@@ -3,8 +3,8 @@
 What one process spends on an observation before zenoh's share: decoding, the
 turn, the belief update, the policy, the command and the snapshot (a turn), or
 the refusal of another service's robot's observation and the keeping of its
-snapshot (sharing). Run it on one version, then another (``git stash``), in
-one sitting; quote the medians and their ratio.
+snapshot (sharing). To compare two versions of the code, run it on each in
+turn, several times, in one sitting; quote the medians and their ratio.
 
     .venv/bin/python benchmarks/turn_cpu.py            # every case, 7 rounds
     .venv/bin/python benchmarks/turn_cpu.py --rounds 3 --case turn --batch 10

@@ -24,7 +24,7 @@ import hashlib
 from collections import OrderedDict
 from collections.abc import Iterable
 
-__all__ = ["HANDOVER_WAIT", "HAND_OVER_BY", "LEFT_GRACE", "Owners", "owner", "weight"]
+__all__ = ["ALONE_GRACE", "HANDOVER_WAIT", "HAND_OVER_BY", "LEFT_GRACE", "Owners", "owner", "weight"]
 
 #: Seconds a robot stays with the live service that served it after it changed hands, at most.
 HANDOVER_WAIT = 3.0
@@ -34,6 +34,9 @@ HAND_OVER_BY = 2.0
 #: Seconds a robot stays with a service that left cleanly, after its session closed: its
 #: hand-overs were sent before, but need not arrive before its tokens are seen to go.
 LEFT_GRACE = 0.25
+#: Seconds after the last of the services a newcomer joined beside is gone before it takes the robots
+#: it was told nothing of: time enough for the token of another newcomer, started with it, to arrive.
+ALONE_GRACE = 0.2
 #: Robots whose current service is remembered, at most (the least recently told forgotten).
 OWNERS_REMEMBERED = 4096
 
@@ -98,6 +101,9 @@ class Owners:
         self._left: dict[str, float] = {}  # services gone after their leaving token → when
         self._named: dict[str, float] = {}  # services handed a robot before their token came → when
         self._unknown_until = float("-inf")
+        #: The others this one joined beside (None: not known), and since when none of them shares.
+        self._joined_beside: frozenset[str] | None = frozenset()
+        self._alone_since = float("inf")
         #: Rendezvous over the members, by robot: asked for every sample a sharing service
         #: receives, its own robots' and the others' (cleared when the members change).
         self._next: dict[str, str | None] = {}
@@ -108,8 +114,12 @@ class Owners:
             self._named.pop(service, None)
             if alive:
                 self._shared.add(service)
+                if service != self.me:
+                    self._alone_since = float("inf")  # another shares after all
             else:  # gone: a service that left never comes back under the same id
                 self._shared.discard(service)
+                if self._joined_beside and not self._shared - {self.me}:
+                    self._alone_since = min(self._alone_since, now)
                 if service in self._leaving:
                     self._leaving.discard(service)
                     self.forget_left(now)
@@ -125,11 +135,15 @@ class Owners:
         self._next = {}
         return True
 
-    def joining(self, now: float) -> None:
-        """This one starts beside others: until ``wait`` seconds have passed, a robot it has not been
-        told about is another's, still (the tokens it sees arrive one by one, and say nothing of who
-        served what before), while another shares: once they are all gone, it is this one's at once."""
+    def joining(self, now: float, beside: Iterable[str] | None = ()) -> None:
+        """This one starts beside others (``beside``; None: there may be some, not known which): until
+        ``wait`` seconds have passed, a robot it has not been told about is another's, still (the tokens
+        it sees arrive one by one, and say nothing of who served what before). When every one of
+        ``beside`` is gone and no other shares, ``ALONE_GRACE`` seconds later nobody can be serving
+        it: it is this one's then."""
         self._unknown_until = now + self.wait
+        self._joined_beside = None if beside is None else frozenset(beside) - {self.me}
+        self._alone_since = float("inf")
 
     def next_owner(self, robot: str) -> str | None:
         """The member rendezvous hashing gives ``robot``: its owner once any hand-over is done."""
@@ -147,8 +161,8 @@ class Owners:
         if not (self._left or self._named) and now >= self.changed_at + self.wait and now >= self._unknown_until:
             return after  # no hand-over under way: asked for every sample of the others' robots
         current = self._current.get(robot)
-        if current is None and now < self._unknown_until and self._shared - {self.me}:
-            return None  # served by one of the others, not known which (with none left, by nobody)
+        if current is None and now < self._unknown_until and now < self._alone_since + ALONE_GRACE:
+            return None  # served by one of the others, not known which
         if current is None and self.assume_before:
             current = self._guess(robot)
         if current is None or current == after:
@@ -203,6 +217,9 @@ class Owners:
         """When the hand-overs of the last change (or of joining) are over, whatever was handed;
         sooner, when what a service that left kept is the next owner's."""
         latest = max(self.changed_at + self.wait, self._unknown_until)
+        alone = self._alone_since + ALONE_GRACE
+        if alone < latest and not self._shared - {self.me}:
+            latest = alone  # joined beside others, all gone: nobody left to wait for
         if self._left:
             left = max(self._left.values()) + self.left_grace
             if left < latest:

@@ -131,7 +131,7 @@ class Sharing:
             owners.token(member, "shared", True, now)
         owners.token(service_id, "shared", True, now)
         if others or members is None:
-            owners.joining(now)
+            owners.joining(now, None if members is None else others)
 
     def leave(self, now: float) -> list[Action]:
         """Stop cleanly: count out of the sharing, and hand every robot over, each at a turn boundary."""

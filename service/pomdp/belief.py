@@ -75,8 +75,9 @@ def _soft_vector(values: tuple[str, ...], evidence: EvidenceValue, where: str) -
 
 
 def soft_list(values: tuple[str, ...], evidence: Mapping[str, float]) -> list[float] | None:
-    """A ``{value: p}`` table as ``_soft_vector`` makes it, in plain floats (the same sums, in the
-    same order); None when it does not check out, for ``resolve_evidence`` to say why."""
+    """A ``{value: p}`` table as ``_soft_vector`` makes it, in plain floats (equal to rounding: the
+    sums need not be added in numpy's order); None when it does not check out, for
+    ``resolve_evidence`` to say why."""
     if not evidence.keys() <= set(values):
         return None
     q = [float(evidence.get(v, 0.0)) for v in values]

@@ -41,8 +41,8 @@ class StratumReport(msgspec.Struct, frozen=True):
     """One stratum's part in a turn."""
 
     stratum: str
-    #: The belief in state order as its stratum's updater keeps it: plain floats for a small
-    #: stratum (an array is made only for whoever asks for ``belief``), else a read-only array.
+    #: The belief in state order: a tuple of floats for a small stratum (an array is made only for
+    #: whoever asks for ``belief``), else a read-only array; neither can be written.
     values: Sequence[float] | FloatArray
     states: tuple[str, ...]
     updated: bool
@@ -340,7 +340,7 @@ class StrataController:
             reports.append(
                 StratumReport(
                     stratum.name,
-                    node.state,
+                    _frozen(node.state),
                     stratum.states,
                     bool(ev),
                     stratum.actions[chosen[0]] if chosen else None,
@@ -433,7 +433,7 @@ class StrataController:
         for node, action, resolved in targets:
             state, impossible = node.updater.weigh(node.state, action, resolved)
             node.set(state)
-            amended[node.stratum.name] = (node.state, impossible)
+            amended[node.stratum.name] = (_frozen(node.state), impossible)
         if not amended:
             return msgspec.structs.replace(outcome, ignored=(*outcome.ignored, *ignored))
         reports = tuple(
@@ -457,6 +457,12 @@ class StrataController:
             child = current.active_child
             current.reset()
             current = child
+
+
+def _frozen(state: Any) -> Sequence[float] | FloatArray:
+    """A belief as a report may hold it: a small stratum's floats as a tuple (the controller's own
+    list is never handed out), an array as it is (read-only already)."""
+    return tuple(state) if type(state) is list else state
 
 
 def _runner_up(values: list[float], best: int) -> tuple[int, float] | None:

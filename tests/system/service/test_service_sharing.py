@@ -63,6 +63,22 @@ def wait(check: object, timeout: float, what: str) -> float:
     return time.monotonic() - start
 
 
+def goes_on_after(bus: Probe, killed: float, next_turn: dict[str, int]) -> None:
+    """The person is sad, after the first service was killed: every robot's dialogue went on, on the
+    other service, with that turn number, within 1.5 s of the kill, and no command came twice."""
+    time.sleep(0.3)
+    for robot in ROBOTS:
+        bus.put(robot, *PAPER_TURNS[3])  # sad: heard only by a dialogue that went on
+    wait(lambda: all(len(bus.of(r, "cmd")) >= 4 for r in ROBOTS), 10, "a fourth command for every robot")
+    assert time.monotonic() - killed < 1.5 + 0.3 + 0.3  # the pause above, and the turn's window
+    for robot in ROBOTS:
+        commands = bus.of(robot, "cmd")
+        assert [c["action"] for c in commands] == ["Call", "Speak to", "Greet", "Cheer"], robot
+        assert commands[-1]["service"] == IDS[1]
+        assert commands[-1]["turn"] == next_turn[robot]
+        assert len({c["id"] for c in commands}) == 4
+
+
 @pytest.fixture
 def probe() -> Iterator[tuple[Probe, int]]:
     port = free_port()
@@ -101,17 +117,7 @@ def test_a_killed_service_has_its_robots_continued_by_the_other(tmp_path: Path, 
         assert time.monotonic() - killed < 1.0
         taken = [line for line in b.lines[start:] if "continued from its last belief snapshot" in line]
         assert len(taken) == len(theirs)
-        time.sleep(0.3)
-        for robot in ROBOTS:
-            bus.put(robot, *PAPER_TURNS[3])  # sad: heard only by a dialogue that went on
-        wait(lambda: all(len(bus.of(r, "cmd")) >= 4 for r in ROBOTS), 10, "a fourth command for every robot")
-        assert time.monotonic() - killed < 1.5 + 0.3 + 0.3  # the pause above, and the turn's window
-        for robot in ROBOTS:
-            commands = bus.of(robot, "cmd")
-            assert [c["action"] for c in commands] == ["Call", "Speak to", "Greet", "Cheer"], robot
-            assert commands[-1]["service"] == IDS[1]
-            assert commands[-1]["turn"] == last[robot]["turn"] + 1
-            assert len({c["id"] for c in commands}) == 4
+        goes_on_after(bus, killed, {r: last[r]["turn"] + 1 for r in ROBOTS})
     finally:
         a.stop()
         b.stop()
@@ -272,15 +278,7 @@ def test_a_service_killed_just_after_another_joins_has_its_robots_continued(
         killed = time.monotonic()
         wait(lambda: sum("continued from its last belief snapshot" in line for line in b.lines) == len(ROBOTS), 3,
              "every robot continued on b")  # fmt: skip
-        time.sleep(0.3)
-        for robot in ROBOTS:
-            bus.put(robot, *PAPER_TURNS[3])  # sad: heard only by a dialogue that went on
-        wait(lambda: all(len(bus.of(r, "cmd")) >= 4 for r in ROBOTS), 10, "a fourth command for every robot")
-        assert time.monotonic() - killed < 1.5 + 0.3 + 0.3  # the pause above, and the turn's window
-        for robot in ROBOTS:
-            commands = bus.of(robot, "cmd")
-            assert [c["action"] for c in commands] == ["Call", "Speak to", "Greet", "Cheer"], robot
-            assert commands[-1]["service"] == IDS[1] and commands[-1]["turn"] == 4
+        goes_on_after(bus, killed, dict.fromkeys(ROBOTS, 4))
     finally:
         a.stop()
         if b is not None:

@@ -15,7 +15,7 @@ from pepper_pomdp.config import parse_config
 from pepper_pomdp.dialogue.fleet import Fleet, Hold, Publish
 from pepper_pomdp.dialogue.ids import CommandIds
 from pepper_pomdp.schemas import encode, keys
-from pepper_pomdp.schemas.ownership import HAND_OVER_BY, HANDOVER_WAIT, owner
+from pepper_pomdp.schemas.ownership import ALONE_GRACE, HAND_OVER_BY, HANDOVER_WAIT, owner
 from tests.unit.dialogue.test_fleet import STAMP0, Item
 
 A, B = "a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0", "b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1"
@@ -28,7 +28,7 @@ def brain():
     return load_brain(parse_config(b'robots = ["*"]\n', "test.toml"))
 
 
-def fleet(brain, zid: str, members: tuple[str, ...] = ()) -> Fleet:
+def fleet(brain, zid: str, members: tuple[str, ...] | None = ()) -> Fleet:
     config = parse_config(f"robots = {json.dumps(ROBOTS)}\n[fleet]\nshare = true\n".encode(), "test.toml")
     f = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0, new_id=CommandIds(zid[:4]),
               limits=config.limits, share=True)  # fmt: skip
@@ -198,7 +198,9 @@ def test_a_robot_of_a_service_that_dies_just_after_another_joins_continues_from_
     b.handle(bus(a.handle([member(B)], 3.1)), 3.2)  # A hands over what B gets now; it keeps ``staying``
     assert staying not in b.robots
     b.handle([member(A, alive=False)], 3.5)  # A is killed, within B's joining wait
-    assert staying in b.robots  # taken at once: nobody else is left to serve it
+    assert staying not in b.robots and b.next_deadline() == pytest.approx(3.5 + ALONE_GRACE)
+    b.tick(3.5 + ALONE_GRACE)
+    assert staying in b.robots  # taken: nobody else is left to serve it
     out = b.handle([reading(staying, "speech", {"text": "hello"}, t + 4.0, 3)], 4.0)
     out += b.tick(6.0)
     if fetched:
@@ -207,3 +209,14 @@ def test_a_robot_of_a_service_that_dies_just_after_another_joins_continues_from_
     else:  # from b0, turn 1: only the distance stratum listens, and words are not its evidence
         assert b.robots[staying].controller.turn == 1
         assert commands(out, staying) == []
+
+
+def test_a_service_that_cannot_tell_whom_it_joined_serves_only_what_it_is_handed(brain) -> None:
+    """Its query for the members went unanswered: the others' tokens are yet to be read, and it
+    takes nothing before their hand-overs or the end of its wait."""
+    a = fleet(brain, A)
+    b = fleet(brain, B, members=None)
+    assert sorted(a.robots) == sorted(ROBOTS) and not b.robots
+    b.handle([member(A)], 0.1)
+    b.handle(bus(a.handle([member(B)], 0.2)), 0.3)
+    assert sorted(b.robots) == sorted(r for r in ROBOTS if owner(r, (A, B)) == B)

@@ -44,11 +44,15 @@ def test_an_outcome_says_when_a_stratum_was_left_and_beliefs_are_not_writable(pa
     assert [o.left for o in got] == [False, False, False, False, False, True]
     assert not any(o.impossible for o in got)
     report = got[3].reports[1]
-    with pytest.raises(ValueError):  # shared with the controller, not copied: read-only
+    with pytest.raises(ValueError):  # read-only
         report.belief[0] = 1.0
+    with pytest.raises(TypeError):  # the floats the controller updated with: a tuple, not its own list
+        report.values[0] = 1.0  # type: ignore[index]
     belief = controller.belief("distance")  # the caller's own copy
     belief[0] = 42.0
     assert controller.belief("distance")[0] != 42.0
+    before = controller.step({"distance": "far"}).reports[0]
+    np.testing.assert_array_equal(before.belief, controller.belief("distance"))
 
 
 def test_each_decision_names_the_next_best_action_and_its_value(paper) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, LEFT_GRACE, Owners, owner
+from pepper_pomdp.schemas.ownership import ALONE_GRACE, HANDOVER_WAIT, LEFT_GRACE, Owners, owner
 
 A, B, C = "a" * 32, "b" * 32, "c" * 32
 ROBOTS = [f"r{i}" for i in range(40)]
@@ -134,16 +134,38 @@ def test_a_handover_to_a_service_whose_token_has_not_come_yet_gives_it_the_robot
     assert blind.owner(robot, 1.0) == A
 
 
-def test_a_joining_service_gets_at_once_the_robots_of_the_only_other_when_it_dies() -> None:
+def test_a_joining_service_gets_the_robots_of_those_it_joined_once_they_are_all_gone() -> None:
     """B joins beside A and C: a robot it was told nothing of is someone else's until its joining
-    wait is over. Once no other service shares, nobody can be serving it: B's at once."""
+    wait is over. Once every service it joined beside is gone and no other shares, nobody can be
+    serving it: B's, a moment later (another newcomer's token may be on its way)."""
     owners = Owners()
     owners.me = B
     for m in (A, C, B):
         owners.token(m, "shared", True, 0.0)
-    owners.joining(0.0)
+    owners.joining(0.0, (A, C))
     assert all(owners.owner(r, 0.5) is None for r in ROBOTS)
     owners.token(A, "shared", False, 0.6)  # killed: C may still serve any of them
     assert all(owners.owner(r, 0.7) is None for r in ROBOTS)
     owners.token(C, "shared", False, 0.8)  # the last other one gone
-    assert all(owners.owner(r, 0.9) == B for r in ROBOTS)
+    assert all(owners.owner(r, 0.8 + ALONE_GRACE / 2) is None for r in ROBOTS)
+    assert owners.deadline() == 0.8 + ALONE_GRACE
+    assert all(owners.owner(r, 0.8 + ALONE_GRACE) == B for r in ROBOTS)
+
+
+def test_a_joining_service_that_does_not_know_whom_it_joined_waits_it_all_out() -> None:
+    """The query for the members went unanswered: B's own token is all it knows of, and a robot it
+    was told nothing of may be anyone's until the wait is over; a newcomer's token ends being alone."""
+    unknown = Owners()
+    unknown.me = B
+    unknown.token(B, "shared", True, 0.0)
+    unknown.joining(0.0, None)
+    assert all(unknown.owner(r, 1.0) is None for r in ROBOTS)
+    assert all(unknown.owner(r, HANDOVER_WAIT) == B for r in ROBOTS)
+    owners = Owners()
+    owners.me = B
+    for m in (A, B):
+        owners.token(m, "shared", True, 0.0)
+    owners.joining(0.0, (A,))
+    owners.token(A, "shared", False, 0.5)
+    owners.token(C, "shared", True, 0.6)  # another newcomer, started with B
+    assert all(owners.owner(r, 0.5 + ALONE_GRACE) is None for r in ROBOTS)
