@@ -5,12 +5,14 @@ A service answers each turn with a command to a bridge in another process. At
 comes (it batches only under back-pressure: ``transport.link.tx.queue.batching``
 in zenoh's DEFAULT_CONFIG.json5), so each one wakes the transmitting thread and
 makes a write on the socket. This measures the publishing process's CPU per put
-(the calling thread, zenoh's threads and the kernel's loopback TCP, less the
-time the calling thread spins between puts to keep the pace):
+(the calling thread, zenoh's threads and the kernel's loopback TCP):
 
 - a command (interactive-high priority, DROP) to a subscriber in another process;
 - the same at data priority;
 - a put on a key nobody subscribes to (a belief snapshot with nobody watching).
+
+Counted: the time spent in the put calls on the calling thread, and the CPU of
+the process's other threads meanwhile (the pacing spin is left out).
 
     .venv/bin/python benchmarks/put_cost.py
     .venv/bin/python benchmarks/put_cost.py --puts 20000 --gaps 100 0
@@ -19,7 +21,6 @@ time the calling thread spins between puts to keep the pace):
 from __future__ import annotations
 
 import argparse
-import os
 import socket
 import statistics
 import subprocess
@@ -43,11 +44,6 @@ ROBOTS = 1000
 PAYLOAD = b"x" * 250  # about a command's size
 
 
-def cpu() -> float:
-    t = os.times()
-    return t.user + t.system
-
-
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -55,8 +51,9 @@ def free_port() -> int:
 
 
 def one_run(publishers: list[zenoh.Publisher], puts: int, gap: float) -> float:
-    """CPU µs per put beyond the pacing spin, for ``puts`` puts ``gap`` s apart (0: back to back)."""
-    c0, t0, calls = cpu(), time.perf_counter(), 0.0
+    """CPU µs per put, for ``puts`` puts ``gap`` s apart (0: back to back): the time in the put calls
+    on this thread, and all the process's other threads' CPU meanwhile (zenoh's, the kernel's)."""
+    process, thread, calls = time.process_time(), time.thread_time(), 0.0
     due = time.perf_counter()
     for i in range(puts):
         if gap:
@@ -66,10 +63,9 @@ def one_run(publishers: list[zenoh.Publisher], puts: int, gap: float) -> float:
         a = time.perf_counter()
         publishers[i % ROBOTS].put(PAYLOAD)
         calls += time.perf_counter() - a
-    wall = time.perf_counter() - t0
     time.sleep(0.3)  # the last batches sent
-    spin = wall - calls if gap else 0.0
-    return (cpu() - c0 - spin) / puts * 1e6
+    others = (time.process_time() - process) - (time.thread_time() - thread)
+    return (calls + others) / puts * 1e6
 
 
 def main() -> None:
