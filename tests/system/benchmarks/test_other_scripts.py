@@ -1,0 +1,34 @@
+"""The start-up, recording and learning benchmarks run here at a small scale and print what they measure."""
+
+from __future__ import annotations
+
+import re
+
+from tests.system.benchmarks.test_cpu_scripts import run
+
+
+def test_startup_measures_each_path() -> None:
+    out = run("startup.py", "--runs", "1", timeout=120.0)
+    paths = re.findall(
+        r"^\s+(--help|serve, policy file|serve, cached policy|serve, cold cache|raw zenoh token)\s+\d+ ms", out, re.M
+    )
+    assert sorted(paths) == sorted(
+        ["--help", "serve, policy file", "serve, cached policy", "serve, cold cache", "raw zenoh token"]
+    ), out
+
+
+def test_recording_overhead_compares_each_set_up_with_none() -> None:
+    out = run("recording_overhead.py", "--samples", "20", "--rounds", "1", timeout=120.0)
+    ratios = dict(re.findall(r"^\s+(.+?)\s+median\s+\d+ µs\s+p99\s+\d+ µs\s+ratio ([\d.]+)", out, re.M))
+    assert ratios.get("no recording") == "1.000" and len(ratios) >= 3, out
+    assert re.search(r"recordings written: \d+ KiB", out), out
+
+
+def test_learning_accuracy_learns_both_ways() -> None:
+    out = run("learning_accuracy.py", "--sessions", "8", "--restarts", "1", timeout=120.0)
+    assert re.search(r"^8 synthetic sessions", out, re.M), out
+    for method in ("labelled", "unlabelled"):
+        assert re.search(rf"^\s+{method}\s+in\s+[\d.]+ s: MAE T [\d.]+, Z [\d.]+, both [\d.]+$", out, re.M), (
+            method,
+            out,
+        )
