@@ -10,6 +10,8 @@ two services answered it) fails it, with the draw named.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
 
 from pepper_pomdp.brain import load_brain
@@ -33,40 +35,55 @@ def differences(sim: Sim, until: float) -> dict[str, tuple[list[str], list[str]]
     return {r: (sim.actions(r), alone[r]) for r in ROBOTS if sim.actions(r) != alone[r]}
 
 
-def test_two_services_join_and_the_first_leaves_mid_dialogue(brain) -> None:
-    """A serves all; B and C start while the people talk, then A stops cleanly: each robot
-    changes hands once or twice, at turn boundaries, some just as a reading is on its way."""
+Events = list[tuple[float, str, str]]
+
+
+def failures(
+    brain, people: tuple[float, float], until: float, events: Callable[[Sim], Events], then: Callable[[Sim], None]
+) -> dict[int, dict[str, tuple[list[str], list[str]]]]:
+    """Over every draw: A starts as the people start between ``people``, ``events`` (drawn after the
+    people) come and go, ``then`` checks the run; the dialogues that differ from one service's, by draw."""
     failed = {}
     for draw in DRAWS:
         sim = Sim(brain, ROBOTS, draw)
-        sim.people(start=(0.8, 2.3))
+        sim.people(start=people)
         sim.start(A)
+        sim.run(until, events(sim))
+        then(sim)
+        if wrong := differences(sim, until):
+            failed[draw] = wrong
+    return failed
+
+
+def test_two_services_join_and_the_first_leaves_mid_dialogue(brain) -> None:
+    """A serves all; B and C start while the people talk, then A stops cleanly: each robot
+    changes hands once or twice, at turn boundaries, some just as a reading is on its way."""
+
+    def events(sim: Sim) -> Events:
         joined, joined_too, stops = (
             2.0 + sim.draw.uniform(0, 1),
             3.5 + sim.draw.uniform(0, 1),
             5.0 + sim.draw.uniform(0, 1.5),
         )
-        sim.run(14.0, [(joined, "start", B), (joined_too, "start", C), (stops, "stop", A)])
-        assert not sim.services[A].fleet.robots  # handed every robot over
-        if wrong := differences(sim, 14.0):
-            failed[draw] = wrong
+        return [(joined, "start", B), (joined_too, "start", C), (stops, "stop", A)]
+
+    def handed_all_over(sim: Sim) -> None:
+        assert not sim.services[A].fleet.robots
+
+    failed = failures(brain, (0.8, 2.3), 14.0, events, handed_all_over)
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
 def test_a_service_killed_mid_dialogue_loses_no_act_and_repeats_none(brain) -> None:
     """A and B share; A dies (no hand-over, its tokens go once zenoh's lease runs out) while the
     people talk: B continues A's dialogues from their last snapshots and the readings it overheard."""
-    failed = {}
-    for draw in DRAWS:
-        sim = Sim(brain, ROBOTS, draw)
-        sim.people(start=(4.0, 5.5))
-        sim.start(A)
-        dies = 6.0 + sim.draw.uniform(0, 3)
-        sim.run(20.0, [(0.3, "start", B), (dies, "kill", A)])
-        taken = sim.services[B].fleet
-        assert taken.restored >= 10  # A's share, continued from snapshots
-        if wrong := differences(sim, 20.0):
-            failed[draw] = wrong
+
+    def continued(sim: Sim) -> None:
+        assert sim.services[B].fleet.restored >= 10  # A's share, continued from snapshots
+
+    failed = failures(
+        brain, (4.0, 5.5), 20.0, lambda sim: [(0.3, "start", B), (6.0 + sim.draw.uniform(0, 3), "kill", A)], continued
+    )
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
@@ -74,16 +91,13 @@ def test_a_service_killed_just_after_another_joins_loses_no_dialogue(brain) -> N
     """A serves all while the people talk; B starts, and A dies within a second and a half of B's
     sharing token showing, before most robots have another turn: B continues each dialogue from the
     snapshots A gave it on joining, from those handed over, and from the readings it overheard."""
-    failed = {}
-    for draw in DRAWS:
-        sim = Sim(brain, ROBOTS, draw)
-        sim.people(start=(0.5, 2.0))
-        sim.start(A)
+
+    def events(sim: Sim) -> Events:
         joins = 2.5 + sim.draw.uniform(0, 1)
         dies = joins + 0.5 + sim.draw.uniform(0.05, 1.5)  # its token shows half a second after it starts
-        sim.run(16.0, [(joins, "start", B), (dies, "kill", A)])
-        if wrong := differences(sim, 16.0):
-            failed[draw] = wrong
+        return [(joins, "start", B), (dies, "kill", A)]
+
+    failed = failures(brain, (0.5, 2.0), 16.0, events, lambda sim: None)
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
