@@ -1,6 +1,6 @@
 """Per-update time of the belief update (equation 1), printed, not asserted.
 
-Run: .venv/bin/python benchmarks/belief_update.py
+Run: .venv/bin/python benchmarks/belief_update.py [--rounds N] [--batch N]
 Reports the median and p99 of batches of single updates for the paper's
 two strata and for hallway2.POMDP (92 states, when ../shared is present).
 
@@ -17,6 +17,7 @@ the evidence, the update, the choice, the reports), with each updater.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from pathlib import Path
@@ -36,19 +37,19 @@ BATCH = 1000
 ROUNDS = 30
 
 
-def bench(label: str, stratum: Stratum, evidence: dict[str, object]) -> None:
+def bench(label: str, stratum: Stratum, evidence: dict[str, object], rounds: int = ROUNDS, batch: int = BATCH) -> None:
     belief = stratum.b0.copy()
     resolved = resolve_evidence(stratum, evidence)  # type: ignore[arg-type]
     per_update: dict[str, list[float]] = {"pre-resolved": [], "with names": []}
-    for _ in range(ROUNDS):
+    for _ in range(rounds):
         t0 = time.perf_counter()
-        for _ in range(BATCH):
+        for _ in range(batch):
             update_resolved(stratum, belief, 0, resolved)
-        per_update["pre-resolved"].append((time.perf_counter() - t0) / BATCH)
+        per_update["pre-resolved"].append((time.perf_counter() - t0) / batch)
         t0 = time.perf_counter()
-        for _ in range(BATCH):
+        for _ in range(batch):
             update(stratum, belief, 0, evidence)  # type: ignore[arg-type]
-        per_update["with names"].append((time.perf_counter() - t0) / BATCH)
+        per_update["with names"].append((time.perf_counter() - t0) / batch)
     for kind, samples in per_update.items():
         samples.sort()
         median = statistics.median(samples) * 1e6
@@ -58,7 +59,7 @@ def bench(label: str, stratum: Stratum, evidence: dict[str, object]) -> None:
         )
 
 
-def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int = 1000) -> None:
+def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int = 1000, rounds: int = ROUNDS) -> None:
     rng = np.random.default_rng(0)
     Q = rng.normal(size=(stratum.n_states, stratum.n_actions))
     policy = QTablePolicy(stratum.name, stratum.states, stratum.actions, Q)
@@ -92,7 +93,7 @@ def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int =
         del ways["plain floats"]
     for way, run in ways.items():
         samples = []
-        for _ in range(ROUNDS):
+        for _ in range(rounds):
             t0 = time.perf_counter()
             run()
             samples.append((time.perf_counter() - t0) / robots)
@@ -101,7 +102,7 @@ def fleet(label: str, stratum: Stratum, modality: str, value: int, robots: int =
         )
 
 
-def controller_turns(model: Model, turns: int = 2000) -> None:
+def controller_turns(model: Model, turns: int = 2000, rounds: int = ROUNDS) -> None:
     """Whole turns of the controller on a mix of the paper's evidence, with each updater."""
     policy = default_policy(model)
     evidence: list[dict[str, object]] = [
@@ -114,7 +115,7 @@ def controller_turns(model: Model, turns: int = 2000) -> None:
     ]
     for way, updater in (("plain floats (default)", updater_for), ("numpy", NumpyUpdater)):
         samples = []
-        for _ in range(ROUNDS):
+        for _ in range(rounds):
             controller = StrataController(model, policy, updater=updater)
             t0 = time.perf_counter()
             for _ in range(turns // len(evidence)):
@@ -127,24 +128,41 @@ def controller_turns(model: Model, turns: int = 2000) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rounds", type=int, default=ROUNDS, help=f"rounds of each measure (default {ROUNDS})")
+    parser.add_argument("--batch", type=int, default=BATCH, help=f"updates per batch (default {BATCH})")
+    args = parser.parse_args()
+    rounds, batch = args.rounds, args.batch
     paper = load_model()
-    print(f"numpy {np.__version__}; {ROUNDS} batches of {BATCH} updates each")
-    bench("paper: distance (1 modality)", paper.stratum("distance"), {"distance": "far"})
-    bench("paper: dialogue (speech + touch)", paper.stratum("dialogue"), {"speech": "happy", "touch": "head"})
-    bench("paper: dialogue (soft emotion)", paper.stratum("dialogue"), {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]})
+    print(f"numpy {np.__version__}; {rounds} batches of {batch} updates each")
+    bench("paper: distance (1 modality)", paper.stratum("distance"), {"distance": "far"}, rounds, batch)
+    bench(
+        "paper: dialogue (speech + touch)",
+        paper.stratum("dialogue"),
+        {"speech": "happy", "touch": "head"},
+        rounds,
+        batch,
+    )
+    bench(
+        "paper: dialogue (soft emotion)",
+        paper.stratum("dialogue"),
+        {"emotion": [0.05, 0.02, 0.03, 0.05, 0.85]},
+        rounds,
+        batch,
+    )
     hallway2 = SHARED / "hallway2.POMDP"
     if hallway2.exists():
         stratum = load_model(hallway2).top
-        bench("hallway2.POMDP", stratum, {"obs": stratum.modalities["obs"].values[0]})
+        bench("hallway2.POMDP", stratum, {"obs": stratum.modalities["obs"].values[0]}, rounds, batch)
     else:
         print(f"hallway2.POMDP skipped: {hallway2} is absent")
     print("a fleet of 1,000 robots, one turn each: update and choice")
-    fleet("paper: distance", paper.stratum("distance"), "distance", 0)
-    fleet("paper: dialogue", paper.stratum("dialogue"), "speech", 0)
+    fleet("paper: distance", paper.stratum("distance"), "distance", 0, rounds=rounds)
+    fleet("paper: dialogue", paper.stratum("dialogue"), "speech", 0, rounds=rounds)
     if hallway2.exists():
-        fleet("hallway2.POMDP", load_model(hallway2).top, "obs", 0)
+        fleet("hallway2.POMDP", load_model(hallway2).top, "obs", 0, rounds=rounds)
     print("the strata controller, one turn")
-    controller_turns(paper)
+    controller_turns(paper, rounds=rounds)
 
 
 if __name__ == "__main__":

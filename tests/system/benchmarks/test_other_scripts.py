@@ -32,3 +32,19 @@ def test_learning_accuracy_learns_both_ways() -> None:
             method,
             out,
         )
+
+
+def test_belief_update_measures_each_stratum_and_way() -> None:
+    out = run("belief_update.py", "--rounds", "1", "--batch", "20")
+    assert re.search(r"^numpy [\d.]+; 1 batches of 20 updates each$", out, re.M), out
+    for label in ("paper: distance (1 modality)", "paper: dialogue (speech + touch)", "paper: dialogue (soft emotion)"):
+        for kind in ("pre-resolved", "with names"):
+            assert re.search(rf"^{re.escape(label)}\s+\d+ states\s+{kind}\s+median\s+[\d.]+ µs", out, re.M), (
+                label,
+                out,
+            )
+    for way in ("plain floats", "numpy per robot", "numpy, all rows at once"):
+        assert re.search(
+            rf"^paper: distance\s+3 states\s+{re.escape(way)}\s+median\s+[\d.]+ µs per robot$", out, re.M
+        ), out
+    assert len(re.findall(r"^paper: controller turn .* µs per turn$", out, re.M)) == 2, out
