@@ -1,6 +1,6 @@
 """What a wildcard subscription costs a session that has declared many keys, printed.
 
-Run: .venv/bin/python benchmarks/wildcard_routes.py
+Run: .venv/bin/python benchmarks/wildcard_routes.py [--robots N] [--rates R ...] [--seconds S]
 
 Two processes on loopback, as the service and its bridges: a sender
 publishes on 1,000 robots' ``obs/distance`` keys in turn; the receiver
@@ -24,8 +24,10 @@ CPU is printed beside the receiver's.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -116,12 +118,14 @@ def _start(script: str, *args: str) -> subprocess.Popen[str]:
     return proc
 
 
-def measure(declare: bool, port: int, routed: bool) -> list[tuple[int, float, float, float | None]]:
+def measure(
+    declare: bool, port: int, routed: bool, robots: int, rates: list[int], seconds: float
+) -> list[tuple[int, float, float, float | None]]:
     """(offered/s, received/s, receiver's cores, router's cores or None) per rate."""
     endpoint = f"tcp/127.0.0.1:{port}"
     router = _start(ROUTER, endpoint) if routed else None
     role = "client" if routed else "listen"
-    receiver = _start(RECEIVER, endpoint, str(ROBOTS), "1" if declare else "0", role)
+    receiver = _start(RECEIVER, endpoint, str(robots), "1" if declare else "0", role)
     assert receiver.stdin is not None and receiver.stdout is not None
 
     def counts() -> tuple[dict[str, float], float | None]:
@@ -131,16 +135,16 @@ def measure(declare: bool, port: int, routed: bool) -> list[tuple[int, float, fl
 
     try:
         rows = []
-        for rate in RATES:
+        for rate in rates:
             sender = subprocess.Popen(
                 [
                     sys.executable,
                     "-c",
                     SENDER,
                     endpoint,
-                    str(ROBOTS),
+                    str(robots),
                     str(rate),
-                    str(SECONDS),
+                    str(seconds),
                     "client" if routed else "connect",
                 ],
                 stdout=subprocess.PIPE,
@@ -158,7 +162,7 @@ def measure(declare: bool, port: int, routed: bool) -> list[tuple[int, float, fl
                 None if router_before is None or router_after is None else (router_after - router_before) / wall
             )
             rows.append(
-                (rate, (after["got"] - before["got"]) / SECONDS, (after["cpu"] - before["cpu"]) / wall, router_cores)
+                (rate, (after["got"] - before["got"]) / seconds, (after["cpu"] - before["cpu"]) / wall, router_cores)
             )
         return rows
     finally:
@@ -170,14 +174,25 @@ def measure(declare: bool, port: int, routed: bool) -> list[tuple[int, float, fl
                 proc.wait(timeout=10)
 
 
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
 def main() -> None:
-    print(f"wildcard subscription over {ROBOTS} robots' keys, each sample answered ({SECONDS:g} s per rate)")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robots", type=int, default=ROBOTS, help=f"robots' keys (default {ROBOTS})")
+    parser.add_argument("--rates", type=int, nargs="+", default=list(RATES), help="samples/s offered, in turn")
+    parser.add_argument("--seconds", type=float, default=SECONDS, help=f"per rate (default {SECONDS:g})")
+    args = parser.parse_args()
+    print(f"wildcard subscription over {args.robots} robots' keys, each sample answered ({args.seconds:g} s per rate)")
     print(f"  {'path':<8} {'keys':<18} {'offered/s':>9} {'received/s':>10} {'CPU':>5} {'router':>6}")
-    port = 17601
     for routed in (False, True):
         for declare in (False, True):
-            port += 1
-            for rate, received, cpu, router in measure(declare, port, routed):
+            for rate, received, cpu, router in measure(
+                declare, free_port(), routed, args.robots, args.rates, args.seconds
+            ):
                 path = "router" if routed else "direct"
                 label = "declared (expect)" if declare else "wildcard only"
                 print(

@@ -48,3 +48,14 @@ def test_belief_update_measures_each_stratum_and_way() -> None:
             rf"^paper: distance\s+3 states\s+{re.escape(way)}\s+median\s+[\d.]+ µs per robot$", out, re.M
         ), out
     assert len(re.findall(r"^paper: controller turn .* µs per turn$", out, re.M)) == 2, out
+
+
+def test_wildcard_routes_measures_each_path_and_every_sample_is_answered() -> None:
+    out = run("wildcard_routes.py", "--robots", "20", "--rates", "200", "--seconds", "0.5", timeout=120.0)
+    rows = re.findall(
+        r"^\s+(direct|router)\s+(wildcard only|declared \(expect\))\s+200\s+(\d+)\s+[\d.]+\s+(\S+)$", out, re.M
+    )
+    assert len(rows) == 4, out
+    # A light load is taken whole (counted as the sender ends: the last few may come after the count).
+    assert all(int(received) >= 180 for _, _, received, _ in rows), out
+    assert [router for path, _, _, router in rows if path == "direct"] == ["-", "-"], out
