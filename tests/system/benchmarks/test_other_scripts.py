@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+from tests.support.browser import chromium_path
 from tests.system.benchmarks.test_cpu_scripts import run
 
 
@@ -59,3 +60,17 @@ def test_wildcard_routes_measures_each_path_and_every_sample_is_answered() -> No
     # A light load is taken whole (counted as the sender ends: the last few may come after the count).
     assert all(int(received) >= 180 for _, _, received, _ in rows), out
     assert [router for path, _, _, router in rows if path == "direct"] == ["-", "-"], out
+
+
+def test_view_latency_measures_its_three_parts_in_a_browser() -> None:
+    out = run(
+        "view_latency.py",
+        *("--samples", "20", "--robots", "5", "--rate", "2", "--seconds", "1", "--pages", "3"),
+        *("--chromium", chromium_path()),
+        timeout=180.0,
+    )
+    assert re.search(r"^1\. bus -> page DOM, one robot, 20 turns/s: median [\d.]+ ms", out, re.M), out
+    assert re.search(r"^2\. fleet: 5 robots x 2 turns/s", out, re.M), out
+    assert re.search(r"the view received \d+ bus messages in all, 0 undecodable, 0 dropped", out), out
+    assert re.search(r"^3\. beside the service: observation -> command, quiet: median [\d.]+ ms", out, re.M), out
+    assert "400 forged 1 MB snapshots: 400 refused unread" in out, out
