@@ -1,12 +1,15 @@
 """Model and policy files that declare more than the caps: refused in one line, before anything is allocated.
 
-Each case runs in a small fraction of a second: a reader that built what
-the file declares would take seconds and gigabytes first.
+Each case is refused having allocated at most ``PEAK_MB`` (measured with
+tracemalloc, which sees numpy's arrays too): a reader that built what the
+file declares would take gigabytes first.
 """
 
 from __future__ import annotations
 
-import time
+import tracemalloc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -19,6 +22,22 @@ from pepper_pomdp.pomdp.io.policy_file import load_policy
 from pepper_pomdp.pomdp.io.pomdpx import parse_pomdpx
 
 HUGE = 10**8
+#: What reading a refused file may allocate at its peak: its names, not its tables (the
+#: largest case, 500,000 observation names, takes about 65 MB; its tables would take 4 GB).
+PEAK_MB = 100
+
+
+@contextmanager
+def allocating_at_most(megabytes: float = PEAK_MB) -> Iterator[None]:
+    """The block allocates at most ``megabytes`` at its peak (memory, not time: a shared machine's
+    load changes the one, never the other)."""
+    tracemalloc.start()
+    try:
+        yield
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= megabytes * 1e6, f"{peak / 1e6:.0f} MB allocated at the peak, over {megabytes} MB"
 
 
 def _pomdpx(
@@ -60,10 +79,8 @@ CASSANDRA = [
 
 @pytest.mark.parametrize(("text", "message"), CASSANDRA)
 def test_a_pomdp_file_declaring_too_much_is_refused_at_once(text: str, message: str) -> None:
-    start = time.perf_counter()
-    with pytest.raises(ModelError, match=message) as caught:
+    with allocating_at_most(), pytest.raises(ModelError, match=message) as caught:
         parse_cassandra(text, "big.pomdp")
-    assert time.perf_counter() - start < 1.0
     assert "\n" not in str(caught.value) and str(caught.value).startswith("big.pomdp:")
 
 
@@ -87,10 +104,8 @@ POMDPX = [
 
 @pytest.mark.parametrize(("text", "message"), POMDPX)
 def test_a_pomdpx_file_declaring_too_much_is_refused_at_once(text: str, message: str) -> None:
-    start = time.perf_counter()
-    with pytest.raises(ModelError, match=message) as caught:
+    with allocating_at_most(), pytest.raises(ModelError, match=message) as caught:
         parse_pomdpx(text, "big.pomdpx")
-    assert time.perf_counter() - start < 2.0
     assert "\n" not in str(caught.value) and str(caught.value).startswith("big.pomdpx:")
 
 
@@ -107,13 +122,14 @@ def _transition(states: int, parents: str) -> str:
 
 def test_a_pomdpx_table_over_the_cap_is_refused_before_it_is_made() -> None:
     # 10,300 states, within the cap of 50,000: their transition table has 1.06e8 entries.
-    start = time.perf_counter()
-    with pytest.raises(ModelError, match=r"transition table of 's1' would hold 106090000 numbers .* over the cap"):
+    with (
+        allocating_at_most(),
+        pytest.raises(ModelError, match=r"transition table of 's1' would hold 106090000 numbers .* over the cap"),
+    ):
         parse_pomdpx(_transition(10_300, "s0"), "cond.pomdpx")
     # A table naming a variable twice would be larger than any flat table.
     with pytest.raises(ModelError, match=r"transition of s1: variable 's0' is named twice"):
         parse_pomdpx(_transition(1000, "s0 s0"), "cond.pomdpx")
-    assert time.perf_counter() - start < 2.0
 
 
 def test_a_toml_model_whose_tables_would_be_too_large_is_refused() -> None:
@@ -196,10 +212,11 @@ def test_many_wildcard_entries_each_within_the_cap_are_refused_together() -> Non
     # Each 'T: * identity' writes 2 x 500 x 500 numbers: 500,000, within a cap of 10^6; 8 x 10^6 together
     # are reached at the 16th.
     text = head + "T: * identity\n" * 1000 + "R: * : * : * : * 1\n"
-    start = time.perf_counter()
-    with pytest.raises(ModelError, match=r"big.pomdp:21: the entries up to this T entry, together, would hold"):
+    with (
+        allocating_at_most(),
+        pytest.raises(ModelError, match=r"big.pomdp:21: the entries up to this T entry, together, would hold"),
+    ):
         parse_cassandra(text, "big.pomdp", limits=Limits(table=10**6))
-    assert time.perf_counter() - start < 2.0
     rewards = head + "T: * identity\n" + "R: * : * : * : 0 1\n" * 1000
     with pytest.raises(ModelError, match=r"the entries up to the rewards, together, would hold"):
         parse_cassandra(rewards, "big.pomdp", limits=Limits(table=10**6))
