@@ -42,7 +42,9 @@ monotonic clock):
   cannot push real ones out of the duplicate memory.
 - **Held** readings: while the robot is still carrying out a command, the
   readings of ``holdable`` modalities (the dialogue's) wait, unless they
-  join the act the robot is answering; when the command is over they are
+  join the open turn: the act the robot is answering, or one a reading that
+  is never held opened meanwhile (the pat that comes just as the user steps
+  away belongs to that act, not to one of its own); when the command is over they are
   answered act by act, oldest first, each decided at once (``release_held``).
   Other modalities (the top stratum's: the user leaving) are never held back.
 - When the sender restarts (``new_source``), duplicate memory and the late
@@ -201,7 +203,7 @@ class TurnAligner:
         elif (
             hold
             and reading.modality in self.holdable
-            and not (open_turn is not None and open_turn.decided is not None and self._joinable(open_turn, reading))
+            and not (open_turn is not None and self._joinable(open_turn, reading))
         ):
             outcome = "held"
             self._held.append(reading)

@@ -324,6 +324,20 @@ def test_a_modality_that_is_not_holdable_is_never_held() -> None:
     assert labels(turn) == {"distance": "none"}
 
 
+def test_a_pat_just_as_the_user_steps_away_joins_that_act_though_the_robot_is_busy() -> None:
+    """Pepper still answers an earlier act when the user steps away and pats its head 20 ms
+    later: the pat belongs to the stepping away, which is never held, so it joins that turn
+    instead of waiting to be answered on its own (a second goodbye)."""
+    aligner = make_aligner()
+    assert aligner.offer(reading("distance", "none", 10.0), now=0.0, hold=True) == "opened"
+    assert aligner.offer(reading("touch", "head", 10.02), now=0.02, hold=True) == "joined"
+    assert aligner.held == 0
+    (turn,) = drain(aligner, now=1.0)
+    assert labels(turn) == {"distance": "none", "touch": "head"}
+    # One beyond that act's window still waits for the robot.
+    assert aligner.offer(reading("touch", "head", 11.5), now=1.5, hold=True) == "held"
+
+
 def test_released_readings_are_answered_act_by_act_oldest_first() -> None:
     aligner = make_aligner()
     aligner.offer(reading("speech", "sad", 10.2), now=0.0, hold=True)
