@@ -27,8 +27,10 @@
   services follow (``schemas.ownership.Owners``: rendezvous hashing over the
   sharing services the bridge sees, and a robot changing hands stays with the
   service finishing its turn until its ``Handover`` on
-  ``pepper/{robot}/state/owner``), so a service that lost the robot, or thinks
-  it got it too early, is not obeyed: such a command is dropped, counted
+  ``pepper/{robot}/state/owner``; asked when the bridge starts which services
+  share, it keeps a robot with the one serving it across a change even before
+  it has obeyed that one), so a service that lost the robot, or thinks it got
+  it too early, is not obeyed: such a command is dropped, counted
   (``not_owner``) and logged at most once a minute. A
   command id already seen (of the last ``RECENT_COMMAND_IDS``) is dropped and
   counted (``duplicate``). A command that names no service is taken as before.
@@ -183,6 +185,7 @@ class Bridge(Hearing):
             bus.watch_liveliness(_SERVICE_TOKENS)
             for pattern in _SHARING_TOKENS:
                 bus.watch_liveliness(pattern)
+            await self._find_sharing(bus)
             bus.subscribe(keys.handover(self.robot), "handover")
             self._fetch_wanted = anyio.Event()
             self._fetch_wanted.set()  # at start
@@ -219,6 +222,21 @@ class Bridge(Hearing):
                         declared.undeclare()
                     except Exception:  # already gone with a closing session
                         pass
+
+    async def _find_sharing(self, bus: Bus[RobotEvent]) -> None:
+        """Which services share the robots as the bridge starts, asked once: their tokens, arriving one
+        by one afterwards, are then no change of hands, and a later change keeps the robot with the
+        service that served it until that one hands it over (``Owners.found``), even when the bridge
+        has not obeyed it yet. Unanswered, the bridge learns who serves its robot from its commands."""
+        found = [await bus.tokens_now(pattern, _QUERY_TIMEOUT_S) for pattern in _SHARING_TOKENS]
+        if any(keys_found is None for keys_found in found):
+            self.log.warning("no answer to which services share the robots: their first commands may be refused")
+            return
+        tokens = [token for keys_found in found for key in keys_found or () if (token := keys.service_token(key))]
+        self.owners.found(
+            (zid for zid, kind in tokens if kind == "shared"), (zid for zid, kind in tokens if kind == "leaving")
+        )
+        self.owners.assume_before = True
 
     def _handle(self, bus: Bus[RobotEvent], item: Inbound | RobotEvent) -> None:
         if isinstance(item, RobotEvent):

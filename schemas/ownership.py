@@ -79,10 +79,13 @@ class Owners:
     owner before the last change only on paper: the one before it, still
     finishing a turn, never handed that robot over to it).
 
-    A bridge passes ``assume_before=False``: the tokens it finds on starting
-    come one by one, and are no change of hands; it learns who serves its robot
-    from the commands it obeys. It also passes ``left_grace=0``: the next owner
-    commands only once it has the hand-over, or its own grace is over.
+    A bridge starts with ``assume_before=False``: the tokens it finds on
+    starting come one by one, and are no change of hands. Once it has asked
+    which tokens are alive (``found``) it sets ``assume_before``, so that on a
+    later change a robot whose service it has not heard from yet (no command
+    obeyed since it started) stays with the one that served it before, as the
+    services have it. It also passes ``left_grace=0``: the next owner commands
+    only once it has the hand-over, or its own grace is over.
     """
 
     def __init__(
@@ -134,6 +137,14 @@ class Owners:
         self._before, self.members, self.changed_at = self.members, members, now
         self._next = {}
         return True
+
+    def found(self, shared: Iterable[str], leaving: Iterable[str] = ()) -> None:
+        """The tokens alive when this one started (asked with a liveliness query): the members as
+        they stand, not a change of hands. Their tokens arriving one by one afterwards change nothing."""
+        self._shared.update(shared)
+        self._leaving.update(leaving)
+        self.members = self._before = frozenset(self._shared - self._leaving)
+        self._next = {}
 
     def joining(self, now: float, beside: Iterable[str] | None = ()) -> None:
         """This one starts beside others (``beside``; None: there may be some, not known which): until

@@ -488,18 +488,11 @@ class DialogueService:
 
 async def _members_now(bus: Bus[Inbound]) -> list[str] | None:
     """The ids of the services holding their sharing token now, asked once, within a bound (None: no answer)."""
-    session = bus.session
-    assert session is not None
-
-    def ask() -> list[str]:
-        replies = session.liveliness().get(keys.service_member("*"), timeout=MEMBERS_QUERY_TIMEOUT)
-        found = (keys.service_member_id(str(r.ok.key_expr)) for r in replies if r.ok is not None)
-        return sorted(m for m in found if m is not None)
-
-    with anyio.move_on_after(MEMBERS_QUERY_TIMEOUT + 1.0):
-        return await anyio.to_thread.run_sync(ask, abandon_on_cancel=True)
-    log.warning("no answer in time to who shares the robots: waiting for the others' hand-overs")
-    return None
+    found = await bus.tokens_now(keys.service_member("*"), MEMBERS_QUERY_TIMEOUT)
+    if found is None:
+        log.warning("no answer in time to who shares the robots: waiting for the others' hand-overs")
+        return None
+    return sorted(m for key in found if (m := keys.service_member_id(key)) is not None)
 
 
 async def serve(service: DialogueService) -> None:

@@ -17,8 +17,8 @@ and then tens of milliseconds (a busy host).
 Each robot's person plays the paper's acts at human pace (``people``),
 stamped and numbered by the bridge. Each robot's bridge holds its token (every service sees it when
 it subscribes), follows the services' tokens and hand-overs with the
-bridge's rule (``Owners(assume_before=False, left_grace=0)``, as
-``bridge_naoqi.bridge`` does), drops a command from a service that does not
+bridge's rule (``Owners(left_grace=0)``, the services it found on starting
+(none) known, as ``bridge_naoqi.bridge`` does), drops a command from a service that does not
 serve its robot (``refused``) or one it did before, and reports each one it
 does done 50 to 300 ms later; a command from a service that does not serve
 its robot yet waits ``HANDOVER_HOLD_S`` for that service to get it, as there.
@@ -91,12 +91,20 @@ class Sim:
         #: Per robot, the commands its bridge did, in order: (action, id, service); and those it dropped.
         self.commands: dict[str, list[tuple[str, str, str]]] = defaultdict(list)
         self.refused: dict[str, list[tuple[str, str, str]]] = defaultdict(list)
-        self._owners = {r: Owners(assume_before=False, left_grace=0.0) for r in robots}
+        self._owners = {r: self._bridge_rule() for r in robots}
         self._held: dict[str, tuple[dict[str, Any], float]] = {}
         self._seq = dict.fromkeys(robots, 0)
         self.acts: list[tuple[float, str, str, dict[str, Any]]] = []
         self._people: list[tuple[float, str, str, dict[str, Any]]] = []  # as drawn, for ``alone``
         self.config = parse_config(f"robots = {json.dumps(robots)}\n[fleet]\nshare = true\n".encode(), "sim.toml")
+
+    @staticmethod
+    def _bridge_rule() -> Owners:
+        """A bridge's rule as it starts before any service: it asked, and found nobody sharing."""
+        rule = Owners(assume_before=False, left_grace=0.0)
+        rule.found(())
+        rule.assume_before = True
+        return rule
 
     # -- the people ---------------------------------------------------------------
 

@@ -2,7 +2,8 @@
 
 The bridge runs as in production (``Bridge``, its own zenoh session); the sharing
 services are a probe session holding their tokens and publishing their commands
-and hand-overs as a ``serve`` would (``ActionCommand.service``, ``Handover``).
+and hand-overs as a ``serve`` would (``ActionCommand.service``, ``Handover``),
+up before the bridge starts, as in a fleet that runs.
 """
 
 from __future__ import annotations
@@ -36,24 +37,32 @@ def command(probe: Probe, cid: str, service: str, action: str = "Call") -> None:
 async def two_services() -> AsyncIterator[tuple[Any, Any, Probe, list[Any], str, str]]:
     """A bridge on a real bus beside two sharing services (a probe holding their tokens), one of them
     serving its robot (it holds the robot's token and hears it): (bridge, link, probe, tokens, serving, other)."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    async with bridging(ROBOT, endpoint, rate_limit=100.0, burst=100) as (bridge, link):
-        probe = Probe(endpoint)
-        try:
-            tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in (A, B)]
-            tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
-            hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
+    async with services_up((A, B)) as (endpoint, probe, tokens):
+        async with bridging(ROBOT, endpoint, connect=True, rate_limit=100.0, burst=100) as (bridge, link):
             serving = A if owner(ROBOT, (A, B)) == A else B
             other = B if serving == A else A
             await until(lambda: bridge.owners.members == {A, B} and bridge.service_token, 10, "the services seen")
             await until(lambda: bridge.observed, 10, "the service's subscription seen")
             await asyncio.sleep(0.2)
             yield bridge, link, probe, tokens, serving, other
-            hearing.undeclare()
-            for token in tokens:
-                token.undeclare()
-        finally:
-            probe.close()
+
+
+@contextlib.asynccontextmanager
+async def services_up(services: tuple[str, ...]) -> AsyncIterator[tuple[str, Probe, list[Any]]]:
+    """A bus (a probe listening) on which ``services`` share the robots and one of them serves
+    ``ROBOT`` (its token, and a subscription to its observations): (endpoint, probe, tokens)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    probe = Probe.listening(endpoint)
+    try:
+        tokens = [probe.session.liveliness().declare_token(keys.service_member(s)) for s in services]
+        tokens.append(probe.session.liveliness().declare_token(keys.alive(ROBOT, "service")))
+        hearing = probe.session.declare_subscriber(keys.observation(ROBOT, "*"), lambda _sample: None)
+        yield endpoint, probe, tokens
+        hearing.undeclare()
+        for token in tokens:
+            token.undeclare()
+    finally:
+        probe.close()
 
 
 async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_until_it_is_handed_the_robot() -> None:
@@ -86,24 +95,51 @@ async def test_commands_of_a_service_that_does_not_serve_the_robot_are_dropped_u
 async def test_a_command_that_comes_before_its_services_handover_is_carried_out_when_the_handover_comes() -> None:
     """The next service takes the robot when the Handover reaches it, and its first command can reach
     the bridge before the same Handover does (they come by different ways): it waits for it."""
-    async with two_services() as (bridge, link, probe, tokens, serving, other):
-        command(probe, "c-serving", serving)
-        await until(lambda: [c["id"] for c in link.commands] == ["c-serving"], 5, "the owner's command")
-        command(probe, "c-next", other, "Speak to")  # before the Handover
-        await until(lambda: bridge.counts["not_owner"] == 1, 5, "the early command seen")
-        assert [c["id"] for c in link.commands] == ["c-serving"]
-        handover = Handover(robot=ROBOT, service=other, previous=serving, turn=1)
-        probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
-        await until(lambda: [c["id"] for c in link.commands] == ["c-serving", "c-next"], 5, "the early one done")
-        # one that comes too late for a Handover is not kept for ever
-        command(probe, "c-stale", serving, "Greet")
-        await until(lambda: bridge.counts["not_owner"] == 2, 5, "the old service's command seen")
-        await asyncio.sleep(0.6)  # past the hold
-        probe.session.put(
-            keys.handover(ROBOT),
-            encode(Handover(robot=ROBOT, service=serving, previous=other, turn=2)),
-            encoding=zenoh.Encoding.APPLICATION_JSON,
-        )
-        await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == serving, 5, "handed back")
-        await asyncio.sleep(0.2)
-        assert [c["id"] for c in link.commands] == ["c-serving", "c-next"]
+    serving = A if owner(ROBOT, (A, B)) == A else B  # once both share
+    other = B if serving == A else A
+    async with services_up((other,)) as (endpoint, probe, tokens):
+        async with bridging(ROBOT, endpoint, connect=True, rate_limit=100.0, burst=100) as (bridge, link):
+            await until(lambda: bridge.owners.members == {other} and bridge.observed, 10, "the service seen")
+            await asyncio.sleep(0.2)
+            tokens.append(probe.session.liveliness().declare_token(keys.service_member(serving)))
+            await until(lambda: bridge.owners.members == {A, B}, 10, "the second service seen")
+            command(probe, "c-finishing", other)  # the turn it had open: obeyed until its Handover
+            await until(lambda: [c["id"] for c in link.commands] == ["c-finishing"], 5, "the turn finished")
+            command(probe, "c-next", serving, "Speak to")  # before the Handover
+            await until(lambda: bridge.counts["not_owner"] == 1, 5, "the early command seen")
+            assert [c["id"] for c in link.commands] == ["c-finishing"]
+            handover = Handover(robot=ROBOT, service=serving, previous=other, turn=1)
+            probe.session.put(keys.handover(ROBOT), encode(handover), encoding=zenoh.Encoding.APPLICATION_JSON)
+            await until(lambda: [c["id"] for c in link.commands] == ["c-finishing", "c-next"], 5, "the early one")
+            # one that comes too late for a Handover is not kept for ever
+            command(probe, "c-stale", other, "Greet")
+            await until(lambda: bridge.counts["not_owner"] == 2, 5, "the old service's command seen")
+            await asyncio.sleep(0.6)  # past the hold
+            probe.session.put(
+                keys.handover(ROBOT),
+                encode(Handover(robot=ROBOT, service=other, previous=serving, turn=2)),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+            )
+            await until(lambda: bridge.owners.owner(ROBOT, time.monotonic()) == other, 5, "handed back")
+            await asyncio.sleep(0.2)
+            assert [c["id"] for c in link.commands] == ["c-finishing", "c-next"]
+
+
+async def test_a_robot_the_bridge_has_had_no_command_for_stays_with_its_service_when_another_joins() -> None:
+    """The bridge starts beside A alone, and B joins before A has sent anything: A finishes the
+    turn it has open (the robot's first) and is obeyed until its Handover, as the services have
+    it. Before, a bridge that had obeyed nobody yet took B for the owner at once and dropped A's
+    first commands."""
+    robot = next(f"r{n}" for n in range(100) if owner(f"r{n}", (A, B)) == B)
+    async with services_up((A,)) as (endpoint, probe, tokens):
+        async with bridging(robot, endpoint, connect=True, rate_limit=100.0, burst=100) as (bridge, link):
+            await until(lambda: bridge.owners.members == {A}, 10, "the service seen")
+            await asyncio.sleep(0.2)
+            tokens.append(probe.session.liveliness().declare_token(keys.service_member(B)))
+            await until(lambda: bridge.owners.members == {A, B}, 10, "the second service seen")
+            body = ActionCommand(
+                id="c-first", robot=robot, turn=1, stratum="distance", action="Call", say="", service=A
+            )
+            probe.session.put(keys.command(robot), encode(body), encoding=zenoh.Encoding.APPLICATION_JSON)
+            await until(lambda: [c["id"] for c in link.commands] == ["c-first"], 5, "the first command carried out")
+            assert bridge.counts["not_owner"] == 0

@@ -110,9 +110,13 @@ async def serving(
 
 
 @contextlib.asynccontextmanager
-async def bridging(robot: str, endpoint: str, **settings: Any) -> AsyncIterator[tuple[Bridge, RecordingLink]]:
+async def bridging(
+    robot: str, endpoint: str, *, connect: bool = False, **settings: Any
+) -> AsyncIterator[tuple[Bridge, RecordingLink]]:
+    """A bridge on ``endpoint``: listening there, or (``connect``) joining a bus already up."""
     link = RecordingLink()
-    bridge = Bridge(BridgeConfig(robot=robot, **settings), peer_config(listen=endpoint), link)
+    zenoh_config = peer_config(connect=endpoint) if connect else peer_config(listen=endpoint)
+    bridge = Bridge(BridgeConfig(robot=robot, **settings), zenoh_config, link)
     task = asyncio.create_task(bridge.run())
     try:
         yield bridge, link

@@ -101,6 +101,18 @@ def test_a_service_killed_just_after_another_joins_loses_no_dialogue(brain) -> N
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
+def test_a_service_that_joins_as_the_people_come_and_then_the_first_dies(brain) -> None:
+    """B starts just before the people come, so A answers many robots' first acts while B joins
+    (their bridges have obeyed nobody yet); then A dies while the people talk, some of them just
+    after their words, before the pat that goes with them, or just as they step away."""
+
+    def events(sim: Sim) -> Events:
+        return [(0.3, "start", B), (5.0 + sim.draw.uniform(0, 2.0), "kill", A)]
+
+    failed = failures(brain, (0.5, 2.0), 16.0, events, lambda sim: None)
+    assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
+
+
 def test_the_simulation_sees_a_lost_act(brain) -> None:
     """The check above can fail: a service that drops what it overhears loses acts when another dies."""
     sim = Sim(brain, ROBOTS, 0)

@@ -74,6 +74,27 @@ def test_a_bridge_learns_who_serves_its_robot_from_what_it_obeys() -> None:
     assert bridge.owner(robot, 1.2) == C
 
 
+def test_a_bridge_that_found_the_members_keeps_its_robot_with_their_service_across_a_change() -> None:
+    """A bridge that asked on starting who shares (``found``) needs no command to know who serves
+    its robot: when another service joins, the robot stays with the one serving it until that one
+    hands it over, as the services have it. Its first command after the change is obeyed."""
+    robot = next(r for r in ROBOTS if owner(r, (A,)) == A and owner(r, (A, B)) == B)
+    bridge = Owners(assume_before=False, left_grace=0.0)
+    bridge.found([A])
+    bridge.assume_before = True
+    assert not bridge.token(A, "shared", True, 0.1)  # the token found, arriving afterwards: no change
+    assert bridge.owner(robot, 0.2) == A
+    assert bridge.token(B, "shared", True, 1.0)
+    assert bridge.owner(robot, 1.1) == A  # not B: A has not handed it over
+    bridge.handed_over(robot, A, B)
+    assert bridge.owner(robot, 1.2) == B
+    # Found together, two members are no change either: neither is guessed the other's predecessor.
+    both = Owners(assume_before=False, left_grace=0.0)
+    both.found([A, B], leaving=[C])
+    both.assume_before = True
+    assert both.members == {A, B} and all(both.owner(r, 0.0) == owner(r, (A, B)) for r in ROBOTS)
+
+
 def test_a_service_never_guesses_itself_the_owner_of_a_robot_it_was_never_handed() -> None:
     """B joined beside A, then C beside both, before A handed B anything: the robot B would have had
     among A and B is still A's, and A's hand-over of it to C is heeded."""
