@@ -306,6 +306,11 @@ class Fleet:
         self._owners_changed()
         return True
 
+    def found_members(self, found_keys: Iterable[str]) -> None:
+        """The services' sharing and leaving tokens alive as the view starts (``Owners.found``)."""
+        self.owners.found(found_keys)
+        self._owners_changed()
+
     def _owners_changed(self) -> None:
         for view in self.robots.values():
             view.version += 1  # its summary names its owner

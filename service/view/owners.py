@@ -71,7 +71,8 @@ class Owners:
     def __init__(self, counters: dict[str, int]) -> None:
         self.counters = counters
         counters.setdefault("services_refused", 0)
-        #: The rule itself, fed as a bridge feeds it: a service's token found on starting is no change of hands.
+        #: The rule itself, fed as a bridge feeds it: a service's token found on starting is no change of
+        #: hands; once asked which tokens are alive (``found``), a change keeps a robot with its service.
         self.rule = ownership.Owners(assume_before=False, left_grace=0.0)
         #: The services holding a sharing token (``pepper/@service/{id}/shared``), at most ``MAX_SERVICES``.
         self.sharing: set[str] = set()
@@ -114,6 +115,26 @@ class Owners:
             # One that still shares stays leaving (its session closing token by token), as the rule has it.
         self.version += 1
         return True
+
+    def found(self, found_keys: Iterable[str]) -> None:
+        """The sharing and leaving tokens alive as the view starts (a liveliness query, as a bridge
+        asks): the services as they stand, not a change of hands, within the same bounds as ``on_member``."""
+        for key in found_keys:
+            token = keys.service_token(key)
+            if token is None:
+                self.counters["unexpected_keys"] += 1
+                continue
+            service, kind = token
+            held = self.sharing if kind == "shared" else self.leaving
+            if service in held:
+                continue
+            if len(service) > MAX_SERVICE_ID or len(held) >= MAX_SERVICES:
+                self.counters["services_refused"] += 1
+                continue
+            held.add(service)
+        self.rule.found(self.sharing, self.leaving)
+        self.rule.assume_before = True
+        self.version += 1
 
     def on_handover(self, robot: str, handover: Handover, now: float) -> None:
         """``handover.previous`` handed ``robot`` to ``handover.service``: the new one has it from now on."""

@@ -142,6 +142,7 @@ class View:
             # The services sharing the robots, and those leaving: who serves each robot follows from them (``owners``).
             bus.watch_liveliness(keys.service_member("*"))
             bus.watch_liveliness(keys.service_leaving("*"))
+            await self._find_members(bus)
             runner = web.AppRunner(
                 self._app(), access_log=None, handle_signals=False, logger=ServerLog(self._throttled, self.refused)
             )
@@ -184,6 +185,15 @@ class View:
             with anyio.CancelScope(shield=True):
                 await anyio.to_thread.run_sync(portal.call, portal.stop, True)
                 await anyio.to_thread.run_sync(portal_cm.__exit__, None, None, None)
+
+    async def _find_members(self, bus: Bus) -> None:
+        """Which services share the robots as the view starts, asked once as a bridge asks: their
+        tokens, arriving one by one afterwards, are no change of hands (unanswered: learnt as they come)."""
+        found = [await bus.tokens_now(pattern) for pattern in (keys.service_member("*"), keys.service_leaving("*"))]
+        if any(keys_found is None for keys_found in found):
+            log.warning("no answer to which services share the robots: owners are learnt from their commands")
+            return
+        self.fleet.found_members(key for keys_found in found for key in keys_found or ())
 
     async def _consume(self, bus: Bus) -> None:
         fleet = self.fleet

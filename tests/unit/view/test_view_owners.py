@@ -236,3 +236,19 @@ def test_a_command_that_overtakes_its_senders_token_still_tells_who_serves_the_r
     fleet.on_member(keys.service_member(B), True, now=1.1)
     fleet.on_member(keys.service_member(A), True, now=2.0)
     assert fleet.detail(fleet.robots[robot])["owner"] == B  # finishing its turn
+
+
+def test_a_view_that_found_the_sharing_services_shows_a_robot_with_its_service_while_another_joins() -> None:
+    """Asked on starting which services share (as a bridge asks), the view knows whom a robot is
+    with before it has seen a command for it: when another service joins, the robot is shown with
+    the one finishing its turn until that one hands it over, as the bridge obeys them."""
+    robot = next(f"r{i}" for i in range(100) if owner(f"r{i}", [A]) == A and owner(f"r{i}", [A, B]) == B)
+    fleet = Fleet()
+    serving(fleet, robot)
+    fleet.found_members([keys.service_member(A), "pepper/@service/x/elsewhere"])
+    assert fleet.counters["unexpected_keys"] == 1
+    assert not fleet.on_member(keys.service_member(A), True, now=1.0)  # the token found, arriving now
+    assert fleet.on_member(keys.service_member(B), True, now=2.0)
+    assert fleet.summaries([robot], now=2.5)[0]["owner"] == A
+    fleet.on_sample(keys.handover(robot), encode(Handover(robot=robot, service=B, previous=A, turn=1)), now=2.6)
+    assert fleet.summaries([robot], now=2.7)[0]["owner"] == B
