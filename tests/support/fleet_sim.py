@@ -196,9 +196,11 @@ class Sim:
         return self._order
 
     def _to_services(self, sender: str, item: Item, lane: str, extra: float = 0.0) -> None:
-        for zid, service in self.services.items():
-            if zid != sender and service.state != "closed":
-                self._send(sender, zid, item, lane, extra)
+        # The sender's own subscriptions too: zenoh delivers a session's publications and tokens
+        # to the session itself (a service sees its own snapshots, hand-overs and tokens come back).
+        for service in self.services.values():
+            if service.state != "closed":
+                self._send(sender, service.zid, item, lane, extra)
 
     def _declare(self, sender: str, key: str, alive: bool, extra: float = 0.0) -> None:
         if keys.service_token(key) is not None:
