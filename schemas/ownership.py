@@ -103,6 +103,9 @@ class Owners:
         self._current: OrderedDict[str, str] = OrderedDict()
         self._left: dict[str, float] = {}  # services gone after their leaving token → when
         self._named: dict[str, float] = {}  # services handed a robot before their token came → when
+        #: Services whose sharing token went, the latest ``OWNERS_REMEMBERED``: a hand-over to one of
+        #: them is void until its token comes again (a zenoh id is a session's, unless configured).
+        self._gone: OrderedDict[str, None] = OrderedDict()
         self._unknown_until = float("-inf")
         #: The others this one joined beside (None: not known), and since when none of them shares.
         self._joined_beside: frozenset[str] | None = frozenset()
@@ -117,10 +120,14 @@ class Owners:
             self._named.pop(service, None)
             if alive:
                 self._shared.add(service)
+                self._gone.pop(service, None)
                 if service != self.me:
                     self._alone_since = float("inf")  # another shares after all
             else:  # gone: a service that left never comes back under the same id
                 self._shared.discard(service)
+                self._gone[service] = None
+                if len(self._gone) > OWNERS_REMEMBERED:
+                    self._gone.popitem(last=False)
                 if self._joined_beside and not self._shared - {self.me}:
                     self._alone_since = min(self._alone_since, now)
                 if service in self._leaving:
@@ -199,10 +206,13 @@ class Owners:
             current.popitem(last=False)
 
     def handed_over(self, robot: str, previous: str, service: str, now: float | None = None) -> None:
-        """``previous`` gave ``robot`` to ``service`` (a ``Handover``); from one that did not serve it, ignored.
+        """``previous`` gave ``robot`` to ``service`` (a ``Handover``); from one that did not serve it, or to
+        one whose sharing token went and has not come again (``previous`` saw it late), ignored.
 
         A hand-over and the sharing token of the service it names come by different ways: until
         that token comes (``wait`` seconds after ``now`` at most) the robot is that service's."""
+        if service in self._gone:
+            return
         current = self._current.get(robot)
         if current is None and self.assume_before:
             current = self._guess(robot)

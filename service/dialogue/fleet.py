@@ -251,7 +251,9 @@ class Fleet(FleetReports, Sharing):
             if robot_id in self._last_input:
                 self._last_input[robot_id] = now
             return robot
-        if self.share and not self.owns(robot_id, now):
+        if self.share and (self._leaving or not self.owns(robot_id, now)):
+            # Leaving, it takes no robot: not even one it let go itself (the last to share, it hands
+            # nothing over), which the rule still gives it while its tokens stand.
             if keep is None or not self._wait_for_handover(robot_id, *keep, now, out):
                 self.refused["not_served"] += 1  # another service's robot
             return None

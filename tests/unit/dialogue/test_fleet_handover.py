@@ -131,6 +131,18 @@ def test_a_service_that_stops_hands_everything_over_and_the_other_takes_each_rob
     assert sorted(a.robots) == sorted(ROBOTS) and a.taken_over == len(mine)
 
 
+def test_the_last_service_to_share_that_stops_lets_its_robots_go_and_takes_none_back(brain) -> None:
+    """A stops with nobody else sharing (a service starting beside it not seen yet): it lets every
+    robot go, and a robot's next reading does not make it serve that robot again while its tokens
+    stand, so it is gone at once (it used to serve and command robots it had let go, against a bridge
+    that obeys the next service, and stay for the hand-over wait)."""
+    a = fleet(brain, A)
+    out = a.leave(1.0)
+    assert Hold(keys.service_leaving(A)) in out and a.gone
+    out = a.handle([reading(MOVING, "distance", {"band": "far"}, STAMP0 + 1.1, 1)], 1.1)
+    assert a.gone and MOVING not in a.robots and commands(out, MOVING) == []
+
+
 def test_robots_a_hung_service_never_hands_over_are_taken_when_the_wait_is_over(brain) -> None:
     b = fleet(brain, B)
     assert sorted(b.robots) == sorted(ROBOTS)

@@ -113,6 +113,18 @@ def test_a_service_that_joins_as_the_people_come_and_then_the_first_dies(brain) 
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
+def test_a_service_that_stops_just_as_another_starts(brain) -> None:
+    """B starts as the people come, and A stops cleanly before or just after B's sharing token
+    reaches it: A lets go what it cannot hand over, B takes every robot, from the snapshots A
+    published, once A is gone."""
+
+    def events(sim: Sim) -> Events:
+        return [(0.3, "start", B), (0.5 + sim.draw.uniform(0, 2.5), "stop", A)]
+
+    failed = failures(brain, (0.5, 2.5), 16.0, events, lambda sim: None)
+    assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
+
+
 def test_the_simulation_sees_a_lost_act(brain) -> None:
     """The check above can fail: a service that drops what it overhears loses acts when another dies."""
     sim = Sim(brain, ROBOTS, 0)

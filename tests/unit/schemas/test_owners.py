@@ -190,3 +190,19 @@ def test_a_joining_service_that_does_not_know_whom_it_joined_waits_it_all_out() 
     owners.token(A, "shared", False, 0.5)
     owners.token(C, "shared", True, 0.6)  # another newcomer, started with B
     assert all(owners.owner(r, 0.5 + ALONE_GRACE) is None for r in ROBOTS)
+
+
+def test_a_handover_to_a_service_whose_token_went_is_void() -> None:
+    """B saw A's sharing token late, after A had stopped, and handed it a robot: a bridge that
+    has seen A's token go does not wait for A (a zenoh id never comes back), it obeys the next
+    owner at once, the one that handed the robot over and takes it back."""
+    robot = next(r for r in ROBOTS if owner(r, (A, B)) == A)
+    bridge = Owners(assume_before=False, left_grace=0.0)
+    bridge.found([B])
+    bridge.assume_before = True
+    bridge.serving(robot, B)  # it obeyed B
+    bridge.token(A, "shared", True, 1.0)
+    bridge.token(A, "leaving", True, 1.01)
+    bridge.token(A, "shared", False, 1.02)
+    bridge.handed_over(robot, B, A, 1.05)
+    assert bridge.owner(robot, 1.06) == B
