@@ -259,7 +259,7 @@ def test_a_robot_id_nobody_serves_is_said_with_what_is_served(tmp_path: Path) ->
 def test_with_services_sharing_the_robots_only_the_one_serving_it_is_obeyed(
     rig: tuple[Probe, Process, Process],
 ) -> None:
-    from pepper_pomdp.schemas.ownership import owner
+    from pepper_pomdp.schemas.ownership import HANDOVER_WAIT, owner
 
     probe, _pepper, bridge = rig
     services = ["a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0a0", "b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1b1"]
@@ -269,7 +269,10 @@ def test_with_services_sharing_the_robots_only_the_one_serving_it_is_obeyed(
     other = next(s for s in services if s != serving)
     probe.service_token("r1")
     bridge.wait_line(lambda line: "dialogue service is up" in line, 10, what="the service seen")
-    time.sleep(0.3)
+    # The services came after the bridge started: a change of hands, which it follows as they do
+    # (the robot stays with the one before the change until its hand-over). Once that is over,
+    # only the service the rule gives the robot is obeyed.
+    time.sleep(HANDOVER_WAIT + 0.3)
     send(probe, command(1, service=other))
     bridge.wait_line(lambda line: "does not serve this robot" in line, 5, what="the command dropped")
     send(probe, command(2, service=serving))
