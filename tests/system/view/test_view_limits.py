@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -126,8 +127,13 @@ def test_the_metrics_take_credentials_and_limit_wrong_ones(tmp_path: Path) -> No
         assert get(url)[0] == 401
         status, body = get(url, "prometheus", "scrape-me")
         assert status == 200 and b"pepper_pomdp_robots" in body
+        started = time.monotonic()
         statuses = [get(url, "prometheus", f"guess{n}")[0] for n in range(300)]
-        assert statuses[:5] == [401] * 5 and set(statuses[5:]) == {429}
+        took = time.monotonic() - started
+        # Five wrong ones, then 429 for 1 s, doubling with each wrong one checked after it: only a
+        # loaded machine, taking more than a second over the rest, sees one of them checked again.
+        assert statuses[:5] == [401] * 5 and statuses[5] == 429 and set(statuses[5:]) <= {401, 429}
+        assert statuses[5:].count(401) <= max(0, math.floor(math.log2(took))) + 1, (took, statuses.count(401))
         assert get(url, "prometheus", "scrape-me")[0] == 429  # that address waits
         assert not any("Traceback" in line for line in service.lines)
     finally:
