@@ -108,6 +108,7 @@ lags = []
 early = [0]  # answers to the warm-up, counted for the commands the service made
 duplicated = [0]
 TURN = re.compile(rb'"turn":\\s*(\\d+)')
+STAMP = re.compile(rb'"stamp":\\s*([0-9.eE+-]+)')
 def receive(handler):
     try:
         while True:
@@ -118,13 +119,15 @@ def receive(handler):
             if not name.startswith(prefix) or not name[len(prefix):].isdigit():
                 continue  # another robot's
             r = int(name[len(prefix):])
-            turn = TURN.search(sample.payload.to_bytes())
+            payload = sample.payload.to_bytes()
+            turn = TURN.search(payload)
             if turn is not None:
                 if turn[1] in turns[r]:
                     duplicated[0] += 1  # a second command for a turn: matched to nothing
                     continue
                 turns[r].add(turn[1])
-            if now < start:
+            made = STAMP.search(payload)  # when the service made it: late on a busy host, it is still the warm-up's
+            if now < start or made is not None and float(made[1]) < start:
                 early[0] += 1  # an answer to the warm-up
                 continue
             i = counts[r] * robots + r
