@@ -73,9 +73,9 @@ class Hearing:
                 await self._adopt(bus, catalogue)
             await anyio.sleep(_CATALOGUE_GAP_S)
 
-    def _first_usable(self, replies: list[tuple[str, bytes]]) -> Catalogue | None:
+    def _first_usable(self, replies: list[tuple[str, bytes, str | None]]) -> Catalogue | None:
         """The first reply that is this robot's, small enough, valid and true to its version."""
-        for key, payload in replies:
+        for key, payload, _service in replies:
             if key != keys.catalogue(self.robot):
                 continue
             if len(payload) > MAX_CATALOGUE_BYTES:

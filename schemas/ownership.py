@@ -116,6 +116,7 @@ class Owners:
 
     def token(self, service: str, kind: str, alive: bool, now: float) -> bool:
         """A ``shared`` or ``leaving`` token of ``service`` came or went; True when the members changed."""
+        adopted = False
         if kind == "shared":
             self._named.pop(service, None)
             if alive:
@@ -130,6 +131,9 @@ class Owners:
                     self._gone.popitem(last=False)
                 if self._joined_beside and not self._shared - {self.me}:
                     self._alone_since = min(self._alone_since, now)
+                # Its robots are the others' now: unless a hand-over of theirs is still on its way
+                # (it left, and its grace is not over), they are adopted by their next owner.
+                adopted = service not in self._leaving or self.left_grace <= 0
                 if service in self._leaving:
                     self._leaving.discard(service)
                     self.forget_left(now)
@@ -139,11 +143,25 @@ class Owners:
             self._leaving.add(service)
         # A leaving token that goes while its sharing token stays is a session closing token by token.
         members = frozenset(self._shared - self._leaving)
+        if adopted:
+            self._adopted(service, members)
         if members == self.members:
             return False
         self._before, self.members, self.changed_at = self.members, members, now
         self._next = {}
         return True
+
+    def _adopted(self, gone: str, members: frozenset[str]) -> None:
+        """The robots ``gone`` served are served by the members that adopt them, from now on: so that
+        when another service joins before they have acted, they stay with their adopter until it hands
+        them over, not with a service that no longer exists (and so at once with the newcomer)."""
+        current = self._current
+        for robot in [r for r, s in current.items() if s == gone]:
+            adopter = owner(robot, members)
+            if adopter is None:
+                del current[robot]
+            else:
+                current[robot] = adopter
 
     def found(self, shared: Iterable[str], leaving: Iterable[str] = ()) -> None:
         """The tokens alive when this one started (asked with a liveliness query): the members as

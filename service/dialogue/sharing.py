@@ -282,19 +282,25 @@ class Sharing:
         if self._fetched:
             self._fetched.pop(robot_id, None)  # what the bus brings is newer
 
-    def keep_fetched(self, replies: Iterable[tuple[str, bytes]]) -> int:
+    def keep_fetched(self, replies: Iterable[tuple[str, bytes, str | None]]) -> int:
         """Joining: the last snapshots the other services give of the robots they serve (replies to
-        ``pepper/*/state/belief``), kept until that robot's next one comes on the bus. So a robot
-        whose service dies before its next turn continues from its belief, not from b0, on the one
-        taking it over. Replies of robots this service serves, or with a key that names no robot,
-        are left out; how many were kept."""
+        ``pepper/*/state/belief``: key, snapshot, the id of the service that answered), kept until
+        that robot's next one comes on the bus. So a robot whose service dies before its next turn
+        continues from its belief, not from b0, on the one taking it over; and who answered serves
+        that robot, so that when it dies within this one's joining wait, its robots are adopted at
+        once rather than once the wait is over. Replies of robots this service serves, or with a key
+        that names no robot, are left out; how many were kept."""
         kept = 0
-        for key, payload in replies:
+        for key, payload, service in replies:
             try:
                 robot_id = keys.parse(key).robot
             except ValueError:
                 continue
-            if robot_id in self.robots or robot_id in self._snapshots:
+            if robot_id in self.robots:
+                continue
+            if service is not None and service != self._service_id:
+                self.owners.serving(robot_id, service)
+            if robot_id in self._snapshots:
                 continue
             self._fetched[robot_id] = payload
             kept += 1

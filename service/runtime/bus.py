@@ -415,16 +415,17 @@ class Bus(Generic[T]):
             finally:
                 query.drop()
 
-    def fetch(self, key_expr: str, timeout: float) -> list[tuple[str, bytes]]:
-        """Every reply of every queryable matching ``key_expr`` (key, payload), within ``timeout`` s,
-        none merged with another (two replies on one key both come). Blocks: call it from a worker
-        thread. Error replies, and payloads over ``max_payload``, are left out."""
+    def fetch(self, key_expr: str, timeout: float) -> list[tuple[str, bytes, str | None]]:
+        """Every reply of every queryable matching ``key_expr`` (key, payload, the zenoh id of the
+        session that answered it, None if not known), within ``timeout`` s, none merged with another
+        (two replies on one key both come). Blocks: call it from a worker thread. Error replies, and
+        payloads over ``max_payload``, are left out."""
         replies = self._open().get(
             key_expr, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout
         )
         limit = self.max_payload
         return [
-            (str(r.ok.key_expr), r.ok.payload.to_bytes())
+            (str(r.ok.key_expr), r.ok.payload.to_bytes(), None if r.replier_id is None else str(r.replier_id.zid))
             for r in replies
             if r.ok is not None and (limit is None or len(r.ok.payload) <= limit)
         ]

@@ -161,7 +161,7 @@ class Sim:
         members = [s.zid for s in self.services.values() if key_of(s) in s.tokens and s is not service]
         if members:  # the others' robots' last snapshots, asked for before it starts (``app``)
             replies = [
-                (keys.belief(snapshot.robot), encode(snapshot))
+                (keys.belief(snapshot.robot), encode(snapshot), s.zid)
                 for s in self.services.values()
                 if s.zid in members
                 for snapshot in s.fleet.served_snapshots()

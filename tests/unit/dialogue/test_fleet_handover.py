@@ -204,15 +204,18 @@ def test_a_robot_of_a_service_that_dies_just_after_another_joins_continues_from_
     b = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0, new_id=CommandIds(B[:4]),
               limits=config.limits, share=True)  # fmt: skip
     if fetched:
-        replies = [(keys.belief(s.robot), encode(s)) for s in a.served_snapshots()]
-        assert b.keep_fetched([*replies, ("pepper/not a robot/state/belief", b"{}")]) == len(replies)
+        replies = [(keys.belief(s.robot), encode(s), A) for s in a.served_snapshots()]
+        assert b.keep_fetched([*replies, ("pepper/not a robot/state/belief", b"{}", A)]) == len(replies)
     b.start(3.0, service_id=B, members=(A,))
     b.handle(bus(a.handle([member(B)], 3.1)), 3.2)  # A hands over what B gets now; it keeps ``staying``
     assert staying not in b.robots
     b.handle([member(A, alive=False)], 3.5)  # A is killed, within B's joining wait
-    assert staying not in b.robots and b.next_deadline() == pytest.approx(3.5 + ALONE_GRACE)
-    b.tick(3.5 + ALONE_GRACE)
-    assert staying in b.robots  # taken: nobody else is left to serve it
+    if fetched:  # A answered for it: B knows it was A's, and adopts it at once
+        assert staying in b.robots
+    else:  # nobody said whose it was: B waits until none of those it joined is left
+        assert staying not in b.robots and b.next_deadline() == pytest.approx(3.5 + ALONE_GRACE)
+        b.tick(3.5 + ALONE_GRACE)
+        assert staying in b.robots  # taken: nobody else is left to serve it
     out = b.handle([reading(staying, "speech", {"text": "hello"}, t + 4.0, 3)], 4.0)
     out += b.tick(6.0)
     if fetched:

@@ -125,6 +125,20 @@ def test_a_service_that_stops_just_as_another_starts(brain) -> None:
     assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
 
 
+def test_a_service_dies_within_the_joining_wait_of_a_third(brain) -> None:
+    """A and B share; C starts while the people talk, and A dies within C's three-second joining
+    wait: C knows from the snapshots it asked for which robots were A's and adopts those the rule
+    gives it at once; the bridges keep each robot B adopts with B until B hands it over to C, not
+    with the dead service (and so at once with C)."""
+
+    def events(sim: Sim) -> Events:
+        dies = 4.5 + sim.draw.uniform(0, 2)
+        return [(0.3, "start", B), (dies - 0.6 - sim.draw.uniform(0, 2.4), "start", C), (dies, "kill", A)]
+
+    failed = failures(brain, (0.5, 2.5), 16.0, events, lambda sim: None)
+    assert not failed, f"dialogues that differ from one service's, by draw: {failed}"
+
+
 def test_the_simulation_sees_a_lost_act(brain) -> None:
     """The check above can fail: a service that drops what it overhears loses acts when another dies."""
     sim = Sim(brain, ROBOTS, 0)

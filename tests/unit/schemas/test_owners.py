@@ -206,3 +206,20 @@ def test_a_handover_to_a_service_whose_token_went_is_void() -> None:
     bridge.token(A, "shared", False, 1.02)
     bridge.handed_over(robot, B, A, 1.05)
     assert bridge.owner(robot, 1.06) == B
+
+
+def test_a_robot_adopted_from_a_dead_service_stays_with_its_adopter_when_another_joins() -> None:
+    """A dies; B adopts the robot and has not commanded it yet when C joins and the rule gives the
+    robot to C: it stays with B, finishing its turn, until B hands it over. It used to stay with A,
+    which no longer exists, and so go to C at once while B still served it."""
+    robot = next(r for r in ROBOTS if owner(r, (A, B)) == A and owner(r, (B, C)) == C)
+    bridge = Owners(assume_before=False, left_grace=0.0)
+    bridge.found([A, B])
+    bridge.assume_before = True
+    bridge.serving(robot, A)  # it obeyed A
+    bridge.token(A, "shared", False, 1.0)
+    assert bridge.owner(robot, 1.1) == B
+    bridge.token(C, "shared", True, 2.0)
+    assert bridge.owner(robot, 2.1) == B
+    bridge.handed_over(robot, B, C, 2.5)
+    assert bridge.owner(robot, 2.6) == C
