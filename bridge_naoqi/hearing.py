@@ -18,7 +18,7 @@ import anyio
 import msgspec
 
 from pepper_pomdp.bridge_naoqi.robot.link import RobotLink
-from pepper_pomdp.runtime.bus import Bus
+from pepper_pomdp.runtime.bus import Bus, Fetched
 from pepper_pomdp.schemas import BridgeHealth, Catalogue, decoder_for, encode, keys
 
 from .catalogue import MAX_REPORTED, Catalogues, InUse, verified
@@ -73,9 +73,9 @@ class Hearing:
                 await self._adopt(bus, catalogue)
             await anyio.sleep(_CATALOGUE_GAP_S)
 
-    def _first_usable(self, replies: list[tuple[str, bytes, str | None]]) -> Catalogue | None:
+    def _first_usable(self, replies: list[Fetched]) -> Catalogue | None:
         """The first reply that is this robot's, small enough, valid and true to its version."""
-        for key, payload, _service in replies:
+        for key, payload, _service, _attachment in replies:
             if key != keys.catalogue(self.robot):
                 continue
             if len(payload) > MAX_CATALOGUE_BYTES:

@@ -80,6 +80,8 @@ INLINE_IDLE_GAP = 0.0002
 #: Seconds the services already sharing the robots are asked for at start (the query is bounded:
 #: a liveliness query was seen to hang inside zenoh).
 MEMBERS_QUERY_TIMEOUT = 1.0
+#: The attachment of a snapshot given to a joining service that its robot's service did not give.
+HEARD = b"heard"
 #: Seconds a service joining others waits for their robots' last belief snapshots.
 SNAPSHOTS_QUERY_TIMEOUT = 1.0
 #: Seconds a sharing service waits between subscribing and showing it shares (see ``run``).
@@ -285,25 +287,29 @@ class DialogueService:
                 bus.fetch, keys.belief("*"), SNAPSHOTS_QUERY_TIMEOUT, abandon_on_cancel=True
             )
             with self._state:
-                kept = self.fleet.keep_fetched(replies)
+                kept = self.fleet.keep_fetched(
+                    (key, payload, None if note == HEARD else replier) for key, payload, replier, note in replies
+                )
             log.info("belief snapshots fetched from the services sharing the robots", snapshots=kept)
             return
         log.warning("no answer in time with the other services' belief snapshots: a take-over may start from b0")
 
-    def _snapshot_replies(self, key: str) -> list[tuple[str, bytes]]:
-        """The replies to a query of belief snapshots on ``key`` (the bus's answering thread): the last
-        one of each robot served that it covers, for a service that joins."""
+    def _snapshot_replies(self, key: str) -> list[tuple[str, bytes] | tuple[str, bytes, bytes]]:
+        """The replies to a query of belief snapshots on ``key`` (the bus's answering thread), for a
+        service that joins: the last one of each robot served that it covers, and, marked ``HEARD``
+        (they say nothing of who serves the robot), the last one heard of each other robot."""
         try:
             asked = zenoh.KeyExpr(key)
         except Exception:  # not a key expression zenoh takes: nothing to say
             return []
         with self._state:
-            snapshots = self.fleet.served_snapshots()
-        return [
-            (belief_key, encode(snapshot))
-            for snapshot in snapshots
-            if asked.intersects(zenoh.KeyExpr(belief_key := keys.belief(snapshot.robot)))
+            served = [(keys.belief(s.robot), encode(s)) for s in self.fleet.served_snapshots()]
+            heard = [(keys.belief(robot), payload) for robot, payload in self.fleet.heard_snapshots()]
+        replies: list[tuple[str, bytes] | tuple[str, bytes, bytes]] = [
+            (belief_key, payload) for belief_key, payload in served if asked.intersects(zenoh.KeyExpr(belief_key))
         ]
+        replies += [(k, payload, HEARD) for k, payload in heard if asked.intersects(zenoh.KeyExpr(k))]
+        return replies
 
     def _serve_catalogue(self, bus: Bus[Inbound]) -> None:
         """A queryable for the catalogue of every robot served, and one put of it now."""

@@ -67,6 +67,16 @@ OVERHEARD_REMEMBERED = 4096
 TOKEN_LINGER = 1.0
 
 
+class _Stamped(msgspec.Struct):
+    """What tells two snapshots of one robot apart: the later one is newer."""
+
+    stamp: float | None = None
+    turn: int = 0
+
+
+_STAMPED = msgspec.json.Decoder(_Stamped)
+
+
 class _Item(Protocol):
     @property
     def kind(self) -> str: ...
@@ -283,14 +293,18 @@ class Sharing:
             self._fetched.pop(robot_id, None)  # what the bus brings is newer
 
     def keep_fetched(self, replies: Iterable[tuple[str, bytes, str | None]]) -> int:
-        """Joining: the last snapshots the other services give of the robots they serve (replies to
-        ``pepper/*/state/belief``: key, snapshot, the id of the service that answered), kept until
-        that robot's next one comes on the bus. So a robot whose service dies before its next turn
-        continues from its belief, not from b0, on the one taking it over; and who answered serves
-        that robot, so that when it dies within this one's joining wait, its robots are adopted at
-        once rather than once the wait is over. Replies of robots this service serves, or with a key
-        that names no robot, are left out; how many were kept."""
-        kept = 0
+        """Joining: the last snapshots the other services give of the robots (replies to
+        ``pepper/*/state/belief``: key, snapshot, and the id of the service that answered when it
+        serves that robot, None when it only heard the snapshot on the bus), kept until that robot's
+        next one comes on the bus. So a robot whose service dies before its next turn continues from
+        its belief, not from b0, on the one taking it over, even when its service died before it
+        could answer; and who answered for a robot serves it, so that when it dies within this one's
+        joining wait, its robots are adopted at once rather than once the wait is over. A snapshot
+        from the robot's service wins over heard ones, and of those the latest wins. Replies of
+        robots this service serves, or with a key that names no robot, are left out; how many robots
+        had a snapshot kept."""
+        served: dict[str, bytes] = {}
+        heard: dict[str, tuple[tuple[float, int], bytes]] = {}
         for key, payload, service in replies:
             try:
                 robot_id = keys.parse(key).robot
@@ -298,8 +312,20 @@ class Sharing:
                 continue
             if robot_id in self.robots:
                 continue
-            if service is not None and service != self._service_id:
-                self.owners.serving(robot_id, service)
+            if service is not None:
+                if service != self._service_id:
+                    self.owners.serving(robot_id, service)
+                served[robot_id] = payload
+                continue
+            try:
+                stamped = _STAMPED.decode(payload)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                continue  # refused when it is restored anyway
+            order = (stamped.stamp or 0.0, stamped.turn)
+            if robot_id not in heard or order > heard[robot_id][0]:
+                heard[robot_id] = (order, payload)
+        kept = 0
+        for robot_id, payload in [*served.items(), *((r, p) for r, (_s, p) in heard.items() if r not in served)]:
             if robot_id in self._snapshots:
                 continue
             self._fetched[robot_id] = payload
@@ -308,6 +334,11 @@ class Sharing:
             if len(self._fetched) > SNAPSHOTS_REMEMBERED:
                 del self._fetched[next(iter(self._fetched))]
         return kept
+
+    def heard_snapshots(self) -> list[tuple[str, bytes]]:
+        """The last snapshot heard on the bus of each robot not served here: (robot, payload), what a
+        joining service is also given, for a robot whose service died before it could answer."""
+        return [(robot_id, payload) for robot_id, payload in self._snapshots.items() if robot_id not in self.robots]
 
     def served_snapshots(self) -> list[BeliefSnapshot]:
         """The last snapshot of each robot served that has had a turn: what a joining service asks for."""

@@ -28,7 +28,7 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Generic, TypeVar
 
 import anyio
@@ -53,7 +53,10 @@ DRAIN_LIMIT = 1 << 16
 QUERY_BACKLOG = 256
 
 #: What answers a query: the (key, payload) replies for the query's key expression (may be none).
-Responder = Callable[[str], list[tuple[str, bytes]]]
+#: The replies to a query: (key, payload), or (key, payload, attachment) where a reply says more.
+Responder = Callable[[str], Sequence[tuple[str, bytes] | tuple[str, bytes, bytes]]]
+#: A reply fetched: (key, payload, the zenoh id of the session that answered it or None, its attachment or None).
+Fetched = tuple[str, bytes, str | None, bytes | None]
 
 
 class Inbound(msgspec.Struct, frozen=True):
@@ -408,24 +411,33 @@ class Bus(Generic[T]):
                 return
             query, respond = item
             try:
-                for key, payload in respond(str(query.key_expr)):
-                    query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                for key, payload, *attachment in respond(str(query.key_expr)):
+                    query.reply(
+                        key,
+                        payload,
+                        encoding=zenoh.Encoding.APPLICATION_JSON,
+                        attachment=attachment[0] if attachment else None,
+                    )
             except Exception:  # a bug, or a session closing under the reply: the next query is answered
                 log.exception("internal error while answering a query", key=str(query.key_expr)[:120])
             finally:
                 query.drop()
 
-    def fetch(self, key_expr: str, timeout: float) -> list[tuple[str, bytes, str | None]]:
-        """Every reply of every queryable matching ``key_expr`` (key, payload, the zenoh id of the
-        session that answered it, None if not known), within ``timeout`` s, none merged with another
-        (two replies on one key both come). Blocks: call it from a worker thread. Error replies, and
-        payloads over ``max_payload``, are left out."""
+    def fetch(self, key_expr: str, timeout: float) -> list[Fetched]:
+        """Every reply of every queryable matching ``key_expr`` (``Fetched``), within ``timeout`` s,
+        none merged with another (two replies on one key both come). Blocks: call it from a worker
+        thread. Error replies, and payloads over ``max_payload``, are left out."""
         replies = self._open().get(
             key_expr, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout
         )
         limit = self.max_payload
         return [
-            (str(r.ok.key_expr), r.ok.payload.to_bytes(), None if r.replier_id is None else str(r.replier_id.zid))
+            (
+                str(r.ok.key_expr),
+                r.ok.payload.to_bytes(),
+                None if r.replier_id is None else str(r.replier_id.zid),
+                None if r.ok.attachment is None else r.ok.attachment.to_bytes(),
+            )
             for r in replies
             if r.ok is not None and (limit is None or len(r.ok.payload) <= limit)
         ]

@@ -160,11 +160,14 @@ class Sim:
         self._declare(service.zid, key, True)
         members = [s.zid for s in self.services.values() if key_of(s) in s.tokens and s is not service]
         if members:  # the others' robots' last snapshots, asked for before it starts (``app``)
-            replies = [
+            answering = [s for s in self.services.values() if s.zid in members]
+            replies: list[tuple[str, bytes, str | None]] = [
                 (keys.belief(snapshot.robot), encode(snapshot), s.zid)
-                for s in self.services.values()
-                if s.zid in members
+                for s in answering
                 for snapshot in s.fleet.served_snapshots()
+            ]
+            replies += [
+                (keys.belief(robot), payload, None) for s in answering for robot, payload in s.fleet.heard_snapshots()
             ]
             service.fleet.keep_fetched(replies)
         service.state = "sharing"

@@ -226,6 +226,39 @@ def test_a_robot_of_a_service_that_dies_just_after_another_joins_continues_from_
         assert commands(out, staying) == []
 
 
+def test_a_snapshot_heard_by_another_continues_a_robot_whose_service_died_before_it_could_answer(brain) -> None:
+    """A served a robot and died as C joined beside B; B only heard that robot's snapshots. Given
+    them (marked heard: they say nothing of who serves it), C continues the robot's dialogue from
+    the latest, not from b0; a snapshot from the robot's own service would win over them."""
+    c_id = "c2" * 16
+    staying = next(r for r in ROBOTS if owner(r, (A, B)) == A and owner(r, (B, c_id)) == c_id)
+    a = fleet(brain, A)
+    t = STAMP0
+    a.handle([reading(staying, "distance", {"band": "far"}, t, 1)], 1.0)
+    out = a.handle([reading(staying, "distance", {"band": "near"}, t + 1.0, 2)], 2.0)
+    b = fleet(brain, B, members=(A,))
+    b.handle(bus(out), 2.1)
+    assert [r for r, _ in b.heard_snapshots()] == [staying]
+    (latest,) = [payload for _, payload in b.heard_snapshots()]
+    stale = json.loads(latest)
+    stale.update(turn=1, stamp=stale["stamp"] - 5.0)
+    config = parse_config(f"robots = {json.dumps(ROBOTS)}\n[fleet]\nshare = true\n".encode(), "test.toml")
+    c = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0, new_id=CommandIds("c2c2"),
+              limits=config.limits, share=True)  # fmt: skip
+    key = keys.belief(staying)
+    assert c.keep_fetched([(key, latest, None), (key, json.dumps(stale).encode(), None)]) == 1
+    c.start(3.0, service_id=c_id, members=(B,))
+    c.handle([member(A, alive=False)], 3.1)
+    assert staying not in c.robots  # nobody said A served it: C waits out its joining wait
+    c.tick(3.0 + HANDOVER_WAIT)
+    assert c.robots[staying].controller.turn == 2  # continued from the latest heard, not from b0
+    # A snapshot from the robot's service wins over what was heard, whatever the order.
+    d = Fleet(config, brain[0], brain[1], robots=config.robots, clock=lambda: STAMP0, new_id=CommandIds("d3d3"),
+              limits=config.limits, share=True)  # fmt: skip
+    assert d.keep_fetched([(key, latest, None), (key, json.dumps(stale).encode(), A)]) == 1
+    assert json.loads(d._fetched[staying])["turn"] == 1
+
+
 def test_a_service_that_cannot_tell_whom_it_joined_serves_only_what_it_is_handed(brain) -> None:
     """Its query for the members went unanswered: the others' tokens are yet to be read, and it
     takes nothing before their hand-overs or the end of its wait."""
