@@ -228,15 +228,14 @@ class Bridge(Hearing):
         by one afterwards, are then no change of hands, and a later change keeps the robot with the
         service that served it until that one hands it over (``Owners.found``), even when the bridge
         has not obeyed it yet. Unanswered, the bridge learns who serves its robot from its commands."""
-        found = [await bus.tokens_now(pattern, _QUERY_TIMEOUT_S) for pattern in _SHARING_TOKENS]
-        if any(keys_found is None for keys_found in found):
+        found = await bus.tokens_now(*_SHARING_TOKENS, within=_QUERY_TIMEOUT_S)
+        if found is None:
             self.log.warning("no answer to which services share the robots: their first commands may be refused")
             return
-        tokens = [token for keys_found in found for key in keys_found or () if (token := keys.service_token(key))]
+        tokens = [token for key in found if (token := keys.service_token(key))]
         self.owners.found(
             (zid for zid, kind in tokens if kind == "shared"), (zid for zid, kind in tokens if kind == "leaving")
         )
-        self.owners.assume_before = True
 
     def _handle(self, bus: Bus[RobotEvent], item: Inbound | RobotEvent) -> None:
         if isinstance(item, RobotEvent):

@@ -81,7 +81,7 @@ class Owners:
 
     A bridge starts with ``assume_before=False``: the tokens it finds on
     starting come one by one, and are no change of hands. Once it has asked
-    which tokens are alive (``found``) it sets ``assume_before``, so that on a
+    which tokens are alive (``found``), ``assume_before`` is set, so that on a
     later change a robot whose service it has not heard from yet (no command
     obeyed since it started) stays with the one that served it before, as the
     services have it. It also passes ``left_grace=0``: the next owner commands
@@ -165,7 +165,9 @@ class Owners:
 
     def found(self, shared: Iterable[str], leaving: Iterable[str] = ()) -> None:
         """The tokens alive when this one started (asked with a liveliness query): the members as
-        they stand, not a change of hands. Their tokens arriving one by one afterwards change nothing."""
+        they stand, not a change of hands. Their tokens arriving one by one afterwards change nothing,
+        and from now on a robot whose service is not known is taken to be with the one before a change."""
+        self.assume_before = True
         self._shared.update(shared)
         self._leaving.update(leaving)
         self.members = self._before = frozenset(self._shared - self._leaving)

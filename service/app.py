@@ -494,7 +494,7 @@ class DialogueService:
 
 async def _members_now(bus: Bus[Inbound]) -> list[str] | None:
     """The ids of the services holding their sharing token now, asked once, within a bound (None: no answer)."""
-    found = await bus.tokens_now(keys.service_member("*"), MEMBERS_QUERY_TIMEOUT)
+    found = await bus.tokens_now(keys.service_member("*"), within=MEMBERS_QUERY_TIMEOUT)
     if found is None:
         log.warning("no answer in time to who shares the robots: waiting for the others' hand-overs")
         return None

@@ -371,18 +371,23 @@ class Bus(Generic[T]):
 
         self._declared.append(self._open().liveliness().declare_subscriber(key_expr, on_change, history=True))
 
-    async def tokens_now(self, key_expr: str, within: float = 1.0) -> list[str] | None:
-        """The keys of the liveliness tokens under ``key_expr`` alive now, asked once (None: no answer
-        ``within`` seconds and one more). Asked from a worker thread: zenoh's ``get`` blocks."""
+    async def tokens_now(self, *key_exprs: str, within: float = 1.0) -> list[str] | None:
+        """The keys of the liveliness tokens under each of ``key_exprs`` alive now, each asked once
+        (None: one had no answer ``within`` seconds and one more). Asked from a worker thread: zenoh's
+        ``get`` blocks."""
         session = self._open()
 
-        def ask() -> list[str]:
+        def ask(key_expr: str) -> list[str]:
             replies = session.liveliness().get(key_expr, timeout=within)
             return sorted(str(r.ok.key_expr) for r in replies if r.ok is not None)
 
-        with anyio.move_on_after(within + 1.0):
-            return await anyio.to_thread.run_sync(ask, abandon_on_cancel=True)
-        return None
+        found: list[str] = []
+        for key_expr in key_exprs:
+            with anyio.move_on_after(within + 1.0):
+                found += await anyio.to_thread.run_sync(ask, key_expr, abandon_on_cancel=True)
+                continue
+            return None
+        return found
 
     def answer(self, key_expr: str, respond: Responder) -> None:
         """Answer queries on ``key_expr`` with what ``respond(query's key expression)`` gives.

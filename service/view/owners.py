@@ -88,17 +88,14 @@ class Owners:
 
     def on_member(self, key: str, alive: bool, now: float) -> bool:
         """A service's sharing or leaving token came or went; whether who serves the robots may have changed."""
-        token = keys.service_token(key)
+        token = self._token(key)
         if token is None:
-            self.counters["unexpected_keys"] += 1
             return False
-        service, kind = token
+        service, kind, held = token
         self.now = max(self.now, now)
-        held = self.sharing if kind == "shared" else self.leaving
         if (service in held) == alive:
             return False
-        if alive and (len(service) > MAX_SERVICE_ID or len(held) >= MAX_SERVICES):
-            self.counters["services_refused"] += 1
+        if alive and not self._room_for(service, held):
             return False
         if alive:
             held.add(service)
@@ -120,21 +117,31 @@ class Owners:
         """The sharing and leaving tokens alive as the view starts (a liveliness query, as a bridge
         asks): the services as they stand, not a change of hands, within the same bounds as ``on_member``."""
         for key in found_keys:
-            token = keys.service_token(key)
+            token = self._token(key)
             if token is None:
-                self.counters["unexpected_keys"] += 1
                 continue
-            service, kind = token
-            held = self.sharing if kind == "shared" else self.leaving
-            if service in held:
-                continue
-            if len(service) > MAX_SERVICE_ID or len(held) >= MAX_SERVICES:
-                self.counters["services_refused"] += 1
-                continue
-            held.add(service)
+            service, _kind, held = token
+            if service not in held and self._room_for(service, held):
+                held.add(service)
         self.rule.found(self.sharing, self.leaving)
-        self.rule.assume_before = True
         self.version += 1
+
+    def _token(self, key: str) -> tuple[str, str, set[str]] | None:
+        """(service, "shared" or "leaving", the set of such services) for a token's key; None, counted
+        as unexpected, for any other key."""
+        token = keys.service_token(key)
+        if token is None:
+            self.counters["unexpected_keys"] += 1
+            return None
+        service, kind = token
+        return service, kind, self.sharing if kind == "shared" else self.leaving
+
+    def _room_for(self, service: str, held: set[str]) -> bool:
+        """Whether ``service`` may be taken into ``held`` (an id not too long, a set not full); a refusal is counted."""
+        if len(service) > MAX_SERVICE_ID or len(held) >= MAX_SERVICES:
+            self.counters["services_refused"] += 1
+            return False
+        return True
 
     def on_handover(self, robot: str, handover: Handover, now: float) -> None:
         """``handover.previous`` handed ``robot`` to ``handover.service``: the new one has it from now on."""

@@ -189,11 +189,11 @@ class View:
     async def _find_members(self, bus: Bus) -> None:
         """Which services share the robots as the view starts, asked once as a bridge asks: their
         tokens, arriving one by one afterwards, are no change of hands (unanswered: learnt as they come)."""
-        found = [await bus.tokens_now(pattern) for pattern in (keys.service_member("*"), keys.service_leaving("*"))]
-        if any(keys_found is None for keys_found in found):
+        found = await bus.tokens_now(keys.service_member("*"), keys.service_leaving("*"))
+        if found is None:
             log.warning("no answer to which services share the robots: owners are learnt from their commands")
             return
-        self.fleet.found_members(key for keys_found in found for key in keys_found or ())
+        self.fleet.found_members(found)
 
     async def _consume(self, bus: Bus) -> None:
         fleet = self.fleet

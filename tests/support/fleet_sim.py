@@ -103,7 +103,6 @@ class Sim:
         """A bridge's rule as it starts before any service: it asked, and found nobody sharing."""
         rule = Owners(assume_before=False, left_grace=0.0)
         rule.found(())
-        rule.assume_before = True
         return rule
 
     # -- the people ---------------------------------------------------------------

@@ -81,7 +81,6 @@ def test_a_bridge_that_found_the_members_keeps_its_robot_with_their_service_acro
     robot = next(r for r in ROBOTS if owner(r, (A,)) == A and owner(r, (A, B)) == B)
     bridge = Owners(assume_before=False, left_grace=0.0)
     bridge.found([A])
-    bridge.assume_before = True
     assert not bridge.token(A, "shared", True, 0.1)  # the token found, arriving afterwards: no change
     assert bridge.owner(robot, 0.2) == A
     assert bridge.token(B, "shared", True, 1.0)
@@ -91,7 +90,6 @@ def test_a_bridge_that_found_the_members_keeps_its_robot_with_their_service_acro
     # Found together, two members are no change either: neither is guessed the other's predecessor.
     both = Owners(assume_before=False, left_grace=0.0)
     both.found([A, B], leaving=[C])
-    both.assume_before = True
     assert both.members == {A, B} and all(both.owner(r, 0.0) == owner(r, (A, B)) for r in ROBOTS)
 
 
@@ -199,7 +197,6 @@ def test_a_handover_to_a_service_whose_token_went_is_void() -> None:
     robot = next(r for r in ROBOTS if owner(r, (A, B)) == A)
     bridge = Owners(assume_before=False, left_grace=0.0)
     bridge.found([B])
-    bridge.assume_before = True
     bridge.serving(robot, B)  # it obeyed B
     bridge.token(A, "shared", True, 1.0)
     bridge.token(A, "leaving", True, 1.01)
@@ -215,7 +212,6 @@ def test_a_robot_adopted_from_a_dead_service_stays_with_its_adopter_when_another
     robot = next(r for r in ROBOTS if owner(r, (A, B)) == A and owner(r, (B, C)) == C)
     bridge = Owners(assume_before=False, left_grace=0.0)
     bridge.found([A, B])
-    bridge.assume_before = True
     bridge.serving(robot, A)  # it obeyed A
     bridge.token(A, "shared", False, 1.0)
     assert bridge.owner(robot, 1.1) == B
